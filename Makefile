@@ -1,0 +1,52 @@
+# amsmc front door. `make demo` and `make test` do all the set-up:
+# Debian packages (apt-get as root, else the line to run), .venv from PyPI,
+# and the out-of-source CMake build in build/.
+.PHONY: all deps venv build test demo bench spy clean
+
+PYTHON3   ?= python3
+VENV      := .venv
+PY        := $(VENV)/bin/python
+BUILD     := build
+JOBS      ?= 2
+DEPS_STAMP := $(BUILD)/.debian-deps
+VENV_STAMP := $(VENV)/.installed
+# The lcm wheel ships its CMake package inside site-packages.
+LCM_DIR    = $(shell $(PY) -c "import lcm, os; print(os.path.realpath(os.path.join(os.path.dirname(lcm.__file__), '..', 'lib', 'lcm', 'cmake')))")
+export AMSMC_BUILD_DIR := $(abspath $(BUILD))
+export PYTHONPATH := $(abspath $(BUILD))/lcmtypes/python
+
+all: build
+
+$(DEPS_STAMP): tools/ensure_debian_deps.sh
+	@bash tools/ensure_debian_deps.sh
+	@mkdir -p $(BUILD) && touch $@
+
+deps: $(DEPS_STAMP)
+
+$(VENV_STAMP): pyproject.toml $(DEPS_STAMP)
+	@test -x $(PY) || $(PYTHON3) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $@
+
+venv: $(VENV_STAMP)
+
+build: $(VENV_STAMP)
+	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=Release -Dlcm_DIR=$(LCM_DIR) -DPython3_EXECUTABLE=$(abspath $(PY)) > $(BUILD)/cmake-configure.log || { cat $(BUILD)/cmake-configure.log; exit 1; }
+	cmake --build $(BUILD) -j $(JOBS)
+
+test: build
+	ctest --test-dir $(BUILD) --output-on-failure --no-tests=error -j $(JOBS)
+	$(PY) -m pytest -q
+
+demo: build
+	$(BUILD)/cpp/amsmc-offline --config config/reference_controller.toml \
+	    --trajectory config/trajectories/paper_like.toml --out out/demo
+	$(PY) -m pybench plot-offline out/demo
+
+bench: build
+	$(BUILD)/cpp/amsmc-bench-core
+	$(PY) -m pybench bench
+
+clean:
+	rm -rf $(BUILD) out

@@ -1,0 +1,54 @@
+"""The bench's command line: one subcommand per task.
+
+Each subcommand is a plain function taking parsed arguments, so that tests can
+call it without a subprocess.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+__all__ = ["build_parser", "main"]
+
+
+def _cmd_plot_offline(args: argparse.Namespace) -> int:
+    from pybench.offline_report import plot_offline
+
+    plot_offline(args.run_dir)
+    return 0
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from pybench.identify import identify_main
+
+    return identify_main(args)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from pybench.benchmarks import bench_main
+
+    return bench_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m pybench", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("plot-offline", help="draw the figures of an offline closed-loop run (make demo)")
+    p.add_argument("run_dir", help="directory written by amsmc-offline --out")
+    p.set_defaults(func=_cmd_plot_offline)
+
+    p = sub.add_parser("identify", help="fit the control model's phi/psi polynomials on the simulated valve")
+    p.add_argument("--rig", required=True, help="rig TOML file, e.g. config/reference_rig.toml")
+    p.add_argument("--out", required=True, help="controller TOML file to write the model into")
+    p.set_defaults(func=_cmd_identify)
+
+    p = sub.add_parser("bench", help="run the Python benchmarks and print 'bench:' lines")
+    p.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
