@@ -13,7 +13,7 @@ VENV_STAMP := $(VENV)/.installed
 # The lcm wheel ships its CMake package inside site-packages.
 LCM_DIR    = $(shell $(PY) -c "import lcm, os; print(os.path.realpath(os.path.join(os.path.dirname(lcm.__file__), '..', 'lib', 'lcm', 'cmake')))")
 export AMSMC_BUILD_DIR := $(abspath $(BUILD))
-export PYTHONPATH := $(abspath $(BUILD))/lcmtypes/python
+export PYTHONPATH := $(abspath $(BUILD))/lcmtypes
 
 all: build
 

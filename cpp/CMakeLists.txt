@@ -1,0 +1,25 @@
+# Three layers, each its own target:
+#   amsmc_core    control core: Eigen only, no LCM, no clock
+#   amsmc_config  TOML -> core parameter structs (toml++)
+#   (issue 4)     LCM bridge and the real-time loop
+add_library(amsmc_core
+  core/src/pneumatic_control_model.cpp
+  core/src/septic_hermite_trajectory.cpp)
+target_include_directories(amsmc_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/core/include)
+target_link_libraries(amsmc_core PUBLIC Eigen3::Eigen PRIVATE amsmc_warnings)
+
+add_library(amsmc_config config/src/controller_config.cpp)
+target_include_directories(amsmc_config PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config/include)
+target_link_libraries(amsmc_config PUBLIC amsmc_core PRIVATE tomlplusplus::tomlplusplus amsmc_warnings)
+
+add_executable(amsmc-offline apps/offline_closed_loop.cpp)
+target_link_libraries(amsmc-offline PRIVATE amsmc_config amsmc_warnings)
+
+find_package(benchmark REQUIRED)
+add_executable(amsmc-bench-core bench/bench_control_step.cpp)
+target_link_libraries(amsmc-bench-core PRIVATE amsmc_config benchmark::benchmark amsmc_warnings)
+target_compile_definitions(amsmc-bench-core PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+if(BUILD_TESTING)
+  add_subdirectory(tests)
+endif()

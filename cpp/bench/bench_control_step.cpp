@@ -1,0 +1,119 @@
+// make bench: one control step per law on the pneumatic model (n = 3), i.e.
+// what the loop does per sample besides I/O: velocity estimate, reference
+// evaluation, f and g from the model, and the law with its adaptation.
+//
+// Besides Google Benchmark's table it prints one line per law,
+//   bench: <law>_step_median <value> us
+// the median over repetitions (ARCHITECTURE.md, "Benchmarks").
+
+#include <benchmark/benchmark.h>
+
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "amsmc/config/controller_config.hpp"
+#include "amsmc/core/mass_spring_damper.hpp"
+
+#ifndef AMSMC_SOURCE_DIR
+#error "AMSMC_SOURCE_DIR must point at the repository"
+#endif
+
+namespace {
+
+const amsmc::ControllerConfig& reference_config() {
+  static const amsmc::ControllerConfig config =
+      amsmc::load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  return config;
+}
+
+const amsmc::SepticHermiteTrajectory& paper_trajectory() {
+  static const amsmc::SepticHermiteTrajectory trajectory = [] {
+    const auto knots =
+        amsmc::load_trajectory_knots(std::string(AMSMC_SOURCE_DIR) + "/config/trajectories/paper_like.toml");
+    amsmc::SepticHermiteTrajectory t;
+    (void)t.assign(knots.data(), static_cast<int>(knots.size()));
+    return t;
+  }();
+  return trajectory;
+}
+
+void pneumatic_step(benchmark::State& state, const std::string& law_name) {
+  const amsmc::ControllerConfig& config = reference_config();
+  const amsmc::PneumaticControlModel model(config.model);
+  auto law = amsmc::make_law(config, law_name);
+  amsmc::FilteredDifferentiator velocity(config.velocity.tau_s, config.velocity.order);
+  const amsmc::SepticHermiteTrajectory& trajectory = paper_trajectory();
+  const double dt = 1.0e-3;
+  double t = 0.0;
+  amsmc::PneumaticControlModel::State x;
+  x << 0.0, 0.0, 4.0e5, 4.3e5;
+  for (auto _ : state) {
+    // Move through the trajectory so that branches and segments vary.
+    t += dt;
+    if (t > 9.0) t = 0.0;
+    const auto r = trajectory.evaluate(t);
+    x(0) = r(0) + 1.0e-4;
+    x(1) = velocity.update(x(0), dt);
+    const auto terms = model.evaluate(x);
+    const amsmc::ControlOutput out = law->compute(terms, r.head<4>(), dt);
+    benchmark::DoNotOptimize(out);
+  }
+}
+
+void msd_amsmc_step(benchmark::State& state) {
+  const amsmc::MassSpringDamper model({});
+  amsmc::AdaptiveMovingSmcParameters<2> p;
+  p.c_initial << 20.0;
+  p.gamma_c << 1.0;
+  p.c_min << 1.0;
+  p.c_max << 100.0;
+  p.c_bound << 200.0;
+  amsmc::AdaptiveMovingSmc<2> law(p);
+  double t = 0.0;
+  for (auto _ : state) {
+    t += 1.0e-3;
+    amsmc::MassSpringDamper::State x(std::sin(t), std::cos(t));
+    amsmc::Reference<2> r(0.0, 0.0, 0.0);
+    benchmark::DoNotOptimize(law.compute(model.evaluate(x), r, 1.0e-3));
+  }
+}
+
+class BenchLineReporter : public benchmark::ConsoleReporter {
+ public:
+  BenchLineReporter() : ConsoleReporter(OO_Tabular) {}
+  void ReportRuns(const std::vector<Run>& runs) override {
+    ConsoleReporter::ReportRuns(runs);
+    for (const Run& run : runs) {
+      if (run.aggregate_name != "median") continue;
+      std::string name = run.run_name.function_name;
+      for (char& c : name) c = (c == '-' || c == '/') ? '_' : c;
+      // GetAdjustedRealTime is in run.time_unit; the multiplier converts seconds to it.
+      const double us = run.GetAdjustedRealTime() / benchmark::GetTimeUnitMultiplier(run.time_unit) * 1e6;
+      char line[160];
+      std::snprintf(line, sizeof line, "bench: %s_step_median %.4f us", name.c_str(), us);
+      lines_.emplace_back(line);
+    }
+  }
+  void Finalize() override {
+    ConsoleReporter::Finalize();
+    for (const std::string& line : lines_) std::printf("%s\n", line.c_str());
+  }
+
+ private:
+  std::vector<std::string> lines_;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  for (const std::string& law : amsmc::law_names()) {
+    benchmark::RegisterBenchmark(law.c_str(), pneumatic_step, law)->Repetitions(15)->ReportAggregatesOnly(true);
+  }
+  benchmark::RegisterBenchmark("amsmc_msd", msd_amsmc_step)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::Initialize(&argc, argv);
+  BenchLineReporter reporter;
+  benchmark::RunSpecifiedBenchmarks(&reporter);
+  benchmark::Shutdown();
+  return 0;
+}

@@ -1,0 +1,61 @@
+#pragma once
+// Loading the controller configuration (TOML) into the core's parameter
+// structs. This layer knows files and keys; the core knows neither.
+//
+// Every error is a ConfigError whose message names the file, the key and the
+// offending value, e.g.
+//   config/x.toml: amsmc.gamma_c[1] must be >= 0, got -3
+
+#include <memory>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "amsmc/core/adaptive_moving_smc.hpp"
+#include "amsmc/core/pneumatic_control_model.hpp"
+#include "amsmc/core/septic_hermite_trajectory.hpp"
+#include "amsmc/core/sliding_mode_laws.hpp"
+
+namespace amsmc {
+
+class ConfigError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+/// The laws this build offers, by their configuration names.
+inline const std::vector<std::string>& law_names() {
+  static const std::vector<std::string> names = {"smc", "smc-boundary", "super-twisting", "amsmc"};
+  return names;
+}
+
+struct VelocityEstimatorParameters {
+  double tau_s = 0.002;
+  int order = 2;
+};
+
+/// Everything the controller needs, for the pneumatic model (n = 3).
+struct ControllerConfig {
+  std::string source;                 ///< the file it came from
+  std::string law = "amsmc";
+  double u_max_v = 10.0;
+  double safe_command_v = 0.0;
+  PneumaticParameters model;
+  VelocityEstimatorParameters velocity;
+  ClassicSmcParameters<3> smc;
+  BoundaryLayerSmcParameters<3> smc_boundary;
+  SuperTwistingParameters<3> super_twisting;
+  AdaptiveMovingSmcParameters<3> amsmc;
+};
+
+/// Reads and validates `path`; every law is constructed once so that a bad
+/// gain of any law, not only the selected one, is refused at load.
+ControllerConfig load_controller_config(const std::string& path);
+
+/// A fresh law instance by name ("smc", "smc-boundary", "super-twisting", "amsmc").
+std::unique_ptr<ControlLaw<3>> make_law(const ControllerConfig& config, const std::string& law);
+
+/// Knots from a trajectory TOML file: `knots = [[t, y, v, a, j], ...]`.
+std::vector<TrajectoryKnot> load_trajectory_knots(const std::string& path);
+
+}  // namespace amsmc

@@ -1,0 +1,215 @@
+#include "amsmc/config/controller_config.hpp"
+
+#include <algorithm>
+#include <sstream>
+
+#include <toml++/toml.h>
+
+namespace amsmc {
+namespace {
+
+// Reads typed values out of a parsed file, with the dotted key in every error.
+class Reader {
+ public:
+  Reader(const toml::table& root, std::string source) : root_(root), source_(std::move(source)) {}
+
+  [[noreturn]] void fail(const std::string& message) const { throw ConfigError(source_ + ": " + message); }
+
+  const toml::node* find(const std::string& key) const { return root_.at_path(key).node(); }
+
+  double number(const std::string& key) const {
+    const toml::node* n = find(key);
+    if (n == nullptr) fail("missing key " + key + " (a number)");
+    if (auto v = n->value<double>()) return *v;
+    fail(key + " must be a number, got " + describe(*n));
+  }
+
+  double number_or(const std::string& key, double fallback) const {
+    return find(key) == nullptr ? fallback : number(key);
+  }
+
+  int integer_or(const std::string& key, int fallback) const {
+    const toml::node* n = find(key);
+    if (n == nullptr) return fallback;
+    if (auto v = n->value_exact<int64_t>()) return static_cast<int>(*v);
+    fail(key + " must be an integer, got " + describe(*n));
+  }
+
+  std::string string_or(const std::string& key, const std::string& fallback) const {
+    const toml::node* n = find(key);
+    if (n == nullptr) return fallback;
+    if (auto v = n->value_exact<std::string>()) return *v;
+    fail(key + " must be a string, got " + describe(*n));
+  }
+
+  template <int M>
+  Eigen::Matrix<double, M, 1> vector(const std::string& key) const {
+    const toml::node* n = find(key);
+    if (n == nullptr) fail("missing key " + key + " (an array of " + std::to_string(M) + " numbers)");
+    const toml::array* a = n->as_array();
+    if (a == nullptr || static_cast<int>(a->size()) != M) {
+      fail(key + " must be an array of " + std::to_string(M) + " numbers, got " + describe(*n));
+    }
+    Eigen::Matrix<double, M, 1> out;
+    for (int i = 0; i < M; ++i) {
+      auto v = (*a)[static_cast<std::size_t>(i)].value<double>();
+      if (!v) fail(key + "[" + std::to_string(i) + "] must be a number, got " + describe((*a)[static_cast<std::size_t>(i)]));
+      out(i) = *v;
+    }
+    return out;
+  }
+
+  static std::string describe(const toml::node& n) {
+    std::ostringstream out;
+    n.visit([&out](const auto& value) { out << value; });
+    return out.str();
+  }
+
+ private:
+  const toml::table& root_;
+  std::string source_;
+};
+
+PneumaticParameters read_model(const Reader& r) {
+  PneumaticParameters m;
+  m.mass_kg = r.number("model.mass_kg");
+  m.stroke_m = r.number("model.stroke_m");
+  m.piston_area_p_m2 = r.number("model.piston_area_p_m2");
+  m.piston_area_n_m2 = r.number("model.piston_area_n_m2");
+  m.dead_volume_p_m3 = r.number("model.dead_volume_p_m3");
+  m.dead_volume_n_m3 = r.number("model.dead_volume_n_m3");
+  m.viscous_friction_n_s_per_m = r.number("model.viscous_friction_n_s_per_m");
+  m.polytropic_k = r.number("model.polytropic_k");
+  m.gas_constant_j_per_kg_k = r.number("model.gas_constant_j_per_kg_k");
+  m.temperature_k = r.number("model.temperature_k");
+  m.supply_pressure_pa = r.number("model.supply_pressure_pa");
+  m.exhaust_pressure_pa = r.number("model.exhaust_pressure_pa");
+  ValvePolynomials& v = m.valve;
+  v.pressure_unit_pa = r.number("model.valve.pressure_unit_pa");
+  const Eigen::Vector2d range = r.vector<2>("model.valve.working_range_pa");
+  v.working_range_min_pa = range(0);
+  v.working_range_max_pa = range(1);
+  v.phi_kg_per_s = r.vector<6>("model.valve.phi_kg_per_s");
+  v.psi_positive_kg_per_s_per_v = r.vector<6>("model.valve.psi_pos_kg_per_s_per_v");
+  v.psi_negative_kg_per_s_per_v = r.vector<6>("model.valve.psi_neg_kg_per_s_per_v");
+  return m;
+}
+
+template <typename Build>
+void check(const Reader& r, Build build) {
+  try {
+    build();
+  } catch (const std::invalid_argument& e) {
+    r.fail(e.what());
+  }
+}
+
+}  // namespace
+
+ControllerConfig load_controller_config(const std::string& path) {
+  toml::table root;
+  try {
+    root = toml::parse_file(path);
+  } catch (const toml::parse_error& e) {
+    std::ostringstream out;
+    out << path << ":" << e.source().begin.line << ":" << e.source().begin.column << ": " << e.description();
+    throw ConfigError(out.str());
+  }
+  const Reader r(root, path);
+  ControllerConfig c;
+  c.source = path;
+  c.law = r.string_or("controller.law", "amsmc");
+  if (std::find(law_names().begin(), law_names().end(), c.law) == law_names().end()) {
+    r.fail("controller.law must be one of smc, smc-boundary, super-twisting, amsmc, got \"" + c.law + "\"");
+  }
+  c.u_max_v = r.number_or("controller.u_max_v", 10.0);
+  c.safe_command_v = r.number_or("controller.safe_command_v", 0.0);
+  if (!(std::abs(c.safe_command_v) <= c.u_max_v)) {
+    r.fail("controller.safe_command_v must be within +-controller.u_max_v = " + format_value(c.u_max_v) + ", got " +
+           format_value(c.safe_command_v));
+  }
+  CommonLawParameters common;
+  common.u_max = c.u_max_v;
+  common.g_min = r.number_or("controller.g_min", 1.0e-6);
+
+  c.model = read_model(r);
+  c.velocity.tau_s = r.number_or("estimator.velocity_filter_tau_s", 0.002);
+  c.velocity.order = r.integer_or("estimator.velocity_filter_order", 2);
+
+  const Eigen::Vector2d surface = r.vector<2>("surface.c");
+  c.smc.c = surface;
+  c.smc.eta = r.number("smc.eta");
+  c.smc.common = common;
+  c.smc_boundary.smc.c = surface;
+  c.smc_boundary.smc.eta = r.number("smc_boundary.eta");
+  c.smc_boundary.smc.common = common;
+  c.smc_boundary.boundary_width = r.number("smc_boundary.boundary_width");
+  c.super_twisting.c = surface;
+  c.super_twisting.lambda = r.number("super_twisting.lambda");
+  c.super_twisting.alpha = r.number("super_twisting.alpha");
+  c.super_twisting.common = common;
+
+  AdaptiveMovingSmcParameters<3>& a = c.amsmc;
+  a.c_initial = r.vector<2>("amsmc.c_initial");
+  a.gamma_c = r.vector<2>("amsmc.gamma_c");
+  a.c_min = r.vector<2>("amsmc.c_min");
+  a.c_max = r.vector<2>("amsmc.c_max");
+  a.c_bound = r.vector<2>("amsmc.c_bound");
+  a.theta_initial = r.vector<2>("amsmc.theta_initial");
+  a.gamma_theta = r.vector<2>("amsmc.gamma_theta");
+  a.theta_min = r.vector<2>("amsmc.theta_min");
+  a.theta_max = r.vector<2>("amsmc.theta_max");
+  a.theta_bound = r.number("amsmc.theta_bound");
+  a.dead_zone = r.number("amsmc.dead_zone");
+  a.s_dot_filter_tau_s = r.number("amsmc.s_dot_filter_tau_s");
+  a.s_dot_filter_order = r.integer_or("amsmc.s_dot_filter_order", 1);
+  a.common = common;
+
+  // Construct everything once: the constructors are the validation.
+  check(r, [&] { PneumaticControlModel model(c.model); });
+  check(r, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
+  for (const std::string& law : law_names()) check(r, [&] { (void)make_law(c, law); });
+  return c;
+}
+
+std::unique_ptr<ControlLaw<3>> make_law(const ControllerConfig& c, const std::string& law) {
+  if (law == "smc") return std::make_unique<ClassicSmc<3>>(c.smc);
+  if (law == "smc-boundary") return std::make_unique<BoundaryLayerSmc<3>>(c.smc_boundary);
+  if (law == "super-twisting") return std::make_unique<SuperTwistingSmc<3>>(c.super_twisting);
+  if (law == "amsmc") return std::make_unique<AdaptiveMovingSmc<3>>(c.amsmc);
+  throw ConfigError("unknown law \"" + law + "\": expected smc, smc-boundary, super-twisting or amsmc");
+}
+
+std::vector<TrajectoryKnot> load_trajectory_knots(const std::string& path) {
+  toml::table root;
+  try {
+    root = toml::parse_file(path);
+  } catch (const toml::parse_error& e) {
+    std::ostringstream out;
+    out << path << ":" << e.source().begin.line << ":" << e.source().begin.column << ": " << e.description();
+    throw ConfigError(out.str());
+  }
+  const toml::array* rows = root["knots"].as_array();
+  if (rows == nullptr) throw ConfigError(path + ": missing key knots (an array of [t, y, v, a, j])");
+  std::vector<TrajectoryKnot> knots;
+  for (std::size_t i = 0; i < rows->size(); ++i) {
+    const toml::array* row = (*rows)[i].as_array();
+    double values[5];
+    bool ok = row != nullptr && row->size() == 5;
+    for (std::size_t j = 0; ok && j < 5; ++j) {
+      auto v = (*row)[j].value<double>();
+      ok = v.has_value();
+      if (ok) values[j] = *v;
+    }
+    if (!ok) {
+      throw ConfigError(path + ": knots[" + std::to_string(i) + "] must be [t_s, y_m, v_m_s, a_m_s2, j_m_s3], got " +
+                        Reader::describe((*rows)[i]));
+    }
+    knots.push_back({values[0], values[1], values[2], values[3], values[4]});
+  }
+  const KnotCheck structure = check_knot_structure(knots.data(), static_cast<int>(knots.size()));
+  if (!structure.ok()) throw ConfigError(path + ": " + structure.describe());
+  return knots;
+}
+
+}  // namespace amsmc

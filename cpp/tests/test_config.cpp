@@ -1,0 +1,101 @@
+// The controller configuration: the committed file loads, and every invalid
+// file or value is refused with a message naming the key and the value.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <regex>
+
+#include "amsmc/config/controller_config.hpp"
+
+namespace amsmc {
+namespace {
+
+const std::string kReference = std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml";
+
+std::string read(const std::string& path) {
+  std::ifstream in(path);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+// The reference file with one `key = value` line (in its table) replaced.
+std::string with_line(const std::string& pattern, const std::string& replacement) {
+  const std::string text = read(kReference);
+  const std::string out = std::regex_replace(text, std::regex(pattern), replacement,
+                                             std::regex_constants::format_first_only);
+  EXPECT_NE(out, text) << "pattern not found: " << pattern;
+  const auto path = std::filesystem::temp_directory_path() /
+                    ("amsmc_config_" + std::to_string(std::hash<std::string>{}(pattern + replacement)) + ".toml");
+  std::ofstream(path) << out;
+  return path.string();
+}
+
+TEST(ControllerConfig, TheCommittedReferenceFileLoads) {
+  const ControllerConfig c = load_controller_config(kReference);
+  EXPECT_EQ(c.model.mass_kg, 17.0);
+  EXPECT_EQ(c.smc.eta, 50.0);  // the paper's eta
+  EXPECT_NO_THROW(PneumaticControlModel{c.model});
+  for (const std::string& law : law_names()) EXPECT_STREQ(make_law(c, law)->name(), law.c_str());
+}
+
+struct BadFile {
+  const char* pattern;
+  const char* replacement;
+  const char* expected;
+};
+class ControllerConfigRefuses : public ::testing::TestWithParam<BadFile> {};
+
+TEST_P(ControllerConfigRefuses, NamingTheKeyAndTheValue) {
+  const std::string path = with_line(GetParam().pattern, GetParam().replacement);
+  try {
+    (void)load_controller_config(path);
+    FAIL() << "accepted " << path;
+  } catch (const ConfigError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find(path), std::string::npos) << what;
+    EXPECT_NE(what.find(GetParam().expected), std::string::npos) << what;
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Table, ControllerConfigRefuses,
+    ::testing::Values(
+        BadFile{R"(law = "amsmc")", R"(law = "pid")",
+                R"(controller.law must be one of smc, smc-boundary, super-twisting, amsmc, got "pid")"},
+        BadFile{R"(eta = 50\.0 )", "eta = -50.0 ", "smc.eta must be > 0, got -50"},
+        BadFile{R"(gamma_c = \[[^\]]*\])", "gamma_c = [1.0, -3.0]", "amsmc.gamma_c[1] must be >= 0, got -3"},
+        BadFile{R"(\nc = \[[^\]]*\])", "\nc = [1600.0, -80.0]", "smc.c must make h(p)"},
+        BadFile{R"(c_min = \[[^\]]*\])", "c_min = [400.0]", "amsmc.c_min must be an array of 2 numbers, got [ 400.0 ]"},
+        BadFile{R"(theta_max = \[[^\]]*\])", "theta_max = [2000.0, \"big\"]",
+                "amsmc.theta_max[1] must be a number, got 'big'"},
+        BadFile{R"(mass_kg = [^\n]*)", "mass_kg = 0.0", "model.mass_kg must be > 0, got 0"},
+        BadFile{R"(phi_kg_per_s = \[[^\]]*\])", "phi_kg_per_s = [1.0, 2.0, 3.0]",
+                "model.valve.phi_kg_per_s must be an array of 6 numbers"},
+        BadFile{R"(boundary_width = [^\n]*)", "", "missing key smc_boundary.boundary_width"},
+        BadFile{R"(\[smc\])", "[smc", "Error while parsing table header"}));
+
+TEST(ControllerConfig, AMissingFileIsAClearError) {
+  EXPECT_THROW((void)load_controller_config("/nonexistent/amsmc.toml"), ConfigError);
+}
+
+TEST(TrajectoryFile, ThePaperLikeTrajectoryLoadsAndBadKnotsAreNamed) {
+  const auto knots = load_trajectory_knots(std::string(AMSMC_SOURCE_DIR) + "/config/trajectories/paper_like.toml");
+  ASSERT_EQ(knots.size(), 7u);
+  EXPECT_EQ(knots[1].y_m, 0.125);
+  EXPECT_EQ(knots.back().t_s, 9.0);
+
+  const auto path = std::filesystem::temp_directory_path() / "amsmc_bad_knots.toml";
+  std::ofstream(path) << "knots = [[0.0, 0.0, 0.0, 0.0, 0.0], [1.0, 0.1, 0.0]]\n";
+  try {
+    (void)load_trajectory_knots(path.string());
+    FAIL();
+  } catch (const ConfigError& e) {
+    EXPECT_NE(std::string(e.what()).find("knots[1] must be [t_s, y_m, v_m_s, a_m_s2, j_m_s3]"), std::string::npos)
+        << e.what();
+  }
+  std::ofstream(path) << "knots = [[0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.1, 0.0, 0.0, 0.0]]\n";
+  EXPECT_THROW((void)load_trajectory_knots(path.string()), ConfigError);
+}
+
+}  // namespace
+}  // namespace amsmc

@@ -1,0 +1,267 @@
+// Each law's output equals its closed-form formula (eqs. 9, 16-18 and the
+// baselines) on hand-made inputs; the formulas are written out here
+// independently of the implementation.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "amsmc/core/adaptive_moving_smc.hpp"
+#include "amsmc/core/sliding_mode_laws.hpp"
+
+namespace amsmc {
+namespace {
+
+constexpr double kTight = 1e-12;  // same arithmetic, different order: rounding only
+
+AffineTerms<3> hand_terms() {
+  AffineTerms<3> t;
+  t.output << 0.0123, -0.2, 1.5;  // y (m), v (m/s), a (m/s^2)
+  t.f = -35.0;
+  t.g_positive = 110.0;
+  t.g_negative = 90.0;
+  return t;
+}
+
+Reference<3> hand_reference() { return Reference<3>(0.0100, -0.15, 1.2, -3.0); }
+
+// e, e', e'' and S for slopes c, by hand.
+struct HandErrors {
+  double e0, e1, e2;
+};
+HandErrors hand_errors() {
+  const AffineTerms<3> t = hand_terms();
+  const Reference<3> r = hand_reference();
+  return {t.output(0) - r(0), t.output(1) - r(1), t.output(2) - r(2)};
+}
+
+double hand_u(double bracket, const AffineTerms<3>& t) {
+  return bracket / (bracket < 0 ? t.g_negative : t.g_positive);
+}
+
+TEST(ClassicSmc, MatchesEquation9) {
+  ClassicSmcParameters<3> p;
+  p.c << 1600.0, 80.0;
+  p.eta = 50.0;
+  p.common.u_max = 1000.0;
+  ClassicSmc<3> law(p);
+  const HandErrors e = hand_errors();
+  const double s = 1600.0 * e.e0 + 80.0 * e.e1 + e.e2;
+  const double bracket = 35.0 + (-3.0) - 1600.0 * e.e1 - 80.0 * e.e2 - 50.0 * (s > 0 ? 1.0 : -1.0);
+  const ControlOutput out = law.compute(hand_terms(), hand_reference(), 1e-3);
+  EXPECT_EQ(out.status, ControlStatus::kOk);
+  EXPECT_NEAR(out.s, s, kTight * std::abs(s));
+  EXPECT_NEAR(out.u, hand_u(bracket, hand_terms()), kTight * std::abs(out.u));
+  EXPECT_EQ(out.g, bracket < 0 ? 90.0 : 110.0);
+}
+
+TEST(ClassicSmc, PicksTheGBranchByTheSignOfTheBracket) {
+  ClassicSmcParameters<3> p;
+  p.c << 1600.0, 80.0;
+  p.common.u_max = 1000.0;
+  ClassicSmc<3> law(p);
+  AffineTerms<3> t = hand_terms();
+  const Reference<3> r = hand_reference();
+  t.f = -1000.0;  // bracket clearly positive
+  EXPECT_GT(law.compute(t, r, 1e-3).u, 0.0);
+  EXPECT_EQ(law.compute(t, r, 1e-3).g, t.g_positive);
+  t.f = +1000.0;  // bracket clearly negative
+  EXPECT_LT(law.compute(t, r, 1e-3).u, 0.0);
+  EXPECT_EQ(law.compute(t, r, 1e-3).g, t.g_negative);
+}
+
+TEST(ClassicSmc, SaturatesAndReportsIt) {
+  ClassicSmcParameters<3> p;
+  p.c << 1600.0, 80.0;
+  p.common.u_max = 0.1;
+  ClassicSmc<3> law(p);
+  const ControlOutput out = law.compute(hand_terms(), hand_reference(), 1e-3);
+  EXPECT_TRUE(out.saturated);
+  EXPECT_EQ(std::abs(out.u), 0.1);
+  EXPECT_GT(std::abs(out.u_unsaturated), 0.1);
+  EXPECT_EQ(std::signbit(out.u), std::signbit(out.u_unsaturated));
+}
+
+TEST(ClassicSmc, ReportsDegenerateAndNonFiniteInsteadOfDividing) {
+  ClassicSmcParameters<3> p;
+  p.c << 1600.0, 80.0;
+  p.common.g_min = 1e-3;
+  ClassicSmc<3> law(p);
+  AffineTerms<3> t = hand_terms();
+  t.g_positive = t.g_negative = 1e-6;
+  EXPECT_EQ(law.compute(t, hand_reference(), 1e-3).status, ControlStatus::kDegenerateGain);
+  EXPECT_EQ(law.compute(t, hand_reference(), 1e-3).u, 0.0);
+  t = hand_terms();
+  t.f = std::nan("");
+  EXPECT_EQ(law.compute(t, hand_reference(), 1e-3).status, ControlStatus::kNonFinite);
+}
+
+TEST(BoundaryLayerSmc, IsLinearInsideTheLayerAndSwitchingOutside) {
+  BoundaryLayerSmcParameters<3> p;
+  p.smc.c << 1600.0, 80.0;
+  p.smc.eta = 50.0;
+  p.smc.common.u_max = 1000.0;
+  const HandErrors e = hand_errors();
+  const double s = 1600.0 * e.e0 + 80.0 * e.e1 + e.e2;
+  for (double width : {10.0 * std::abs(s), 0.1 * std::abs(s)}) {
+    p.boundary_width = width;
+    BoundaryLayerSmc<3> law(p);
+    const double sat = std::abs(s) < width ? s / width : (s > 0 ? 1.0 : -1.0);
+    const double bracket = 35.0 - 3.0 - 1600.0 * e.e1 - 80.0 * e.e2 - 50.0 * sat;
+    const ControlOutput out = law.compute(hand_terms(), hand_reference(), 1e-3);
+    EXPECT_NEAR(out.u, hand_u(bracket, hand_terms()), kTight * std::abs(out.u)) << "width " << width;
+  }
+}
+
+TEST(SuperTwistingSmc, IntegratesSignOfSOverTheMeasuredSteps) {
+  SuperTwistingParameters<3> p;
+  p.c << 1600.0, 80.0;
+  p.lambda = 30.0;
+  p.alpha = 400.0;
+  p.common.u_max = 1000.0;
+  SuperTwistingSmc<3> law(p);
+  const HandErrors e = hand_errors();
+  const double s = 1600.0 * e.e0 + 80.0 * e.e1 + e.e2;
+  const double sgn = s > 0 ? 1.0 : -1.0;
+  const double dts[] = {1e-3, 2e-3, 0.5e-3};
+  double w = 0.0;
+  for (double dt : dts) {
+    const double bracket = 35.0 - 3.0 - 1600.0 * e.e1 - 80.0 * e.e2 - (30.0 * std::sqrt(std::abs(s)) * sgn + w);
+    const ControlOutput out = law.compute(hand_terms(), hand_reference(), dt);
+    EXPECT_NEAR(out.u, hand_u(bracket, hand_terms()), kTight * std::abs(out.u));
+    w += 400.0 * sgn * dt;  // integrated after the output, for the next step
+    EXPECT_NEAR(law.integral_term(), w, kTight * std::abs(w));
+  }
+  law.reset();
+  EXPECT_EQ(law.integral_term(), 0.0);
+}
+
+AdaptiveMovingSmcParameters<3> hand_amsmc() {
+  AdaptiveMovingSmcParameters<3> p;
+  p.c_initial << 1600.0, 80.0;
+  p.gamma_c << 2.0e4, 50.0;
+  p.c_min << 400.0, 20.0;
+  p.c_max << 6400.0, 160.0;
+  p.c_bound << 1.0e4, 500.0;
+  p.theta_initial << 100.0, 0.05;
+  p.gamma_theta << 500.0, 1.0;
+  p.theta_min << 0.0, 0.0;
+  p.theta_max << 2000.0, 0.5;
+  p.theta_bound = 2500.0;
+  p.dead_zone = 0.0;
+  p.s_dot_filter_tau_s = 0.003;
+  p.common.u_max = 1000.0;
+  return p;
+}
+
+TEST(AdaptiveMovingSmc, MatchesEquations16To18OverTwoSteps) {
+  AdaptiveMovingSmc<3> law(hand_amsmc());
+  const HandErrors e = hand_errors();
+  const double dt = 1e-3;
+  double c1 = 1600.0, c2 = 80.0, kp = 100.0, kd = 0.05;
+
+  // Step 1: the S' filter starts at 0.
+  double s = c1 * e.e0 + c2 * e.e1 + e.e2;
+  double bracket = 35.0 - 3.0 - c1 * e.e1 - c2 * e.e2 - (kp * s + kd * 0.0);
+  ControlOutput out = law.compute(hand_terms(), hand_reference(), dt);
+  EXPECT_NEAR(out.s, s, kTight * std::abs(s));
+  EXPECT_EQ(out.s_dot, 0.0);
+  EXPECT_NEAR(out.u, hand_u(bracket, hand_terms()), kTight * std::abs(out.u));
+  // eq. 17 and 18, Euler over dt (no bound is active here).
+  c1 += dt * 2.0e4 * s * e.e1;
+  c2 += dt * 50.0 * s * e.e2;
+  kp += dt * 500.0 * s * s;
+  kd += dt * 1.0 * s * 0.0;
+  EXPECT_NEAR(law.surface_slopes()(0), c1, kTight * c1);
+  EXPECT_NEAR(law.surface_slopes()(1), c2, kTight * c2);
+  EXPECT_NEAR(law.adaptive_gains()(0), kp, kTight * kp);
+  EXPECT_NEAR(law.adaptive_gains()(1), kd, kTight);
+
+  // Step 2: same errors, moved surface; S' = (S2 - S1) / (tau + dt) (backward Euler from 0).
+  const double s1 = s;
+  s = c1 * e.e0 + c2 * e.e1 + e.e2;
+  const double s_dot = (s - s1) / (0.003 + dt);
+  bracket = 35.0 - 3.0 - c1 * e.e1 - c2 * e.e2 - (kp * s + kd * s_dot);
+  out = law.compute(hand_terms(), hand_reference(), dt);
+  EXPECT_NEAR(out.s_dot, s_dot, 1e-9 * std::abs(s_dot));
+  EXPECT_NEAR(out.u, hand_u(bracket, hand_terms()), 1e-10 * std::abs(out.u));
+}
+
+TEST(AdaptiveMovingSmc, FreezesInTheDeadZoneAndWhileSaturated) {
+  const HandErrors e = hand_errors();
+  const double s = 1600.0 * e.e0 + 80.0 * e.e1 + e.e2;
+  auto p = hand_amsmc();
+  p.dead_zone = 2.0 * std::abs(s);
+  AdaptiveMovingSmc<3> in_dead_zone(p);
+  (void)in_dead_zone.compute(hand_terms(), hand_reference(), 1e-3);
+  EXPECT_EQ(in_dead_zone.surface_slopes(), p.c_initial);
+  EXPECT_EQ(in_dead_zone.adaptive_gains(), p.theta_initial);
+
+  p = hand_amsmc();
+  p.common.u_max = 1e-3;
+  AdaptiveMovingSmc<3> saturated(p);
+  EXPECT_TRUE(saturated.compute(hand_terms(), hand_reference(), 1e-3).saturated);
+  EXPECT_EQ(saturated.surface_slopes(), p.c_initial);
+  EXPECT_EQ(saturated.adaptive_gains(), p.theta_initial);
+
+  AdaptiveMovingSmc<3> adapting(hand_amsmc());
+  (void)adapting.compute(hand_terms(), hand_reference(), 1e-3);
+  EXPECT_NE(adapting.adaptive_gains(), hand_amsmc().theta_initial);
+  adapting.reset();
+  EXPECT_EQ(adapting.adaptive_gains(), hand_amsmc().theta_initial);
+}
+
+// Each invalid parameter is refused with a message naming it and its value.
+struct InvalidCase {
+  const char* expected;
+  void (*mutate)(AdaptiveMovingSmcParameters<3>&);
+};
+
+class AdaptiveMovingSmcRefuses : public ::testing::TestWithParam<InvalidCase> {};
+
+TEST_P(AdaptiveMovingSmcRefuses, NamingTheParameterAndValue) {
+  auto p = hand_amsmc();
+  GetParam().mutate(p);
+  try {
+    AdaptiveMovingSmc<3> law(p);
+    FAIL() << "accepted an invalid parameter set";
+  } catch (const std::invalid_argument& error) {
+    EXPECT_NE(std::string(error.what()).find(GetParam().expected), std::string::npos) << error.what();
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Table, AdaptiveMovingSmcRefuses,
+    ::testing::Values(
+        InvalidCase{"amsmc.gamma_c[1] must be >= 0, got -3", [](auto& p) { p.gamma_c(1) = -3.0; }},
+        InvalidCase{"amsmc.c_min[0] must be > 0, got 0", [](auto& p) { p.c_min(0) = 0.0; }},
+        InvalidCase{"amsmc.c_max[1] must be > amsmc.c_min[1] = 20, got 10", [](auto& p) { p.c_max(1) = 10.0; }},
+        InvalidCase{"amsmc.c_initial[0] must be in [400, 6400], got 7000", [](auto& p) { p.c_initial(0) = 7000.0; }},
+        InvalidCase{"amsmc.theta_min[0] must be >= 0, got -1", [](auto& p) { p.theta_min(0) = -1.0; }},
+        InvalidCase{"amsmc.theta_initial[1] must be in [0, 0.5], got 0.80000000000000004",
+                    [](auto& p) { p.theta_initial(1) = 0.8; }},
+        InvalidCase{"amsmc.s_dot_filter.tau_s must be > 0, got -0.001",
+                    [](auto& p) { p.s_dot_filter_tau_s = -0.001; }},
+        InvalidCase{"amsmc.dead_zone must be >= 0, got nan", [](auto& p) { p.dead_zone = std::nan(""); }},
+        InvalidCase{"amsmc.u_max must be > 0, got 0", [](auto& p) { p.common.u_max = 0.0; }}));
+
+TEST(ClassicSmc, RefusesANonHurwitzSurfaceAndANegativeGain) {
+  ClassicSmcParameters<3> p;
+  p.c << 1600.0, -80.0;
+  EXPECT_THROW(
+      {
+        try {
+          ClassicSmc<3> law(p);
+        } catch (const std::invalid_argument& e) {
+          EXPECT_NE(std::string(e.what()).find("smc.c must make h(p)"), std::string::npos);
+          EXPECT_NE(std::string(e.what()).find("[1600, -80]"), std::string::npos);
+          throw;
+        }
+      },
+      std::invalid_argument);
+  p.c << 1600.0, 80.0;
+  p.eta = -50.0;
+  EXPECT_THROW(ClassicSmc<3>{p}, std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace amsmc
