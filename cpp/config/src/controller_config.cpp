@@ -95,6 +95,16 @@ PneumaticParameters read_model(const Reader& r) {
   return m;
 }
 
+toml::table parse(const std::string& path) {
+  try {
+    return toml::parse_file(path);
+  } catch (const toml::parse_error& e) {
+    std::ostringstream out;
+    out << path << ":" << e.source().begin.line << ":" << e.source().begin.column << ": " << e.description();
+    throw ConfigError(out.str());
+  }
+}
+
 template <typename Build>
 void check(const Reader& r, Build build) {
   try {
@@ -107,14 +117,7 @@ void check(const Reader& r, Build build) {
 }  // namespace
 
 ControllerConfig load_controller_config(const std::string& path) {
-  toml::table root;
-  try {
-    root = toml::parse_file(path);
-  } catch (const toml::parse_error& e) {
-    std::ostringstream out;
-    out << path << ":" << e.source().begin.line << ":" << e.source().begin.column << ": " << e.description();
-    throw ConfigError(out.str());
-  }
+  const toml::table root = parse(path);
   const Reader r(root, path);
   ControllerConfig c;
   c.source = path;
@@ -181,14 +184,7 @@ std::unique_ptr<ControlLaw<3>> make_law(const ControllerConfig& c, const std::st
 }
 
 std::vector<TrajectoryKnot> load_trajectory_knots(const std::string& path) {
-  toml::table root;
-  try {
-    root = toml::parse_file(path);
-  } catch (const toml::parse_error& e) {
-    std::ostringstream out;
-    out << path << ":" << e.source().begin.line << ":" << e.source().begin.column << ": " << e.description();
-    throw ConfigError(out.str());
-  }
+  const toml::table root = parse(path);
   const toml::array* rows = root["knots"].as_array();
   if (rows == nullptr) throw ConfigError(path + ": missing key knots (an array of [t, y, v, a, j])");
   std::vector<TrajectoryKnot> knots;

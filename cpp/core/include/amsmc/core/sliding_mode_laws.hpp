@@ -22,6 +22,18 @@ namespace amsmc {
 
 inline double sign_of(double x) { return x > 0.0 ? 1.0 : (x < 0.0 ? -1.0 : 0.0); }
 
+/// One step of a law on the fixed surface c: S, the equivalent part, then U
+/// with the robust term robust(S).
+template <int N, typename Robust>
+ControlOutput fixed_surface_step(const typename SlidingSurface<N>::Slopes& c, const CommonLawParameters& common,
+                                 const AffineTerms<N>& terms, const Reference<N>& reference, Robust robust) {
+  const auto e = ControlLaw<N>::tracking_errors(terms, reference);
+  ControlOutput out;
+  out.s = SlidingSurface<N>::value(c, e);
+  const double equivalent = -terms.f + reference(N) - SlidingSurface<N>::slope_term(c, e);
+  return invert_affine(equivalent, robust(out.s), terms.g_positive, terms.g_negative, common, out);
+}
+
 template <int N>
 struct ClassicSmcParameters {
   typename SlidingSurface<N>::Slopes c;  ///< c_1..c_{n-1}, Hurwitz
@@ -44,11 +56,7 @@ class ClassicSmc final : public ControlLaw<N> {
 
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                       double /*dt*/) override {
-    const auto e = ControlLaw<N>::tracking_errors(terms, reference);
-    ControlOutput out;
-    out.s = SlidingSurface<N>::value(p_.c, e);
-    const double equivalent = -terms.f + reference(N) - SlidingSurface<N>::slope_term(p_.c, e);
-    return invert_affine(equivalent, p_.eta * sign_of(out.s), terms.g_positive, terms.g_negative, p_.common, out);
+    return fixed_surface_step<N>(p_.c, p_.common, terms, reference, [this](double s) { return p_.eta * sign_of(s); });
   }
 
   [[nodiscard]] const char* name() const override { return "smc"; }
@@ -80,13 +88,9 @@ class BoundaryLayerSmc final : public ControlLaw<N> {
 
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                       double /*dt*/) override {
-    const auto e = ControlLaw<N>::tracking_errors(terms, reference);
-    ControlOutput out;
-    out.s = SlidingSurface<N>::value(p_.smc.c, e);
-    const double equivalent = -terms.f + reference(N) - SlidingSurface<N>::slope_term(p_.smc.c, e);
-    const double saturated_s = std::clamp(out.s / p_.boundary_width, -1.0, 1.0);
-    return invert_affine(equivalent, p_.smc.eta * saturated_s, terms.g_positive, terms.g_negative, p_.smc.common,
-                         out);
+    return fixed_surface_step<N>(p_.smc.c, p_.smc.common, terms, reference, [this](double s) {
+      return p_.smc.eta * std::clamp(s / p_.boundary_width, -1.0, 1.0);
+    });
   }
 
   [[nodiscard]] const char* name() const override { return "smc-boundary"; }
@@ -120,16 +124,12 @@ class SuperTwistingSmc final : public ControlLaw<N> {
 
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                       double dt) override {
-    const auto e = ControlLaw<N>::tracking_errors(terms, reference);
-    ControlOutput out;
-    out.s = SlidingSurface<N>::value(p_.c, e);
-    const double sgn = sign_of(out.s);
-    const double robust = p_.lambda * std::sqrt(std::abs(out.s)) * sgn + w_;
-    const double equivalent = -terms.f + reference(N) - SlidingSurface<N>::slope_term(p_.c, e);
-    out = invert_affine(equivalent, robust, terms.g_positive, terms.g_negative, p_.common, out);
+    const ControlOutput out = fixed_surface_step<N>(p_.c, p_.common, terms, reference, [this](double s) {
+      return p_.lambda * std::sqrt(std::abs(s)) * sign_of(s) + w_;
+    });
     // Anti-windup: no integration while the output is saturated, and never on
     // a non-finite sample.
-    if (out.status == ControlStatus::kOk && !out.saturated && dt > 0.0) w_ += p_.alpha * sgn * dt;
+    if (out.status == ControlStatus::kOk && !out.saturated && dt > 0.0) w_ += p_.alpha * sign_of(out.s) * dt;
     return out;
   }
 
