@@ -22,3 +22,7 @@ add_executable(amsmc_allocation_tests test_no_allocation.cpp)
 target_link_libraries(amsmc_allocation_tests PRIVATE amsmc_config GTest::gtest_main amsmc_warnings)
 target_compile_definitions(amsmc_allocation_tests PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(amsmc_allocation_tests DISCOVERY_TIMEOUT 30)
+
+# The C++ half of the cross-language message test (tests/test_lcmtypes_roundtrip.py).
+add_executable(amsmc-lcmtypes-roundtrip lcmtypes_roundtrip.cpp)
+target_link_libraries(amsmc-lcmtypes-roundtrip PRIVATE amsmc_lcmtypes)

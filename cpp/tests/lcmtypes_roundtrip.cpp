@@ -1,0 +1,175 @@
+// amsmc-lcmtypes-roundtrip: the C++ half of the cross-language test of the
+// message contract (tests/test_lcmtypes_roundtrip.py is the Python half).
+//
+//   encode TYPE SEED FILE   fill TYPE from SEED, write its LCM encoding to FILE,
+//                           print its fields as JSON on stdout
+//   decode TYPE FILE        decode FILE as TYPE, print its fields as JSON
+//
+// Doubles print with 17 significant digits, so the JSON round-trips exactly.
+
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <iterator>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "amsmc/command_t.hpp"
+#include "amsmc/request_t.hpp"
+#include "amsmc/sensor_t.hpp"
+#include "amsmc/status_t.hpp"
+#include "amsmc/trajectory_t.hpp"
+
+namespace {
+
+// Every field of every type, once: the same list drives filling and printing.
+template <typename V> void visit(amsmc::sensor_t& m, V& v) {
+  v("utime", m.utime); v("seq", m.seq); v("position_m", m.position_m); v("velocity_m_s", m.velocity_m_s);
+  v("pressure_p_pa", m.pressure_p_pa); v("pressure_n_pa", m.pressure_n_pa);
+}
+template <typename V> void visit(amsmc::command_t& m, V& v) {
+  v("utime", m.utime); v("seq", m.seq); v("sensor_seq", m.sensor_seq); v("sensor_utime", m.sensor_utime);
+  v("u_v", m.u_v); v("state", m.state);
+}
+template <typename V> void visit(amsmc::trajectory_t& m, V& v) {
+  v("utime", m.utime); v("seq", m.seq); v("start_utime", m.start_utime); v("num_knots", m.num_knots);
+  v.array("t_s", m.t_s, 256); v.array("y_m", m.y_m, 256); v.array("v_m_s", m.v_m_s, 256);
+  v.array("a_m_s2", m.a_m_s2, 256); v.array("j_m_s3", m.j_m_s3, 256);
+}
+template <typename V> void visit(amsmc::request_t& m, V& v) {
+  v("utime", m.utime); v("seq", m.seq); v("action", m.action);
+}
+template <typename V> void visit(amsmc::status_t& m, V& v) {
+  v("utime", m.utime); v("seq", m.seq); v("sensor_seq", m.sensor_seq); v("trajectory_seq", m.trajectory_seq);
+  v("state", m.state); v("law", m.law); v("order", m.order);
+  v.array("reference", m.reference, 5); v.array("error", m.error, 4);
+  v("sliding_surface", m.sliding_surface); v("sliding_surface_dot", m.sliding_surface_dot);
+  v.array("c_hat", m.c_hat, 3); v.array("theta_hat", m.theta_hat, 2);
+  v("f", m.f); v("g", m.g); v("u_v", m.u_v); v("u_unsaturated_v", m.u_unsaturated_v);
+  v("compute_time_us", m.compute_time_us); v("period_us", m.period_us); v("latency_us", m.latency_us);
+  v("missed_deadlines", m.missed_deadlines); v("stale_samples", m.stale_samples);
+  v("rejected_samples", m.rejected_samples); v("decode_failures", m.decode_failures);
+  v("sequence_gaps", m.sequence_gaps); v("watchdog_trips", m.watchdog_trips);
+  v("rejected_trajectories", m.rejected_trajectories); v("fault_code", m.fault_code); v("reason", m.reason);
+}
+
+class Filler {
+ public:
+  explicit Filler(std::uint64_t seed) : rng_(seed) {}
+  template <typename T> void operator()(const char*, T& x) {
+    if constexpr (std::is_floating_point_v<T>) {
+      x = value();
+    } else {
+      // The full range of the type, extremes included.
+      std::uniform_int_distribution<long long> d(std::numeric_limits<T>::min(), std::numeric_limits<T>::max());
+      x = static_cast<T>(d(rng_));
+    }
+  }
+  void operator()(const char*, std::string& s) {
+    const char* pieces[] = {"amsmc", " ", "fault: ", "\xc3\xa9", "\"q\"", "\\", "\n", "42"};
+    s.clear();
+    for (int i = 0; i < 6; ++i) s += pieces[rng_() % 8];
+  }
+  void array(const char*, double* x, int n) {
+    for (int i = 0; i < n; ++i) x[i] = value();
+  }
+
+ private:
+  double value() {
+    switch (rng_() % 10) {
+      case 0: return std::nan("");  // "no data yet" travels too
+      case 1: return -0.0;
+      case 2: return 1e-300;
+      default: return std::uniform_real_distribution<double>(-1e6, 1e6)(rng_);
+    }
+  }
+  std::mt19937_64 rng_;
+};
+
+class JsonPrinter {
+ public:
+  template <typename T> void operator()(const char* name, T& x) {
+    key(name);
+    if constexpr (std::is_floating_point_v<T>) number(x); else out_ << static_cast<long long>(x);
+  }
+  void operator()(const char* name, std::string& s) {
+    key(name);
+    out_ << '"';
+    for (unsigned char c : s) {
+      if (c == '"' || c == '\\') out_ << '\\' << c;
+      else if (c == '\n') out_ << "\\n";
+      else if (c < 0x20) { char buf[8]; std::snprintf(buf, sizeof buf, "\\u%04x", c); out_ << buf; }
+      else out_ << c;
+    }
+    out_ << '"';
+  }
+  void array(const char* name, double* x, int n) {
+    key(name);
+    out_ << '[';
+    for (int i = 0; i < n; ++i) { if (i) out_ << ", "; number(x[i]); }
+    out_ << ']';
+  }
+  std::string str() const { return "{" + out_.str() + "}"; }
+
+ private:
+  void key(const char* name) { out_ << (first_ ? "" : ", ") << '"' << name << "\": "; first_ = false; }
+  void number(double x) {
+    if (std::isnan(x)) { out_ << "NaN"; return; }
+    if (std::isinf(x)) { out_ << (x > 0 ? "Infinity" : "-Infinity"); return; }
+    if (x == 0.0) { out_ << (std::signbit(x) ? "-0.0" : "0.0"); return; }  // JSON's -0 would read as int 0
+    char buf[40];
+    std::snprintf(buf, sizeof buf, "%.17g", x);
+    out_ << buf;
+  }
+  std::ostringstream out_;
+  bool first_ = true;
+};
+
+template <typename Msg>
+int run(const std::string& mode, const std::vector<std::string>& args) {
+  Msg m{};
+  if (mode == "encode" && args.size() == 2) {
+    Filler fill(std::stoull(args[0]));
+    visit(m, fill);
+    if constexpr (std::is_same_v<Msg, amsmc::trajectory_t>) m.num_knots = 1 + static_cast<int32_t>(m.num_knots & 0xff) % 256;
+    std::vector<char> buf(static_cast<std::size_t>(m.getEncodedSize()));
+    if (m.encode(buf.data(), 0, static_cast<int>(buf.size())) < 0) return 3;
+    std::ofstream(args[1], std::ios::binary).write(buf.data(), static_cast<std::streamsize>(buf.size()));
+  } else if (mode == "decode" && args.size() == 1) {
+    std::ifstream in(args[0], std::ios::binary);
+    std::vector<char> buf((std::istreambuf_iterator<char>(in)), {});
+    if (m.decode(buf.data(), 0, static_cast<int>(buf.size())) < 0) {
+      std::cerr << "decode failed\n";
+      return 3;
+    }
+  } else {
+    return 2;
+  }
+  JsonPrinter print;
+  visit(m, print);
+  std::cout << print.str() << "\n";
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 3) {
+    std::cerr << "usage: amsmc-lcmtypes-roundtrip encode TYPE SEED FILE | decode TYPE FILE\n";
+    return 2;
+  }
+  const std::string mode = argv[1], type = argv[2];
+  const std::vector<std::string> args(argv + 3, argv + argc);
+  int rc = 2;
+  if (type == "sensor_t") rc = run<amsmc::sensor_t>(mode, args);
+  else if (type == "command_t") rc = run<amsmc::command_t>(mode, args);
+  else if (type == "trajectory_t") rc = run<amsmc::trajectory_t>(mode, args);
+  else if (type == "request_t") rc = run<amsmc::request_t>(mode, args);
+  else if (type == "status_t") rc = run<amsmc::status_t>(mode, args);
+  if (rc == 2) std::cerr << "amsmc-lcmtypes-roundtrip: bad arguments for " << mode << " " << type << "\n";
+  return rc;
+}
