@@ -1,7 +1,8 @@
 # Three layers, each its own target:
 #   amsmc_core    control core: Eigen only, no LCM, no clock
 #   amsmc_config  TOML -> core parameter structs (toml++)
-#   (issue 4)     LCM bridge and the real-time loop
+#   amsmc_loop    ControlLoop (timing, watchdog, state machine, statistics), real-time set-up
+#   amsmc_bridge  LCM <-> plain structs, and the subscriptions
 add_library(amsmc_core
   core/src/pneumatic_control_model.cpp
   core/src/septic_hermite_trajectory.cpp)
@@ -11,6 +12,18 @@ target_link_libraries(amsmc_core PUBLIC Eigen3::Eigen PRIVATE amsmc_warnings)
 add_library(amsmc_config config/src/controller_config.cpp)
 target_include_directories(amsmc_config PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config/include)
 target_link_libraries(amsmc_config PUBLIC amsmc_core PRIVATE tomlplusplus::tomlplusplus amsmc_warnings)
+
+add_library(amsmc_loop loop/src/control_loop.cpp loop/src/realtime.cpp)
+target_include_directories(amsmc_loop PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/loop/include)
+target_link_libraries(amsmc_loop PUBLIC amsmc_config PRIVATE amsmc_warnings)
+
+add_library(amsmc_bridge bridge/src/lcm_bridge.cpp)
+target_include_directories(amsmc_bridge PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/bridge/include)
+target_link_libraries(amsmc_bridge PUBLIC amsmc_loop amsmc_lcmtypes lcm PRIVATE amsmc_warnings)
+
+find_package(Threads REQUIRED)
+add_executable(amsmc-controller apps/controller_main.cpp)
+target_link_libraries(amsmc-controller PRIVATE amsmc_bridge Threads::Threads amsmc_warnings)
 
 add_executable(amsmc-offline apps/offline_closed_loop.cpp)
 target_link_libraries(amsmc-offline PRIVATE amsmc_config amsmc_warnings)

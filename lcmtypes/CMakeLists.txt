@@ -10,7 +10,7 @@ lcm_wrap_types(
 )
 
 lcm_add_library(amsmc_lcmtypes CPP ${amsmc_cpp_headers})
-target_include_directories(amsmc_lcmtypes INTERFACE
+target_include_directories(amsmc_lcmtypes SYSTEM INTERFACE
   $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}>)
 
 # Python: build/lcmtypes/amsmc/*.py; build/lcmtypes goes on PYTHONPATH.

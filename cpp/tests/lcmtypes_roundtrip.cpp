@@ -54,7 +54,9 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("missed_deadlines", m.missed_deadlines); v("stale_samples", m.stale_samples);
   v("rejected_samples", m.rejected_samples); v("decode_failures", m.decode_failures);
   v("sequence_gaps", m.sequence_gaps); v("watchdog_trips", m.watchdog_trips);
-  v("rejected_trajectories", m.rejected_trajectories); v("fault_code", m.fault_code); v("reason", m.reason);
+  v("rejected_trajectories", m.rejected_trajectories); v("rt_memory_locked", m.rt_memory_locked);
+  v("rt_priority", m.rt_priority); v("rt_cpu", m.rt_cpu); v("status_drops", m.status_drops);
+  v("fault_code", m.fault_code); v("reason", m.reason);
 }
 
 class Filler {

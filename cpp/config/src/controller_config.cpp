@@ -1,4 +1,5 @@
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/process_config.hpp"
 
 #include <algorithm>
 #include <sstream>
@@ -33,6 +34,13 @@ class Reader {
     if (n == nullptr) return fallback;
     if (auto v = n->value_exact<int64_t>()) return static_cast<int>(*v);
     fail(key + " must be an integer, got " + describe(*n));
+  }
+
+  bool boolean_or(const std::string& key, bool fallback) const {
+    const toml::node* n = find(key);
+    if (n == nullptr) return fallback;
+    if (auto v = n->value_exact<bool>()) return *v;
+    fail(key + " must be true or false, got " + describe(*n));
   }
 
   std::string string_or(const std::string& key, const std::string& fallback) const {
@@ -116,9 +124,9 @@ void check(const Reader& r, Build build) {
 
 }  // namespace
 
-ControllerConfig load_controller_config(const std::string& path) {
-  const toml::table root = parse(path);
-  const Reader r(root, path);
+namespace {
+
+ControllerConfig read_controller(const Reader& r, const std::string& path) {
   ControllerConfig c;
   c.source = path;
   c.law = r.string_or("controller.law", "amsmc");
@@ -173,6 +181,92 @@ ControllerConfig load_controller_config(const std::string& path) {
   check(r, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
   for (const std::string& law : law_names()) check(r, [&] { (void)make_law(c, law); });
   return c;
+}
+
+void require_setting(bool ok, const std::string& source, const std::string& key, const std::string& what,
+                     double value) {
+  if (!ok) throw ConfigError(source + ": " + key + " must be " + what + ", got " + format_value(value));
+}
+
+}  // namespace
+
+ControllerConfig load_controller_config(const std::string& path) {
+  const toml::table root = parse(path);
+  return read_controller(Reader(root, path), path);
+}
+
+void validate_loop_settings(const LoopSettings& l, const std::string& source) {
+  require_setting(std::isfinite(l.period_s) && l.period_s >= 1e-5 && l.period_s <= 1.0, source, "loop.period_s",
+                  "in [1e-5, 1] s", l.period_s);
+  require_setting(std::isfinite(l.watchdog_timeout_s) && l.watchdog_timeout_s > l.period_s, source,
+                  "loop.watchdog_timeout_s", "> loop.period_s = " + format_value(l.period_s), l.watchdog_timeout_s);
+  require_setting(l.overrun_fault_streak >= 1, source, "loop.overrun_fault_streak", ">= 1", l.overrun_fault_streak);
+  require_setting(std::isfinite(l.soft_stroke_max_m) && l.soft_stroke_max_m > l.soft_stroke_min_m, source,
+                  "limits.soft_stroke_m[1]", "> limits.soft_stroke_m[0] = " + format_value(l.soft_stroke_min_m),
+                  l.soft_stroke_max_m);
+  require_setting(std::isfinite(l.soft_stroke_min_m), source, "limits.soft_stroke_m[0]", "finite", l.soft_stroke_min_m);
+  require_setting(std::isfinite(l.velocity_max_m_s) && l.velocity_max_m_s > 0, source, "limits.velocity_max_m_s",
+                  "> 0", l.velocity_max_m_s);
+  require_setting(std::isfinite(l.acceleration_max_m_s2) && l.acceleration_max_m_s2 > 0, source,
+                  "limits.acceleration_max_m_s2", "> 0", l.acceleration_max_m_s2);
+  require_setting(std::isfinite(l.start_tolerance_m) && l.start_tolerance_m > 0, source, "limits.start_tolerance_m",
+                  "> 0", l.start_tolerance_m);
+  require_setting(l.position_range_max_m > l.position_range_min_m, source, "limits.position_range_m[1]",
+                  "> limits.position_range_m[0] = " + format_value(l.position_range_min_m), l.position_range_max_m);
+  require_setting(l.pressure_range_max_pa > l.pressure_range_min_pa, source, "limits.pressure_range_pa[1]",
+                  "> limits.pressure_range_pa[0] = " + format_value(l.pressure_range_min_pa), l.pressure_range_max_pa);
+  require_setting(std::isfinite(l.velocity_range_m_s) && l.velocity_range_m_s > 0, source,
+                  "limits.velocity_range_m_s", "> 0", l.velocity_range_m_s);
+}
+
+ProcessConfig load_process_config(const std::string& path) {
+  const toml::table root = parse(path);
+  const Reader r(root, path);
+  ProcessConfig p;
+  p.controller = read_controller(r, path);
+  LoopSettings& l = p.loop;
+  const std::string clock = r.string_or("loop.clock", "sensor");
+  if (clock == "sensor") {
+    l.clock = ClockMode::kSensor;
+  } else if (clock == "internal") {
+    l.clock = ClockMode::kInternal;
+  } else {
+    r.fail("loop.clock must be \"sensor\" or \"internal\", got \"" + clock + "\"");
+  }
+  l.period_s = r.number_or("loop.period_s", l.period_s);
+  l.watchdog_timeout_s = r.number_or("loop.watchdog_timeout_s", l.watchdog_timeout_s);
+  l.overrun_fault_streak = r.integer_or("loop.overrun_fault_streak", l.overrun_fault_streak);
+  if (r.find("limits.soft_stroke_m") != nullptr) {
+    const Eigen::Vector2d v = r.vector<2>("limits.soft_stroke_m");
+    l.soft_stroke_min_m = v(0);
+    l.soft_stroke_max_m = v(1);
+  }
+  if (r.find("limits.position_range_m") != nullptr) {
+    const Eigen::Vector2d v = r.vector<2>("limits.position_range_m");
+    l.position_range_min_m = v(0);
+    l.position_range_max_m = v(1);
+  }
+  if (r.find("limits.pressure_range_pa") != nullptr) {
+    const Eigen::Vector2d v = r.vector<2>("limits.pressure_range_pa");
+    l.pressure_range_min_pa = v(0);
+    l.pressure_range_max_pa = v(1);
+  }
+  l.velocity_max_m_s = r.number_or("limits.velocity_max_m_s", l.velocity_max_m_s);
+  l.acceleration_max_m_s2 = r.number_or("limits.acceleration_max_m_s2", l.acceleration_max_m_s2);
+  l.start_tolerance_m = r.number_or("limits.start_tolerance_m", l.start_tolerance_m);
+  l.velocity_range_m_s = r.number_or("limits.velocity_range_m_s", l.velocity_range_m_s);
+  validate_loop_settings(l, path);
+
+  p.lcm.url = r.string_or("lcm.url", p.lcm.url);
+  p.lcm.channel_prefix = r.string_or("lcm.channel_prefix", p.lcm.channel_prefix);
+  p.realtime.priority = r.integer_or("realtime.priority", p.realtime.priority);
+  if (p.realtime.priority < 0 || p.realtime.priority > 99) {
+    r.fail("realtime.priority must be in [0, 99], got " + std::to_string(p.realtime.priority));
+  }
+  p.realtime.cpu = r.integer_or("realtime.cpu", p.realtime.cpu);
+  p.realtime.mlock = r.boolean_or("realtime.mlock", p.realtime.mlock);
+  p.realtime.require = r.boolean_or("realtime.require", p.realtime.require);
+  return p;
 }
 
 std::unique_ptr<ControlLaw<3>> make_law(const ControllerConfig& c, const std::string& law) {

@@ -2,7 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
-#include <sstream>
+#include <cstdio>
 
 #include <Eigen/LU>
 
@@ -30,33 +30,39 @@ bool knot_is_finite(const TrajectoryKnot& k) {
 
 }  // namespace
 
-std::string KnotCheck::describe() const {
-  std::ostringstream out;
-  out.precision(9);
+void KnotCheck::describe(char* buf, std::size_t size) const {
   switch (error) {
-    case KnotError::kNone: return "ok";
-    case KnotError::kTooFew: out << "trajectory has no knot"; break;
+    case KnotError::kNone: std::snprintf(buf, size, "ok"); break;
+    case KnotError::kTooFew: std::snprintf(buf, size, "trajectory has no knot"); break;
     case KnotError::kTooMany:
-      out << "trajectory has " << value << " knots, more than the bound of " << limit;
+      std::snprintf(buf, size, "trajectory has %.0f knots, more than the bound of %.0f", value, limit);
       break;
-    case KnotError::kNonFinite: out << "knot " << index << " has a non-finite value"; break;
+    case KnotError::kNonFinite: std::snprintf(buf, size, "knot %d has a non-finite value", index); break;
     case KnotError::kTimesNotIncreasing:
-      out << "knot " << index << ": t = " << value << " s does not increase (previous t = " << limit << " s)";
+      std::snprintf(buf, size, "knot %d: t = %.9g s does not increase (previous t = %.9g s)", index, value, limit);
       break;
     case KnotError::kPositionOutOfStroke:
-      out << "interval " << index << ": position " << value << " m is beyond the soft stroke limit " << limit << " m";
+      std::snprintf(buf, size, "interval %d: position %.9g m is beyond the soft stroke limit %.9g m", index, value,
+                    limit);
       break;
     case KnotError::kVelocityTooHigh:
-      out << "interval " << index << ": |velocity| " << value << " m/s exceeds the limit " << limit << " m/s";
+      std::snprintf(buf, size, "interval %d: |velocity| %.9g m/s exceeds the limit %.9g m/s", index, value, limit);
       break;
     case KnotError::kAccelerationTooHigh:
-      out << "interval " << index << ": |acceleration| " << value << " m/s^2 exceeds the limit " << limit << " m/s^2";
+      std::snprintf(buf, size, "interval %d: |acceleration| %.9g m/s^2 exceeds the limit %.9g m/s^2", index, value,
+                    limit);
       break;
     case KnotError::kFirstKnotFarFromStart:
-      out << "first knot is " << value << " m from the current position, more than the tolerance " << limit << " m";
+      std::snprintf(buf, size, "first knot is %.9g m from the current position, more than the tolerance %.9g m",
+                    value, limit);
       break;
   }
-  return out.str();
+}
+
+std::string KnotCheck::describe() const {
+  char buf[192];
+  describe(buf, sizeof buf);
+  return buf;
 }
 
 KnotCheck check_knot_structure(const TrajectoryKnot* knots, int count) {

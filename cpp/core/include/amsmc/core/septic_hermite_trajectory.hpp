@@ -13,10 +13,11 @@
 //
 // Storage is fixed (kMaxKnots), so assigning a trajectory in the loop
 // allocates nothing. assign() and check_limits() return a KnotCheck instead of
-// throwing, since trajectories arrive at run time; KnotCheck::describe() gives
-// the message (it allocates: call it off the hot path).
+// throwing, since trajectories arrive at run time; KnotCheck::describe(buf, n)
+// writes the message without allocating.
 
 #include <array>
+#include <cstddef>
 #include <limits>
 #include <string>
 
@@ -59,6 +60,8 @@ struct KnotCheck {
   double value = 0.0;  ///< offending value
   double limit = 0.0;  ///< the limit it broke
   [[nodiscard]] bool ok() const { return error == KnotError::kNone; }
+  /// The message, written into buf (NUL-terminated, truncated to size): no allocation.
+  void describe(char* buf, std::size_t size) const;
   [[nodiscard]] std::string describe() const;
 };
 

@@ -1,0 +1,399 @@
+// amsmc-controller: the real-time controller process.
+//
+// Wiring only: the control core computes, ControlLoop owns timing, watchdog,
+// state machine and statistics, the LCM bridge translates messages. This file
+// parses the command line, sets up real time, and runs one of the two timing
+// modes (ARCHITECTURE.md):
+//   sensor   each sensor_t triggers exactly one step and one command_t, in the
+//            LCM thread; time is the sensor's utime;
+//   internal absolute CLOCK_MONOTONIC deadlines (clock_nanosleep TIMER_ABSTIME)
+//            in the real-time thread, on the newest sample; a receive thread
+//            hands samples, requests and trajectories over lock-free queues.
+// status_t goes through a queue to a publisher thread, so that publishing it
+// never blocks the loop. On SIGINT or SIGTERM the process publishes the safe
+// command, prints a one-line summary of its counters, and exits 0.
+
+#include <signal.h>
+#include <time.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <iostream>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "amsmc/bridge/lcm_bridge.hpp"
+#include "amsmc/loop/control_loop.hpp"
+#include "amsmc/loop/realtime.hpp"
+#include "amsmc/loop/spsc_queue.hpp"
+
+namespace {
+
+using namespace amsmc;
+
+std::atomic<bool> g_stop{false};
+void on_signal(int) { g_stop.store(true); }
+
+constexpr const char* kUsage = R"(usage: amsmc-controller --config FILE [options]
+
+Runs the sliding-mode controller loop against a rig over LCM. Every option
+below also exists in the TOML config (key in brackets); the command line wins.
+
+  --config FILE          controller TOML: model, gains, [loop], [limits], [lcm], [realtime]
+  --law NAME             smc | smc-boundary | super-twisting | amsmc   [controller.law]
+  --lcm-url URL          LCM provider URL, e.g. udpm://239.255.76.67:7667?ttl=0   [lcm.url]
+  --channel-prefix P     prefix for AMSMC_SENSOR, AMSMC_COMMAND, ...   [lcm.channel_prefix]
+  --clock MODE           sensor: one step per sensor_t, time from its utime (default);
+                         internal: own CLOCK_MONOTONIC deadlines, newest sample   [loop.clock]
+  --period S             internal-clock period in seconds (default 0.001)   [loop.period_s]
+  --watchdog-timeout S   FAULT when RUNNING and no valid sample for S seconds   [loop.watchdog_timeout_s]
+  --rt-priority N        SCHED_FIFO priority 1..99, 0 = do not change   [realtime.priority]
+  --cpu K                pin the loop thread to CPU K, -1 = no pinning   [realtime.cpu]
+  --no-mlock             do not mlockall   [realtime.mlock = false]
+  --require-rt           exit if any real-time set-up fails (default: warn)   [realtime.require]
+  --help                 this text
+
+Exit codes: 0 after SIGINT/SIGTERM, 2 on a bad command line or config,
+3 when --require-rt and a real-time set-up failed, 4 when LCM cannot start.
+)";
+
+[[noreturn]] void usage_error(const std::string& message) {
+  std::cerr << "amsmc-controller: " << message << "\n\n" << kUsage;
+  std::exit(2);
+}
+
+double parse_number(const std::string& option, const std::string& text) {
+  try {
+    std::size_t used = 0;
+    const double v = std::stod(text, &used);
+    if (used != text.size() || !std::isfinite(v)) throw std::invalid_argument(text);
+    return v;
+  } catch (const std::exception&) {
+    usage_error(option + " needs a number, got \"" + text + "\"");
+  }
+}
+
+int parse_int(const std::string& option, const std::string& text) {
+  const double v = parse_number(option, text);
+  if (v != std::floor(v)) usage_error(option + " needs an integer, got \"" + text + "\"");
+  return static_cast<int>(v);
+}
+
+ProcessConfig parse_command_line(int argc, char** argv) {
+  std::vector<std::string> args(argv + 1, argv + argc);
+  std::string config_path;
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    if (args[i] == "--help" || args[i] == "-h") {
+      std::cout << kUsage;
+      std::exit(0);
+    }
+    if (args[i] == "--config" && i + 1 < args.size()) config_path = args[i + 1];
+  }
+  if (config_path.empty()) usage_error("--config FILE is required");
+  ProcessConfig p;
+  try {
+    p = load_process_config(config_path);
+  } catch (const std::exception& e) {
+    std::cerr << "amsmc-controller: " << e.what() << "\n";
+    std::exit(2);
+  }
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    const std::string& a = args[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= args.size()) usage_error(a + " needs a value");
+      return args[++i];
+    };
+    if (a == "--config") {
+      (void)value();
+    } else if (a == "--law") {
+      p.controller.law = value();
+      if (std::find(law_names().begin(), law_names().end(), p.controller.law) == law_names().end()) {
+        usage_error("--law must be smc, smc-boundary, super-twisting or amsmc, got \"" + p.controller.law + "\"");
+      }
+    } else if (a == "--lcm-url") {
+      p.lcm.url = value();
+    } else if (a == "--channel-prefix") {
+      p.lcm.channel_prefix = value();
+    } else if (a == "--clock") {
+      const std::string mode = value();
+      if (mode == "sensor") p.loop.clock = ClockMode::kSensor;
+      else if (mode == "internal") p.loop.clock = ClockMode::kInternal;
+      else usage_error("--clock must be sensor or internal, got \"" + mode + "\"");
+    } else if (a == "--period") {
+      p.loop.period_s = parse_number(a, value());
+    } else if (a == "--watchdog-timeout") {
+      p.loop.watchdog_timeout_s = parse_number(a, value());
+    } else if (a == "--rt-priority") {
+      p.realtime.priority = parse_int(a, value());
+      if (p.realtime.priority < 0 || p.realtime.priority > 99) usage_error("--rt-priority must be in [0, 99]");
+    } else if (a == "--cpu") {
+      p.realtime.cpu = parse_int(a, value());
+    } else if (a == "--no-mlock") {
+      p.realtime.mlock = false;
+    } else if (a == "--require-rt") {
+      p.realtime.require = true;
+    } else {
+      usage_error("unknown option " + a);
+    }
+  }
+  try {
+    validate_loop_settings(p.loop, "command line");
+  } catch (const std::exception& e) {
+    std::cerr << "amsmc-controller: " << e.what() << "\n";
+    std::exit(2);
+  }
+  return p;
+}
+
+// Publishes status_t from its own thread: the loop only enqueues.
+class StatusPublisher {
+ public:
+  StatusPublisher(lcm::LCM& lcm, std::string channel) : lcm_(lcm), channel_(std::move(channel)) {
+    message_.law.reserve(32);
+    message_.reason.reserve(256);
+    thread_ = std::thread([this] { run(); });
+  }
+  ~StatusPublisher() { stop(); }
+
+  /// From the loop thread: never blocks; counts a drop when the queue is full.
+  void post(StatusReport& report) {
+    report.status_drops = drops_;
+    if (!queue_.try_push(report)) ++drops_;
+  }
+
+  void stop() {
+    if (!thread_.joinable()) return;
+    stopping_.store(true);
+    thread_.join();
+  }
+
+  [[nodiscard]] int64_t drops() const { return drops_; }
+
+ private:
+  void run() {
+    StatusReport report;
+    for (;;) {
+      bool any = false;
+      while (queue_.try_pop(report)) {
+        to_lcm(report, message_);
+        lcm_.publish(channel_, &message_);
+        any = true;
+      }
+      if (!any) {
+        if (stopping_.load()) return;
+        std::this_thread::sleep_for(std::chrono::microseconds(200));
+      }
+    }
+  }
+
+  lcm::LCM& lcm_;
+  std::string channel_;
+  status_t message_;
+  SpscQueue<StatusReport, 1024> queue_;
+  std::atomic<bool> stopping_{false};
+  int64_t drops_ = 0;
+  std::thread thread_;
+};
+
+// Wake-up latency statistics of the internal clock, in microseconds.
+struct WakeupHistogram {
+  static constexpr int kEdges[] = {5, 10, 20, 50, 100, 200, 500, 1000, 2000};
+  static constexpr int kBuckets = sizeof(kEdges) / sizeof(kEdges[0]) + 1;
+  int64_t counts[kBuckets] = {};
+  int64_t total = 0;
+  double max_us = 0.0;
+  void add(double us) {
+    int b = 0;
+    while (b < kBuckets - 1 && us > kEdges[b]) ++b;
+    ++counts[b];
+    ++total;
+    max_us = std::max(max_us, us);
+  }
+  void print(std::FILE* out) const {
+    std::fprintf(out, "amsmc-controller: wake-up latency histogram over %lld wake-ups (us):", static_cast<long long>(total));
+    for (int b = 0; b < kBuckets; ++b) {
+      if (b < kBuckets - 1) std::fprintf(out, " <=%d:%lld", kEdges[b], static_cast<long long>(counts[b]));
+      else std::fprintf(out, " >%d:%lld", kEdges[b - 1], static_cast<long long>(counts[b]));
+    }
+    std::fprintf(out, " max:%.1f\n", max_us);
+  }
+};
+
+void print_summary(const ControlLoop& loop, int64_t steps, int64_t drops) {
+  const LoopCounters& c = loop.status().counters;
+  std::printf(
+      "amsmc-controller: stopped in %s after %lld steps: missed_deadlines=%lld stale_samples=%lld "
+      "rejected_samples=%lld decode_failures=%lld sequence_gaps=%lld watchdog_trips=%lld "
+      "rejected_trajectories=%lld status_drops=%lld\n",
+      to_string(loop.state()), static_cast<long long>(steps), static_cast<long long>(c.missed_deadlines),
+      static_cast<long long>(c.stale_samples), static_cast<long long>(c.rejected_samples),
+      static_cast<long long>(c.decode_failures), static_cast<long long>(c.sequence_gaps),
+      static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.rejected_trajectories),
+      static_cast<long long>(drops));
+  std::fflush(stdout);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const ProcessConfig config = parse_command_line(argc, argv);
+  std::unique_ptr<ControlLoop> loop;
+  try {
+    ControllerConfig controller = config.controller;
+    loop = std::make_unique<ControlLoop>(controller, config.loop);
+  } catch (const std::exception& e) {
+    std::cerr << "amsmc-controller: " << e.what() << "\n";
+    return 2;
+  }
+
+  lcm::LCM lcm(config.lcm.url);
+  if (!lcm.good()) {
+    std::cerr << "amsmc-controller: cannot start LCM on \"" << config.lcm.url << "\"\n";
+    return 4;
+  }
+  const Channels channels = Channels::with_prefix(config.lcm.channel_prefix);
+
+  struct sigaction action {};
+  action.sa_handler = on_signal;
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGINT, &action, nullptr);
+  sigaction(SIGTERM, &action, nullptr);
+
+  // Real time for the thread that runs the loop (this one); helper threads
+  // start first so that they do not inherit SCHED_FIFO.
+  StatusPublisher publisher(lcm, channels.status);
+  const RealtimeReport rt = apply_realtime(config.realtime);
+  for (const std::string& w : rt.warnings) std::cerr << "amsmc-controller: warning: " << w << "\n";
+  if (config.realtime.require && !rt.warnings.empty()) {
+    std::cerr << "amsmc-controller: --require-rt: real-time set-up failed, not starting\n";
+    return 3;
+  }
+  loop->status().rt_memory_locked = rt.memory_locked ? 1 : 0;
+  loop->status().rt_priority = static_cast<int16_t>(rt.priority);
+  loop->status().rt_cpu = static_cast<int16_t>(rt.cpu);
+  const bool internal = config.loop.clock == ClockMode::kInternal;
+  std::printf("amsmc-controller: law %s, clock %s%s, lcm %s, channels %s*, watchdog %.0f ms, rt: %s\n",
+              config.controller.law.c_str(), internal ? "internal" : "sensor",
+              internal ? (" (" + std::to_string(static_cast<int>(std::lround(config.loop.period_s * 1e6))) + " us)").c_str()
+                       : "",
+              config.lcm.url.c_str(), config.lcm.channel_prefix.empty() ? "AMSMC_" : (config.lcm.channel_prefix + "AMSMC_").c_str(),
+              config.loop.watchdog_timeout_s * 1e3, rt.summary().c_str());
+  std::fflush(stdout);
+
+  command_t command_msg;
+  int64_t steps = 0;
+  auto publish_step = [&](const Command& command, int64_t receipt_us, int64_t started_us, int64_t computed_us) {
+    to_lcm(command, command_msg);
+    lcm.publish(channels.command, &command_msg);
+    StatusReport& status = loop->status();
+    status.compute_time_us = static_cast<double>(computed_us - started_us);
+    status.latency_us = static_cast<double>(monotonic_us() - receipt_us);
+    publisher.post(status);
+    ++steps;
+  };
+
+  WakeupHistogram histogram;
+  if (!internal) {
+    ControllerInputs inputs(
+        lcm, channels,
+        {[&](const SensorSample& s) {
+           const int64_t receipt = monotonic_us();
+           const Command& c = loop->on_sensor(s, receipt);
+           publish_step(c, receipt, receipt, monotonic_us());
+         },
+         [&](const Request& r) { loop->on_request(r); },
+         [&](const TrajectoryRequest& t) { loop->on_trajectory(t); },
+         [&](const std::string&) { loop->on_decode_failure(); }});
+    while (!g_stop.load()) {
+      const int rc = lcm.handleTimeout(10);
+      if (rc < 0 && !g_stop.load()) {
+        std::cerr << "amsmc-controller: LCM receive failed\n";
+        break;
+      }
+      if (rc == 0 && loop->check_watchdog(monotonic_us())) publisher.post(loop->status());
+    }
+  } else {
+    // The receive thread only hands over; the loop thread owns the ControlLoop.
+    struct Stamped {
+      SensorSample sample;
+      int64_t receipt_us;
+    };
+    auto samples = std::make_unique<SpscQueue<Stamped, 64>>();
+    auto requests = std::make_unique<SpscQueue<Request, 16>>();
+    auto trajectories = std::make_unique<SpscQueue<TrajectoryRequest, 4>>();
+    std::atomic<int64_t> decode_failures{0}, dropped_inputs{0};
+    std::thread receiver;
+    ControllerInputs inputs(
+        lcm, channels,
+        {[&](const SensorSample& s) {
+           if (!samples->try_push({s, monotonic_us()})) dropped_inputs.fetch_add(1);
+         },
+         [&](const Request& r) {
+           if (!requests->try_push(r)) dropped_inputs.fetch_add(1);
+         },
+         [&](const TrajectoryRequest& t) {
+           if (!trajectories->try_push(t)) dropped_inputs.fetch_add(1);
+         },
+         [&](const std::string&) { decode_failures.fetch_add(1); }});
+    // The receive thread must not run at the loop's SCHED_FIFO priority.
+    receiver = std::thread([&] {
+      sched_param normal{};
+      pthread_setschedparam(pthread_self(), SCHED_OTHER, &normal);
+      while (!g_stop.load()) lcm.handleTimeout(10);
+    });
+
+    const int64_t period_ns = static_cast<int64_t>(std::llround(config.loop.period_s * 1e9));
+    timespec next{};
+    clock_gettime(CLOCK_MONOTONIC, &next);
+    auto add_ns = [](timespec& t, int64_t ns) {
+      const int64_t total = static_cast<int64_t>(t.tv_nsec) + ns;
+      t.tv_sec += static_cast<time_t>(total / 1000000000);
+      t.tv_nsec = static_cast<long>(total % 1000000000);
+    };
+    add_ns(next, period_ns);
+    int64_t seen_decode_failures = 0;
+    Stamped stamped{};
+    Request request{};
+    auto trajectory = std::make_unique<TrajectoryRequest>();
+    while (!g_stop.load()) {
+      clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, nullptr);
+      timespec now_ts{};
+      clock_gettime(CLOCK_MONOTONIC, &now_ts);
+      const int64_t late_ns = (static_cast<int64_t>(now_ts.tv_sec) - next.tv_sec) * 1000000000 +
+                              (now_ts.tv_nsec - next.tv_nsec);
+      histogram.add(1e-3 * static_cast<double>(std::max<int64_t>(late_ns, 0)));
+      // A wake-up later than a whole period missed that many deadlines; skip them.
+      const int64_t missed = late_ns > period_ns ? late_ns / period_ns : 0;
+      add_ns(next, (missed + 1) * period_ns);
+
+      const int64_t started = monotonic_us();
+      while (requests->try_pop(request)) loop->on_request(request);
+      while (trajectories->try_pop(*trajectory)) loop->on_trajectory(*trajectory);
+      for (const int64_t failures = decode_failures.load(); seen_decode_failures < failures; ++seen_decode_failures) {
+        loop->on_decode_failure();
+      }
+      bool fresh = false;
+      while (samples->try_pop(stamped)) fresh = true;
+      if (fresh) loop->on_sample(stamped.sample, stamped.receipt_us);
+      const Command& c = loop->on_tick(started, missed);
+      publish_step(c, fresh ? stamped.receipt_us : started, started, monotonic_us());
+    }
+    receiver.join();
+  }
+
+  // Leave the valve in its safe position, whatever state the loop was in.
+  Command safe = loop->last_command();
+  safe.u_v = loop->safe_command();
+  safe.seq += 1;
+  to_lcm(safe, command_msg);
+  lcm.publish(channels.command, &command_msg);
+  publisher.stop();
+  if (internal) histogram.print(stdout);
+  print_summary(*loop, steps, publisher.drops());
+  return 0;
+}

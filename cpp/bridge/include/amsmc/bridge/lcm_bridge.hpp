@@ -1,0 +1,66 @@
+#pragma once
+// The LCM bridge: translation between the lcmtypes and the loop's plain
+// structs, and a transport that subscribes with raw handlers so that a packet
+// that does not decode is counted, never thrown. Nothing here controls
+// anything; nothing in the loop knows LCM.
+
+#include <functional>
+#include <memory>
+#include <string>
+
+#include <lcm/lcm-cpp.hpp>
+
+#include "amsmc/command_t.hpp"
+#include "amsmc/loop/loop_types.hpp"
+#include "amsmc/request_t.hpp"
+#include "amsmc/sensor_t.hpp"
+#include "amsmc/status_t.hpp"
+#include "amsmc/trajectory_t.hpp"
+
+namespace amsmc {
+
+/// Channel names: the defaults of ARCHITECTURE.md behind an optional prefix.
+struct Channels {
+  std::string sensor, command, trajectory, request, status;
+  static Channels with_prefix(const std::string& prefix);
+};
+
+SensorSample from_lcm(const sensor_t& m);
+Request from_lcm(const request_t& m);
+/// Copies at most MAX_KNOTS knots; num_knots is kept as sent, so the loop can refuse a bad count.
+void from_lcm(const trajectory_t& m, TrajectoryRequest& out);
+void to_lcm(const SensorSample& s, sensor_t& m);
+void to_lcm(const Command& c, command_t& m);
+/// Assigns the law and reason strings: give `m` reserved capacity to avoid allocating.
+void to_lcm(const StatusReport& s, status_t& m);
+
+/// Receives the controller's inputs; each handler gets the decoded plain struct.
+class ControllerInputs {
+ public:
+  struct Handlers {
+    std::function<void(const SensorSample&)> sensor;
+    std::function<void(const Request&)> request;
+    std::function<void(const TrajectoryRequest&)> trajectory;
+    std::function<void(const std::string& channel)> decode_failure;
+  };
+
+  ControllerInputs(lcm::LCM& lcm, const Channels& channels, Handlers handlers);
+  ~ControllerInputs();
+  ControllerInputs(const ControllerInputs&) = delete;
+  ControllerInputs& operator=(const ControllerInputs&) = delete;
+
+ private:
+  void on_sensor(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
+  void on_request(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
+  void on_trajectory(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
+
+  lcm::LCM& lcm_;
+  Handlers handlers_;
+  sensor_t sensor_msg_;
+  request_t request_msg_;
+  std::unique_ptr<trajectory_t> trajectory_msg_;     // 10 kB: not on the stack
+  std::unique_ptr<TrajectoryRequest> trajectory_;
+  lcm::Subscription* subscriptions_[3] = {nullptr, nullptr, nullptr};
+};
+
+}  // namespace amsmc

@@ -1,0 +1,125 @@
+#include "amsmc/bridge/lcm_bridge.hpp"
+
+#include <algorithm>
+#include <cstring>
+
+namespace amsmc {
+
+Channels Channels::with_prefix(const std::string& p) {
+  return {p + "AMSMC_SENSOR", p + "AMSMC_COMMAND", p + "AMSMC_TRAJECTORY", p + "AMSMC_REQUEST", p + "AMSMC_STATUS"};
+}
+
+SensorSample from_lcm(const sensor_t& m) {
+  return {m.utime, m.seq, m.position_m, m.velocity_m_s, m.pressure_p_pa, m.pressure_n_pa};
+}
+
+Request from_lcm(const request_t& m) { return {m.utime, m.seq, m.action}; }
+
+void from_lcm(const trajectory_t& m, TrajectoryRequest& out) {
+  out.utime_us = m.utime;
+  out.seq = m.seq;
+  out.start_utime_us = m.start_utime;
+  out.num_knots = m.num_knots;
+  const int n = std::clamp(m.num_knots, 0, SepticHermiteTrajectory::kMaxKnots);
+  for (int i = 0; i < n; ++i) out.knots[i] = {m.t_s[i], m.y_m[i], m.v_m_s[i], m.a_m_s2[i], m.j_m_s3[i]};
+}
+
+void to_lcm(const SensorSample& s, sensor_t& m) {
+  m.utime = s.utime_us;
+  m.seq = s.seq;
+  m.position_m = s.position_m;
+  m.velocity_m_s = s.velocity_m_s;
+  m.pressure_p_pa = s.pressure_p_pa;
+  m.pressure_n_pa = s.pressure_n_pa;
+}
+
+void to_lcm(const Command& c, command_t& m) {
+  m.utime = c.utime_us;
+  m.seq = c.seq;
+  m.sensor_seq = c.sensor_seq;
+  m.sensor_utime = c.sensor_utime_us;
+  m.u_v = c.u_v;
+  m.state = static_cast<int8_t>(c.state);
+}
+
+void to_lcm(const StatusReport& s, status_t& m) {
+  m.utime = s.utime_us;
+  m.seq = s.seq;
+  m.sensor_seq = s.sensor_seq;
+  m.trajectory_seq = s.trajectory_seq;
+  m.state = static_cast<int8_t>(s.state);
+  m.law.assign(s.law);
+  m.order = s.order;
+  std::copy(s.reference.begin(), s.reference.end(), m.reference);
+  std::copy(s.error.begin(), s.error.end(), m.error);
+  m.sliding_surface = s.sliding_surface;
+  m.sliding_surface_dot = s.sliding_surface_dot;
+  std::copy(s.c_hat.begin(), s.c_hat.end(), m.c_hat);
+  std::copy(s.theta_hat.begin(), s.theta_hat.end(), m.theta_hat);
+  m.f = s.f;
+  m.g = s.g;
+  m.u_v = s.u_v;
+  m.u_unsaturated_v = s.u_unsaturated_v;
+  m.compute_time_us = s.compute_time_us;
+  m.period_us = s.period_us;
+  m.latency_us = s.latency_us;
+  m.missed_deadlines = s.counters.missed_deadlines;
+  m.stale_samples = s.counters.stale_samples;
+  m.rejected_samples = s.counters.rejected_samples;
+  m.decode_failures = s.counters.decode_failures;
+  m.sequence_gaps = s.counters.sequence_gaps;
+  m.watchdog_trips = s.counters.watchdog_trips;
+  m.rejected_trajectories = s.counters.rejected_trajectories;
+  m.rt_memory_locked = s.rt_memory_locked;
+  m.rt_priority = s.rt_priority;
+  m.rt_cpu = s.rt_cpu;
+  m.status_drops = s.status_drops;
+  m.fault_code = static_cast<int16_t>(s.fault_code);
+  m.reason.assign(s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
+}
+
+ControllerInputs::ControllerInputs(lcm::LCM& lcm, const Channels& channels, Handlers handlers)
+    : lcm_(lcm),
+      handlers_(std::move(handlers)),
+      trajectory_msg_(std::make_unique<trajectory_t>()),
+      trajectory_(std::make_unique<TrajectoryRequest>()) {
+  subscriptions_[0] = lcm_.subscribe(channels.sensor, &ControllerInputs::on_sensor, this);
+  subscriptions_[1] = lcm_.subscribe(channels.request, &ControllerInputs::on_request, this);
+  subscriptions_[2] = lcm_.subscribe(channels.trajectory, &ControllerInputs::on_trajectory, this);
+  // Only the newest sample matters; a deep queue would only add latency.
+  subscriptions_[0]->setQueueCapacity(4);
+}
+
+ControllerInputs::~ControllerInputs() {
+  for (lcm::Subscription* s : subscriptions_) {
+    if (s != nullptr) lcm_.unsubscribe(s);
+  }
+}
+
+void ControllerInputs::on_sensor(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+  // sensor_t is fixed-size: decoding into the member allocates nothing.
+  if (sensor_msg_.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
+    handlers_.decode_failure(channel);
+    return;
+  }
+  handlers_.sensor(from_lcm(sensor_msg_));
+}
+
+void ControllerInputs::on_request(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+  if (request_msg_.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
+    handlers_.decode_failure(channel);
+    return;
+  }
+  handlers_.request(from_lcm(request_msg_));
+}
+
+void ControllerInputs::on_trajectory(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+  if (trajectory_msg_->decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
+    handlers_.decode_failure(channel);
+    return;
+  }
+  from_lcm(*trajectory_msg_, *trajectory_);
+  handlers_.trajectory(*trajectory_);
+}
+
+}  // namespace amsmc

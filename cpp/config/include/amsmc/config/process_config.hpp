@@ -1,0 +1,59 @@
+#pragma once
+// Settings of the controller process: the loop's limits and timing, LCM and
+// real-time set-up. They live in the same TOML file as the model and gains
+// ([loop], [limits], [lcm], [realtime]); the command line overrides them.
+
+#include <cstdint>
+#include <string>
+
+#include "amsmc/config/controller_config.hpp"
+
+namespace amsmc {
+
+enum class ClockMode { kSensor, kInternal };
+
+struct LoopSettings {
+  ClockMode clock = ClockMode::kSensor;
+  double period_s = 1.0e-3;            ///< internal clock period; nominal sample period
+  double watchdog_timeout_s = 0.05;    ///< no valid sample for this long while RUNNING: FAULT
+  int overrun_fault_streak = 10;       ///< this many missed deadlines in a row: FAULT
+  // Soft stroke: RUNNING faults beyond it, trajectories must stay inside it.
+  double soft_stroke_min_m = -0.24;
+  double soft_stroke_max_m = 0.24;
+  double velocity_max_m_s = 1.0;       ///< trajectory limit
+  double acceleration_max_m_s2 = 20.0; ///< trajectory limit
+  double start_tolerance_m = 0.005;    ///< first knot vs measured position
+  // Plausible sensor ranges: a sample outside is rejected.
+  double position_range_min_m = -0.26;
+  double position_range_max_m = 0.26;
+  double pressure_range_min_pa = 0.0;
+  double pressure_range_max_pa = 1.0e6;
+  double velocity_range_m_s = 5.0;     ///< |v| above this (from a velocity channel) is rejected
+};
+
+struct LcmSettings {
+  std::string url = "udpm://239.255.76.67:7667?ttl=0";
+  std::string channel_prefix;          ///< prepended to AMSMC_SENSOR, AMSMC_COMMAND, ...
+};
+
+struct RealtimeSettings {
+  int priority = 80;                   ///< SCHED_FIFO priority, 0 = leave the scheduler alone
+  int cpu = -1;                        ///< CPU to pin to, -1 = none
+  bool mlock = true;                   ///< mlockall(MCL_CURRENT | MCL_FUTURE)
+  bool require = false;                ///< a failed set-up is fatal instead of a warning
+};
+
+struct ProcessConfig {
+  ControllerConfig controller;
+  LoopSettings loop;
+  LcmSettings lcm;
+  RealtimeSettings realtime;
+};
+
+/// The whole file; throws ConfigError naming the key and the value.
+ProcessConfig load_process_config(const std::string& path);
+
+/// Validates loop settings (also after command-line overrides).
+void validate_loop_settings(const LoopSettings& loop, const std::string& source);
+
+}  // namespace amsmc

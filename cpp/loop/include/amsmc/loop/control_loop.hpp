@@ -1,0 +1,107 @@
+#pragma once
+// ControlLoop: timing, watchdog, state machine and statistics around a control
+// law. It has no LCM and no clock: the caller passes every time in, so a
+// scripted test drives it exactly as the process does.
+//
+// Timing assumptions:
+//  1. Controller time is the sensor's utime (rig clock), in both modes; the
+//     adaptive laws integrate over the measured step between accepted samples.
+//  2. Sensor-paced mode: on_sensor() runs exactly one control step per sample
+//     and returns the command that answers it (echoing its seq).
+//  3. Internal-clock mode: on_sample() stores the newest sample; on_tick(),
+//     called at each absolute deadline, steps on it if it is new and otherwise
+//     counts a stale sample and repeats the last command.
+//  4. `now_us` arguments are a monotonic clock (CLOCK_MONOTONIC in the process),
+//     used only by the watchdog: no valid sample for loop.watchdog_timeout_s
+//     while RUNNING is a FAULT.
+//  5. Nothing here allocates or throws after construction.
+//
+// States: IDLE (safe command, waits for ENABLE) -> RUNNING (tracks the active
+// trajectory; with none, holds the position it had when enabled; after the last
+// knot holds the final point) -> FAULT (latched, safe command, needs RESET).
+// E-stop goes to FAULT at once. A refused trajectory does not fault: the old
+// one stays active and the status says why. Reactions to bad input:
+//  - non-finite or out-of-range sample: rejected (counted), answered with the
+//    safe command, and a FAULT if RUNNING;
+//  - repeated or out-of-order seq, or a utime that does not increase: rejected
+//    (counted), answered with the previous command, no step;
+//  - a gap in seq: counted, the sample is used.
+
+#include <memory>
+
+#include "amsmc/config/process_config.hpp"
+#include "amsmc/core/control_law.hpp"
+#include "amsmc/core/filtered_differentiator.hpp"
+#include "amsmc/core/pneumatic_control_model.hpp"
+#include "amsmc/loop/loop_types.hpp"
+
+namespace amsmc {
+
+class ControlLoop {
+ public:
+  /// Builds the model and the law named by config.law; throws ConfigError on bad settings.
+  ControlLoop(const ControllerConfig& config, const LoopSettings& settings);
+
+  /// Sensor-paced step; `now_us` is the monotonic receipt time.
+  const Command& on_sensor(const SensorSample& sample, int64_t now_us);
+
+  /// Internal clock: store the newest sample (no step).
+  void on_sample(const SensorSample& sample, int64_t now_us);
+  /// Internal clock: the deadline tick; `missed` deadlines were skipped before it.
+  const Command& on_tick(int64_t now_us, int64_t missed);
+
+  void on_request(const Request& request);
+  void on_trajectory(const TrajectoryRequest& trajectory);
+  void on_decode_failure() { ++status_.counters.decode_failures; }
+
+  /// The watchdog alone (when no sample arrives); true if it just tripped.
+  bool check_watchdog(int64_t now_us);
+
+  [[nodiscard]] LoopState state() const { return state_; }
+  [[nodiscard]] const StatusReport& status() const { return status_; }
+  /// The caller fills what only it can measure: compute time and latency.
+  [[nodiscard]] StatusReport& status() { return status_; }
+  [[nodiscard]] const Command& last_command() const { return command_; }
+  [[nodiscard]] double safe_command() const { return config_.safe_command_v; }
+
+ private:
+  enum class SampleCheck { kOk, kInvalid, kOutOfOrder };
+
+  SampleCheck check_sample(const SensorSample& s);
+  void step(const SensorSample& s, int64_t now_us);
+  void fault(FaultCode code);
+  void set_reason(const char* format, ...) __attribute__((format(printf, 2, 3)));
+  void answer(const SensorSample& s, double u);
+  void clear_control_status();
+
+  ControllerConfig config_;
+  LoopSettings settings_;
+  PneumaticControlModel model_;
+  std::unique_ptr<ControlLaw<3>> law_;
+  FilteredDifferentiator velocity_;
+
+  LoopState state_ = LoopState::kIdle;
+  Command command_;
+  StatusReport status_;
+
+  bool have_sample_ = false;     // a valid sample was accepted
+  int64_t last_seq_ = 0;         // of the last sample that was in order
+  bool have_seq_ = false;
+  int64_t last_utime_us_ = 0;    // of the last accepted sample
+  int64_t last_receipt_us_ = 0;  // monotonic receipt of the last accepted sample
+  double last_position_m_ = 0.0;
+  double last_velocity_m_s_ = 0.0;
+
+  SensorSample newest_{};        // internal clock: the newest stored sample
+  bool newest_is_fresh_ = false;
+  int64_t newest_receipt_us_ = 0;
+  int64_t overrun_streak_ = 0;
+
+  // Two trajectory buffers: a new one is checked in the spare and swapped in.
+  SepticHermiteTrajectory trajectories_[2];
+  int active_ = -1;              // index of the active trajectory, -1 = hold
+  int64_t trajectory_t0_us_ = 0;
+  double hold_position_m_ = 0.0;
+};
+
+}  // namespace amsmc

@@ -1,0 +1,103 @@
+#pragma once
+// Plain structs the loop consumes and produces. The LCM bridge translates
+// them to and from the lcmtypes; the loop never sees LCM.
+
+#include <array>
+#include <cstdint>
+
+#include "amsmc/core/septic_hermite_trajectory.hpp"
+
+namespace amsmc {
+
+struct SensorSample {
+  int64_t utime_us = 0;  ///< rig clock
+  int64_t seq = 0;
+  double position_m = 0.0;
+  double velocity_m_s = 0.0;  ///< NaN when the rig has no velocity channel
+  double pressure_p_pa = 0.0;
+  double pressure_n_pa = 0.0;
+};
+
+enum class RequestAction : int8_t { kEnable = 1, kDisable = 2, kEstop = 3, kReset = 4 };
+
+struct Request {
+  int64_t utime_us = 0;
+  int64_t seq = 0;
+  int8_t action = 0;  ///< a RequestAction; anything else is refused
+};
+
+struct TrajectoryRequest {
+  int64_t utime_us = 0;
+  int64_t seq = 0;
+  int64_t start_utime_us = 0;  ///< sensor time of t = 0; 0 = on receipt
+  int32_t num_knots = 0;
+  std::array<TrajectoryKnot, SepticHermiteTrajectory::kMaxKnots> knots{};
+};
+
+enum class LoopState : int8_t { kIdle = 0, kRunning = 1, kFault = 2 };
+
+/// Why the controller is in FAULT (status_t.fault_code).
+enum class FaultCode : int16_t {
+  kNone = 0,
+  kSensorTimeout = 1,     ///< no valid sample within loop.watchdog_timeout_s
+  kSensorInvalid = 2,     ///< a non-finite or out-of-range sample while RUNNING
+  kBeyondSoftStroke = 3,  ///< measured position outside limits.soft_stroke_m
+  kControlInvalid = 4,    ///< degenerate g or a non-finite command
+  kOverrunStreak = 5,     ///< loop.overrun_fault_streak missed deadlines in a row
+  kEstop = 6,             ///< e-stop requested
+};
+
+const char* to_string(LoopState state);
+const char* to_string(FaultCode code);
+
+struct LoopCounters {
+  int64_t missed_deadlines = 0;
+  int64_t stale_samples = 0;
+  int64_t rejected_samples = 0;
+  int64_t decode_failures = 0;
+  int64_t sequence_gaps = 0;
+  int64_t watchdog_trips = 0;
+  int64_t rejected_trajectories = 0;
+};
+
+struct Command {
+  int64_t utime_us = 0;
+  int64_t seq = 0;
+  int64_t sensor_seq = -1;
+  int64_t sensor_utime_us = 0;
+  double u_v = 0.0;
+  LoopState state = LoopState::kIdle;
+};
+
+/// Everything status_t carries, as plain data (fixed-size: no allocation).
+struct StatusReport {
+  int64_t utime_us = 0;
+  int64_t seq = 0;
+  int64_t sensor_seq = -1;
+  int64_t trajectory_seq = -1;
+  LoopState state = LoopState::kIdle;
+  const char* law = "";
+  int8_t order = 3;
+  std::array<double, 5> reference{};
+  std::array<double, 4> error{};
+  double sliding_surface = 0.0;
+  double sliding_surface_dot = 0.0;
+  std::array<double, 3> c_hat{};
+  std::array<double, 2> theta_hat{};
+  double f = 0.0;
+  double g = 0.0;
+  double u_v = 0.0;
+  double u_unsaturated_v = 0.0;
+  double compute_time_us = 0.0;
+  double period_us = 0.0;
+  double latency_us = 0.0;
+  LoopCounters counters;
+  int8_t rt_memory_locked = 0;
+  int16_t rt_priority = 0;
+  int16_t rt_cpu = -1;
+  int64_t status_drops = 0;
+  FaultCode fault_code = FaultCode::kNone;
+  std::array<char, 192> reason{};  ///< last fault or rejection, NUL-terminated
+};
+
+}  // namespace amsmc

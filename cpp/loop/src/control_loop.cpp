@@ -1,0 +1,323 @@
+#include "amsmc/loop/control_loop.hpp"
+
+#include <cmath>
+#include <cstdarg>
+#include <cstdio>
+#include <limits>
+
+namespace amsmc {
+namespace {
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+}  // namespace
+
+const char* to_string(LoopState state) {
+  switch (state) {
+    case LoopState::kIdle: return "IDLE";
+    case LoopState::kRunning: return "RUNNING";
+    case LoopState::kFault: return "FAULT";
+  }
+  return "?";
+}
+
+const char* to_string(FaultCode code) {
+  switch (code) {
+    case FaultCode::kNone: return "none";
+    case FaultCode::kSensorTimeout: return "sensor timeout";
+    case FaultCode::kSensorInvalid: return "invalid sensor sample";
+    case FaultCode::kBeyondSoftStroke: return "beyond the soft stroke";
+    case FaultCode::kControlInvalid: return "invalid control";
+    case FaultCode::kOverrunStreak: return "overrun streak";
+    case FaultCode::kEstop: return "e-stop";
+  }
+  return "?";
+}
+
+ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& settings)
+    : config_(config),
+      settings_(settings),
+      model_(config.model),
+      law_(make_law(config, config.law)),
+      velocity_(config.velocity.tau_s, config.velocity.order, "estimator.velocity_filter") {
+  validate_loop_settings(settings, config.source);
+  status_.law = law_->name();
+  command_.u_v = config_.safe_command_v;
+  clear_control_status();
+}
+
+void ControlLoop::set_reason(const char* format, ...) {
+  va_list args;
+  va_start(args, format);
+  std::vsnprintf(status_.reason.data(), status_.reason.size(), format, args);
+  va_end(args);
+}
+
+void ControlLoop::fault(FaultCode code) {
+  if (state_ == LoopState::kFault) return;  // latched: the first fault is kept
+  state_ = LoopState::kFault;
+  status_.fault_code = code;
+  active_ = -1;
+}
+
+void ControlLoop::clear_control_status() {
+  status_.reference.fill(kNaN);
+  status_.error.fill(kNaN);
+  status_.c_hat.fill(kNaN);
+  status_.theta_hat.fill(kNaN);
+  status_.sliding_surface = status_.sliding_surface_dot = kNaN;
+  status_.f = status_.g = kNaN;
+  status_.u_unsaturated_v = kNaN;
+}
+
+ControlLoop::SampleCheck ControlLoop::check_sample(const SensorSample& s) {
+  if (have_seq_ && s.seq <= last_seq_) {
+    ++status_.counters.rejected_samples;
+    set_reason("sample seq %lld refused: out of order or repeated (last seq %lld)", static_cast<long long>(s.seq),
+               static_cast<long long>(last_seq_));
+    return SampleCheck::kOutOfOrder;
+  }
+  if (have_sample_ && s.utime_us <= last_utime_us_) {
+    ++status_.counters.rejected_samples;
+    set_reason("sample seq %lld refused: utime %lld us does not increase (last %lld us)", static_cast<long long>(s.seq),
+               static_cast<long long>(s.utime_us), static_cast<long long>(last_utime_us_));
+    return SampleCheck::kOutOfOrder;
+  }
+  if (have_seq_ && s.seq > last_seq_ + 1) status_.counters.sequence_gaps += s.seq - last_seq_ - 1;
+  have_seq_ = true;
+  last_seq_ = s.seq;
+
+  const LoopSettings& l = settings_;
+  const char* bad = nullptr;
+  double value = 0.0;
+  if (!std::isfinite(s.position_m) || s.position_m < l.position_range_min_m || s.position_m > l.position_range_max_m) {
+    bad = "position_m";
+    value = s.position_m;
+  } else if (!std::isfinite(s.pressure_p_pa) || s.pressure_p_pa < l.pressure_range_min_pa ||
+             s.pressure_p_pa > l.pressure_range_max_pa) {
+    bad = "pressure_p_pa";
+    value = s.pressure_p_pa;
+  } else if (!std::isfinite(s.pressure_n_pa) || s.pressure_n_pa < l.pressure_range_min_pa ||
+             s.pressure_n_pa > l.pressure_range_max_pa) {
+    bad = "pressure_n_pa";
+    value = s.pressure_n_pa;
+  } else if (std::isinf(s.velocity_m_s) || std::abs(s.velocity_m_s) > l.velocity_range_m_s) {
+    bad = "velocity_m_s";  // NaN means "no velocity channel" and is fine
+    value = s.velocity_m_s;
+  }
+  if (bad != nullptr) {
+    ++status_.counters.rejected_samples;
+    set_reason("sample seq %lld refused: %s = %.9g is not finite or out of range", static_cast<long long>(s.seq), bad,
+               value);
+    return SampleCheck::kInvalid;
+  }
+  return SampleCheck::kOk;
+}
+
+void ControlLoop::answer(const SensorSample& s, double u) {
+  command_.utime_us = s.utime_us;
+  ++command_.seq;
+  command_.sensor_seq = s.seq;
+  command_.sensor_utime_us = s.utime_us;
+  command_.u_v = u;
+  command_.state = state_;
+  status_.utime_us = s.utime_us;
+  ++status_.seq;
+  status_.sensor_seq = s.seq;
+  status_.state = state_;
+  status_.u_v = u;
+}
+
+const Command& ControlLoop::on_sensor(const SensorSample& s, int64_t now_us) {
+  check_watchdog(now_us);
+  switch (check_sample(s)) {
+    case SampleCheck::kOutOfOrder:
+      answer(s, command_.u_v);  // no step: repeat what the valve already has
+      return command_;
+    case SampleCheck::kInvalid:
+      if (state_ == LoopState::kRunning) fault(FaultCode::kSensorInvalid);
+      clear_control_status();
+      answer(s, config_.safe_command_v);
+      return command_;
+    case SampleCheck::kOk:
+      break;
+  }
+  step(s, now_us);
+  return command_;
+}
+
+void ControlLoop::on_sample(const SensorSample& s, int64_t now_us) {
+  newest_ = s;
+  newest_is_fresh_ = true;
+  newest_receipt_us_ = now_us;
+}
+
+const Command& ControlLoop::on_tick(int64_t now_us, int64_t missed) {
+  status_.counters.missed_deadlines += missed;
+  overrun_streak_ = missed > 0 ? overrun_streak_ + 1 : 0;
+  if (overrun_streak_ >= settings_.overrun_fault_streak && state_ == LoopState::kRunning) {
+    fault(FaultCode::kOverrunStreak);
+    set_reason("%lld missed deadlines in a row (limit %d)", static_cast<long long>(overrun_streak_),
+               settings_.overrun_fault_streak);
+  }
+  if (!newest_is_fresh_) {
+    ++status_.counters.stale_samples;
+    check_watchdog(now_us);
+    if (state_ != LoopState::kRunning) command_.u_v = config_.safe_command_v;
+    command_.state = state_;
+    ++command_.seq;
+    status_.state = state_;
+    ++status_.seq;
+    return command_;
+  }
+  newest_is_fresh_ = false;
+  return on_sensor(newest_, newest_receipt_us_);
+}
+
+bool ControlLoop::check_watchdog(int64_t now_us) {
+  if (state_ != LoopState::kRunning) return false;
+  const double silent_s = 1e-6 * static_cast<double>(now_us - last_receipt_us_);
+  if (silent_s <= settings_.watchdog_timeout_s) return false;
+  ++status_.counters.watchdog_trips;
+  fault(FaultCode::kSensorTimeout);
+  set_reason("no valid sensor sample for %.1f ms (watchdog %.1f ms)", 1e3 * silent_s,
+             1e3 * settings_.watchdog_timeout_s);
+  clear_control_status();
+  command_.u_v = config_.safe_command_v;
+  command_.state = state_;
+  return true;
+}
+
+void ControlLoop::step(const SensorSample& s, int64_t now_us) {
+  const double dt = have_sample_ ? 1e-6 * static_cast<double>(s.utime_us - last_utime_us_) : settings_.period_s;
+  status_.period_us = have_sample_ ? static_cast<double>(s.utime_us - last_utime_us_) : 0.0;
+  // The velocity estimate runs in every state, so it is settled when enabled.
+  const double v_estimate = velocity_.update(s.position_m, have_sample_ ? dt : 0.0);
+  const double v = std::isnan(s.velocity_m_s) ? v_estimate : s.velocity_m_s;
+  have_sample_ = true;
+  last_utime_us_ = s.utime_us;
+  last_receipt_us_ = now_us;
+  last_position_m_ = s.position_m;
+  last_velocity_m_s_ = v;
+
+  if (state_ == LoopState::kRunning &&
+      (s.position_m < settings_.soft_stroke_min_m || s.position_m > settings_.soft_stroke_max_m)) {
+    fault(FaultCode::kBeyondSoftStroke);
+    set_reason("position %.6f m beyond the soft stroke [%.6f, %.6f] m", s.position_m, settings_.soft_stroke_min_m,
+               settings_.soft_stroke_max_m);
+  }
+  if (state_ != LoopState::kRunning) {
+    clear_control_status();
+    answer(s, config_.safe_command_v);
+    return;
+  }
+
+  SepticHermiteTrajectory::Sample r = SepticHermiteTrajectory::Sample::Zero();
+  if (active_ >= 0) {
+    r = trajectories_[active_].evaluate(1e-6 * static_cast<double>(s.utime_us - trajectory_t0_us_));
+  } else {
+    r(0) = hold_position_m_;
+  }
+  PneumaticControlModel::State x;
+  x << s.position_m, v, s.pressure_p_pa, s.pressure_n_pa;
+  const AffineTerms<3> terms = model_.evaluate(x);
+  const ControlOutput out = law_->compute(terms, r.head<4>(), dt);
+
+  for (int i = 0; i < 5; ++i) status_.reference[i] = r(i);
+  for (int i = 0; i < 3; ++i) status_.error[i] = terms.output(i) - r(i);
+  status_.error[3] = kNaN;
+  const auto slopes = law_->surface_slopes();
+  status_.c_hat = {slopes(0), slopes(1), kNaN};
+  const Eigen::Vector2d gains = law_->adaptive_gains();
+  status_.theta_hat = {gains(0), gains(1)};
+  status_.sliding_surface = out.s;
+  status_.sliding_surface_dot = out.s_dot;
+  status_.f = terms.f;
+  status_.g = out.g;
+  status_.u_unsaturated_v = out.u_unsaturated;
+
+  if (out.status != ControlStatus::kOk) {
+    fault(FaultCode::kControlInvalid);
+    set_reason("control invalid at seq %lld: %s (f = %.6g, g = %.6g)", static_cast<long long>(s.seq),
+               out.status == ControlStatus::kDegenerateGain ? "degenerate g" : "non-finite command", terms.f, out.g);
+    answer(s, config_.safe_command_v);
+    return;
+  }
+  answer(s, out.u);
+}
+
+void ControlLoop::on_request(const Request& request) {
+  switch (static_cast<RequestAction>(request.action)) {
+    case RequestAction::kEnable:
+      if (state_ == LoopState::kFault) {
+        set_reason("enable refused: in FAULT (%s); reset first", to_string(status_.fault_code));
+      } else if (!have_sample_) {
+        set_reason("enable refused: no valid sensor sample yet");
+      } else if (state_ == LoopState::kIdle) {
+        state_ = LoopState::kRunning;
+        law_->reset();
+        active_ = -1;
+        hold_position_m_ = last_position_m_;
+        status_.trajectory_seq = -1;
+      }
+      break;
+    case RequestAction::kDisable:
+      if (state_ == LoopState::kRunning) {
+        state_ = LoopState::kIdle;
+        active_ = -1;
+      }
+      break;
+    case RequestAction::kEstop:
+      fault(FaultCode::kEstop);
+      set_reason("e-stop requested (request seq %lld)", static_cast<long long>(request.seq));
+      break;
+    case RequestAction::kReset:
+      if (state_ == LoopState::kFault) {
+        state_ = LoopState::kIdle;
+        status_.fault_code = FaultCode::kNone;
+      }
+      break;
+    default:
+      set_reason("request seq %lld refused: unknown action %d", static_cast<long long>(request.seq), request.action);
+      break;
+  }
+  status_.state = state_;
+  command_.state = state_;
+  if (state_ != LoopState::kRunning) command_.u_v = config_.safe_command_v;
+}
+
+void ControlLoop::on_trajectory(const TrajectoryRequest& t) {
+  auto refuse = [&](const char* why) {
+    ++status_.counters.rejected_trajectories;
+    set_reason("trajectory %lld refused: %s", static_cast<long long>(t.seq), why);
+  };
+  if (state_ != LoopState::kRunning) {
+    refuse(state_ == LoopState::kIdle ? "controller is IDLE; enable first" : "controller is in FAULT");
+    return;
+  }
+  char why[160];
+  if (t.num_knots < 1 || t.num_knots > SepticHermiteTrajectory::kMaxKnots) {
+    std::snprintf(why, sizeof why, "num_knots = %d is outside [1, %d]", t.num_knots, SepticHermiteTrajectory::kMaxKnots);
+    refuse(why);
+    return;
+  }
+  const int spare = active_ == 0 ? 1 : 0;
+  KnotCheck check = trajectories_[spare].assign(t.knots.data(), t.num_knots);
+  if (check.ok()) {
+    TrajectoryLimits limits;
+    limits.position_min_m = settings_.soft_stroke_min_m;
+    limits.position_max_m = settings_.soft_stroke_max_m;
+    limits.velocity_max_m_s = settings_.velocity_max_m_s;
+    limits.acceleration_max_m_s2 = settings_.acceleration_max_m_s2;
+    limits.start_tolerance_m = settings_.start_tolerance_m;
+    check = trajectories_[spare].check_limits(limits, last_position_m_);
+  }
+  if (!check.ok()) {
+    check.describe(why, sizeof why);
+    refuse(why);
+    return;
+  }
+  active_ = spare;
+  trajectory_t0_us_ = t.start_utime_us > 0 ? t.start_utime_us : last_utime_us_;
+  status_.trajectory_seq = t.seq;
+}
+
+}  // namespace amsmc
