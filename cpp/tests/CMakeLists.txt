@@ -10,10 +10,11 @@ set(AMSMC_CORE_TESTS
   test_differentiator.cpp
   test_msd_convergence.cpp
   test_config.cpp
-  test_offline_closed_loop.cpp)
+  test_offline_closed_loop.cpp
+  test_control_loop.cpp)
 
 add_executable(amsmc_core_tests ${AMSMC_CORE_TESTS})
-target_link_libraries(amsmc_core_tests PRIVATE amsmc_config GTest::gtest_main amsmc_warnings)
+target_link_libraries(amsmc_core_tests PRIVATE amsmc_loop GTest::gtest_main amsmc_warnings)
 target_compile_definitions(amsmc_core_tests PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(amsmc_core_tests DISCOVERY_TIMEOUT 30)
 

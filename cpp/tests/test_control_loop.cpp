@@ -1,0 +1,273 @@
+// ControlLoop, driven by scripted sequences of samples, requests and
+// trajectories: the expected commands, states, counters and reasons. No
+// transport and no clock: every time is given.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+
+#include "amsmc/loop/control_loop.hpp"
+
+namespace amsmc {
+namespace {
+
+const std::string kConfig = std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml";
+
+class ControlLoopTest : public ::testing::Test {
+ protected:
+  ControlLoopTest() : config_(load_process_config(kConfig)), loop_(config_.controller, config_.loop) {}
+
+  // A plausible sample at rest at y, 1 kHz, with the pressures that hold it.
+  SensorSample sample(int64_t seq, double y = 0.0) const {
+    SensorSample s;
+    s.seq = seq;
+    s.utime_us = 1000000 + 1000 * seq;
+    s.position_m = y;
+    s.velocity_m_s = std::nan("");
+    s.pressure_p_pa = 4.0e5;
+    s.pressure_n_pa = (5.027e-3 * 4.0e5 - (5.027e-3 - 4.536e-3) * 1e5) / 4.536e-3;
+    return s;
+  }
+  // The monotonic receipt time that goes with a sample: on time.
+  static int64_t now(int64_t seq) { return 5000000 + 1000 * seq; }
+
+  const Command& feed(int64_t seq, double y = 0.0) { return loop_.on_sensor(sample(seq, y), now(seq)); }
+  void request(RequestAction a) { loop_.on_request({0, 0, static_cast<int8_t>(a)}); }
+  std::string reason() const { return loop_.status().reason.data(); }
+
+  TrajectoryRequest move(int64_t seq, double from, double to, double duration = 1.5) const {
+    TrajectoryRequest t;
+    t.seq = seq;
+    t.num_knots = 2;
+    t.knots[0] = {0.0, from, 0, 0, 0};
+    t.knots[1] = {duration, to, 0, 0, 0};
+    return t;
+  }
+
+  ProcessConfig config_;
+  ControlLoop loop_;
+};
+
+TEST_F(ControlLoopTest, IdleAnswersEverySampleWithTheSafeCommandEchoingItsSeq) {
+  for (int64_t k = 1; k <= 5; ++k) {
+    const Command& c = feed(k);
+    EXPECT_EQ(c.sensor_seq, k);
+    EXPECT_EQ(c.seq, k);
+    EXPECT_EQ(c.u_v, config_.controller.safe_command_v);
+    EXPECT_EQ(c.state, LoopState::kIdle);
+    EXPECT_EQ(c.utime_us, sample(k).utime_us);  // controller time is the sensor's
+  }
+  EXPECT_TRUE(std::isnan(loop_.status().sliding_surface));
+}
+
+TEST_F(ControlLoopTest, EnableHoldsThePositionItHadAndDisableReturnsToSafe) {
+  request(RequestAction::kEnable);
+  EXPECT_EQ(loop_.state(), LoopState::kIdle) << "no sample yet: enable is refused";
+  EXPECT_NE(reason().find("no valid sensor sample yet"), std::string::npos);
+  feed(1, 0.010);
+  request(RequestAction::kEnable);
+  EXPECT_EQ(loop_.state(), LoopState::kRunning);
+  const Command& c = feed(2, 0.010);
+  EXPECT_EQ(c.state, LoopState::kRunning);
+  EXPECT_DOUBLE_EQ(loop_.status().reference[0], 0.010);
+  EXPECT_EQ(loop_.status().trajectory_seq, -1);
+  EXPECT_TRUE(std::isfinite(loop_.status().sliding_surface));
+  EXPECT_EQ(loop_.status().theta_hat[0], config_.controller.amsmc.theta_initial(0));
+  request(RequestAction::kDisable);
+  EXPECT_EQ(feed(3, 0.010).u_v, config_.controller.safe_command_v);
+  EXPECT_EQ(loop_.state(), LoopState::kIdle);
+}
+
+TEST_F(ControlLoopTest, AcceptsAValidTrajectoryAndTracksItOnSensorTime) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  TrajectoryRequest t = move(7, 0.0, 0.1);
+  loop_.on_trajectory(t);
+  EXPECT_EQ(loop_.status().trajectory_seq, 7);
+  EXPECT_EQ(loop_.status().counters.rejected_trajectories, 0);
+  // Started on receipt: t = 0 at the last sample (seq 2); 0.75 s later is half way.
+  // Every sample in between is fed, or the watchdog would rightly trip.
+  for (int64_t k = 3; k <= 2 + 750; ++k) feed(k);
+  EXPECT_NEAR(loop_.status().reference[0], 0.05, 1e-12);
+}
+
+TEST_F(ControlLoopTest, AnAbsoluteStartTimeHoldsTheFirstKnotUntilThen) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  TrajectoryRequest t = move(8, 0.0, 0.1);
+  t.start_utime_us = sample(100).utime_us;
+  loop_.on_trajectory(t);
+  for (int64_t k = 3; k <= 50; ++k) feed(k);
+  EXPECT_EQ(loop_.status().reference[0], 0.0);
+  for (int64_t k = 51; k <= 100 + 750; ++k) feed(k);
+  EXPECT_NEAR(loop_.status().reference[0], 0.05, 1e-12);
+}
+
+struct BadTrajectory {
+  const char* name;
+  const char* expected;
+  void (*mutate)(TrajectoryRequest&);
+};
+
+class ControlLoopRefusesTrajectory : public ControlLoopTest, public ::testing::WithParamInterface<BadTrajectory> {};
+
+TEST_P(ControlLoopRefusesTrajectory, KeepsTheOldOneAndSaysWhy) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  loop_.on_trajectory(move(1, 0.0, 0.05));
+  ASSERT_EQ(loop_.status().trajectory_seq, 1);
+  TrajectoryRequest bad = move(2, 0.0, 0.1);
+  GetParam().mutate(bad);
+  loop_.on_trajectory(bad);
+  EXPECT_EQ(loop_.status().trajectory_seq, 1) << "the old trajectory stays active";
+  EXPECT_EQ(loop_.status().counters.rejected_trajectories, 1);
+  EXPECT_EQ(loop_.state(), LoopState::kRunning) << "a refused trajectory does not fault";
+  EXPECT_NE(reason().find("trajectory 2 refused: "), std::string::npos) << reason();
+  EXPECT_NE(reason().find(GetParam().expected), std::string::npos) << reason();
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Table, ControlLoopRefusesTrajectory,
+    ::testing::Values(
+        BadTrajectory{"times", "does not increase", [](auto& k) { k.knots[1].t_s = 0.0; }},
+        BadTrajectory{"stroke", "beyond the soft stroke limit 0.24 m", [](auto& k) { k.knots[1].y_m = 0.245; }},
+        // 200 mm in 0.3 s: peak v = 35/16 D/T = 1.46 m/s > 1, peak a ~ 7.5 D/T^2 = 16.7 < 20 m/s^2.
+        BadTrajectory{"velocity", "|velocity|", [](auto& k) { k.knots[1] = {0.3, 0.2, 0, 0, 0}; }},
+        // 35 mm in 0.1 s: peak v = 0.77 m/s < 1, peak a ~ 26 m/s^2 > 20.
+        BadTrajectory{"acceleration", "|acceleration|", [](auto& k) { k.knots[1] = {0.1, 0.035, 0, 0, 0}; }},
+        BadTrajectory{"far", "first knot is 0.05 m from the current position",
+                      [](auto& k) { k.knots[0].y_m = 0.05; }},
+        BadTrajectory{"too many", "num_knots = 300 is outside [1, 256]", [](auto& k) { k.num_knots = 300; }},
+        BadTrajectory{"none", "num_knots = 0 is outside [1, 256]", [](auto& k) { k.num_knots = 0; }},
+        BadTrajectory{"nan", "non-finite", [](auto& k) { k.knots[1].v_m_s = std::nan(""); }}),
+    [](const auto& test_param) {
+      std::string n = test_param.param.name;
+      for (char& c : n) c = c == ' ' ? '_' : c;
+      return n;
+    });
+
+TEST_F(ControlLoopTest, RefusesATrajectoryWhenNotRunning) {
+  feed(1);
+  loop_.on_trajectory(move(3, 0.0, 0.1));
+  EXPECT_EQ(loop_.status().counters.rejected_trajectories, 1);
+  EXPECT_NE(reason().find("controller is IDLE; enable first"), std::string::npos);
+}
+
+TEST_F(ControlLoopTest, NonFiniteAndOutOfRangeSamplesAreRejectedAndFaultWhileRunning) {
+  feed(1);
+  SensorSample s = sample(2);
+  s.pressure_n_pa = std::nan("");
+  EXPECT_EQ(loop_.on_sensor(s, now(2)).u_v, config_.controller.safe_command_v);
+  EXPECT_EQ(loop_.state(), LoopState::kIdle) << "in IDLE a bad sample is only rejected";
+  EXPECT_EQ(loop_.status().counters.rejected_samples, 1);
+  EXPECT_NE(reason().find("pressure_n_pa = nan"), std::string::npos) << reason();
+
+  feed(3);
+  request(RequestAction::kEnable);
+  feed(4);
+  s = sample(5);
+  s.position_m = 0.3;  // beyond the sensor's range
+  const Command& c = loop_.on_sensor(s, now(5));
+  EXPECT_EQ(c.u_v, config_.controller.safe_command_v);
+  EXPECT_EQ(c.sensor_seq, 5) << "the bad sample is still answered";
+  EXPECT_EQ(loop_.state(), LoopState::kFault);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kSensorInvalid);
+  EXPECT_NE(reason().find("position_m = 0.3"), std::string::npos) << reason();
+  // Latched: good samples do not clear it, enable is refused, reset does.
+  feed(6);
+  request(RequestAction::kEnable);
+  EXPECT_EQ(loop_.state(), LoopState::kFault);
+  request(RequestAction::kReset);
+  EXPECT_EQ(loop_.state(), LoopState::kIdle);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kNone);
+}
+
+TEST_F(ControlLoopTest, RepeatedAndOutOfOrderSamplesAreRejectedWithoutAStep) {
+  feed(1);
+  request(RequestAction::kEnable);
+  const double u = feed(2).u_v;
+  const int64_t status_seq = loop_.status().seq;
+  const Command& repeated = feed(2);
+  EXPECT_EQ(repeated.sensor_seq, 2);
+  EXPECT_EQ(repeated.u_v, u) << "answered with the command already applied";
+  EXPECT_EQ(loop_.status().seq, status_seq + 1) << "but still answered";
+  feed(1);
+  EXPECT_EQ(loop_.status().counters.rejected_samples, 2);
+  EXPECT_NE(reason().find("sample seq 1 refused: out of order or repeated (last seq 2)"), std::string::npos);
+  EXPECT_EQ(loop_.state(), LoopState::kRunning);
+}
+
+TEST_F(ControlLoopTest, SequenceGapsAreCountedAndTheSampleIsUsed) {
+  feed(1);
+  feed(2);
+  feed(10);  // 7 missing
+  feed(11);
+  EXPECT_EQ(loop_.status().counters.sequence_gaps, 7);
+  EXPECT_EQ(loop_.status().counters.rejected_samples, 0);
+  EXPECT_DOUBLE_EQ(loop_.status().period_us, 1000.0);
+}
+
+TEST_F(ControlLoopTest, TheWatchdogFaultsARunningLoopWithoutSamples) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  const int64_t timeout_us = static_cast<int64_t>(config_.loop.watchdog_timeout_s * 1e6);
+  EXPECT_FALSE(loop_.check_watchdog(now(2) + timeout_us));  // exactly at the limit: still fine
+  EXPECT_TRUE(loop_.check_watchdog(now(2) + timeout_us + 1000));
+  EXPECT_EQ(loop_.state(), LoopState::kFault);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kSensorTimeout);
+  EXPECT_EQ(loop_.status().counters.watchdog_trips, 1);
+  EXPECT_EQ(loop_.last_command().u_v, config_.controller.safe_command_v);
+  EXPECT_NE(reason().find("watchdog 50.0 ms"), std::string::npos) << reason();
+}
+
+TEST_F(ControlLoopTest, BeyondTheSoftStrokeFaults) {
+  feed(1, 0.2);
+  request(RequestAction::kEnable);
+  feed(2, 0.245);
+  EXPECT_EQ(loop_.state(), LoopState::kFault);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kBeyondSoftStroke);
+  EXPECT_EQ(loop_.last_command().u_v, config_.controller.safe_command_v);
+}
+
+TEST_F(ControlLoopTest, EstopFaultsAtOnceFromAnyState) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  request(RequestAction::kEstop);
+  EXPECT_EQ(loop_.state(), LoopState::kFault);
+  EXPECT_EQ(loop_.last_command().u_v, config_.controller.safe_command_v);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kEstop);
+  loop_.on_request({0, 9, 42});
+  EXPECT_NE(reason().find("unknown action 42"), std::string::npos);
+}
+
+TEST_F(ControlLoopTest, InternalClockStepsOnTheNewestSampleAndCountsStaleOnes) {
+  loop_.on_sample(sample(1), now(1));
+  loop_.on_sample(sample(2), now(2));  // newer: replaces sample 1
+  EXPECT_EQ(loop_.on_tick(now(2), 0).sensor_seq, 2);
+  loop_.on_tick(now(3), 0);  // nothing new
+  EXPECT_EQ(loop_.status().counters.stale_samples, 1);
+  request(RequestAction::kEnable);
+  for (int k = 0; k < 10; ++k) loop_.on_tick(now(4 + k), 1);  // late every time
+  EXPECT_EQ(loop_.status().counters.missed_deadlines, 10);
+  EXPECT_EQ(loop_.state(), LoopState::kFault);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kOverrunStreak);
+}
+
+TEST_F(ControlLoopTest, ADegenerateModelFaultsInsteadOfDividing) {
+  ProcessConfig p = config_;
+  p.controller.amsmc.common.g_min = 1e12;  // every g is now "degenerate"
+  ControlLoop loop(p.controller, p.loop);
+  loop.on_sensor(sample(1), now(1));
+  loop.on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
+  EXPECT_EQ(loop.on_sensor(sample(2), now(2)).u_v, p.controller.safe_command_v);
+  EXPECT_EQ(loop.status().fault_code, FaultCode::kControlInvalid);
+  EXPECT_NE(std::string(loop.status().reason.data()).find("degenerate g"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace amsmc
