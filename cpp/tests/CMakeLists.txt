@@ -27,3 +27,7 @@ gtest_discover_tests(amsmc_allocation_tests DISCOVERY_TIMEOUT 30)
 # The C++ half of the cross-language message test (tests/test_lcmtypes_roundtrip.py).
 add_executable(amsmc-lcmtypes-roundtrip lcmtypes_roundtrip.cpp)
 target_link_libraries(amsmc-lcmtypes-roundtrip PRIVATE amsmc_lcmtypes)
+
+add_executable(amsmc_bridge_tests test_lcm_bridge.cpp)
+target_link_libraries(amsmc_bridge_tests PRIVATE amsmc_bridge GTest::gtest_main amsmc_warnings)
+gtest_discover_tests(amsmc_bridge_tests DISCOVERY_TIMEOUT 30)
