@@ -309,6 +309,8 @@ int main(int argc, char** argv) {
          [&](const Request& r) { loop->on_request(r); },
          [&](const TrajectoryRequest& t) { loop->on_trajectory(t); },
          [&](const std::string&) { loop->on_decode_failure(); }});
+    std::printf("amsmc-controller: ready\n");
+    std::fflush(stdout);
     while (!g_stop.load()) {
       const int rc = lcm.handleTimeout(10);
       if (rc < 0 && !g_stop.load()) {
@@ -340,6 +342,8 @@ int main(int argc, char** argv) {
            if (!trajectories->try_push(t)) dropped_inputs.fetch_add(1);
          },
          [&](const std::string&) { decode_failures.fetch_add(1); }});
+    std::printf("amsmc-controller: ready\n");
+    std::fflush(stdout);
     // The receive thread must not run at the loop's SCHED_FIFO priority.
     receiver = std::thread([&] {
       sched_param normal{};

@@ -56,6 +56,7 @@ TEST_F(ControlLoopTest, IdleAnswersEverySampleWithTheSafeCommandEchoingItsSeq) {
     EXPECT_EQ(c.u_v, config_.controller.safe_command_v);
     EXPECT_EQ(c.state, LoopState::kIdle);
     EXPECT_EQ(c.utime_us, sample(k).utime_us);  // controller time is the sensor's
+    EXPECT_EQ(loop_.status().seq, c.seq) << "status_t.seq matches the command of the same step";
   }
   EXPECT_TRUE(std::isnan(loop_.status().sliding_surface));
 }
@@ -218,6 +219,7 @@ TEST_F(ControlLoopTest, TheWatchdogFaultsARunningLoopWithoutSamples) {
   EXPECT_FALSE(loop_.check_watchdog(now(2) + timeout_us));  // exactly at the limit: still fine
   EXPECT_TRUE(loop_.check_watchdog(now(2) + timeout_us + 1000));
   EXPECT_EQ(loop_.state(), LoopState::kFault);
+  EXPECT_EQ(loop_.status().state, LoopState::kFault) << "the status published on a trip says FAULT";
   EXPECT_EQ(loop_.status().fault_code, FaultCode::kSensorTimeout);
   EXPECT_EQ(loop_.status().counters.watchdog_trips, 1);
   EXPECT_EQ(loop_.last_command().u_v, config_.controller.safe_command_v);

@@ -54,6 +54,7 @@ void ControlLoop::set_reason(const char* format, ...) {
 void ControlLoop::fault(FaultCode code) {
   if (state_ == LoopState::kFault) return;  // latched: the first fault is kept
   state_ = LoopState::kFault;
+  status_.state = state_;
   status_.fault_code = code;
   active_ = -1;
 }

@@ -1,0 +1,187 @@
+"""LCM plumbing for the bench: isolated URLs, channel names, generated types,
+and the lockstep exchange with the controller.
+
+Each run or test gets its own udpm port with ``ttl=0``, so traffic stays on
+this host and runs side by side never hear each other.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import lcm
+
+__all__ = ["Channels", "LockstepLink", "build_dir", "free_udpm_url", "import_lcmtypes"]
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def build_dir() -> Path:
+    """The CMake build tree: ``$AMSMC_BUILD_DIR`` or ``<repo>/build``."""
+    return Path(os.environ.get("AMSMC_BUILD_DIR", REPO / "build"))
+
+
+def import_lcmtypes():
+    """The generated ``amsmc`` LCM types package (built into ``build/lcmtypes``).
+
+    Raises
+    ------
+    ImportError
+        With the command to run when the build has not generated them.
+    """
+    types_dir = build_dir() / "lcmtypes"
+    if str(types_dir) not in sys.path:
+        sys.path.insert(0, str(types_dir))
+    try:
+        import amsmc  # noqa: F401
+        from amsmc import command_t, request_t, sensor_t, status_t, trajectory_t  # noqa: F401
+    except ImportError as error:  # pragma: no cover - depends on the build
+        raise ImportError(f"the generated LCM types are not in {types_dir}: run `make build` first") from error
+    import amsmc
+
+    return amsmc
+
+
+def free_udpm_url(group: str = "239.255.76.67") -> str:
+    """A udpm URL on a port nobody on this host is bound to, with ``ttl=0``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        port = s.getsockname()[1]
+    return f"udpm://{group}:{port}?ttl=0"
+
+
+@dataclass(frozen=True)
+class Channels:
+    """The channel names of ARCHITECTURE.md behind an optional prefix."""
+
+    prefix: str = ""
+
+    @property
+    def sensor(self) -> str:
+        return self.prefix + "AMSMC_SENSOR"
+
+    @property
+    def command(self) -> str:
+        return self.prefix + "AMSMC_COMMAND"
+
+    @property
+    def trajectory(self) -> str:
+        return self.prefix + "AMSMC_TRAJECTORY"
+
+    @property
+    def request(self) -> str:
+        return self.prefix + "AMSMC_REQUEST"
+
+    @property
+    def status(self) -> str:
+        return self.prefix + "AMSMC_STATUS"
+
+
+class LockstepLink:
+    """Sensor-paced lockstep with a controller: publish sample k, wait for the
+    command that answers it (its ``sensor_seq`` is k).
+
+    Statuses are collected as they arrive (``statuses``), decoded.
+
+    Parameters
+    ----------
+    url : str
+        LCM URL shared with the controller.
+    channels : Channels
+        Channel names.
+    timeout_s : float
+        How long to wait for an answer before :class:`TimeoutError` (wall seconds).
+    """
+
+    def __init__(self, url: str, channels: Channels = Channels(), timeout_s: float = 2.0) -> None:
+        self.types = import_lcmtypes()
+        self.lc = lcm.LCM(url)
+        self.channels = channels
+        self.timeout_s = timeout_s
+        self.commands: dict[int, object] = {}
+        self.statuses: list[object] = []
+        self._subs = [
+            self.lc.subscribe(channels.command, self._on_command),
+            self.lc.subscribe(channels.status, self._on_status),
+        ]
+        self._request_seq = 0
+        self._trajectory_seq = 0
+
+    def _on_command(self, _channel: str, data: bytes) -> None:
+        msg = self.types.command_t.decode(data)
+        self.commands[msg.sensor_seq] = msg
+
+    def _on_status(self, _channel: str, data: bytes) -> None:
+        self.statuses.append(self.types.status_t.decode(data))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            self.lc.unsubscribe(sub)
+        self._subs = []
+
+    def __enter__(self) -> "LockstepLink":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def exchange(self, utime_us: int, seq: int, position_m: float, pressure_p_pa: float, pressure_n_pa: float,
+                 velocity_m_s: float = float("nan")):
+        """Publish one sensor_t and return the command_t that answers it."""
+        msg = self.types.sensor_t()
+        msg.utime, msg.seq = int(utime_us), int(seq)
+        msg.position_m, msg.velocity_m_s = float(position_m), float(velocity_m_s)
+        msg.pressure_p_pa, msg.pressure_n_pa = float(pressure_p_pa), float(pressure_n_pa)
+        self.lc.publish(self.channels.sensor, msg.encode())
+        return self.wait_for_command(seq)
+
+    def wait_for_command(self, seq: int):
+        deadline = time.monotonic() + self.timeout_s
+        while seq not in self.commands:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError(f"no command answered sensor seq {seq} within {self.timeout_s} s")
+            self.lc.handle_timeout(max(1, int(remaining * 1000)))
+        return self.commands.pop(seq)
+
+    def status_for(self, command):
+        """The status_t of the step that computed ``command`` (status seq == command seq); waits for it."""
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            for status in reversed(self.statuses):
+                if status.seq == command.seq:
+                    return status
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError(f"no status for command seq {command.seq} within {self.timeout_s} s")
+            self.lc.handle_timeout(max(1, int(remaining * 1000)))
+
+    def pump(self, duration_s: float) -> None:
+        """Handle incoming messages for a while (statuses, stray commands)."""
+        deadline = time.monotonic() + duration_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            self.lc.handle_timeout(max(1, int(remaining * 1000)))
+
+    def request(self, action: int) -> None:
+        """Publish a request_t (``types.request_t.ENABLE`` and so on)."""
+        msg = self.types.request_t()
+        self._request_seq += 1
+        msg.utime, msg.seq, msg.action = int(time.time() * 1e6), self._request_seq, int(action)
+        self.lc.publish(self.channels.request, msg.encode())
+
+    def send_trajectory(self, knots, start_utime_us: int = 0, num_knots: int | None = None) -> int:
+        """Publish knots ``[(t, y, v, a, j), ...]`` as a trajectory_t; returns its seq."""
+        msg = self.types.trajectory_t()
+        self._trajectory_seq += 1
+        msg.utime, msg.seq, msg.start_utime = int(time.time() * 1e6), self._trajectory_seq, int(start_utime_us)
+        knots = list(knots)
+        msg.num_knots = len(knots) if num_knots is None else num_knots
+        for i, (t, y, v, a, j) in enumerate(knots[:256]):
+            msg.t_s[i], msg.y_m[i], msg.v_m_s[i], msg.a_m_s2[i], msg.j_m_s3[i] = t, y, v, a, j
+        self.lc.publish(self.channels.trajectory, msg.encode())
+        return msg.seq
