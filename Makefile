@@ -46,6 +46,7 @@ demo: build
 
 bench: build
 	$(BUILD)/cpp/amsmc-bench-core
+	$(BUILD)/cpp/amsmc-bench-loop --samples 9000 --internal-seconds 60
 	$(PY) -m pybench bench
 
 clean:

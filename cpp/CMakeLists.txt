@@ -36,3 +36,7 @@ target_compile_definitions(amsmc-bench-core PRIVATE AMSMC_SOURCE_DIR="${PROJECT_
 if(BUILD_TESTING)
   add_subdirectory(tests)
 endif()
+
+add_executable(amsmc-bench-loop bench/bench_loop.cpp)
+target_link_libraries(amsmc-bench-loop PRIVATE amsmc_bridge Threads::Threads amsmc_warnings)
+target_compile_definitions(amsmc-bench-loop PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

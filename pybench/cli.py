@@ -42,9 +42,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("identify", help="fit the control model's phi/psi polynomials on the simulated valve")
     p.add_argument("--rig", required=True, help="rig TOML file, e.g. config/reference_rig.toml")
     p.add_argument("--out", required=True, help="controller TOML file to write the model into")
+    p.add_argument("--working-range", nargs=2, type=float, metavar=("LO_PA", "HI_PA"),
+                   help="fit range, Pa abs (default: [P_E + 5 kPa, P_S - 5 kPa])")
+    p.add_argument("--noise-sigma", type=float, default=0.0, metavar="KG_PER_S",
+                   help="Gaussian flow-meter noise added to the measurement, kg/s (default 0: noise-free)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the measurement noise (default 0)")
+    p.add_argument("--plot", metavar="FILE.png", help="also draw measured vs fitted flow into this PNG")
     p.set_defaults(func=_cmd_identify)
 
     p = sub.add_parser("bench", help="run the Python benchmarks and print 'bench:' lines")
+    p.add_argument("--rig", default=None,
+                   help="rig TOML file (default: config/reference_rig.toml of this checkout)")
+    p.add_argument("--repeats", type=int, default=5,
+                   help="timed repetitions of the 9 s trajectory; the median is reported (default 5)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

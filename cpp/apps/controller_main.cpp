@@ -200,28 +200,46 @@ class StatusPublisher {
   std::thread thread_;
 };
 
-// Wake-up latency statistics of the internal clock, in microseconds.
-struct WakeupHistogram {
-  static constexpr int kEdges[] = {5, 10, 20, 50, 100, 200, 500, 1000, 2000};
-  static constexpr int kBuckets = sizeof(kEdges) / sizeof(kEdges[0]) + 1;
-  int64_t counts[kBuckets] = {};
-  int64_t total = 0;
-  double max_us = 0.0;
+// Wake-up latency of the internal clock: 1 us bins up to 20 ms, preallocated,
+// so percentiles are exact to 1 us and recording allocates nothing.
+class WakeupHistogram {
+ public:
+  static constexpr int kBins = 20000;
+  WakeupHistogram() : bins_(kBins + 1, 0) {}
   void add(double us) {
-    int b = 0;
-    while (b < kBuckets - 1 && us > kEdges[b]) ++b;
-    ++counts[b];
-    ++total;
-    max_us = std::max(max_us, us);
+    const int bin = us >= kBins ? kBins : static_cast<int>(us);
+    ++bins_[static_cast<std::size_t>(bin)];
+    ++total_;
+    max_us_ = std::max(max_us_, us);
+  }
+  [[nodiscard]] double percentile(double q) const {
+    const auto target = static_cast<int64_t>(std::ceil(q * static_cast<double>(total_)));
+    int64_t seen = 0;
+    for (int b = 0; b <= kBins; ++b) {
+      seen += bins_[static_cast<std::size_t>(b)];
+      if (seen >= target && seen > 0) return b + 1.0;  // upper edge of the bin
+    }
+    return 0.0;
   }
   void print(std::FILE* out) const {
-    std::fprintf(out, "amsmc-controller: wake-up latency histogram over %lld wake-ups (us):", static_cast<long long>(total));
-    for (int b = 0; b < kBuckets; ++b) {
-      if (b < kBuckets - 1) std::fprintf(out, " <=%d:%lld", kEdges[b], static_cast<long long>(counts[b]));
-      else std::fprintf(out, " >%d:%lld", kEdges[b - 1], static_cast<long long>(counts[b]));
+    std::fprintf(out, "amsmc-controller: wake-up latency over %lld wake-ups: p50 %.0f us, p99 %.0f us, p99.9 %.0f us, max %.1f us\n",
+                 static_cast<long long>(total_), percentile(0.5), percentile(0.99), percentile(0.999), max_us_);
+    std::fprintf(out, "amsmc-controller: wake-up latency histogram (us):");
+    const int edges[] = {5, 10, 20, 50, 100, 200, 500, 1000, 2000, kBins};
+    int from = 0;
+    for (int edge : edges) {
+      int64_t n = 0;
+      for (int b = from; b < edge; ++b) n += bins_[static_cast<std::size_t>(b)];
+      std::fprintf(out, " [%d,%d):%lld", from, edge, static_cast<long long>(n));
+      from = edge;
     }
-    std::fprintf(out, " max:%.1f\n", max_us);
+    std::fprintf(out, " >=%d:%lld\n", kBins, static_cast<long long>(bins_[kBins]));
   }
+
+ private:
+  std::vector<int64_t> bins_;
+  int64_t total_ = 0;
+  double max_us_ = 0.0;
 };
 
 void print_summary(const ControlLoop& loop, int64_t steps, int64_t drops) {

@@ -1,0 +1,116 @@
+"""Python benchmarks (``python -m pybench bench``, run by ``make bench``).
+
+The plant benchmark steps the simulated rig through the open-loop input of the
+paper-like trajectory (0 -> +125 mm -> -125 mm -> 0, 1.5 s per move, 1.5 s
+rests, 9 s), one ``advance(u, 1 ms)`` call per sample, sub-steps included:
+the same per-step interface a lockstep plant node uses. The input is a scaled
+velocity feed-forward of the degree-7 reference, clipped to the valve limit
+(open loop: the carriage does not track it, which does not matter here).
+
+Output: progress on stderr; human lines and exactly one machine line on
+stdout::
+
+    bench: plant_realtime_factor <simulated seconds per wall second> x
+
+the median over the repetitions, after a warm-up run that excludes numba's
+compilation (or cache loading) time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pybench.rig_config import RigConfig, load_rig_config
+from pybench.simulator import RigSimulator
+
+__all__ = ["bench_main", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
+
+SAMPLE_PERIOD_S = 1.0e-3
+MOVES_M = ((0.0, 0.125), (0.125, -0.125), (-0.125, 0.0))
+MOVE_S = 1.5
+REST_S = 1.5
+FEEDFORWARD_GAIN_V_S_PER_M = 16.0  # about 10 V for the valve's ~0.6 m/s full-open speed
+
+
+def paper_like_reference(t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position (m) and velocity (m/s) of the paper-like trajectory at times ``t_s``.
+
+    Each move is the degree-7 polynomial with zero velocity, acceleration and
+    jerk at both ends: ``s(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7``.
+    """
+    t = np.asarray(t_s, dtype=float)
+    y = np.zeros_like(t)
+    v = np.zeros_like(t)
+    start = 0.0
+    for y0, y1 in MOVES_M:
+        tau = np.clip((t - start) / MOVE_S, 0.0, 1.0)
+        s = tau**4 * (35 - 84 * tau + 70 * tau**2 - 20 * tau**3)
+        ds = 140 * tau**3 * (1 - tau) ** 3 / MOVE_S
+        inside = (t >= start) & (t < start + MOVE_S + REST_S)
+        y = np.where(inside, y0 + (y1 - y0) * s, y)
+        v = np.where(inside & (t < start + MOVE_S), (y1 - y0) * ds, v)
+        start += MOVE_S + REST_S
+    return y, v
+
+
+def paper_like_feedforward_v(rig: RigConfig, n_samples: int, period_s: float = SAMPLE_PERIOD_S) -> np.ndarray:
+    """Open-loop valve input, V: scaled velocity feed-forward, clipped to the input limit."""
+    _, v = paper_like_reference(period_s * np.arange(n_samples))
+    limit = rig.valve.input_limit_v
+    return np.clip(FEEDFORWARD_GAIN_V_S_PER_M * v, -limit, limit)
+
+
+def time_plant(sim: RigSimulator, u: np.ndarray, period_s: float) -> float:
+    """Wall time, s, of one ``advance`` per input from a reset simulator."""
+    sim.reset()
+    advance = sim.advance
+    inputs = u.tolist()
+    start = time.perf_counter()
+    for uk in inputs:
+        advance(uk, period_s)
+    return time.perf_counter() - start
+
+
+def _default_rig_path() -> Path:
+    return Path(__file__).resolve().parent.parent / "config" / "reference_rig.toml"
+
+
+def bench_main(args: argparse.Namespace) -> int:
+    """``python -m pybench bench``: the plant real-time factor. Returns 0."""
+    rig_path = Path(getattr(args, "rig", None) or _default_rig_path())
+    repeats = max(1, int(getattr(args, "repeats", 5) or 5))
+    rig = load_rig_config(rig_path)
+    period = rig.sampling.period_s
+    n = int(round((len(MOVES_M) * (MOVE_S + REST_S)) / period))
+    u = paper_like_feedforward_v(rig, n, period)
+    simulated_s = n * period
+
+    print("bench: warm-up (numba compile or cache load)...", file=sys.stderr, flush=True)
+    warm = RigSimulator(rig)
+    start = time.perf_counter()
+    for uk in u[:500].tolist():
+        warm.advance(uk, period)
+    warm.simulate(u[:10], period)
+    print(f"bench: warm-up took {time.perf_counter() - start:.2f} s", file=sys.stderr, flush=True)
+
+    sim = RigSimulator(rig)
+    walls = []
+    for i in range(repeats):
+        wall = time_plant(sim, u, period)
+        walls.append(wall)
+        print(f"bench: plant run {i + 1}/{repeats}: {wall * 1e3:.1f} ms wall, {simulated_s / wall:.0f}x real time",
+              file=sys.stderr, flush=True)
+    median = statistics.median(walls)
+    s = sim.state
+    print(f"plant: {n} advance() steps of {period * 1e3:g} ms, {sim.substeps_per_step} RK4 sub-steps each "
+          f"(max_substep_s = {rig.simulator.max_substep_s:g} s), paper-like open-loop input, {rig_path.name}")
+    print(f"plant: median {median * 1e6 / n:.2f} us per step over {repeats} runs "
+          f"(fastest {min(walls) * 1e6 / n:.2f} us); final y = {s.y_m * 1e3:.1f} mm")
+    print(f"bench: plant_realtime_factor {simulated_s / median:.1f} x")
+    return 0

@@ -1,0 +1,264 @@
+"""amsmc-controller as a real process over real LCM (udpm, ttl=0, a port of
+its own per test), with the simulated rig as the plant in sensor-paced
+lockstep. Bad input of every kind: the documented reaction, a reason in
+status_t, and the process keeps running unless the case is fatal by design.
+
+Everything advances on simulation time: the only wall-clock waits are
+time-outs for answers that must come, and the watchdog test's silence. A
+lockstep plant may pause between samples (it is Python), so these sessions run
+with a 0.5 s watchdog; the watchdog test sets its own.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import signal
+import subprocess
+
+import pytest
+
+from pybench.lcm_link import Channels, LockstepLink, free_udpm_url
+from pybench.processes import ControllerProcess, controller_binary
+from pybench.rig_config import load_rig_config
+from pybench.simulator import RigSimulator
+
+DT = 1e-3
+T0_US = 1_000_000
+
+
+@pytest.fixture
+def rig(repo_dir):
+    return load_rig_config(repo_dir / "config" / "reference_rig.toml")
+
+
+@pytest.fixture
+def controller_config(repo_dir):
+    return repo_dir / "config" / "reference_controller.toml"
+
+
+@pytest.fixture
+def watchdog_s():
+    return 0.5
+
+
+@pytest.fixture
+def session(controller_config, build_dir, watchdog_s):
+    """A controller on its own URL and a lockstep link to it; stopped afterwards."""
+    url = free_udpm_url()
+    channels = Channels("T_")
+    proc = ControllerProcess(controller_config, url, ["--channel-prefix", channels.prefix,
+                                                      "--watchdog-timeout", str(watchdog_s)]).start()
+    link = LockstepLink(url, channels)
+    yield proc, link
+    link.close()
+    proc.stop()
+
+
+class Plant:
+    """The simulated rig driven in lockstep through the link."""
+
+    def __init__(self, rig, link: LockstepLink, seed: int = 1) -> None:
+        self.sim = RigSimulator(rig, seed=seed)
+        self.link = link
+        self.seq = 0
+        self.sample = self.sim.sample
+        self.commands = []
+
+    def step(self, **override):
+        """Send the current sample (fields may be overridden), apply the answer for DT."""
+        self.seq += 1
+        s = self.sample
+        values = dict(position_m=s.position_m, pressure_p_pa=s.pressure_p_pa, pressure_n_pa=s.pressure_n_pa,
+                      velocity_m_s=s.velocity_m_s)
+        values.update(override)
+        cmd = self.link.exchange(T0_US + 1000 * self.seq, override.pop("seq", self.seq), **values)
+        self.commands.append(cmd)
+        _, self.sample = self.sim.advance(cmd.u_v, DT)
+        return cmd
+
+    def run(self, n: int):
+        for _ in range(n):
+            self.step()
+
+
+def running_plant(rig, link: LockstepLink, before: int = 10, after: int = 10) -> Plant:
+    """A plant whose controller has seen `before` samples, been enabled, and run `after` more."""
+    plant = Plant(rig, link)
+    plant.run(before)
+    link.request(link.types.request_t.ENABLE)
+    plant.run(after)
+    return plant
+
+
+def last_status(plant: "Plant"):
+    """The status of the step that answered the plant's last sample."""
+    return plant.link.status_for(plant.commands[-1])
+
+
+def test_lockstep_two_simulated_seconds_every_command_answers_its_sample(session, rig):
+    proc, link = session
+    plant = running_plant(rig, link, 20, 20)
+    y0 = plant.sample.position_m
+    # A 10 mm move in 0.5 s, then hold: the controller must actually track it.
+    link.send_trajectory([(0.0, y0, 0, 0, 0), (0.5, y0 + 0.01, 0, 0, 0)])
+    plant.run(2000 - 40)
+    assert [c.sensor_seq for c in plant.commands] == list(range(1, 2001)), "one command per sample, in order"
+    status = last_status(plant)
+    assert status.state == link.types.status_t.RUNNING, status.reason
+    assert status.sequence_gaps == 0 and status.rejected_samples == 0 and status.decode_failures == 0
+    assert status.trajectory_seq == 1
+    # The loop closes on the richer rig (Coulomb friction, ISO 6358 valves, noise):
+    # the carriage made the 10 mm move and sits near the target. 1 mm only says
+    # "it tracked"; accuracy against the paper is the HIL scenarios' (issue 5).
+    assert abs(plant.sim.state.y_m - (y0 + 0.01)) < 1e-3
+    assert plant.sim.state.y_m - y0 > 0.009
+    assert proc.proc.poll() is None
+
+
+def test_random_bytes_on_every_channel_are_counted_and_nothing_crashes(session, rig):
+    proc, link = session
+    plant = Plant(rig, link)
+    plant.run(5)
+    rng = random.Random(3)
+    sent = 0
+    for channel in (link.channels.sensor, link.channels.request, link.channels.trajectory):
+        for _ in range(20):
+            link.lc.publish(channel, bytes(rng.randrange(256) for _ in range(rng.randrange(1, 400))))
+            sent += 1
+    plant.run(5)  # still answering
+    assert last_status(plant).decode_failures == sent
+    assert proc.proc.poll() is None
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("position_m", math.nan), ("pressure_p_pa", math.inf), ("pressure_n_pa", -1.0e5), ("position_m", 0.3)],
+)
+def test_a_bad_sample_gets_the_safe_command_and_faults_a_running_loop(session, rig, field, value):
+    proc, link = session
+    plant = running_plant(rig, link)
+    cmd = plant.step(**{field: value})
+    assert cmd.u_v == 0.0 and cmd.sensor_seq == plant.seq
+    status = last_status(plant)
+    assert status.state == link.types.status_t.FAULT
+    assert status.fault_code == 2 and status.rejected_samples == 1
+    assert field in status.reason
+    plant.run(3)  # latched, still answering
+    assert plant.commands[-1].u_v == 0.0 and proc.proc.poll() is None
+
+
+def test_repeated_and_out_of_order_samples_are_refused_without_a_fault(session, rig):
+    proc, link = session
+    plant = running_plant(rig, link)
+    plant.seq -= 1  # send seq 20 again
+    cmd = plant.step()
+    assert cmd.sensor_seq == 20
+    status = last_status(plant)
+    assert status.rejected_samples == 1 and status.state == link.types.status_t.RUNNING
+    assert "out of order or repeated" in status.reason
+    plant.seq += 5  # a gap of 5
+    plant.step()
+    assert last_status(plant).sequence_gaps == 5
+
+
+@pytest.mark.parametrize("watchdog_s", [0.05])
+def test_a_sensor_timeout_faults_the_controller(session, rig):
+    proc, link = session
+    plant = running_plant(rig, link)
+    link.pump(0.3)  # silence: six watchdog periods
+    status = link.statuses[-1]
+    assert status.state == link.types.status_t.FAULT, status.reason
+    assert status.fault_code == 1 and status.watchdog_trips == 1
+    assert "watchdog" in status.reason
+    link.request(link.types.request_t.RESET)
+    plant.run(2)
+    assert last_status(plant).state == link.types.status_t.IDLE
+
+
+@pytest.mark.parametrize(
+    "knots, num_knots, reason",
+    [
+        ([(0.0, 0.0, 0, 0, 0), (0.0, 0.01, 0, 0, 0)], None, "does not increase"),
+        ([(0.0, 0.0, 0, 0, 0), (1.0, 0.245, 0, 0, 0)], None, "beyond the soft stroke"),
+        ([(0.0, 0.0, 0, 0, 0), (0.3, 0.2, 0, 0, 0)], None, "|velocity|"),
+        ([(0.0, 0.0, 0, 0, 0), (0.1, 0.035, 0, 0, 0)], None, "|acceleration|"),
+        ([(0.0, 0.05, 0, 0, 0), (1.0, 0.05, 0, 0, 0)], None, "first knot is"),
+        ([(0.0, 0.0, 0, 0, 0), (1.0, 0.0, 0, 0, 0)], 300, "num_knots = 300"),
+    ],
+)
+def test_bad_trajectories_are_refused_with_a_reason_and_the_old_one_stays(session, rig, knots, num_knots, reason):
+    proc, link = session
+    plant = running_plant(rig, link)
+    y = plant.sample.position_m
+    link.send_trajectory([(0.0, y, 0, 0, 0), (1.0, y, 0, 0, 0)])
+    plant.run(2)
+    # Relative to where the carriage is, so that only the intended check trips.
+    shifted = [(t, y + dy, v, a, j) for t, dy, v, a, j in knots]
+    link.send_trajectory(shifted, num_knots=num_knots)
+    plant.run(2)
+    status = last_status(plant)
+    assert status.rejected_trajectories == 1 and status.trajectory_seq == 1
+    assert "trajectory 2 refused" in status.reason and reason in status.reason, status.reason
+    assert status.state == link.types.status_t.RUNNING
+
+
+def test_sigterm_publishes_the_safe_command_and_prints_a_summary(session, rig):
+    proc, link = session
+    plant = running_plant(rig, link, 10, 50)
+    link.commands.clear()
+    proc.proc.send_signal(signal.SIGTERM)
+    assert proc.proc.wait(5) == 0
+    link.pump(0.1)
+    assert link.commands, "a last command on the way out"
+    assert all(c.u_v == 0.0 for c in link.commands.values())
+    summary = [line for line in proc.stdout_lines if "stopped in" in line]
+    assert summary and "after 60 steps" in summary[0] and "decode_failures=0" in summary[0]
+
+
+def test_the_command_line_overrides_the_config(controller_config, rig):
+    url = free_udpm_url()
+    with ControllerProcess(controller_config, url, ["--law", "smc"]) as proc, LockstepLink(url) as link:
+        plant = Plant(rig, link)
+        plant.run(3)
+        assert last_status(plant).law == "smc"
+        assert "law smc" in proc.stdout_lines[0]
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (('eta = 50.0 ', 'eta = -50.0 '), "smc.eta must be > 0, got -50"),
+        (('clock = "sensor"', 'clock = "wall"'), 'loop.clock must be "sensor" or "internal", got "wall"'),
+        (("watchdog_timeout_s = 0.05", "watchdog_timeout_s = 0.0001"), "loop.watchdog_timeout_s must be >"),
+        (("priority = 80", "priority = 120"), "realtime.priority must be in [0, 99], got 120"),
+    ],
+)
+def test_an_invalid_config_exits_nonzero_naming_the_key_and_starts_nothing(tmp_path, controller_config, edit, expected):
+    text = controller_config.read_text()
+    assert edit[0] in text
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace(edit[0], edit[1], 1))
+    out = subprocess.run([controller_binary(), "--config", bad], capture_output=True, text=True, timeout=10)
+    assert out.returncode == 2
+    assert expected in out.stderr and str(bad) in out.stderr, out.stderr
+    assert "ready" not in out.stdout
+
+
+def test_bad_command_line_values_are_refused(controller_config):
+    for args, expected in [(["--clock", "wall"], "--clock must be sensor or internal"),
+                           (["--rt-priority", "x"], '--rt-priority needs a number, got "x"'),
+                           (["--frobnicate"], "unknown option --frobnicate"),
+                           ([], None)]:
+        cmd = [controller_binary()] + (["--config", controller_config] if args else []) + args
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=10)
+        assert out.returncode == 2
+        assert (expected or "--config FILE is required") in out.stderr
+
+
+def test_help_explains_every_option():
+    out = subprocess.run([controller_binary(), "--help"], capture_output=True, text=True, timeout=10)
+    assert out.returncode == 0
+    for option in ["--config", "--law", "--lcm-url", "--channel-prefix", "--clock", "--period",
+                   "--watchdog-timeout", "--rt-priority", "--cpu", "--no-mlock", "--require-rt"]:
+        assert option in out.stdout
