@@ -91,20 +91,20 @@ def bench_main(args: argparse.Namespace) -> int:
     u = paper_like_feedforward_v(rig, n, period)
     simulated_s = n * period
 
-    print("bench: warm-up (numba compile or cache load)...", file=sys.stderr, flush=True)
+    print("plant: warm-up (numba compile or cache load)...", file=sys.stderr, flush=True)
     warm = RigSimulator(rig)
     start = time.perf_counter()
     for uk in u[:500].tolist():
         warm.advance(uk, period)
     warm.simulate(u[:10], period)
-    print(f"bench: warm-up took {time.perf_counter() - start:.2f} s", file=sys.stderr, flush=True)
+    print(f"plant: warm-up took {time.perf_counter() - start:.2f} s", file=sys.stderr, flush=True)
 
     sim = RigSimulator(rig)
     walls = []
     for i in range(repeats):
         wall = time_plant(sim, u, period)
         walls.append(wall)
-        print(f"bench: plant run {i + 1}/{repeats}: {wall * 1e3:.1f} ms wall, {simulated_s / wall:.0f}x real time",
+        print(f"plant run {i + 1}/{repeats}: {wall * 1e3:.1f} ms wall, {simulated_s / wall:.0f}x real time",
               file=sys.stderr, flush=True)
     median = statistics.median(walls)
     s = sim.state
