@@ -262,3 +262,35 @@ def test_help_explains_every_option():
     for option in ["--config", "--law", "--lcm-url", "--channel-prefix", "--clock", "--period",
                    "--watchdog-timeout", "--rt-priority", "--cpu", "--no-mlock", "--require-rt"]:
         assert option in out.stdout
+
+
+def test_internal_clock_mode_steps_on_its_own_deadlines(controller_config, rig):
+    """--clock internal: commands come on the controller's own clock, on the
+    newest sample; the counters for stale samples and missed deadlines are
+    live. Nothing here asserts a timing: only that the mode works."""
+    url = free_udpm_url()
+    with ControllerProcess(controller_config, url, ["--clock", "internal", "--watchdog-timeout", "1.0"]) as proc, \
+            LockstepLink(url) as link:
+        assert "clock internal (1000 us)" in proc.stdout_lines[0]
+        sim = RigSimulator(rig, seed=2)
+        sample = sim.sample
+        for seq in range(1, 301):
+            msg = link.types.sensor_t()
+            msg.utime, msg.seq = T0_US + 1000 * seq, seq
+            msg.position_m, msg.velocity_m_s = sample.position_m, sample.velocity_m_s
+            msg.pressure_p_pa, msg.pressure_n_pa = sample.pressure_p_pa, sample.pressure_n_pa
+            link.lc.publish(link.channels.sensor, msg.encode())
+            if seq == 50:
+                link.request(link.types.request_t.ENABLE)
+            link.pump(0.001)
+            u = link.statuses[-1].u_v if link.statuses else 0.0
+            _, sample = sim.advance(u, DT)
+        link.pump(0.05)
+    running = [s for s in link.statuses if s.state == link.types.status_t.RUNNING]
+    assert running, "the controller was enabled and stepped"
+    last = link.statuses[-1]
+    # It ticks whether or not a sample came: the status count runs ahead of
+    # the samples once they stop (stale samples), and every status is a step.
+    assert last.stale_samples > 0
+    assert last.seq >= len({s.sensor_seq for s in link.statuses})
+    assert last.rejected_samples == 0 and last.decode_failures == 0
