@@ -74,6 +74,14 @@ INSTANTIATE_TEST_SUITE_P(
         BadFile{R"(boundary_width = [^\n]*)", "", "missing key smc_boundary.boundary_width"},
         BadFile{R"(\[smc\])", "[smc", "Error while parsing table header"}));
 
+TEST(ControllerConfig, AFixedSurfaceLawMayHaveItsOwnSlopes) {
+  const std::string path = with_line(R"(\[smc\]\n)", "[smc]\nc = [100.0, 20.0]\n");
+  const ControllerConfig c = load_controller_config(path);
+  EXPECT_EQ(c.smc.c, Eigen::Vector2d(100.0, 20.0));
+  const ControllerConfig reference = load_controller_config(kReference);
+  EXPECT_EQ(c.smc_boundary.smc.c, reference.smc_boundary.smc.c) << "the others keep theirs";
+}
+
 TEST(ControllerConfig, AMissingFileIsAClearError) {
   EXPECT_THROW((void)load_controller_config("/nonexistent/amsmc.toml"), ConfigError);
 }

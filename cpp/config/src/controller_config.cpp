@@ -146,16 +146,21 @@ ControllerConfig read_controller(const Reader& r, const std::string& path) {
   c.model = read_model(r);
   c.velocity.tau_s = r.number_or("estimator.velocity_filter_tau_s", 0.002);
   c.velocity.order = r.integer_or("estimator.velocity_filter_order", 2);
+  c.velocity.pressure_filter_tau_s = r.number_or("estimator.pressure_filter_tau_s", 0.0);
 
+  // Each fixed-surface law may have its own c; [surface].c is the default.
   const Eigen::Vector2d surface = r.vector<2>("surface.c");
-  c.smc.c = surface;
+  auto surface_of = [&](const std::string& law) {
+    return r.find(law + ".c") != nullptr ? r.vector<2>(law + ".c") : surface;
+  };
+  c.smc.c = surface_of("smc");
   c.smc.eta = r.number("smc.eta");
   c.smc.common = common;
-  c.smc_boundary.smc.c = surface;
+  c.smc_boundary.smc.c = surface_of("smc_boundary");
   c.smc_boundary.smc.eta = r.number("smc_boundary.eta");
   c.smc_boundary.smc.common = common;
   c.smc_boundary.boundary_width = r.number("smc_boundary.boundary_width");
-  c.super_twisting.c = surface;
+  c.super_twisting.c = surface_of("super_twisting");
   c.super_twisting.lambda = r.number("super_twisting.lambda");
   c.super_twisting.alpha = r.number("super_twisting.alpha");
   c.super_twisting.common = common;
@@ -179,6 +184,7 @@ ControllerConfig read_controller(const Reader& r, const std::string& path) {
   // Construct everything once: the constructors are the validation.
   check(r, [&] { PneumaticControlModel model(c.model); });
   check(r, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
+  check(r, [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "estimator.pressure_filter"); });
   for (const std::string& law : law_names()) check(r, [&] { (void)make_law(c, law); });
   return c;
 }

@@ -37,7 +37,9 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       settings_(settings),
       model_(config.model),
       law_(make_law(config, config.law)),
-      velocity_(config.velocity.tau_s, config.velocity.order, "estimator.velocity_filter") {
+      velocity_(config.velocity.tau_s, config.velocity.order, "estimator.velocity_filter"),
+      pressure_p_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
+      pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter") {
   validate_loop_settings(settings, config.source);
   status_.law = law_->name();
   command_.u_v = config_.safe_command_v;
@@ -193,6 +195,9 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   // The velocity estimate runs in every state, so it is settled when enabled.
   const double v_estimate = velocity_.update(s.position_m, have_sample_ ? dt : 0.0);
   const double v = std::isnan(s.velocity_m_s) ? v_estimate : s.velocity_m_s;
+  const double step_dt = have_sample_ ? dt : 0.0;
+  const double pp = pressure_p_.update(s.pressure_p_pa, step_dt);
+  const double pn = pressure_n_.update(s.pressure_n_pa, step_dt);
   have_sample_ = true;
   last_utime_us_ = s.utime_us;
   last_receipt_us_ = now_us;
@@ -218,7 +223,7 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
     r(0) = hold_position_m_;
   }
   PneumaticControlModel::State x;
-  x << s.position_m, v, s.pressure_p_pa, s.pressure_n_pa;
+  x << s.position_m, v, pp, pn;
   const AffineTerms<3> terms = model_.evaluate(x);
   const ControlOutput out = law_->compute(terms, r.head<4>(), dt);
 

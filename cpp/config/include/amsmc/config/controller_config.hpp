@@ -30,8 +30,9 @@ inline const std::vector<std::string>& law_names() {
 }
 
 struct VelocityEstimatorParameters {
-  double tau_s = 0.002;
+  double tau_s = 0.002;              ///< filtered differentiator of position
   int order = 2;
+  double pressure_filter_tau_s = 0.0;  ///< first-order low-pass of both pressures, 0 = none
 };
 
 /// Everything the controller needs, for the pneumatic model (n = 3).

@@ -54,4 +54,29 @@ class FilteredDifferentiator {
   double smoothed_ = 0.0;
 };
 
+/// First-order low-pass, backward Euler on the measured step: y' = (x - y) / tau.
+/// tau = 0 passes the input through. The first sample after reset() initialises it.
+class FirstOrderLowPass {
+ public:
+  explicit FirstOrderLowPass(double tau_s = 0.0, const std::string& name = "low_pass") : tau_(tau_s) {
+    require_non_negative(name + ".tau_s", tau_s);
+  }
+  void reset() { initialised_ = false; }
+  double update(double x, double dt) {
+    if (!initialised_ || tau_ == 0.0) {
+      y_ = x;
+      initialised_ = true;
+      return y_;
+    }
+    if (dt > 0.0) y_ += dt / (tau_ + dt) * (x - y_);
+    return y_;
+  }
+  [[nodiscard]] double output() const { return y_; }
+
+ private:
+  double tau_;
+  bool initialised_ = false;
+  double y_ = 0.0;
+};
+
 }  // namespace amsmc

@@ -79,6 +79,7 @@ class ControlLoop {
   PneumaticControlModel model_;
   std::unique_ptr<ControlLaw<3>> law_;
   FilteredDifferentiator velocity_;
+  FirstOrderLowPass pressure_p_, pressure_n_;
 
   LoopState state_ = LoopState::kIdle;
   Command command_;
