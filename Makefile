@@ -17,8 +17,9 @@ export PYTHONPATH := $(abspath $(BUILD))/lcmtypes
 
 all: build
 
-$(DEPS_STAMP): tools/ensure_debian_deps.sh
+$(DEPS_STAMP): tools/ensure_debian_deps.sh tools/ensure_host_settings.sh
 	@bash tools/ensure_debian_deps.sh
+	@bash tools/ensure_host_settings.sh
 	@mkdir -p $(BUILD) && touch $@
 
 deps: $(DEPS_STAMP)

@@ -7,6 +7,7 @@ call it without a subprocess.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 
 __all__ = ["build_parser", "main"]
@@ -29,6 +30,27 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from pybench.benchmarks import bench_main
 
     return bench_main(args)
+
+
+def _cmd_plant(args: argparse.Namespace) -> int:
+    from pybench.plant_node import plant_main
+
+    return plant_main(args)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pybench.runner import run_scenario
+    from pybench.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.law:
+            scenario = scenario.for_law(args.law)
+    except ScenarioError as error:
+        print(f"pybench run: {error}", file=sys.stderr)
+        return 2
+    result = run_scenario(scenario, args.out, progress=not args.no_progress)
+    return 0 if result.passed else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,6 +78,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=5,
                    help="timed repetitions of the 9 s trajectory; the median is reported (default 5)")
     p.set_defaults(func=_cmd_bench)
+    p = sub.add_parser("run", help="run one scenario end to end: controller, plant, logger, metrics, figures")
+    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_like.toml")
+    p.add_argument("--out", required=True, help="directory for the log, figures and metrics.json")
+    p.add_argument("--law", help="override the scenario's control law")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("plant", help="run the simulated rig as an LCM plant node for one scenario")
+    p.add_argument("--scenario", required=True, help="scenario TOML file")
+    p.add_argument("--lcm-url", required=True, help="LCM URL shared with the controller")
+    p.add_argument("--channel-prefix", default="", help="channel prefix (as the controller's)")
+    p.add_argument("--law", help="override the scenario's control law (only recorded here)")
+    p.add_argument("--out", help="directory for truth.npz")
+    p.add_argument("--progress", action="store_true", help="print 'progress k n' lines")
+    p.set_defaults(func=_cmd_plant)
     return parser
 
 

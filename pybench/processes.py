@@ -28,14 +28,32 @@ def controller_binary() -> Path:
     return path
 
 
+def _try_fifo(priority: int):
+    """A preexec function: SCHED_FIFO at ``priority`` for the child and its threads, if allowed."""
+
+    def apply() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (PermissionError, OSError):
+            pass  # not allowed here: the child runs at normal priority
+
+    return apply
+
+
 @dataclass
 class ManagedProcess:
-    """A child process whose output is collected by background threads."""
+    """A child process whose output is collected by background threads.
+
+    ``fifo_priority`` > 0 asks for SCHED_FIFO at that priority (root or
+    LimitRTPRIO); :attr:`realtime` says whether it was granted.
+    """
 
     args: list[str]
     proc: subprocess.Popen | None = None
     stdout_lines: list[str] = field(default_factory=list)
     stderr_lines: list[str] = field(default_factory=list)
+    fifo_priority: int = 0
+    realtime: bool = False
 
     def start(self) -> "ManagedProcess":
         self.proc = subprocess.Popen(
@@ -45,7 +63,13 @@ class ManagedProcess:
             stdin=subprocess.DEVNULL,
             text=True,
             start_new_session=True,  # its own process group: Ctrl-C here does not hit it twice
+            preexec_fn=_try_fifo(self.fifo_priority) if self.fifo_priority > 0 else None,
         )
+        if self.fifo_priority > 0:
+            try:
+                self.realtime = os.sched_getscheduler(self.proc.pid) == os.SCHED_FIFO
+            except OSError:
+                self.realtime = False
         for stream, sink in ((self.proc.stdout, self.stdout_lines), (self.proc.stderr, self.stderr_lines)):
             threading.Thread(target=self._collect, args=(stream, sink), daemon=True).start()
         return self

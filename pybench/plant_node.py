@@ -1,0 +1,225 @@
+"""The plant node: the simulated rig as an LCM process (``python -m pybench plant``).
+
+It publishes ``sensor_t`` every sample and applies the ``command_t`` that comes
+back, and it plays the scenario's events at exact sample indices: ENABLE, the
+trajectory, e-stops and sensor faults. Events go out on the same LCM socket
+just before the sample they belong to, so the controller sees them in that
+order.
+
+Modes:
+
+* ``lockstep``: after publishing sample k the node waits for the command that
+  answers it, then integrates the rig over one period with that command. The
+  run is deterministic: the same scenario gives the same command log, bit for
+  bit, however fast the machine is.
+* ``realtime``: the node keeps its own 1 kHz clock (absolute deadlines), and
+  applies the newest command it has received; late or missing commands are
+  counted.
+
+Sample k is taken at run time ``t = k T`` and stamped ``utime = T0 + k T``
+(microseconds, T0 = 1 s so that no utime is 0). The true state at every sample
+and the command applied after it are saved as ``truth.npz`` for the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pybench.lcm_link import Channels, import_lcmtypes
+from pybench.scenario import Scenario, load_scenario
+from pybench.simulator import RigSimulator
+
+__all__ = ["PlantRun", "T0_US", "plant_main", "run_plant"]
+
+T0_US = 1_000_000
+
+
+@dataclass(frozen=True)
+class PlantRun:
+    """What the plant did, one row per sample (index k = 0..n-1, run time k T).
+
+    Attributes
+    ----------
+    t_s, y_m, v_m_s, p_p_pa, p_n_pa : ndarray, shape (n,)
+        True rig state at each sample (s, m, m/s, Pa abs).
+    u_v : ndarray, shape (n,)
+        Valve command applied over the period after each sample (V).
+    sent : ndarray of bool, shape (n,)
+        Whether the sample was published (False during a sensor dropout).
+    wall_s : float
+        Wall time of the run loop.
+    late_commands : int
+        Realtime mode: periods that ended without a new command.
+    """
+
+    t_s: np.ndarray
+    y_m: np.ndarray
+    v_m_s: np.ndarray
+    p_p_pa: np.ndarray
+    p_n_pa: np.ndarray
+    u_v: np.ndarray
+    sent: np.ndarray
+    wall_s: float
+    late_commands: int = 0
+
+    def save(self, path: Path) -> None:
+        np.savez(path, t_s=self.t_s, y_m=self.y_m, v_m_s=self.v_m_s, p_p_pa=self.p_p_pa, p_n_pa=self.p_n_pa,
+                 u_v=self.u_v, sent=self.sent, wall_s=self.wall_s, late_commands=self.late_commands)
+
+
+class _Events:
+    """The scenario's events by sample index."""
+
+    def __init__(self, scenario: Scenario, period_s: float) -> None:
+        def k(t: float) -> int:
+            return int(round(t / period_s))
+
+        self.enable_k = k(scenario.enable_at_s)
+        self.trajectory_k = self.enable_k + 1
+        self.trajectory_start_utime = T0_US + k(scenario.trajectory_start_s) * int(round(period_s * 1e6))
+        self.dropped: set[int] = set()
+        self.nan: set[int] = set()
+        self.estop: set[int] = set()
+        for f in scenario.faults:
+            if f.kind == "sensor_dropout":
+                self.dropped.update(range(k(f.at_s), k(f.at_s) + max(1, k(f.duration_s))))
+            elif f.kind == "sensor_nan":
+                self.nan.add(k(f.at_s))
+            elif f.kind == "estop":
+                self.estop.add(k(f.at_s))
+
+
+def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), progress=None,
+              answer_timeout_s: float = 5.0) -> PlantRun:
+    """Run the scenario's plant side against a controller listening on ``url``.
+
+    Parameters
+    ----------
+    progress : callable(k, n) or None
+        Called every 100 samples.
+    answer_timeout_s : float
+        Lockstep: wall seconds to wait for a command before giving up (TimeoutError).
+    """
+    import lcm
+
+    types = import_lcmtypes()
+    rig = scenario.rig
+    period = rig.sampling.period_s
+    period_us = int(round(period * 1e6))
+    n = scenario.samples
+    events = _Events(scenario, period)
+    sim = RigSimulator(rig, seed=scenario.seed)
+    lc = lcm.LCM(url)
+
+    answer = {"seq": -1, "u": 0.0}
+    command_t = types.command_t
+
+    def on_command(_channel: str, data: bytes) -> None:
+        msg = command_t.decode(data)
+        answer["seq"], answer["u"] = msg.sensor_seq, msg.u_v
+
+    sub = lc.subscribe(channels.command, on_command)
+    sensor = types.sensor_t()
+    request = types.request_t()
+    request_seq = 0
+
+    def send_request(action: int, k: int) -> None:
+        nonlocal request_seq
+        request_seq += 1
+        request.utime, request.seq, request.action = T0_US + k * period_us, request_seq, action
+        lc.publish(channels.request, request.encode())
+
+    def send_trajectory(k: int) -> None:
+        msg = types.trajectory_t()
+        knots = scenario.trajectory.knots
+        msg.utime, msg.seq, msg.start_utime = T0_US + k * period_us, 1, events.trajectory_start_utime
+        msg.num_knots = len(knots)
+        for i, (t, y, v, a, j) in enumerate(knots):
+            msg.t_s[i], msg.y_m[i], msg.v_m_s[i], msg.a_m_s2[i], msg.j_m_s3[i] = t, y, v, a, j
+        lc.publish(channels.trajectory, msg.encode())
+
+    rows = np.empty((n, 6))
+    sent = np.ones(n, dtype=bool)
+    u = 0.0
+    late = 0
+    lockstep = scenario.mode == "lockstep"
+    state = sim.state
+    sample = sim.sample
+    start = time.perf_counter()
+    next_deadline = start
+    try:
+        for k in range(n):
+            if k == events.enable_k:
+                send_request(types.request_t.ENABLE, k)
+            if k == events.trajectory_k:
+                send_trajectory(k)
+            if k in events.estop:
+                send_request(types.request_t.ESTOP, k)
+            rows[k] = (k * period, state.y_m, state.v_m_per_s, state.p_p_pa, state.p_n_pa, 0.0)
+            if k in events.dropped:
+                sent[k] = False
+            else:
+                sensor.utime, sensor.seq = T0_US + k * period_us, k + 1
+                sensor.position_m = math.nan if k in events.nan else sample.position_m
+                sensor.velocity_m_s = sample.velocity_m_s
+                sensor.pressure_p_pa, sensor.pressure_n_pa = sample.pressure_p_pa, sample.pressure_n_pa
+                lc.publish(channels.sensor, sensor.encode())
+                if lockstep:
+                    deadline = time.monotonic() + answer_timeout_s
+                    while answer["seq"] != k + 1:
+                        remaining = deadline - time.monotonic()
+                        if remaining <= 0:
+                            raise TimeoutError(f"no command answered sensor seq {k + 1} (t = {k * period:.3f} s) "
+                                               f"within {answer_timeout_s} s: is the controller running on {url}?")
+                        lc.handle_timeout(max(1, int(remaining * 1000)))
+                    u = answer["u"]
+            if not lockstep:
+                next_deadline += period
+                got = answer["seq"]
+                while (remaining := next_deadline - time.perf_counter()) > 0:
+                    lc.handle_timeout(max(0, int(remaining * 1000)))
+                if answer["seq"] == got and sent[k]:
+                    late += 1
+                u = answer["u"]
+            rows[k, 5] = u
+            state, sample = sim.advance(u, period)
+            if progress is not None and k % 100 == 0:
+                progress(k, n)
+    finally:
+        lc.unsubscribe(sub)
+    wall = time.perf_counter() - start
+    if progress is not None:
+        progress(n, n)
+    return PlantRun(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5], sent, wall, late)
+
+
+def plant_main(args: argparse.Namespace) -> int:
+    """``python -m pybench plant``: run one scenario's plant side; prints progress lines."""
+    scenario = load_scenario(args.scenario)
+    if args.law:
+        scenario = scenario.for_law(args.law)
+    out = Path(args.out) if args.out else None
+
+    def progress(k: int, n: int) -> None:
+        print(f"progress {k} {n}", flush=True)
+
+    print(f"plant: {scenario.name}, {scenario.mode}, {scenario.samples} samples, seed {scenario.seed}", flush=True)
+    try:
+        run = run_plant(scenario, args.lcm_url, Channels(args.channel_prefix), progress if args.progress else None)
+    except TimeoutError as error:
+        print(f"plant: {error}", file=sys.stderr, flush=True)
+        return 3
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        run.save(out / "truth.npz")
+    print(f"plant: done, {len(run.t_s)} samples in {run.wall_s:.2f} s wall "
+          f"({len(run.t_s) * scenario.rig.sampling.period_s / run.wall_s:.1f}x real time), "
+          f"late commands {run.late_commands}", flush=True)
+    return 0

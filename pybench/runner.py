@@ -1,0 +1,241 @@
+"""``python -m pybench run``: one scenario, end to end, with real processes.
+
+1. The scenario is validated completely (:func:`pybench.scenario.load_scenario`)
+   before anything starts.
+2. On a fresh udpm URL (``ttl=0``, a free port): the real ``lcm-logger`` records
+   every channel into ``DIR/run.lcmlog``; ``amsmc-controller`` starts with the
+   scenario's controller file (law set, valve polynomials scaled for model-error
+   runs: ``DIR/controller.toml``); the plant (:func:`pybench.plant_node.run_plant`)
+   runs the rig in this process, in lockstep or real time, with a progress bar
+   on runs longer than a second.
+3. Everything is stopped cleanly, whatever happens (Ctrl-C included): the
+   controller with SIGTERM (it publishes its safe command and prints its
+   counters), the logger with SIGINT (it flushes), SIGKILL after a grace period.
+4. The log is read back and checked for completeness; the metrics
+   (:mod:`pybench.metrics`) are computed from it, as on a real rig (measured
+   position against the reference); the figures are drawn; ``DIR/metrics.json``
+   holds the metrics, the pass criteria and the verdict.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pybench.lcm_link import Channels, free_udpm_url
+from pybench.plant_node import T0_US, run_plant
+from pybench.processes import ControllerProcess, ManagedProcess
+from pybench.scenario import Scenario, scaled_controller_text
+
+__all__ = ["RunResult", "lcm_logger_binary", "print_metrics_table", "run_scenario"]
+
+
+LOGGER_RECV_BUF = 16 * 1024 * 1024
+LOGGER_FIFO_PRIORITY = 10
+
+
+def lcm_logger_binary() -> Path:
+    """The real ``lcm-logger`` executable of the lcm wheel.
+
+    Not the ``.venv/bin/lcm-logger`` entry point: that is a Python wrapper that
+    SIGKILLs the logger when it gets SIGINT itself, losing what was not flushed.
+    """
+    import lcm
+
+    path = (Path(lcm.LCM_BIN_DIR) / "lcm-logger").resolve()
+    if not path.exists():
+        found = shutil.which("lcm-logger")
+        if found is None:
+            raise FileNotFoundError("lcm-logger not found: install the lcm wheel (make venv)")
+        path = Path(found)
+    return path
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The outcome of one scenario run."""
+
+    scenario: str
+    law: str
+    out_dir: Path
+    metrics: dict
+    passed: bool
+    failures: tuple[str, ...]
+    complete: bool
+    missing: str
+    controller_summary: str
+    wall_s: float
+    arrays: object = field(default=None, repr=False)
+
+
+class _Progress:
+    """A one-line progress bar on stderr, shown once a run has taken a second."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label, self.enabled = label, enabled
+        self.start = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, k: int, n: int) -> None:
+        if not self.enabled or (not self.shown and time.perf_counter() - self.start < 1.0):
+            return
+        self.shown = True
+        width = 30
+        done = int(width * k / max(n, 1))
+        sys.stderr.write(f"\r  {self.label:<28} [{'#' * done}{'.' * (width - done)}] {100 * k / max(n, 1):5.1f} %")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def _wait_for_logger(logger: ManagedProcess, url: str, log_path: Path, timeout_s: float = 10.0) -> None:
+    """Publish probes until the logger has written one: it is subscribed from then on."""
+    import lcm
+
+    lc = lcm.LCM(url)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        lc.publish("AMSMC_BENCH_PROBE", b"probe")
+        time.sleep(0.05)
+        if log_path.exists() and log_path.stat().st_size > 0:
+            return
+        if logger.proc.poll() is not None:
+            raise RuntimeError(f"lcm-logger exited with {logger.proc.returncode}: {' '.join(logger.stderr_lines)}")
+    raise TimeoutError(f"lcm-logger wrote nothing to {log_path} within {timeout_s} s")
+
+
+def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True, figures: bool = True,
+                 verbose: bool = True) -> RunResult:
+    """Run ``scenario`` end to end into ``out_dir`` (created; its log and results replaced)."""
+    from pybench.figures import plot_run
+    from pybench.logs import check_complete, read_log
+    from pybench.metrics import metrics_from_log, run_arrays_from_log
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "run.lcmlog"
+    if log_path.exists():
+        log_path.unlink()
+    controller_file = out / "controller.toml"
+    controller_file.write_text(scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale,
+                                                      scenario.psi_scale))
+    url = free_udpm_url()
+    channels = Channels()
+    bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
+    start = time.perf_counter()
+    # The logger must keep every message. LCM drops what a receiver has not
+    # dispatched once ~30 messages queue up (about 1.5 ms of a lockstep run), so
+    # the logger gets SCHED_FIFO where the machine allows it, and a large socket
+    # buffer (tools/ensure_host_settings.sh lets the kernel grant it). Whether it
+    # kept everything is checked on the log afterwards, not assumed.
+    logger = ManagedProcess([str(lcm_logger_binary()), f"--lcm-url={url}&recv_buf_size={LOGGER_RECV_BUF}",
+                             "--quiet", "--flush-interval=50", str(log_path)], fifo_priority=LOGGER_FIFO_PRIORITY)
+    controller = ControllerProcess(controller_file, url, ["--watchdog-timeout", repr(scenario.watchdog_s)])
+    try:
+        logger.start()
+        _wait_for_logger(logger, url, log_path)
+        controller.start()
+        plant = run_plant(scenario, url, channels, progress=bar)
+        plant.save(out / "truth.npz")
+        time.sleep(0.2)  # the last statuses leave the controller's publisher thread
+    finally:
+        bar.close()
+        code = controller.stop()
+        # SIGINT is lcm-logger's clean stop (it flushes and closes the file).
+        if logger.proc is not None and logger.proc.poll() is None:
+            time.sleep(0.1)
+            os.killpg(logger.proc.pid, signal.SIGINT)
+        logger.stop()
+    wall = time.perf_counter() - start
+    summary = next((line for line in controller.stdout_lines if "stopped in" in line), "")
+    if code != 0:
+        raise RuntimeError(f"amsmc-controller exited with {code}: {' | '.join(controller.stderr_lines[-5:])}")
+
+    contents = read_log(log_path)
+    completeness = check_complete(contents)
+    start_utime = T0_US + int(round(scenario.trajectory_start_s / scenario.rig.sampling.period_s)) * int(
+        round(scenario.rig.sampling.period_s * 1e6))
+    arrays = run_arrays_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime,
+                                 name=scenario.law)
+    metrics = metrics_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime).to_dict()
+    metrics["lockstep_realtime_factor"] = plant.t_s.size * scenario.rig.sampling.period_s / plant.wall_s
+    metrics["log_complete"] = bool(completeness.complete)
+    metrics["logger_realtime"] = logger.realtime
+
+    failures = []
+    for criterion in scenario.criteria:
+        value = metrics.get(criterion.metric)
+        if not criterion.check(value):
+            failures.append(f"{criterion.describe()} (got {value})")
+    if not completeness.complete:
+        failures.append(f"log incomplete: {completeness.describe()}")
+    passed = not failures
+    metrics["passed"] = passed
+    missing = "" if completeness.complete else completeness.describe()
+
+    record = {
+        "scenario": scenario.name, "law": scenario.law, "seed": scenario.seed, "mode": scenario.mode,
+        "rig_overrides": scenario.rig_overrides, "phi_scale": scenario.phi_scale, "psi_scale": scenario.psi_scale,
+        "criteria": [c.describe() for c in scenario.criteria], "failures": failures, "log": str(log_path),
+        "log_missing": missing, "controller_summary": summary, "wall_s": wall, **metrics,
+    }
+    (out / "metrics.json").write_text(json.dumps(record, indent=2, default=_json_default) + "\n")
+    if figures:
+        plot_run(arrays, out / "figures", f"{scenario.name}: {scenario.law}")
+    result = RunResult(scenario.name, scenario.law, out, metrics, passed, tuple(failures), completeness.complete,
+                       missing, summary, wall, arrays)
+    if verbose:
+        print_metrics_table([result])
+        for f in failures:
+            print(f"  FAILED: {f}")
+        print(f"  results in {out}")
+    return result
+
+
+def _json_default(value):
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating,)):
+        return float(value)
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, dict) or hasattr(value, "items"):
+        return dict(value)
+    raise TypeError(f"not JSON serialisable: {value!r}")
+
+
+def _fmt(value, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "NO"
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.{digits}f}"
+
+
+def print_metrics_table(results: list[RunResult]) -> None:
+    """The Table 1 metrics and more, one row per run."""
+    header = (f"{'run':<30} {'max|e| dyn':>10} {'mean|e| st':>10} {'TV(u)':>9} {'HF u':>7} {'HF p':>8} "
+              f"{'faults':>6} {'gaps':>5} {'lat us':>7} {'xRT':>6} {'pass':>5}")
+    print(header)
+    print(f"{'':<30} {'mm':>10} {'mm':>10} {'V/s':>9} {'V rms':>7} {'Pa rms':>8}")
+    for r in results:
+        m = r.metrics
+        print(f"{(r.scenario + ' ' + r.law)[:30]:<30} {_fmt(m['max_dynamic_error_mm']):>10} "
+              f"{_fmt(m['mean_static_error_mm']):>10} {_fmt(m['chatter_tv_v_per_s'], 1):>9} "
+              f"{_fmt(m['chatter_hf_rms_v']):>7} {_fmt(m['pressure_hf_rms_pa'], 0):>8} {_fmt(m['faults']):>6} "
+              f"{_fmt(m['sequence_gaps']):>5} {_fmt(m['latency_median_us'], 1):>7} "
+              f"{_fmt(m['lockstep_realtime_factor'], 1):>6} {_fmt(r.passed):>5}")
