@@ -40,10 +40,14 @@ test: build
 	ctest --test-dir $(BUILD) --output-on-failure --no-tests=error -j $(JOBS)
 	$(PY) -m pytest -q
 
+# The main job: every law on the paper-like scenario on the simulated rig, our
+# Table 1 beside the paper's (out/demo). First, in a second, the offline check
+# that the laws and the control model agree (out/offline).
 demo: build
 	$(BUILD)/cpp/amsmc-offline --config config/reference_controller.toml \
-	    --trajectory config/trajectories/paper_like.toml --out out/demo
-	$(PY) -m pybench plot-offline out/demo
+	    --trajectory config/trajectories/paper_like.toml --out out/offline --max-error-mm smc=1.0
+	$(PY) -m pybench plot-offline out/offline
+	$(PY) -m pybench compare scenarios/paper_like.toml --out out/demo
 
 bench: build
 	$(BUILD)/cpp/amsmc-bench-core

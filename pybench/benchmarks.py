@@ -29,7 +29,7 @@ import numpy as np
 from pybench.rig_config import RigConfig, load_rig_config
 from pybench.simulator import RigSimulator
 
-__all__ = ["bench_main", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
+__all__ = ["bench_main", "lockstep_bench", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
 
 SAMPLE_PERIOD_S = 1.0e-3
 MOVES_M = ((0.0, 0.125), (0.125, -0.125), (-0.125, 0.0))
@@ -113,4 +113,57 @@ def bench_main(args: argparse.Namespace) -> int:
     print(f"plant: median {median * 1e6 / n:.2f} us per step over {repeats} runs "
           f"(fastest {min(walls) * 1e6 / n:.2f} us); final y = {s.y_m * 1e3:.1f} mm")
     print(f"bench: plant_realtime_factor {simulated_s / median:.1f} x")
+    if not getattr(args, "plant_only", False):
+        lockstep_bench()
     return 0
+
+
+def lockstep_bench(repeats: int = 3) -> dict[str, float]:
+    """The lockstep closed loop of the 9 s paper-like scenario, beside its floor.
+
+    The same plant loop (:func:`pybench.plant_node.run_plant`) runs, in
+    alternation, against ``amsmc-controller`` (the closed loop) and against a
+    bare LCM echo (``amsmc-bench-loop --echo``: sensor_t in, command_t out, no
+    control), ``repeats`` times each; the medians are compared. No logger
+    runs, so the figure is the loop's own. Prints ``bench:`` lines and returns
+    the figures.
+    """
+    import dataclasses
+
+    from pybench.lcm_link import build_dir, free_udpm_url
+    from pybench.plant_node import run_plant
+    from pybench.processes import ControllerProcess, ManagedProcess
+    from pybench.scenario import load_scenario
+
+    repo = Path(__file__).resolve().parents[1]
+    scenario = load_scenario(repo / "scenarios" / "paper_like.toml")
+    scenario = dataclasses.replace(scenario, duration_s=scenario.trajectory_start_s + scenario.trajectory.duration_s)
+    echo_binary = build_dir() / "cpp" / "amsmc-bench-loop"
+    walls = {"controller": [], "echo": []}
+    for i in range(repeats):
+        for peer in ("controller", "echo"):
+            url = free_udpm_url()
+            if peer == "controller":
+                proc = ControllerProcess(scenario.controller_path, url, ["--watchdog-timeout", "5"])
+            else:
+                proc = ManagedProcess([str(echo_binary), "--echo", url, "--rt-priority", "0"])
+            with proc:
+                proc.wait_for_line("ready")
+                run = run_plant(scenario, url)
+            walls[peer].append(run.wall_s)
+            print(f"lockstep run {i + 1}/{repeats} against the {peer}: {run.wall_s:.3f} s wall, "
+                  f"{scenario.duration_s / run.wall_s:.1f}x real time", file=sys.stderr, flush=True)
+    loop, floor = statistics.median(walls["controller"]), statistics.median(walls["echo"])
+    figures = {
+        "lockstep_wall_s": loop,
+        "lockstep_realtime_factor": scenario.duration_s / loop,
+        "lockstep_echo_floor_realtime_factor": scenario.duration_s / floor,
+        "lockstep_vs_echo_ratio": loop / floor,
+    }
+    print(f"lockstep: {scenario.samples} samples ({scenario.duration_s:g} s simulated) of {scenario.name}, "
+          f"Python plant <-> amsmc-controller over udpm, median of {repeats}")
+    print(f"bench: lockstep_wall_s {figures['lockstep_wall_s']:.3f} s")
+    print(f"bench: lockstep_realtime_factor {figures['lockstep_realtime_factor']:.1f} x")
+    print(f"bench: lockstep_echo_floor_realtime_factor {figures['lockstep_echo_floor_realtime_factor']:.1f} x")
+    print(f"bench: lockstep_vs_echo_ratio {figures['lockstep_vs_echo_ratio']:.2f} x")
+    return figures

@@ -53,6 +53,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if result.passed else 1
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from pybench.scenario import load_scenario
+    from pybench.tuning import tune
+
+    tune(load_scenario(args.scenario), args.out, laws=args.law or ("smc", "smc-boundary", "super-twisting", "amsmc"),
+         rounds=tuple(args.round or (1, 2)))
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from pybench.comparison import compare
+    from pybench.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as error:
+        print(f"pybench compare: {error}", file=sys.stderr)
+        return 2
+    compare(scenario, args.out, progress=not args.no_progress)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m pybench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -77,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rig TOML file (default: config/reference_rig.toml of this checkout)")
     p.add_argument("--repeats", type=int, default=5,
                    help="timed repetitions of the 9 s trajectory; the median is reported (default 5)")
+    p.add_argument("--plant-only", action="store_true", help="only the plant benchmark (no lockstep loop)")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("run", help="run one scenario end to end: controller, plant, logger, metrics, figures")
     p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_like.toml")
@@ -84,6 +107,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--law", help="override the scenario's control law")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("compare", help="every law on one scenario: our Table 1 beside the paper's (make demo)")
+    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_like.toml")
+    p.add_argument("--out", required=True, help="directory for every run, the figures and comparison.json")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("tune", help="the same tuning grid for every law on one scenario (slow: 12 runs a law)")
+    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_like.toml")
+    p.add_argument("--out", required=True, help="directory for the runs and tuning.json")
+    p.add_argument("--law", action="append", help="only this law (repeatable)")
+    p.add_argument("--round", action="append", type=int, choices=(1, 2), help="only this round (repeatable)")
+    p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("plant", help="run the simulated rig as an LCM plant node for one scenario")
     p.add_argument("--scenario", required=True, help="scenario TOML file")

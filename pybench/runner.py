@@ -234,7 +234,7 @@ def print_metrics_table(results: list[RunResult]) -> None:
     print(f"{'':<30} {'mm':>10} {'mm':>10} {'V/s':>9} {'V rms':>7} {'Pa rms':>8}")
     for r in results:
         m = r.metrics
-        print(f"{(r.scenario + ' ' + r.law)[:30]:<30} {_fmt(m['max_dynamic_error_mm']):>10} "
+        print(f"{r.scenario[:30]:<30} {_fmt(m['max_dynamic_error_mm']):>10} "
               f"{_fmt(m['mean_static_error_mm']):>10} {_fmt(m['chatter_tv_v_per_s'], 1):>9} "
               f"{_fmt(m['chatter_hf_rms_v']):>7} {_fmt(m['pressure_hf_rms_pa'], 0):>8} {_fmt(m['faults']):>6} "
               f"{_fmt(m['sequence_gaps']):>5} {_fmt(m['latency_median_us'], 1):>7} "

@@ -42,6 +42,8 @@ A scenario is a TOML file (``scenarios/*.toml``)::
     max_dynamic_error_mm = 2.0
     faults = 0
     chatter_tv_v_per_s = { max = 100.0 }   # or { min = ..., max = ... }
+    [criteria.smc]           # a law's own criteria replace the common ones, metric by metric
+    max_dynamic_error_mm = 40.0
 
 :func:`load_scenario` refuses, with a :class:`ScenarioError` naming the key and the
 value, anything that would make a run fail later: unknown keys, a bad rig or
@@ -138,7 +140,14 @@ class Scenario:
     enable_at_s: float
     watchdog_s: float
     faults: tuple[Fault, ...] = ()
-    criteria: tuple[Criterion, ...] = ()
+    criteria_by_law: Mapping[str, tuple[Criterion, ...]] = dataclasses.field(default_factory=dict)
+
+    @property
+    def criteria(self) -> tuple[Criterion, ...]:
+        """The pass criteria of this scenario's law: the common ones, with the law's own replacing them."""
+        merged = {c.metric: c for c in self.criteria_by_law.get("", ())}
+        merged.update({c.metric: c for c in self.criteria_by_law.get(self.law, ())})
+        return tuple(merged.values())
 
     @property
     def samples(self) -> int:
@@ -291,18 +300,31 @@ def _build(raw: Mapping[str, Any], path: Path | None) -> Scenario:
             _fail(source, f"{p}at_s", f"+ duration_s = {at + length:g} s is beyond the run's duration_s = {duration:g}")
         faults.append(Fault(kind, at, length))
 
-    criteria = []
-    known = _known_metrics() if raw.get("criteria") else set()
-    for metric, bound in raw.get("criteria", {}).items():
-        if metric not in known:
-            _fail(source, f"criteria.{metric}", f"is not a metric (known: {', '.join(sorted(known))})")
-        if isinstance(bound, Mapping):
-            _only(source, bound, {"min", "max"}, f"criteria.{metric}.")
-            lo = None if "min" not in bound else _number(source, bound, "min", None, f"criteria.{metric}.")
-            hi = None if "max" not in bound else _number(source, bound, "max", None, f"criteria.{metric}.")
-            criteria.append(Criterion(metric, lo, hi))
-        else:
-            criteria.append(Criterion(metric, None, _number(source, {"v": bound}, "v", None, f"criteria.{metric}")))
+    criteria_by_law: dict[str, tuple[Criterion, ...]] = {}
+    spec = raw.get("criteria", {})
+    known = _known_metrics() if spec else set()
+
+    def parse_criteria(table: Mapping[str, Any], prefix: str) -> tuple[Criterion, ...]:
+        out = []
+        for metric, bound in table.items():
+            key = f"{prefix}{metric}"
+            if metric not in known:
+                _fail(source, key, f"is not a metric (known: {', '.join(sorted(known))})")
+            if isinstance(bound, Mapping):
+                _only(source, bound, {"min", "max"}, f"{key}.")
+                lo = None if "min" not in bound else _number(source, bound, "min", None, f"{key}.")
+                hi = None if "max" not in bound else _number(source, bound, "max", None, f"{key}.")
+                out.append(Criterion(metric, lo, hi))
+            else:
+                out.append(Criterion(metric, None, _number(source, {"v": bound}, "v", None, key)))
+        return tuple(out)
+
+    criteria_by_law[""] = parse_criteria({k: v for k, v in spec.items() if k not in LAWS}, "criteria.")
+    for law_name in LAWS:
+        if law_name in spec:
+            if not isinstance(spec[law_name], Mapping):
+                _fail(source, f"criteria.{law_name}", f"must be a table of criteria, got {spec[law_name]!r}")
+            criteria_by_law[law_name] = parse_criteria(spec[law_name], f"criteria.{law_name}.")
 
     return Scenario(
         name=raw.get("name") or (path.stem if path else "scenario"),
@@ -310,7 +332,7 @@ def _build(raw: Mapping[str, Any], path: Path | None) -> Scenario:
         rig_path=rig_path, rig_overrides=overrides, rig=rig,
         controller_path=controller_path, law=law, phi_scale=phi_scale, psi_scale=psi_scale,
         trajectory=trajectory, trajectory_start_s=start_s, duration_s=duration, seed=seed, mode=mode,
-        enable_at_s=enable_at, watchdog_s=watchdog, faults=tuple(faults), criteria=tuple(criteria),
+        enable_at_s=enable_at, watchdog_s=watchdog, faults=tuple(faults), criteria_by_law=criteria_by_law,
     )
 
 

@@ -13,6 +13,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -26,13 +27,14 @@ using Record = ClosedLoopRecord<3, 4>;
 
 constexpr const char* kUsage =
     "usage: amsmc-offline --config FILE --trajectory FILE [--out DIR] [--law NAME|all]\n"
-    "                     [--duration S] [--max-error-mm E]\n"
+    "                     [--duration S] [--max-error-mm [LAW=]E ...]\n"
     "  --config FILE       controller TOML (model, gains), e.g. config/reference_controller.toml\n"
     "  --trajectory FILE   trajectory TOML with knots = [[t, y, v, a, j], ...]\n"
     "  --out DIR           where to write <law>.csv and summary.json (default out/offline)\n"
     "  --law NAME|all      smc, smc-boundary, super-twisting, amsmc, or all (default all)\n"
     "  --duration S        simulated seconds (default: the trajectory's end + 0.5 s)\n"
-    "  --max-error-mm E    exit 1 if any law's max |e| exceeds E mm (default 0.5)\n";
+    "  --max-error-mm [LAW=]E  exit 1 if a law's max |e| exceeds E mm: for every law (default 0.5),\n"
+    "                      or for one law with LAW=E (repeatable)\n";
 
 struct Summary {
   std::string law;
@@ -103,6 +105,7 @@ void write_csv(const std::filesystem::path& path, const std::vector<Record>& rec
 int main(int argc, char** argv) {
   std::string config_path, trajectory_path, out_dir = "out/offline", law = "all";
   double duration = -1.0, max_error_mm = 0.5;
+  std::map<std::string, double> law_max_error_mm;
   for (int i = 1; i < argc; ++i) {
     const std::string arg = argv[i];
     auto value = [&]() -> std::string {
@@ -126,7 +129,13 @@ int main(int argc, char** argv) {
     } else if (arg == "--duration") {
       duration = std::stod(value());
     } else if (arg == "--max-error-mm") {
-      max_error_mm = std::stod(value());
+      const std::string v = value();
+      const std::size_t eq = v.find('=');
+      if (eq == std::string::npos) {
+        max_error_mm = std::stod(v);
+      } else {
+        law_max_error_mm[v.substr(0, eq)] = std::stod(v.substr(eq + 1));
+      }
     } else {
       std::cerr << "amsmc-offline: unknown option " << arg << "\n" << kUsage;
       return 2;
@@ -187,10 +196,13 @@ int main(int argc, char** argv) {
                 "TV(u) V/s", "max|u| V", "pass");
     for (std::size_t i = 0; i < summaries.size(); ++i) {
       const Summary& s = summaries[i];
-      const bool pass = s.max_error_mm < max_error_mm && s.faults == 0;
+      const auto own = law_max_error_mm.find(s.law);
+      const double limit = own == law_max_error_mm.end() ? max_error_mm : own->second;
+      const bool pass = s.max_error_mm < limit && s.faults == 0;
       all_pass = all_pass && pass;
-      std::printf("%-15s %14.4f %14.4f %12.4f %14.1f %10.2f %7s\n", s.law.c_str(), s.max_dynamic_error_mm,
-                  s.mean_static_error_mm, s.max_error_mm, s.chatter_tv_v_per_s, s.max_abs_u_v, pass ? "yes" : "NO");
+      std::printf("%-15s %14.4f %14.4f %12.4f %14.1f %10.2f %7s  (max|e| < %.2f mm)\n", s.law.c_str(),
+                  s.max_dynamic_error_mm, s.mean_static_error_mm, s.max_error_mm, s.chatter_tv_v_per_s, s.max_abs_u_v,
+                  pass ? "yes" : "NO", limit);
       json << "    \"" << s.law << "\": {\"max_dynamic_error_mm\": " << s.max_dynamic_error_mm
            << ", \"mean_static_error_mm\": " << s.mean_static_error_mm << ", \"max_error_mm\": " << s.max_error_mm
            << ", \"chatter_tv_v_per_s\": " << s.chatter_tv_v_per_s << ", \"max_abs_u_v\": " << s.max_abs_u_v
@@ -198,8 +210,7 @@ int main(int argc, char** argv) {
            << (i + 1 < summaries.size() ? "," : "") << "\n";
     }
     json << "  },\n  \"passed\": " << (all_pass ? "true" : "false") << "\n}\n";
-    std::printf("max |e| < %.2f mm for every law: %s (results in %s)\n", max_error_mm, all_pass ? "PASS" : "FAIL",
-                out_dir.c_str());
+    std::printf("every law within its max |e|: %s (results in %s)\n", all_pass ? "PASS" : "FAIL", out_dir.c_str());
     return all_pass ? 0 : 1;
   } catch (const std::exception& e) {
     std::cerr << "amsmc-offline: " << e.what() << "\n";

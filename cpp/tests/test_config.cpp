@@ -23,7 +23,7 @@ std::string with_line(const std::string& pattern, const std::string& replacement
   const std::string text = read(kReference);
   const std::string out = std::regex_replace(text, std::regex(pattern), replacement,
                                              std::regex_constants::format_first_only);
-  EXPECT_NE(out, text) << "pattern not found: " << pattern;
+  EXPECT_TRUE(out != text) << "pattern not found: " << pattern;
   const auto path = std::filesystem::temp_directory_path() /
                     ("amsmc_config_" + std::to_string(std::hash<std::string>{}(pattern + replacement)) + ".toml");
   std::ofstream(path) << out;
@@ -64,7 +64,7 @@ INSTANTIATE_TEST_SUITE_P(
                 R"(controller.law must be one of smc, smc-boundary, super-twisting, amsmc, got "pid")"},
         BadFile{R"(eta = 50\.0 )", "eta = -50.0 ", "smc.eta must be > 0, got -50"},
         BadFile{R"(gamma_c = \[[^\]]*\])", "gamma_c = [1.0, -3.0]", "amsmc.gamma_c[1] must be >= 0, got -3"},
-        BadFile{R"(\nc = \[[^\]]*\])", "\nc = [1600.0, -80.0]", "smc.c must make h(p)"},
+        BadFile{R"((\[smc\]\n[^\[]*?)c = \[[^\]]*\])", "$1c = [1600.0, -80.0]", "smc.c must make h(p)"},
         BadFile{R"(c_min = \[[^\]]*\])", "c_min = [400.0]", "amsmc.c_min must be an array of 2 numbers, got [ 400.0 ]"},
         BadFile{R"(theta_max = \[[^\]]*\])", "theta_max = [2000.0, \"big\"]",
                 "amsmc.theta_max[1] must be a number, got 'big'"},
@@ -74,12 +74,16 @@ INSTANTIATE_TEST_SUITE_P(
         BadFile{R"(boundary_width = [^\n]*)", "", "missing key smc_boundary.boundary_width"},
         BadFile{R"(\[smc\])", "[smc", "Error while parsing table header"}));
 
-TEST(ControllerConfig, AFixedSurfaceLawMayHaveItsOwnSlopes) {
-  const std::string path = with_line(R"(\[smc\]\n)", "[smc]\nc = [100.0, 20.0]\n");
-  const ControllerConfig c = load_controller_config(path);
-  EXPECT_EQ(c.smc.c, Eigen::Vector2d(100.0, 20.0));
+TEST(ControllerConfig, AFixedSurfaceLawMayHaveItsOwnSlopesOrTheCommonOnes) {
   const ControllerConfig reference = load_controller_config(kReference);
+  std::string path = with_line(R"((\[smc\]\n[^\[]*?)c = \[[^\]]*\])", "$1c = [100.0, 20.0]");
+  ControllerConfig c = load_controller_config(path);
+  EXPECT_EQ(c.smc.c, Eigen::Vector2d(100.0, 20.0));
   EXPECT_EQ(c.smc_boundary.smc.c, reference.smc_boundary.smc.c) << "the others keep theirs";
+  // Without its own c, a law takes [surface].c.
+  path = with_line(R"((\[smc\]\n[^\[]*?)c = \[[^\]]*\][^\n]*\n)", "$1");
+  c = load_controller_config(path);
+  EXPECT_EQ(c.smc.c, Eigen::Vector2d(1600.0, 80.0));
 }
 
 TEST(ControllerConfig, AMissingFileIsAClearError) {

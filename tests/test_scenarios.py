@@ -1,0 +1,108 @@
+"""Scenario files are refused, with the key and the value, before anything starts."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from pybench.scenario import ScenarioError, load_scenario, scaled_controller_text
+
+BASE = """
+name = "t"
+duration_s = 2.0
+[rig]
+file = "{repo}/config/reference_rig.toml"
+[controller]
+file = "{repo}/config/reference_controller.toml"
+[trajectory]
+kind = "points"
+positions = [0.0, 0.02]
+move_s = 0.5
+rest_s = 0.5
+start_s = 0.2
+"""
+
+
+def write(tmp_path, repo_dir, extra: str = "", replace: tuple[str, str] | None = None):
+    text = BASE.format(repo=repo_dir) + extra
+    if replace:
+        assert replace[0] in text
+        text = text.replace(*replace)
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return path
+
+
+def test_a_good_scenario_loads_with_its_defaults(tmp_path, repo_dir):
+    s = load_scenario(write(tmp_path, repo_dir))
+    assert s.law == "amsmc" and s.mode == "lockstep" and s.samples == 2000
+    assert s.trajectory.duration_s == pytest.approx(1.0)  # one 0.5 s move, one 0.5 s rest
+    assert s.enable_at_s < s.trajectory_start_s
+
+
+@pytest.mark.parametrize(
+    "extra, replace, expected",
+    [
+        ("frobnicate = 1\n", None, "frobnicate is not a known key"),
+        ("", ('duration_s = 2.0', 'duration_s = -2.0'), "duration_s must be > 0, got -2.0"),
+        ("", ('duration_s = 2.0', 'duration_s = "long"'), "duration_s must be a finite number, got 'long'"),
+        ("", ('name = "t"', 'name = "t"\nmode = "fast"'), "mode must be lockstep or realtime, got 'fast'"),
+        ("", ('name = "t"', 'name = "t"\nseed = -1'), "seed must be a non-negative integer, got -1"),
+        ("", ('reference_rig.toml"', 'nothere.toml"'), "rig.file names a file that does not exist"),
+        ("[rig.overrides]\nmechanics = { mass_kg = -17.0 }\n", None, "mass_kg"),
+        ("[rig.overrides]\nmechanics = { mass = 47.0 }\n", None, "unknown override key 'mechanics.mass'"),
+        ("", ("[controller]\n", "[controller]\nlaw = \"pid\"\n"), "controller.law must be one of"),
+        ("", ("[controller]\n", "[controller]\nphi_scale = 0\n"), "controller.phi_scale must be > 0, got 0"),
+        ("", ('kind = "points"', 'kind = "spline"'), "trajectory.kind must be one of"),
+        ("", ("positions = [0.0, 0.02]", "positions = [0.0, 0.3]"), "would be refused by the controller"),
+        ("", ("positions = [0.0, 0.02]", "positions = [0.05, 0.02]"), "first knot is"),
+        ("", ("start_s = 0.2", "start_s = 0.2\nfoo = 1"), "trajectory.foo is not a known key"),
+        ("[[faults]]\nkind = \"meteor\"\nat_s = 1.0\n", None, "faults[0].kind must be one of"),
+        ("[[faults]]\nkind = \"sensor_dropout\"\nat_s = 1.99\nduration_s = 0.1\n", None, "is beyond the run"),
+        ("[criteria]\nmax_error_inches = 1.0\n", None, "criteria.max_error_inches is not a metric"),
+        ("[criteria]\nfaults = { below = 1 }\n", None, "criteria.faults.below is not a known key"),
+        ("[criteria.smc]\nmax_dynamic_error_mm = \"big\"\n", None, "criteria.smc.max_dynamic_error_mm"),
+        ("", ('name = "t"', 'name = "t"\nenable_at_s = 0.5'), "enable_at_s must be before trajectory.start_s"),
+        ("[disturbance]\nkind = \"ramp\"\namplitude_n = 50.0\n", None, "duration_s"),
+    ],
+)
+def test_a_bad_scenario_is_refused_naming_the_key_and_value(tmp_path, repo_dir, extra, replace, expected):
+    with pytest.raises(ScenarioError) as error:
+        load_scenario(write(tmp_path, repo_dir, extra, replace))
+    assert expected in str(error.value)
+    assert str(tmp_path / "s.toml") in str(error.value)
+
+
+def test_the_cli_refuses_a_bad_scenario_and_starts_nothing(tmp_path, repo_dir, build_dir):
+    path = write(tmp_path, repo_dir, replace=('name = "t"', 'name = "t"\nmode = "fast"'))
+    out = tmp_path / "out"
+    result = subprocess.run([sys.executable, "-m", "pybench", "run", str(path), "--out", str(out)],
+                            capture_output=True, text=True, timeout=60, cwd=repo_dir)
+    assert result.returncode == 2
+    assert "mode must be lockstep or realtime" in result.stderr
+    assert not out.exists(), "nothing was started, not even the output directory"
+
+
+def test_per_law_criteria_replace_the_common_ones(tmp_path, repo_dir):
+    path = write(tmp_path, repo_dir, "[criteria]\nmax_dynamic_error_mm = 2.0\nfaults = 0\n"
+                                     "[criteria.smc]\nmax_dynamic_error_mm = 40.0\n")
+    s = load_scenario(path)
+    assert {c.metric: c.maximum for c in s.criteria} == {"max_dynamic_error_mm": 2.0, "faults": 0.0}
+    assert {c.metric: c.maximum for c in s.for_law("smc").criteria} == {"max_dynamic_error_mm": 40.0, "faults": 0.0}
+
+
+def test_model_error_scales_the_controllers_valve_polynomials_only(repo_dir):
+    import tomllib
+
+    path = repo_dir / "config" / "reference_controller.toml"
+    original = tomllib.loads(path.read_text())
+    scaled = tomllib.loads(scaled_controller_text(path, "smc", 1.15, 0.95))
+    v0, v1 = original["model"]["valve"], scaled["model"]["valve"]
+    assert v1["phi_kg_per_s"] == pytest.approx([1.15 * x for x in v0["phi_kg_per_s"]], rel=1e-15)
+    assert v1["psi_pos_kg_per_s_per_v"] == pytest.approx([0.95 * x for x in v0["psi_pos_kg_per_s_per_v"]], rel=1e-15)
+    assert v1["psi_neg_kg_per_s_per_v"] == pytest.approx([0.95 * x for x in v0["psi_neg_kg_per_s_per_v"]], rel=1e-15)
+    assert scaled["controller"]["law"] == "smc"
+    for table in ("amsmc", "surface", "limits", "loop"):
+        assert scaled[table] == original[table]
