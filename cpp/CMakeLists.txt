@@ -11,7 +11,7 @@ target_link_libraries(amsmc_core PUBLIC Eigen3::Eigen PRIVATE amsmc_warnings)
 
 add_library(amsmc_config config/src/controller_config.cpp)
 target_include_directories(amsmc_config PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config/include)
-target_link_libraries(amsmc_config PUBLIC amsmc_core PRIVATE tomlplusplus::tomlplusplus amsmc_warnings)
+target_link_libraries(amsmc_config PUBLIC amsmc_core tomlplusplus::tomlplusplus PRIVATE amsmc_warnings)
 
 add_library(amsmc_loop loop/src/control_loop.cpp loop/src/realtime.cpp)
 target_include_directories(amsmc_loop PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/loop/include)

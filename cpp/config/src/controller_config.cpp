@@ -4,81 +4,12 @@
 #include <algorithm>
 #include <sstream>
 
-#include <toml++/toml.h>
+#include "amsmc/config/toml_reader.hpp"
 
 namespace amsmc {
 namespace {
 
-// Reads typed values out of a parsed file, with the dotted key in every error.
-class Reader {
- public:
-  Reader(const toml::table& root, std::string source) : root_(root), source_(std::move(source)) {}
-
-  [[noreturn]] void fail(const std::string& message) const { throw ConfigError(source_ + ": " + message); }
-
-  const toml::node* find(const std::string& key) const { return root_.at_path(key).node(); }
-
-  double number(const std::string& key) const {
-    const toml::node* n = find(key);
-    if (n == nullptr) fail("missing key " + key + " (a number)");
-    if (auto v = n->value<double>()) return *v;
-    fail(key + " must be a number, got " + describe(*n));
-  }
-
-  double number_or(const std::string& key, double fallback) const {
-    return find(key) == nullptr ? fallback : number(key);
-  }
-
-  int integer_or(const std::string& key, int fallback) const {
-    const toml::node* n = find(key);
-    if (n == nullptr) return fallback;
-    if (auto v = n->value_exact<int64_t>()) return static_cast<int>(*v);
-    fail(key + " must be an integer, got " + describe(*n));
-  }
-
-  bool boolean_or(const std::string& key, bool fallback) const {
-    const toml::node* n = find(key);
-    if (n == nullptr) return fallback;
-    if (auto v = n->value_exact<bool>()) return *v;
-    fail(key + " must be true or false, got " + describe(*n));
-  }
-
-  std::string string_or(const std::string& key, const std::string& fallback) const {
-    const toml::node* n = find(key);
-    if (n == nullptr) return fallback;
-    if (auto v = n->value_exact<std::string>()) return *v;
-    fail(key + " must be a string, got " + describe(*n));
-  }
-
-  template <int M>
-  Eigen::Matrix<double, M, 1> vector(const std::string& key) const {
-    const toml::node* n = find(key);
-    if (n == nullptr) fail("missing key " + key + " (an array of " + std::to_string(M) + " numbers)");
-    const toml::array* a = n->as_array();
-    if (a == nullptr || static_cast<int>(a->size()) != M) {
-      fail(key + " must be an array of " + std::to_string(M) + " numbers, got " + describe(*n));
-    }
-    Eigen::Matrix<double, M, 1> out;
-    for (int i = 0; i < M; ++i) {
-      auto v = (*a)[static_cast<std::size_t>(i)].value<double>();
-      if (!v) fail(key + "[" + std::to_string(i) + "] must be a number, got " + describe((*a)[static_cast<std::size_t>(i)]));
-      out(i) = *v;
-    }
-    return out;
-  }
-
-  static std::string describe(const toml::node& n) {
-    std::ostringstream out;
-    n.visit([&out](const auto& value) { out << value; });
-    return out.str();
-  }
-
- private:
-  const toml::table& root_;
-  std::string source_;
-};
-
-PneumaticParameters read_model(const Reader& r) {
+PneumaticParameters read_model(const TomlReader& r) {
   PneumaticParameters m;
   m.mass_kg = r.number("model.mass_kg");
   m.stroke_m = r.number("model.stroke_m");
@@ -103,18 +34,8 @@ PneumaticParameters read_model(const Reader& r) {
   return m;
 }
 
-toml::table parse(const std::string& path) {
-  try {
-    return toml::parse_file(path);
-  } catch (const toml::parse_error& e) {
-    std::ostringstream out;
-    out << path << ":" << e.source().begin.line << ":" << e.source().begin.column << ": " << e.description();
-    throw ConfigError(out.str());
-  }
-}
-
 template <typename Build>
-void check(const Reader& r, Build build) {
+void check(const TomlReader& r, Build build) {
   try {
     build();
   } catch (const std::invalid_argument& e) {
@@ -126,7 +47,7 @@ void check(const Reader& r, Build build) {
 
 namespace {
 
-ControllerConfig read_controller(const Reader& r, const std::string& path) {
+ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
   ControllerConfig c;
   c.source = path;
   c.law = r.string_or("controller.law", "amsmc");
@@ -197,8 +118,8 @@ void require_setting(bool ok, const std::string& source, const std::string& key,
 }  // namespace
 
 ControllerConfig load_controller_config(const std::string& path) {
-  const toml::table root = parse(path);
-  return read_controller(Reader(root, path), path);
+  const toml::table root = parse_toml_file(path);
+  return read_controller(TomlReader(root, path), path);
 }
 
 void validate_loop_settings(const LoopSettings& l, const std::string& source) {
@@ -226,8 +147,8 @@ void validate_loop_settings(const LoopSettings& l, const std::string& source) {
 }
 
 ProcessConfig load_process_config(const std::string& path) {
-  const toml::table root = parse(path);
-  const Reader r(root, path);
+  const toml::table root = parse_toml_file(path);
+  const TomlReader r(root, path);
   ProcessConfig p;
   p.controller = read_controller(r, path);
   LoopSettings& l = p.loop;
@@ -284,7 +205,7 @@ std::unique_ptr<ControlLaw<3>> make_law(const ControllerConfig& c, const std::st
 }
 
 std::vector<TrajectoryKnot> load_trajectory_knots(const std::string& path) {
-  const toml::table root = parse(path);
+  const toml::table root = parse_toml_file(path);
   const toml::array* rows = root["knots"].as_array();
   if (rows == nullptr) throw ConfigError(path + ": missing key knots (an array of [t, y, v, a, j])");
   std::vector<TrajectoryKnot> knots;
@@ -299,7 +220,7 @@ std::vector<TrajectoryKnot> load_trajectory_knots(const std::string& path) {
     }
     if (!ok) {
       throw ConfigError(path + ": knots[" + std::to_string(i) + "] must be [t_s, y_m, v_m_s, a_m_s2, j_m_s3], got " +
-                        Reader::describe((*rows)[i]));
+                        TomlReader::describe((*rows)[i]));
     }
     knots.push_back({values[0], values[1], values[2], values[3], values[4]});
   }
