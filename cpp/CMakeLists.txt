@@ -25,6 +25,16 @@ find_package(Threads REQUIRED)
 add_executable(amsmc-controller apps/controller_main.cpp)
 target_link_libraries(amsmc-controller PRIVATE amsmc_bridge Threads::Threads amsmc_warnings)
 
+# The hardware I/O driver: Modbus/TCP (libmodbus) <-> LCM.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBMODBUS REQUIRED IMPORTED_TARGET libmodbus)
+add_library(amsmc_hwio hwio/src/hwio_config.cpp hwio/src/hwio_loop.cpp hwio/src/modbus_backend.cpp)
+target_include_directories(amsmc_hwio PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/hwio/include)
+target_link_libraries(amsmc_hwio PUBLIC amsmc_loop PRIVATE PkgConfig::LIBMODBUS amsmc_warnings)
+
+add_executable(amsmc-hwio apps/hwio_main.cpp)
+target_link_libraries(amsmc-hwio PRIVATE amsmc_hwio amsmc_bridge amsmc_warnings)
+
 add_executable(amsmc-offline apps/offline_closed_loop.cpp)
 target_link_libraries(amsmc-offline PRIVATE amsmc_config amsmc_warnings)
 

@@ -31,3 +31,8 @@ target_link_libraries(amsmc-lcmtypes-roundtrip PRIVATE amsmc_lcmtypes)
 add_executable(amsmc_bridge_tests test_lcm_bridge.cpp)
 target_link_libraries(amsmc_bridge_tests PRIVATE amsmc_bridge GTest::gtest_main amsmc_warnings)
 gtest_discover_tests(amsmc_bridge_tests DISCOVERY_TIMEOUT 30)
+
+add_executable(amsmc_hwio_tests test_hwio.cpp)
+target_link_libraries(amsmc_hwio_tests PRIVATE amsmc_hwio GTest::gtest_main amsmc_warnings)
+target_compile_definitions(amsmc_hwio_tests PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+gtest_discover_tests(amsmc_hwio_tests DISCOVERY_TIMEOUT 30)

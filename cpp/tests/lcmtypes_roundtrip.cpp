@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "amsmc/command_t.hpp"
+#include "amsmc/hwio_status_t.hpp"
 #include "amsmc/request_t.hpp"
 #include "amsmc/sensor_t.hpp"
 #include "amsmc/status_t.hpp"
@@ -57,6 +58,13 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("rejected_trajectories", m.rejected_trajectories); v("rt_memory_locked", m.rt_memory_locked);
   v("rt_priority", m.rt_priority); v("rt_cpu", m.rt_cpu); v("status_drops", m.status_drops);
   v("fault_code", m.fault_code); v("reason", m.reason);
+}
+
+template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {
+  v("utime", m.utime); v("seq", m.seq); v("connected", m.connected); v("watchdog_active", m.watchdog_active);
+  v("last_u_v", m.last_u_v); v("samples", m.samples); v("missed_periods", m.missed_periods);
+  v("read_errors", m.read_errors); v("write_errors", m.write_errors); v("reconnects", m.reconnects);
+  v("watchdog_trips", m.watchdog_trips); v("commands_written", m.commands_written); v("last_error", m.last_error);
 }
 
 class Filler {
@@ -172,6 +180,7 @@ int main(int argc, char** argv) {
   else if (type == "trajectory_t") rc = run<amsmc::trajectory_t>(mode, args);
   else if (type == "request_t") rc = run<amsmc::request_t>(mode, args);
   else if (type == "status_t") rc = run<amsmc::status_t>(mode, args);
+  else if (type == "hwio_status_t") rc = run<amsmc::hwio_status_t>(mode, args);
   if (rc == 2) std::cerr << "amsmc-lcmtypes-roundtrip: bad arguments for " << mode << " " << type << "\n";
   return rc;
 }

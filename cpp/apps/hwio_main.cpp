@@ -1,0 +1,292 @@
+// amsmc-hwio: connects a real rig (a Modbus/TCP remote I/O module) to the
+// controller over LCM. Wiring only: HwioLoop has the logic, ModbusTcpBackend
+// the I/O. One thread: it sleeps to each absolute sample deadline in ppoll()
+// on the LCM socket, so a command_t is written to the valve on receipt, and at
+// each deadline it reads the inputs once and publishes sensor_t.
+
+#include <poll.h>
+#include <signal.h>
+#include <time.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdio>
+#include <iostream>
+#include <string>
+#include <vector>
+
+#include "amsmc/bridge/lcm_bridge.hpp"
+#include "amsmc/hwio/hwio_loop.hpp"
+#include "amsmc/hwio/modbus_backend.hpp"
+#include "amsmc/hwio_status_t.hpp"
+#include "amsmc/loop/realtime.hpp"
+
+namespace {
+
+using namespace amsmc;
+
+std::atomic<bool> g_stop{false};
+void on_signal(int) { g_stop.store(true); }
+
+constexpr const char* kUsage = R"(usage: amsmc-hwio --config FILE [options]
+
+Hardware I/O driver: publishes sensor_t from a Modbus/TCP remote I/O module
+every sample period and writes each command_t to its valve output on receipt.
+Every option also exists in the TOML config (key in brackets).
+
+  --config FILE           driver TOML: [modbus], [inputs], [output], [sampling], [watchdog], [lcm], [realtime]
+  --host H / --port N     Modbus/TCP server   [modbus.host, modbus.port]
+  --lcm-url URL           LCM provider URL   [lcm.url]
+  --channel-prefix P      prefix for AMSMC_SENSOR, AMSMC_COMMAND, ...   [lcm.channel_prefix]
+  --period S              sample period in seconds   [sampling.period_s]
+  --rt-priority N         SCHED_FIFO priority, 0 = do not change   [realtime.priority]
+  --cpu K                 pin to CPU K, -1 = none   [realtime.cpu]
+  --no-mlock              do not mlockall   [realtime.mlock = false]
+  --require-rt            exit if a real-time set-up fails   [realtime.require]
+  --bench-transactions N  benchmark: time N Modbus read and write transactions, then exit
+  --bench-rates S         benchmark: run the sample loop S seconds at each of 250 Hz..8 kHz, then exit
+  --help                  this text
+
+Exit codes: 0 after SIGINT/SIGTERM (the safe voltage is written first),
+2 on a bad command line or config, 3 when --require-rt fails, 4 when LCM cannot start.
+)";
+
+[[noreturn]] void usage_error(const std::string& message) {
+  std::cerr << "amsmc-hwio: " << message << "\n\n" << kUsage;
+  std::exit(2);
+}
+
+double number_arg(const std::string& option, const std::string& text) {
+  try {
+    std::size_t used = 0;
+    const double v = std::stod(text, &used);
+    if (used != text.size() || !std::isfinite(v)) throw std::invalid_argument(text);
+    return v;
+  } catch (const std::exception&) {
+    usage_error(option + " needs a number, got \"" + text + "\"");
+  }
+}
+
+double percentile(std::vector<double> v, double q) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? std::nan("") : v[std::min(v.size() - 1, static_cast<std::size_t>(q * static_cast<double>(v.size())))];
+}
+
+int64_t now_ns() {
+  timespec ts{};
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return static_cast<int64_t>(ts.tv_sec) * 1000000000 + ts.tv_nsec;
+}
+
+int bench_transactions(const HwioConfig& config, int n) {
+  ModbusTcpBackend backend(config);
+  if (!backend.connect()) {
+    std::cerr << "amsmc-hwio: cannot connect to " << config.host << ":" << config.port << ": " << backend.last_error()
+              << "\n";
+    return 1;
+  }
+  RigInputs in;
+  std::vector<double> reads, writes;
+  for (int i = 0; i < n + 50; ++i) {
+    const int64_t t0 = now_ns();
+    if (!backend.read_inputs(in)) break;
+    const int64_t t1 = now_ns();
+    if (!backend.write_valve(config.safe_voltage_v)) break;
+    const int64_t t2 = now_ns();
+    if (i >= 50) {
+      reads.push_back(1e-3 * static_cast<double>(t1 - t0));
+      writes.push_back(1e-3 * static_cast<double>(t2 - t1));
+    }
+  }
+  if (static_cast<int>(reads.size()) != n) {
+    std::cerr << "amsmc-hwio: transaction failed: " << backend.last_error() << "\n";
+    return 1;
+  }
+  std::printf("modbus: %d read (3 input registers) and %d write (1 holding register) transactions to %s:%d\n", n, n,
+              config.host.c_str(), config.port);
+  std::printf("bench: modbus_transaction_median %.1f us\n", percentile(reads, 0.5));
+  std::printf("bench: modbus_transaction_p99 %.1f us\n", percentile(reads, 0.99));
+  std::printf("bench: modbus_write_transaction_median %.1f us\n", percentile(writes, 0.5));
+  return 0;
+}
+
+// The sample loop without LCM at rising rates: the highest one that keeps up.
+int bench_rates(const HwioConfig& base, double seconds) {
+  double best_hz = 0.0;
+  for (double hz : {250.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0}) {
+    HwioConfig config = base;
+    config.period_s = 1.0 / hz;
+    config.command_timeout_periods = 1 << 30;  // no commands here: keep the watchdog quiet
+    ModbusTcpBackend backend(config);
+    HwioLoop loop(config, backend);
+    const int64_t period_ns = static_cast<int64_t>(std::llround(1e9 / hz));
+    const int64_t ticks = static_cast<int64_t>(seconds * hz);
+    int64_t next = now_ns() + period_ns, missed = 0;
+    SensorSample s;
+    for (int64_t k = 0; k < ticks; ++k) {
+      timespec ts{static_cast<time_t>(next / 1000000000), static_cast<long>(next % 1000000000)};
+      clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr);
+      const int64_t late = now_ns() - next;
+      const int64_t skip = late > period_ns ? late / period_ns : 0;
+      missed += skip;
+      next += (skip + 1) * period_ns;
+      (void)loop.on_tick(now_ns() / 1000, skip, s);
+    }
+    const double ratio = static_cast<double>(missed) / static_cast<double>(ticks);
+    const bool kept_up = ratio < 0.01 && loop.counters().read_errors == 0 && loop.counters().samples > 0;
+    std::printf("hwio: %6.0f Hz for %.1f s: %lld samples, %lld missed periods (%.2f %%), %lld read errors: %s\n", hz,
+                seconds, static_cast<long long>(loop.counters().samples), static_cast<long long>(missed), 100 * ratio,
+                static_cast<long long>(loop.counters().read_errors), kept_up ? "sustained" : "not sustained");
+    if (!kept_up) break;
+    best_hz = hz;
+  }
+  std::printf("bench: hwio_max_sustained_rate_hz %.0f Hz\n", best_hz);
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::vector<std::string> args(argv + 1, argv + argc);
+  std::string config_path;
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    if (args[i] == "--help" || args[i] == "-h") {
+      std::cout << kUsage;
+      return 0;
+    }
+    if (args[i] == "--config" && i + 1 < args.size()) config_path = args[i + 1];
+  }
+  if (config_path.empty()) usage_error("--config FILE is required");
+  HwioConfig config;
+  try {
+    config = load_hwio_config(config_path);
+  } catch (const std::exception& e) {
+    std::cerr << "amsmc-hwio: " << e.what() << "\n";
+    return 2;
+  }
+  int bench_n = 0;
+  double bench_seconds = 0.0;
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    const std::string& a = args[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= args.size()) usage_error(a + " needs a value");
+      return args[++i];
+    };
+    if (a == "--config") (void)value();
+    else if (a == "--host") config.host = value();
+    else if (a == "--port") config.port = static_cast<int>(number_arg(a, value()));
+    else if (a == "--lcm-url") config.lcm.url = value();
+    else if (a == "--channel-prefix") config.lcm.channel_prefix = value();
+    else if (a == "--period") config.period_s = number_arg(a, value());
+    else if (a == "--rt-priority") config.realtime.priority = static_cast<int>(number_arg(a, value()));
+    else if (a == "--cpu") config.realtime.cpu = static_cast<int>(number_arg(a, value()));
+    else if (a == "--no-mlock") config.realtime.mlock = false;
+    else if (a == "--require-rt") config.realtime.require = true;
+    else if (a == "--bench-transactions") bench_n = static_cast<int>(number_arg(a, value()));
+    else if (a == "--bench-rates") bench_seconds = number_arg(a, value());
+    else usage_error("unknown option " + a);
+  }
+  if (!(config.period_s >= 1e-4 && config.period_s <= 1.0)) usage_error("--period must be in [1e-4, 1] s");
+  if (config.port < 1 || config.port > 65535) usage_error("--port must be in [1, 65535]");
+  if (config.realtime.priority < 0 || config.realtime.priority > 99) usage_error("--rt-priority must be in [0, 99]");
+  if (bench_n > 0) return bench_transactions(config, bench_n);
+  if (bench_seconds > 0) return bench_rates(config, bench_seconds);
+
+  lcm::LCM lcm(config.lcm.url);
+  if (!lcm.good()) {
+    std::cerr << "amsmc-hwio: cannot start LCM on \"" << config.lcm.url << "\"\n";
+    return 4;
+  }
+  const Channels channels = Channels::with_prefix(config.lcm.channel_prefix);
+  const std::string status_channel = config.lcm.channel_prefix + "AMSMC_HWIO_STATUS";
+  ModbusTcpBackend backend(config);
+  HwioLoop loop(config, backend);
+
+  struct CommandHandler {
+    HwioLoop* loop;
+    command_t msg;
+    void on(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+      if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) loop->on_command(msg.u_v);
+    }
+  } handler{&loop, {}};
+  lcm.subscribe(channels.command, &CommandHandler::on, &handler);
+
+  struct sigaction action {};
+  action.sa_handler = on_signal;
+  sigemptyset(&action.sa_mask);
+  sigaction(SIGINT, &action, nullptr);
+  sigaction(SIGTERM, &action, nullptr);
+
+  const RealtimeReport rt = apply_realtime(config.realtime);
+  for (const std::string& w : rt.warnings) std::cerr << "amsmc-hwio: warning: " << w << "\n";
+  if (config.realtime.require && !rt.warnings.empty()) {
+    std::cerr << "amsmc-hwio: --require-rt: real-time set-up failed, not starting\n";
+    return 3;
+  }
+  std::printf("amsmc-hwio: modbus %s:%d unit %d, %.0f Hz, command watchdog %d periods (safe %.3f V), lcm %s, rt: %s\n",
+              config.host.c_str(), config.port, config.unit_id, 1.0 / config.period_s, config.command_timeout_periods,
+              config.safe_voltage_v, config.lcm.url.c_str(), rt.summary().c_str());
+  std::printf("amsmc-hwio: ready\n");
+  std::fflush(stdout);
+
+  sensor_t sensor_msg;
+  hwio_status_t status{};
+  status.last_error.reserve(256);
+  auto publish_status = [&](int64_t now_us) {
+    const HwioCounters& c = loop.counters();
+    status.utime = now_us;
+    ++status.seq;
+    status.connected = loop.connected() ? 1 : 0;
+    status.watchdog_active = loop.watchdog_active() ? 1 : 0;
+    status.last_u_v = loop.last_written_v();
+    status.samples = c.samples;
+    status.missed_periods = c.missed_periods;
+    status.read_errors = c.read_errors;
+    status.write_errors = c.write_errors;
+    status.reconnects = c.reconnects;
+    status.watchdog_trips = c.watchdog_trips;
+    status.commands_written = c.commands_written;
+    status.last_error = loop.last_error();
+    lcm.publish(status_channel, &status);
+  };
+
+  const int64_t period_ns = static_cast<int64_t>(std::llround(config.period_s * 1e9));
+  const int64_t status_every = std::max<int64_t>(1, std::llround(0.1 / config.period_s));
+  const int fd = lcm.getFileno();
+  int64_t next = now_ns() + period_ns;
+  bool was_connected = false;
+  for (int64_t tick = 0; !g_stop.load(); ++tick) {
+    // Until the deadline: write every command as it comes.
+    for (int64_t left = next - now_ns(); left > 0 && !g_stop.load(); left = next - now_ns()) {
+      pollfd p{fd, POLLIN, 0};
+      const timespec wait{static_cast<time_t>(left / 1000000000), static_cast<long>(left % 1000000000)};
+      if (ppoll(&p, 1, &wait, nullptr) > 0 && (p.revents & POLLIN)) lcm.handle();
+    }
+    const int64_t now = now_ns();
+    const int64_t late = now - next;
+    const int64_t missed = late > period_ns ? late / period_ns : 0;
+    next += (missed + 1) * period_ns;
+    SensorSample s;
+    if (loop.on_tick(now / 1000, missed, s)) {
+      to_lcm(s, sensor_msg);
+      lcm.publish(channels.sensor, &sensor_msg);
+    }
+    if (loop.connected() != was_connected) {
+      was_connected = loop.connected();
+      std::fprintf(stderr, "amsmc-hwio: link %s%s%s\n", was_connected ? "up" : "down",
+                   was_connected ? "" : ": ", was_connected ? "" : loop.last_error().c_str());
+    }
+    if (loop.take_state_change() || tick % status_every == 0) publish_status(now / 1000);
+  }
+  loop.shutdown();
+  publish_status(now_ns() / 1000);
+  const HwioCounters& c = loop.counters();
+  std::printf(
+      "amsmc-hwio: stopped, safe voltage %.3f V written: samples=%lld missed_periods=%lld read_errors=%lld "
+      "write_errors=%lld reconnects=%lld watchdog_trips=%lld commands_written=%lld\n",
+      loop.last_written_v(), static_cast<long long>(c.samples), static_cast<long long>(c.missed_periods),
+      static_cast<long long>(c.read_errors), static_cast<long long>(c.write_errors), static_cast<long long>(c.reconnects),
+      static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.commands_written));
+  return 0;
+}

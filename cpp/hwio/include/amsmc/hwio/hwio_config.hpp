@@ -1,0 +1,43 @@
+#pragma once
+// Configuration of amsmc-hwio, the hardware I/O driver: the Modbus/TCP link,
+// the register map with its scaling, the sample clock and the command
+// watchdog (config/hwio_virtual_rig.toml is an example).
+
+#include <cstdint>
+#include <string>
+
+#include "amsmc/config/process_config.hpp"
+
+namespace amsmc {
+
+/// One analog channel: engineering value = offset + scale * count (count: uint16).
+struct ChannelScaling {
+  int register_address = 0;
+  double scale = 1.0;
+  double offset = 0.0;
+
+  [[nodiscard]] double to_value(uint16_t count) const { return offset + scale * count; }
+  /// Nearest count, clamped to 0..65535.
+  [[nodiscard]] uint16_t to_count(double value) const;
+};
+
+struct HwioConfig {
+  std::string source;
+  std::string host = "127.0.0.1";
+  int port = 502;
+  int unit_id = 1;
+  double response_timeout_s = 0.02;
+  double reconnect_interval_s = 0.2;
+  int first_input_register = 0;
+  ChannelScaling position, pressure_p, pressure_n, valve;
+  double period_s = 1.0e-3;
+  int command_timeout_periods = 20;
+  double safe_voltage_v = 0.0;
+  LcmSettings lcm;
+  RealtimeSettings realtime;
+};
+
+/// Reads and validates `path`; throws ConfigError naming the key and the value.
+HwioConfig load_hwio_config(const std::string& path);
+
+}  // namespace amsmc

@@ -1,0 +1,71 @@
+#pragma once
+// HwioLoop: the driver's logic, with no clock and no LCM (the app passes the
+// time in and publishes what comes out), so tests drive it with a fake backend.
+//
+//  1. Every sample period, on_tick() reads the inputs once and returns a
+//     sensor sample (utime = the driver's monotonic time, seq + 1 per sample).
+//  2. on_command() writes the valve voltage at once, on receipt.
+//  3. Command watchdog: after watchdog.command_timeout_periods periods with no
+//     command, the safe voltage is written (once) and reported; the next
+//     command ends it.
+//  4. A failed read or write drops the link and counts the error; while it is
+//     down no sample is published (so the controller's own watchdog faults it),
+//     and on_tick() reconnects every modbus.reconnect_interval_s. After a
+//     reconnection the safe voltage is written first.
+//  5. shutdown() writes the safe voltage (on exit and on a signal).
+
+#include <cstdint>
+
+#include "amsmc/hwio/hwio_config.hpp"
+#include "amsmc/hwio/io_backend.hpp"
+#include "amsmc/loop/loop_types.hpp"
+
+namespace amsmc {
+
+struct HwioCounters {
+  int64_t samples = 0;
+  int64_t missed_periods = 0;
+  int64_t read_errors = 0;
+  int64_t write_errors = 0;
+  int64_t reconnects = 0;
+  int64_t connect_failures = 0;
+  int64_t watchdog_trips = 0;
+  int64_t commands_written = 0;
+};
+
+class HwioLoop {
+ public:
+  HwioLoop(const HwioConfig& config, IoBackend& backend);
+
+  /// One sample period at monotonic time now_us; `missed` whole periods were
+  /// skipped before it. True when `out` holds a new sample to publish.
+  bool on_tick(int64_t now_us, int64_t missed, SensorSample& out);
+  /// A command_t arrived: write it.
+  void on_command(double u_v);
+  /// Write the safe voltage (exit, signal).
+  void shutdown();
+
+  [[nodiscard]] bool connected() const { return backend_.connected(); }
+  [[nodiscard]] bool watchdog_active() const { return watchdog_active_; }
+  [[nodiscard]] double last_written_v() const { return last_written_v_; }
+  [[nodiscard]] const HwioCounters& counters() const { return counters_; }
+  [[nodiscard]] const std::string& last_error() const { return backend_.last_error(); }
+  /// True once after the link or the watchdog changed state (to report at once).
+  bool take_state_change();
+
+ private:
+  bool write(double u_v);
+
+  HwioConfig config_;
+  IoBackend& backend_;
+  HwioCounters counters_;
+  int64_t periods_without_command_ = 0;
+  bool watchdog_active_ = false;
+  bool ever_connected_ = false;
+  bool state_changed_ = true;
+  int64_t next_connect_us_ = 0;
+  int64_t seq_ = 0;
+  double last_written_v_;
+};
+
+}  // namespace amsmc

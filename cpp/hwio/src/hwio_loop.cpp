@@ -1,0 +1,77 @@
+#include "amsmc/hwio/hwio_loop.hpp"
+
+#include <cmath>
+#include <limits>
+
+namespace amsmc {
+
+HwioLoop::HwioLoop(const HwioConfig& config, IoBackend& backend)
+    : config_(config), backend_(backend), last_written_v_(config.safe_voltage_v) {}
+
+bool HwioLoop::write(double u_v) {
+  if (!backend_.write_valve(u_v)) {
+    ++counters_.write_errors;
+    state_changed_ = true;
+    return false;
+  }
+  last_written_v_ = u_v;
+  return true;
+}
+
+bool HwioLoop::on_tick(int64_t now_us, int64_t missed, SensorSample& out) {
+  counters_.missed_periods += missed;
+  if (!backend_.connected()) {
+    if (now_us < next_connect_us_) return false;
+    next_connect_us_ = now_us + static_cast<int64_t>(config_.reconnect_interval_s * 1e6);
+    if (!backend_.connect()) {
+      ++counters_.connect_failures;
+      return false;
+    }
+    if (ever_connected_) ++counters_.reconnects;
+    ever_connected_ = true;
+    state_changed_ = true;
+    // Whatever the module holds now, the valve starts from the safe voltage.
+    if (!write(config_.safe_voltage_v)) return false;
+    periods_without_command_ = 0;
+  }
+  RigInputs in;
+  if (!backend_.read_inputs(in)) {
+    ++counters_.read_errors;
+    state_changed_ = true;
+    return false;
+  }
+  if (++periods_without_command_ >= config_.command_timeout_periods && !watchdog_active_) {
+    watchdog_active_ = true;
+    ++counters_.watchdog_trips;
+    state_changed_ = true;
+    write(config_.safe_voltage_v);
+  }
+  out.utime_us = now_us;
+  out.seq = ++seq_;
+  out.position_m = in.position_m;
+  out.velocity_m_s = std::numeric_limits<double>::quiet_NaN();  // no velocity channel on this rig
+  out.pressure_p_pa = in.pressure_p_pa;
+  out.pressure_n_pa = in.pressure_n_pa;
+  ++counters_.samples;
+  return true;
+}
+
+void HwioLoop::on_command(double u_v) {
+  if (!std::isfinite(u_v)) u_v = config_.safe_voltage_v;  // never write garbage to a valve
+  periods_without_command_ = 0;
+  if (watchdog_active_) {
+    watchdog_active_ = false;
+    state_changed_ = true;
+  }
+  if (write(u_v)) ++counters_.commands_written;
+}
+
+void HwioLoop::shutdown() { write(config_.safe_voltage_v); }
+
+bool HwioLoop::take_state_change() {
+  const bool changed = state_changed_;
+  state_changed_ = false;
+  return changed;
+}
+
+}  // namespace amsmc
