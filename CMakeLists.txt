@@ -29,3 +29,26 @@ target_compile_options(amsmc_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshado
 
 add_subdirectory(lcmtypes)
 add_subdirectory(cpp)
+
+# cmake --install: binaries, example configs and systemd units where a user
+# expects them (prefix/bin, prefix/share/amsmc/config, prefix/lib/systemd/system).
+include(GNUInstallDirs)
+set(AMSMC_INSTALL_CONFDIR ${CMAKE_INSTALL_DATADIR}/amsmc/config)
+set(AMSMC_INSTALL_FULL_CONFDIR ${CMAKE_INSTALL_FULL_DATADIR}/amsmc/config)
+# liblcm comes from the lcm wheel, so it is installed beside the binaries,
+# which find it through their RPATH.
+set_target_properties(amsmc-controller amsmc-hwio amsmc-offline PROPERTIES
+  INSTALL_RPATH "$ORIGIN/../${CMAKE_INSTALL_LIBDIR}")
+install(TARGETS amsmc-controller amsmc-hwio amsmc-offline RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(IMPORTED_RUNTIME_ARTIFACTS lcm LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(FILES config/reference_controller.toml config/reference_rig.toml config/hwio_virtual_rig.toml
+        DESTINATION ${AMSMC_INSTALL_CONFDIR})
+install(FILES config/hwio_virtual_rig.toml DESTINATION ${AMSMC_INSTALL_CONFDIR} RENAME hwio_rig.toml)
+install(DIRECTORY config/trajectories DESTINATION ${AMSMC_INSTALL_CONFDIR})
+foreach(_unit amsmc-controller amsmc-hwio)
+  configure_file(deploy/${_unit}.service.in ${CMAKE_CURRENT_BINARY_DIR}/deploy/${_unit}.service @ONLY)
+  install(FILES ${CMAKE_CURRENT_BINARY_DIR}/deploy/${_unit}.service DESTINATION lib/systemd/system)
+endforeach()
+if(TARGET amsmc_lcmtypes_jar)
+  install_jar(amsmc_lcmtypes_jar DESTINATION ${CMAKE_INSTALL_DATADIR}/amsmc/java)
+endif()

@@ -54,5 +54,11 @@ bench: build
 	$(BUILD)/cpp/amsmc-bench-loop --samples 9000 --internal-seconds 60
 	$(PY) -m pybench bench
 
+# lcm-spy with the project's types on its classpath, so that every channel
+# decodes. LCM_URL defaults to the controller's default URL.
+LCM_URL ?= udpm://239.255.76.67:7667?ttl=0
+spy: build
+	CLASSPATH=$(abspath $(BUILD))/lcmtypes/java/amsmc_lcmtypes.jar $(VENV)/bin/lcm-spy --lcm-url='$(LCM_URL)'
+
 clean:
 	rm -rf $(BUILD) out

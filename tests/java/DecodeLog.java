@@ -1,0 +1,62 @@
+// Decodes every amsmc event of an .lcmlog with the generated Java classes (the
+// ones lcm-spy uses) and prints one JSON object per event: channel, type and
+// every public field, found by reflection so that no field can be skipped.
+// Doubles print with Double.toString (shortest exact round trip).
+import java.io.IOException;
+import java.lang.reflect.Field;
+import java.lang.reflect.Modifier;
+import lcm.logging.Log;
+
+public class DecodeLog {
+  private static String json(Object v) {
+    if (v == null) return "null";
+    if (v instanceof String) {
+      StringBuilder b = new StringBuilder("\"");
+      for (char c : ((String) v).toCharArray()) {
+        if (c == '"' || c == '\\') b.append('\\').append(c);
+        else if (c < 0x20) b.append(String.format("\\u%04x", (int) c));
+        else b.append(c);
+      }
+      return b.append('"').toString();
+    }
+    if (v instanceof Double) {
+      double d = (Double) v;
+      if (Double.isNaN(d)) return "NaN";
+      if (Double.isInfinite(d)) return d > 0 ? "Infinity" : "-Infinity";
+      return Double.toString(d);
+    }
+    if (v instanceof double[]) {
+      StringBuilder b = new StringBuilder("[");
+      double[] a = (double[]) v;
+      for (int i = 0; i < a.length; i++) b.append(i > 0 ? ", " : "").append(json(a[i]));
+      return b.append(']').toString();
+    }
+    return v.toString();
+  }
+
+  public static void main(String[] args) throws Exception {
+    Log log = new Log(args[0], "r");
+    String[] kinds = {"SENSOR", "COMMAND", "STATUS", "HWIO_STATUS", "TRAJECTORY", "REQUEST"};
+    String[] types = {"sensor_t", "command_t", "status_t", "hwio_status_t", "trajectory_t", "request_t"};
+    while (true) {
+      Log.Event ev;
+      try {
+        ev = log.readNext();
+      } catch (IOException end) {
+        break;
+      }
+      String type = null;
+      for (int i = 0; i < kinds.length; i++) {
+        if (ev.channel.endsWith("AMSMC_" + kinds[i])) type = types[i];
+      }
+      if (type == null) continue;
+      Object msg = Class.forName("amsmc." + type).getConstructor(byte[].class).newInstance((Object) ev.data);
+      StringBuilder b = new StringBuilder("{\"channel\": " + json(ev.channel) + ", \"type\": \"" + type + "\"");
+      for (Field f : msg.getClass().getFields()) {
+        if (Modifier.isStatic(f.getModifiers())) continue;
+        b.append(", \"").append(f.getName()).append("\": ").append(json(f.get(msg)));
+      }
+      System.out.println(b.append('}'));
+    }
+  }
+}
