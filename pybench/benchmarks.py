@@ -115,6 +115,11 @@ def bench_main(args: argparse.Namespace) -> int:
     print(f"bench: plant_realtime_factor {simulated_s / median:.1f} x")
     if not getattr(args, "plant_only", False):
         lockstep_bench()
+        from pybench.hwio_chain import modbus_bench
+        from pybench.virtual_rig import modbus_transaction_bench
+
+        modbus_bench()
+        modbus_transaction_bench()
     return 0
 
 

@@ -75,6 +75,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_virtual_rig(args: argparse.Namespace) -> int:
+    from pybench.virtual_rig import virtual_rig_main
+
+    return virtual_rig_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m pybench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -120,6 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--law", action="append", help="only this law (repeatable)")
     p.add_argument("--round", action="append", type=int, choices=(1, 2), help="only this round (repeatable)")
     p.set_defaults(func=_cmd_tune)
+
+    p = sub.add_parser("virtual-rig", help="serve the simulated rig in real time as a Modbus/TCP remote I/O module")
+    from pybench.virtual_rig import add_virtual_rig_arguments
+
+    add_virtual_rig_arguments(p)
+    p.set_defaults(func=_cmd_virtual_rig)
 
     p = sub.add_parser("plant", help="run the simulated rig as an LCM plant node for one scenario")
     p.add_argument("--scenario", required=True, help="scenario TOML file")

@@ -1,0 +1,73 @@
+"""The hardware chain, as on a rig: controller <-> LCM <-> amsmc-hwio <->
+Modbus/TCP <-> the virtual rig (``python -m pybench virtual-rig``), each a
+real process on its own ports, for tests and benchmarks.
+"""
+
+from __future__ import annotations
+
+import socket
+import sys
+from pathlib import Path
+
+from pybench.lcm_link import build_dir
+from pybench.processes import ManagedProcess
+
+__all__ = ["HwioProcess", "VirtualRigProcess", "free_tcp_port", "hwio_binary", "modbus_bench"]
+
+REPO = Path(__file__).resolve().parents[1]
+HWIO_CONFIG = REPO / "config" / "hwio_virtual_rig.toml"
+RIG_CONFIG = REPO / "config" / "reference_rig.toml"
+
+
+def free_tcp_port() -> int:
+    """A TCP port nobody listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def hwio_binary() -> Path:
+    path = build_dir() / "cpp" / "amsmc-hwio"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: run `make build` first")
+    return path
+
+
+class VirtualRigProcess(ManagedProcess):
+    """``python -m pybench virtual-rig`` on ``port``; started when it listens."""
+
+    def __init__(self, port: int, seed: int = 1, rig: Path = RIG_CONFIG, io: Path = HWIO_CONFIG) -> None:
+        super().__init__([sys.executable, "-m", "pybench", "virtual-rig", "--rig", str(rig), "--io", str(io),
+                          "--port", str(port), "--seed", str(seed)])
+
+    def start(self) -> "VirtualRigProcess":
+        super().start()
+        self.wait_for_line("virtual-rig: listening on", timeout_s=60.0)  # numba may compile on a cold cache
+        return self
+
+
+class HwioProcess(ManagedProcess):
+    """``amsmc-hwio`` against the virtual rig on ``port``, publishing on ``url``; no real-time set-up."""
+
+    def __init__(self, port: int, url: str, extra_args: list[str] | None = None, config: Path = HWIO_CONFIG) -> None:
+        super().__init__([str(hwio_binary()), "--config", str(config), "--port", str(port), "--lcm-url", url,
+                          "--rt-priority", "0", "--no-mlock"] + list(extra_args or []))
+
+    def start(self) -> "HwioProcess":
+        super().start()
+        self.wait_for_line("amsmc-hwio: ready")
+        return self
+
+
+def modbus_bench(transactions: int = 2000, rate_seconds: float = 2.0) -> None:
+    """``make bench``: the driver's Modbus/TCP transaction latency on loopback and
+    the highest sample rate it sustains, both against the virtual rig."""
+    port = free_tcp_port()
+    with VirtualRigProcess(port):
+        for flag, value in (("--bench-transactions", str(transactions)), ("--bench-rates", str(rate_seconds))):
+            bench = ManagedProcess([str(hwio_binary()), "--config", str(HWIO_CONFIG), "--port", str(port), flag,
+                                    value]).start()
+            bench.proc.wait(timeout=120)
+            bench.stop()
+            for line in bench.stdout_lines:
+                print(line)
