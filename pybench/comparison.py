@@ -64,18 +64,18 @@ def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool =
     print_metrics_table(list(results.values()))
 
     print(f"\nTable 1, ours (simulated rig, sensor noise) beside the paper's (real rig):")
-    print(f"{'controller':<22} {'max|e| dyn mm':>22} {'mean|e| static mm':>22} {'chattering':>26}")
-    print(f"{'':<22} {'ours':>10} {'paper':>11} {'ours':>10} {'paper':>11} {'TV V/s':>9} {'HF V':>7} {'paper':>8}")
+    print(f"{'controller':<26} {'max|e| dyn mm':>22} {'mean|e| static mm':>22} {'chattering':>26}")
+    print(f"{'':<26} {'ours':>10} {'paper':>11} {'ours':>10} {'paper':>11} {'TV V/s':>9} {'HF V':>7} {'paper':>8}")
     for law, r in results.items():
         paper = PAPER_TABLE_1.get(PAPER_ROW_OF.get(law) or "")
         m = r.metrics
-        print(f"{law:<22} {_cell(m['max_dynamic_error_mm']):>10} {_cell(paper and paper.max_dynamic_error_mm, 2):>11} "
+        print(f"{law:<26} {_cell(m['max_dynamic_error_mm']):>10} {_cell(paper and paper.max_dynamic_error_mm, 2):>11} "
               f"{_cell(m['mean_static_error_mm']):>10} {_cell(paper and paper.mean_static_error_mm, 2):>11} "
               f"{_cell(m['chatter_tv_v_per_s'], 1):>9} {_cell(m['chatter_hf_rms_v']):>7} "
               f"{(paper.chattering if paper else '-'):>8}")
     for name in ("Backstepping", "Passivity"):
         p = PAPER_TABLE_1[name]
-        print(f"{name.lower() + ' (paper only)':<22} {'-':>10} {p.max_dynamic_error_mm:>11.2f} {'-':>10} "
+        print(f"{name.lower() + ' (paper only)':<26} {'-':>10} {p.max_dynamic_error_mm:>11.2f} {'-':>10} "
               f"{p.mean_static_error_mm:>11.2f} {'-':>9} {'-':>7} {p.chattering:>8}")
 
     metrics = {law: r.metrics for law, r in results.items()}

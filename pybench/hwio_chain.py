@@ -34,11 +34,16 @@ def hwio_binary() -> Path:
 
 
 class VirtualRigProcess(ManagedProcess):
-    """``python -m pybench virtual-rig`` on ``port``; started when it listens."""
+    """``python -m pybench virtual-rig`` on ``port``; started when it listens.
 
-    def __init__(self, port: int, seed: int = 1, rig: Path = RIG_CONFIG, io: Path = HWIO_CONFIG) -> None:
+    It runs the rig on the wall clock, so it asks for SCHED_FIFO (``fifo_priority``,
+    below the driver's and the controller's) where the machine allows it.
+    """
+
+    def __init__(self, port: int, seed: int = 1, rig: Path = RIG_CONFIG, io: Path = HWIO_CONFIG,
+                 fifo_priority: int = 60) -> None:
         super().__init__([sys.executable, "-m", "pybench", "virtual-rig", "--rig", str(rig), "--io", str(io),
-                          "--port", str(port), "--seed", str(seed)])
+                          "--port", str(port), "--seed", str(seed)], fifo_priority=fifo_priority)
 
     def start(self) -> "VirtualRigProcess":
         super().start()
@@ -47,11 +52,16 @@ class VirtualRigProcess(ManagedProcess):
 
 
 class HwioProcess(ManagedProcess):
-    """``amsmc-hwio`` against the virtual rig on ``port``, publishing on ``url``; no real-time set-up."""
+    """``amsmc-hwio`` against the virtual rig on ``port``, publishing on ``url``.
 
-    def __init__(self, port: int, url: str, extra_args: list[str] | None = None, config: Path = HWIO_CONFIG) -> None:
+    With ``rt_priority`` > 0 it asks for SCHED_FIFO, as on a rig (a warning, not
+    an error, where the machine refuses).
+    """
+
+    def __init__(self, port: int, url: str, extra_args: list[str] | None = None, config: Path = HWIO_CONFIG,
+                 rt_priority: int = 0) -> None:
         super().__init__([str(hwio_binary()), "--config", str(config), "--port", str(port), "--lcm-url", url,
-                          "--rt-priority", "0", "--no-mlock"] + list(extra_args or []))
+                          "--rt-priority", str(rt_priority), "--no-mlock"] + list(extra_args or []))
 
     def start(self) -> "HwioProcess":
         super().start()

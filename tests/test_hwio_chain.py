@@ -2,7 +2,10 @@
 <-> Modbus/TCP <-> the virtual rig, every part a real process (the virtual rig
 serves the simulated rig in real time with pymodbus), logged by the real
 lcm-logger. These run on the wall clock, as a rig does; nothing asserts a
-timing: the checks are on what was logged and on the registers.
+timing: the checks are on what was logged and on the registers. As on a rig,
+the loops get SCHED_FIFO where the machine allows it (controller 80, driver
+70, virtual rig 60, logger 10), so that other work on the machine cannot
+starve them.
 """
 
 from __future__ import annotations
@@ -59,8 +62,8 @@ def chain(repo_dir, build_dir, tmp_path):
                                           "--quiet", str(log_path)], fifo_priority=10).start()
         procs["rig"] = VirtualRigProcess(port).start()
         procs["controller"] = ControllerProcess(repo_dir / "config" / "reference_controller.toml", url,
-                                                ["--watchdog-timeout", "0.2"]).start()
-        procs["hwio"] = HwioProcess(port, url).start()
+                                                ["--watchdog-timeout", "0.2", "--no-mlock"], realtime=True).start()
+        procs["hwio"] = HwioProcess(port, url, rt_priority=70).start()
         link = LockstepLink(url)
         yield procs, link, port, log_path
         link.close()
@@ -88,6 +91,7 @@ def test_the_paper_like_scenario_through_the_whole_hardware_chain(chain):
     time.sleep(0.2)
     procs["logger"].stop()
     metrics = metrics_from_log(read_log(log_path), trajectory).to_dict()
+    print(metrics)
     assert metrics["faults"] == 0
     # In real time over Modbus/TCP: ~0.5 ms more delay than lockstep, and the
     # Python rig's own jitter; 3 mm is well above what it does (see the README)

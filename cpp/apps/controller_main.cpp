@@ -28,6 +28,7 @@
 #include <vector>
 
 #include "amsmc/bridge/lcm_bridge.hpp"
+#include "command_line.hpp"
 #include "amsmc/loop/control_loop.hpp"
 #include "amsmc/loop/realtime.hpp"
 #include "amsmc/loop/spsc_queue.hpp"
@@ -35,9 +36,6 @@
 namespace {
 
 using namespace amsmc;
-
-std::atomic<bool> g_stop{false};
-void on_signal(int) { g_stop.store(true); }
 
 constexpr const char* kUsage = R"(usage: amsmc-controller --config FILE [options]
 
@@ -62,27 +60,7 @@ Exit codes: 0 after SIGINT/SIGTERM, 2 on a bad command line or config,
 3 when --require-rt and a real-time set-up failed, 4 when LCM cannot start.
 )";
 
-[[noreturn]] void usage_error(const std::string& message) {
-  std::cerr << "amsmc-controller: " << message << "\n\n" << kUsage;
-  std::exit(2);
-}
-
-double parse_number(const std::string& option, const std::string& text) {
-  try {
-    std::size_t used = 0;
-    const double v = std::stod(text, &used);
-    if (used != text.size() || !std::isfinite(v)) throw std::invalid_argument(text);
-    return v;
-  } catch (const std::exception&) {
-    usage_error(option + " needs a number, got \"" + text + "\"");
-  }
-}
-
-int parse_int(const std::string& option, const std::string& text) {
-  const double v = parse_number(option, text);
-  if (v != std::floor(v)) usage_error(option + " needs an integer, got \"" + text + "\"");
-  return static_cast<int>(v);
-}
+const CommandLine kCli("amsmc-controller", kUsage);
 
 ProcessConfig parse_command_line(int argc, char** argv) {
   std::vector<std::string> args(argv + 1, argv + argc);
@@ -94,7 +72,7 @@ ProcessConfig parse_command_line(int argc, char** argv) {
     }
     if (args[i] == "--config" && i + 1 < args.size()) config_path = args[i + 1];
   }
-  if (config_path.empty()) usage_error("--config FILE is required");
+  if (config_path.empty()) kCli.fail("--config FILE is required");
   ProcessConfig p;
   try {
     p = load_process_config(config_path);
@@ -105,7 +83,7 @@ ProcessConfig parse_command_line(int argc, char** argv) {
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
     auto value = [&]() -> std::string {
-      if (i + 1 >= args.size()) usage_error(a + " needs a value");
+      if (i + 1 >= args.size()) kCli.fail(a + " needs a value");
       return args[++i];
     };
     if (a == "--config") {
@@ -113,7 +91,7 @@ ProcessConfig parse_command_line(int argc, char** argv) {
     } else if (a == "--law") {
       p.controller.law = value();
       if (std::find(law_names().begin(), law_names().end(), p.controller.law) == law_names().end()) {
-        usage_error("--law must be smc, smc-boundary, super-twisting or amsmc, got \"" + p.controller.law + "\"");
+        kCli.fail("--law must be smc, smc-boundary, super-twisting or amsmc, got \"" + p.controller.law + "\"");
       }
     } else if (a == "--lcm-url") {
       p.lcm.url = value();
@@ -123,22 +101,22 @@ ProcessConfig parse_command_line(int argc, char** argv) {
       const std::string mode = value();
       if (mode == "sensor") p.loop.clock = ClockMode::kSensor;
       else if (mode == "internal") p.loop.clock = ClockMode::kInternal;
-      else usage_error("--clock must be sensor or internal, got \"" + mode + "\"");
+      else kCli.fail("--clock must be sensor or internal, got \"" + mode + "\"");
     } else if (a == "--period") {
-      p.loop.period_s = parse_number(a, value());
+      p.loop.period_s = kCli.number(a, value());
     } else if (a == "--watchdog-timeout") {
-      p.loop.watchdog_timeout_s = parse_number(a, value());
+      p.loop.watchdog_timeout_s = kCli.number(a, value());
     } else if (a == "--rt-priority") {
-      p.realtime.priority = parse_int(a, value());
-      if (p.realtime.priority < 0 || p.realtime.priority > 99) usage_error("--rt-priority must be in [0, 99]");
+      p.realtime.priority = kCli.integer(a, value());
+      if (p.realtime.priority < 0 || p.realtime.priority > 99) kCli.fail("--rt-priority must be in [0, 99]");
     } else if (a == "--cpu") {
-      p.realtime.cpu = parse_int(a, value());
+      p.realtime.cpu = kCli.integer(a, value());
     } else if (a == "--no-mlock") {
       p.realtime.mlock = false;
     } else if (a == "--require-rt") {
       p.realtime.require = true;
     } else {
-      usage_error("unknown option " + a);
+      kCli.fail("unknown option " + a);
     }
   }
   try {
@@ -276,11 +254,8 @@ int main(int argc, char** argv) {
   }
   const Channels channels = Channels::with_prefix(config.lcm.channel_prefix);
 
-  struct sigaction action {};
-  action.sa_handler = on_signal;
-  sigemptyset(&action.sa_mask);
-  sigaction(SIGINT, &action, nullptr);
-  sigaction(SIGTERM, &action, nullptr);
+  install_stop_signals();
+  std::atomic<bool>& stop = stop_requested();
 
   // Real time for the thread that runs the loop (this one); helper threads
   // start first so that they do not inherit SCHED_FIFO.
@@ -329,9 +304,9 @@ int main(int argc, char** argv) {
          [&](const std::string&) { loop->on_decode_failure(); }});
     std::printf("amsmc-controller: ready\n");
     std::fflush(stdout);
-    while (!g_stop.load()) {
+    while (!stop.load()) {
       const int rc = lcm.handleTimeout(10);
-      if (rc < 0 && !g_stop.load()) {
+      if (rc < 0 && !stop.load()) {
         std::cerr << "amsmc-controller: LCM receive failed\n";
         break;
       }
@@ -366,7 +341,7 @@ int main(int argc, char** argv) {
     receiver = std::thread([&] {
       sched_param normal{};
       pthread_setschedparam(pthread_self(), SCHED_OTHER, &normal);
-      while (!g_stop.load()) lcm.handleTimeout(10);
+      while (!stop.load()) lcm.handleTimeout(10);
     });
 
     const int64_t period_ns = static_cast<int64_t>(std::llround(config.loop.period_s * 1e9));
@@ -382,7 +357,7 @@ int main(int argc, char** argv) {
     Stamped stamped{};
     Request request{};
     auto trajectory = std::make_unique<TrajectoryRequest>();
-    while (!g_stop.load()) {
+    while (!stop.load()) {
       clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, nullptr);
       timespec now_ts{};
       clock_gettime(CLOCK_MONOTONIC, &now_ts);

@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "amsmc/bridge/lcm_bridge.hpp"
+#include "command_line.hpp"
 #include "amsmc/hwio/hwio_loop.hpp"
 #include "amsmc/hwio/modbus_backend.hpp"
 #include "amsmc/hwio_status_t.hpp"
@@ -25,9 +26,6 @@
 namespace {
 
 using namespace amsmc;
-
-std::atomic<bool> g_stop{false};
-void on_signal(int) { g_stop.store(true); }
 
 constexpr const char* kUsage = R"(usage: amsmc-hwio --config FILE [options]
 
@@ -52,21 +50,7 @@ Exit codes: 0 after SIGINT/SIGTERM (the safe voltage is written first),
 2 on a bad command line or config, 3 when --require-rt fails, 4 when LCM cannot start.
 )";
 
-[[noreturn]] void usage_error(const std::string& message) {
-  std::cerr << "amsmc-hwio: " << message << "\n\n" << kUsage;
-  std::exit(2);
-}
-
-double number_arg(const std::string& option, const std::string& text) {
-  try {
-    std::size_t used = 0;
-    const double v = std::stod(text, &used);
-    if (used != text.size() || !std::isfinite(v)) throw std::invalid_argument(text);
-    return v;
-  } catch (const std::exception&) {
-    usage_error(option + " needs a number, got \"" + text + "\"");
-  }
-}
+const CommandLine kCli("amsmc-hwio", kUsage);
 
 double percentile(std::vector<double> v, double q) {
   std::sort(v.begin(), v.end());
@@ -157,7 +141,7 @@ int main(int argc, char** argv) {
     }
     if (args[i] == "--config" && i + 1 < args.size()) config_path = args[i + 1];
   }
-  if (config_path.empty()) usage_error("--config FILE is required");
+  if (config_path.empty()) kCli.fail("--config FILE is required");
   HwioConfig config;
   try {
     config = load_hwio_config(config_path);
@@ -170,26 +154,26 @@ int main(int argc, char** argv) {
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
     auto value = [&]() -> std::string {
-      if (i + 1 >= args.size()) usage_error(a + " needs a value");
+      if (i + 1 >= args.size()) kCli.fail(a + " needs a value");
       return args[++i];
     };
     if (a == "--config") (void)value();
     else if (a == "--host") config.host = value();
-    else if (a == "--port") config.port = static_cast<int>(number_arg(a, value()));
+    else if (a == "--port") config.port = kCli.integer(a, value());
     else if (a == "--lcm-url") config.lcm.url = value();
     else if (a == "--channel-prefix") config.lcm.channel_prefix = value();
-    else if (a == "--period") config.period_s = number_arg(a, value());
-    else if (a == "--rt-priority") config.realtime.priority = static_cast<int>(number_arg(a, value()));
-    else if (a == "--cpu") config.realtime.cpu = static_cast<int>(number_arg(a, value()));
+    else if (a == "--period") config.period_s = kCli.number(a, value());
+    else if (a == "--rt-priority") config.realtime.priority = kCli.integer(a, value());
+    else if (a == "--cpu") config.realtime.cpu = kCli.integer(a, value());
     else if (a == "--no-mlock") config.realtime.mlock = false;
     else if (a == "--require-rt") config.realtime.require = true;
-    else if (a == "--bench-transactions") bench_n = static_cast<int>(number_arg(a, value()));
-    else if (a == "--bench-rates") bench_seconds = number_arg(a, value());
-    else usage_error("unknown option " + a);
+    else if (a == "--bench-transactions") bench_n = kCli.integer(a, value());
+    else if (a == "--bench-rates") bench_seconds = kCli.number(a, value());
+    else kCli.fail("unknown option " + a);
   }
-  if (!(config.period_s >= 1e-4 && config.period_s <= 1.0)) usage_error("--period must be in [1e-4, 1] s");
-  if (config.port < 1 || config.port > 65535) usage_error("--port must be in [1, 65535]");
-  if (config.realtime.priority < 0 || config.realtime.priority > 99) usage_error("--rt-priority must be in [0, 99]");
+  if (!(config.period_s >= 1e-4 && config.period_s <= 1.0)) kCli.fail("--period must be in [1e-4, 1] s");
+  if (config.port < 1 || config.port > 65535) kCli.fail("--port must be in [1, 65535]");
+  if (config.realtime.priority < 0 || config.realtime.priority > 99) kCli.fail("--rt-priority must be in [0, 99]");
   if (bench_n > 0) return bench_transactions(config, bench_n);
   if (bench_seconds > 0) return bench_rates(config, bench_seconds);
 
@@ -212,11 +196,8 @@ int main(int argc, char** argv) {
   } handler{&loop, {}};
   lcm.subscribe(channels.command, &CommandHandler::on, &handler);
 
-  struct sigaction action {};
-  action.sa_handler = on_signal;
-  sigemptyset(&action.sa_mask);
-  sigaction(SIGINT, &action, nullptr);
-  sigaction(SIGTERM, &action, nullptr);
+  install_stop_signals();
+  std::atomic<bool>& stop = stop_requested();
 
   const RealtimeReport rt = apply_realtime(config.realtime);
   for (const std::string& w : rt.warnings) std::cerr << "amsmc-hwio: warning: " << w << "\n";
@@ -256,9 +237,9 @@ int main(int argc, char** argv) {
   const int fd = lcm.getFileno();
   int64_t next = now_ns() + period_ns;
   bool was_connected = false;
-  for (int64_t tick = 0; !g_stop.load(); ++tick) {
+  for (int64_t tick = 0; !stop.load(); ++tick) {
     // Until the deadline: write every command as it comes.
-    for (int64_t left = next - now_ns(); left > 0 && !g_stop.load(); left = next - now_ns()) {
+    for (int64_t left = next - now_ns(); left > 0 && !stop.load(); left = next - now_ns()) {
       pollfd p{fd, POLLIN, 0};
       const timespec wait{static_cast<time_t>(left / 1000000000), static_cast<long>(left % 1000000000)};
       if (ppoll(&p, 1, &wait, nullptr) > 0 && (p.revents & POLLIN)) lcm.handle();
