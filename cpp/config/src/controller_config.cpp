@@ -184,15 +184,7 @@ ProcessConfig load_process_config(const std::string& path) {
   l.velocity_range_m_s = r.number_or("limits.velocity_range_m_s", l.velocity_range_m_s);
   validate_loop_settings(l, path);
 
-  p.lcm.url = r.string_or("lcm.url", p.lcm.url);
-  p.lcm.channel_prefix = r.string_or("lcm.channel_prefix", p.lcm.channel_prefix);
-  p.realtime.priority = r.integer_or("realtime.priority", p.realtime.priority);
-  if (p.realtime.priority < 0 || p.realtime.priority > 99) {
-    r.fail("realtime.priority must be in [0, 99], got " + std::to_string(p.realtime.priority));
-  }
-  p.realtime.cpu = r.integer_or("realtime.cpu", p.realtime.cpu);
-  p.realtime.mlock = r.boolean_or("realtime.mlock", p.realtime.mlock);
-  p.realtime.require = r.boolean_or("realtime.require", p.realtime.require);
+  read_process_settings(r, p.lcm, p.realtime);
   return p;
 }
 

@@ -80,15 +80,8 @@ HwioConfig load_hwio_config(const std::string& path) {
     r.fail("watchdog.safe_voltage_v must be within the valve's range [" + format_value(lo) + ", " + format_value(hi) +
            "] V, got " + format_value(c.safe_voltage_v));
   }
-  c.lcm.url = r.string_or("lcm.url", c.lcm.url);
-  c.lcm.channel_prefix = r.string_or("lcm.channel_prefix", c.lcm.channel_prefix);
-  c.realtime.priority = r.integer_or("realtime.priority", 70);
-  if (c.realtime.priority < 0 || c.realtime.priority > 99) {
-    r.fail("realtime.priority must be in [0, 99], got " + std::to_string(c.realtime.priority));
-  }
-  c.realtime.cpu = r.integer_or("realtime.cpu", c.realtime.cpu);
-  c.realtime.mlock = r.boolean_or("realtime.mlock", c.realtime.mlock);
-  c.realtime.require = r.boolean_or("realtime.require", c.realtime.require);
+  c.realtime.priority = 70;  // the driver's default: below the controller's 80
+  read_process_settings(r, c.lcm, c.realtime);
   return c;
 }
 

@@ -10,6 +10,7 @@
 #include <toml++/toml.h>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/process_config.hpp"
 
 namespace amsmc {
 
@@ -92,5 +93,18 @@ class TomlReader {
   const toml::table& root_;
   std::string source_;
 };
+
+/// [lcm] and [realtime], the same in every process's file; the values passed in are the defaults.
+inline void read_process_settings(const TomlReader& r, LcmSettings& lcm, RealtimeSettings& realtime) {
+  lcm.url = r.string_or("lcm.url", lcm.url);
+  lcm.channel_prefix = r.string_or("lcm.channel_prefix", lcm.channel_prefix);
+  realtime.priority = r.integer_or("realtime.priority", realtime.priority);
+  if (realtime.priority < 0 || realtime.priority > 99) {
+    r.fail("realtime.priority must be in [0, 99], got " + std::to_string(realtime.priority));
+  }
+  realtime.cpu = r.integer_or("realtime.cpu", realtime.cpu);
+  realtime.mlock = r.boolean_or("realtime.mlock", realtime.mlock);
+  realtime.require = r.boolean_or("realtime.require", realtime.require);
+}
 
 }  // namespace amsmc
