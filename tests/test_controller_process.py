@@ -205,7 +205,7 @@ def test_bad_trajectories_are_refused_with_a_reason_and_the_old_one_stays(sessio
 
 def test_sigterm_publishes_the_safe_command_and_prints_a_summary(session, rig):
     proc, link = session
-    plant = running_plant(rig, link, 10, 50)
+    running_plant(rig, link, 10, 50)
     link.commands.clear()
     proc.proc.send_signal(signal.SIGTERM)
     assert proc.proc.wait(5) == 0

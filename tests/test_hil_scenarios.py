@@ -123,7 +123,6 @@ def test_amsmc_rejects_a_step_load(scenario_path, tmp_path):
 def test_realtime_mode_runs_on_the_plants_own_clock(scenario_path, tmp_path):
     """mode = realtime: the plant keeps a 1 kHz clock and applies the newest
     command. Only that the mode works is checked, never a timing."""
-    repo = scenario_path.parents[1]
     scenario = load_scenario(scenario_path, mode="realtime", duration_s=1.5, watchdog_s=0.5,
                              trajectory={"kind": "points", "positions": [0.0, 0.01], "move_s": 0.5, "rest_s": 0.3,
                                          "start_s": 0.2})

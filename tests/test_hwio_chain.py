@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import pytest
 
 from pybench.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port

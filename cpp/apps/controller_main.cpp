@@ -240,8 +240,7 @@ int main(int argc, char** argv) {
   const ProcessConfig config = parse_command_line(argc, argv);
   std::unique_ptr<ControlLoop> loop;
   try {
-    ControllerConfig controller = config.controller;
-    loop = std::make_unique<ControlLoop>(controller, config.loop);
+    loop = std::make_unique<ControlLoop>(config.controller, config.loop);
   } catch (const std::exception& e) {
     std::cerr << "amsmc-controller: " << e.what() << "\n";
     return 2;

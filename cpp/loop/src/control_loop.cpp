@@ -190,19 +190,20 @@ bool ControlLoop::check_watchdog(int64_t now_us) {
 }
 
 void ControlLoop::step(const SensorSample& s, int64_t now_us) {
-  const double dt = have_sample_ ? 1e-6 * static_cast<double>(s.utime_us - last_utime_us_) : settings_.period_s;
-  status_.period_us = have_sample_ ? static_cast<double>(s.utime_us - last_utime_us_) : 0.0;
-  // The velocity estimate runs in every state, so it is settled when enabled.
-  const double v_estimate = velocity_.update(s.position_m, have_sample_ ? dt : 0.0);
+  // The first sample only initialises the filters (step 0); the law then
+  // integrates over the nominal period once.
+  const double filter_dt = have_sample_ ? 1e-6 * static_cast<double>(s.utime_us - last_utime_us_) : 0.0;
+  const double dt = have_sample_ ? filter_dt : settings_.period_s;
+  status_.period_us = 1e6 * filter_dt;
+  // The estimates run in every state, so they are settled when enabled.
+  const double v_estimate = velocity_.update(s.position_m, filter_dt);
   const double v = std::isnan(s.velocity_m_s) ? v_estimate : s.velocity_m_s;
-  const double step_dt = have_sample_ ? dt : 0.0;
-  const double pp = pressure_p_.update(s.pressure_p_pa, step_dt);
-  const double pn = pressure_n_.update(s.pressure_n_pa, step_dt);
+  const double pp = pressure_p_.update(s.pressure_p_pa, filter_dt);
+  const double pn = pressure_n_.update(s.pressure_n_pa, filter_dt);
   have_sample_ = true;
   last_utime_us_ = s.utime_us;
   last_receipt_us_ = now_us;
   last_position_m_ = s.position_m;
-  last_velocity_m_s_ = v;
 
   if (state_ == LoopState::kRunning &&
       (s.position_m < settings_.soft_stroke_min_m || s.position_m > settings_.soft_stroke_max_m)) {

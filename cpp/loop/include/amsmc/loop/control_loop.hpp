@@ -91,7 +91,6 @@ class ControlLoop {
   int64_t last_utime_us_ = 0;    // of the last accepted sample
   int64_t last_receipt_us_ = 0;  // monotonic receipt of the last accepted sample
   double last_position_m_ = 0.0;
-  double last_velocity_m_s_ = 0.0;
 
   SensorSample newest_{};        // internal clock: the newest stored sample
   bool newest_is_fresh_ = false;
