@@ -99,6 +99,12 @@ MAX_CATCH_UP_PERIODS = 100
 
 _REPO = Path(__file__).resolve().parents[1]
 _STOP_TIMEOUT_S = 5.0  # s: how long stop() waits for each thread before it reports a hang
+_SETTLE_ITERATIONS = 1000  # loop turns stop() waits at most for accepted connections to be set up
+
+
+def _sets_up_a_connection(task: asyncio.Task) -> bool:
+    """Whether an asyncio task is the one that builds the transport of an accepted socket."""
+    return getattr(task.get_coro(), "__qualname__", "").endswith("_accept_connection2")
 _START_TIMEOUT_S = 10.0  # s: how long start() waits for the server to listen
 _FC_READ_INPUT = 4
 _FC_WRITES = (6, 16, 22, 23)  # functions whose request carries holding-register values
@@ -619,11 +625,34 @@ class VirtualRig:
             ready.set()
             await self._aio_stop.wait()
         finally:
+            await self._settle_accepts()
             await server.shutdown()  # closes the listener and every client connection
             for _ in range(3):  # let the transports run their connection_lost (which closes the sockets)
                 await asyncio.sleep(0)
             if type(server).active_server is server:  # pymodbus's global handle to "the" server
                 type(server).active_server = None
+
+    @staticmethod
+    async def _settle_accepts() -> None:
+        """Let the connections asyncio has accepted but not yet set up finish setting up.
+
+        asyncio accepts a socket in a reader callback and builds its transport in a
+        task a loop iteration later. If the listener closes in between (pymodbus's
+        ``shutdown()``), Python 3.11's transport constructor fails on the closed
+        server (``Server._attach`` asserts it is open), the error is swallowed,
+        and the accepted socket stays open, served by no one, until the garbage
+        collector happens to reach it: the client hangs instead of seeing the
+        connection close. So stop waits until no such task is pending and then
+        closes the listener within the same loop iteration; closing removes the
+        listener's reader and cancels an accept already queued, so nothing can be
+        accepted after the check. The bound only matters if clients connect
+        faster than the loop turns.
+        """
+        this = asyncio.current_task()
+        for _ in range(_SETTLE_ITERATIONS):
+            if not any(_sets_up_a_connection(t) for t in asyncio.all_tasks() if t is not this):
+                return
+            await asyncio.sleep(0)
 
     def _stop_server(self) -> None:
         thread = self._server_thread

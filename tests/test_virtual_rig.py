@@ -318,6 +318,32 @@ def test_stop_then_start_on_the_same_port_with_a_client_that_was_connected():
     assert socket_fds() == fds_before
 
 
+def test_clients_that_connect_just_before_stop_see_the_connection_close():
+    # The race between asyncio's accept and the listener closing: a socket accepted
+    # one loop turn before stop() used to stay open, served by no one, until the
+    # garbage collector reached it (Python 3.11 swallows the transport's failure on
+    # the closed server). It hit about 1 stop in 4 on a loaded 2-core machine and
+    # rarely on a quiet one, so the connect-then-stop cycle is repeated; each cycle
+    # must end with the client reading end-of-stream (or a reset), never waiting.
+    fds_before = socket_fds()
+    vr = VirtualRig(RIG, MAP, port=free_port(), seed=SEED)
+    hung = 0
+    for _ in range(40):
+        vr.start()
+        raw = socket.create_connection(("127.0.0.1", vr.port), timeout=GUARD_S)
+        raw.settimeout(5.0)  # s: far beyond a loop turn; a live-but-unserved socket never answers
+        vr.stop()
+        try:
+            hung += raw.recv(16) != b""
+        except ConnectionResetError:
+            pass
+        except TimeoutError:
+            hung += 1
+        raw.close()
+    assert hung == 0, f"{hung} of 40 clients were left on an open, unserved connection"
+    assert socket_fds() == fds_before, "no socket left open"
+
+
 def test_start_on_a_busy_port_raises_and_leaves_nothing_behind():
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
         busy.bind(("127.0.0.1", 0))
