@@ -160,6 +160,24 @@ class Scenario:
             raise ScenarioError(f"law must be one of {', '.join(LAWS)}, got {law!r}")
         return dataclasses.replace(self, law=law, name=f"{self.name}-{law}")
 
+    def with_sensor_delay(self, samples: int) -> "Scenario":
+        """The same scenario with every sensor (position, pressures, velocity) ``samples`` samples late.
+
+        A delay margin check: lockstep runs see no delay, a real chain does
+        (the Modbus/TCP chain adds about one sample). The other rig overrides
+        are kept.
+        """
+        lag = {"delay_samples": samples}
+        sensors = dict(self.rig_overrides.get("sensors", {}))
+        for channel in ("position", "pressure", "velocity"):
+            sensors[channel] = {**sensors.get(channel, {}), **lag}
+        overrides = {**self.rig_overrides, "sensors": sensors}
+        try:
+            rig = load_rig_config(self.rig_path, overrides)
+        except ValueError as error:
+            raise ScenarioError(f"{self.name}: a sensor delay of {samples!r} samples is invalid: {error}") from error
+        return dataclasses.replace(self, rig_overrides=overrides, rig=rig, name=f"{self.name}-lag{samples}")
+
 
 def _fail(source: str, key: str, message: str) -> None:
     raise ScenarioError(f"{source}: {key} {message}")

@@ -106,3 +106,16 @@ def test_model_error_scales_the_controllers_valve_polynomials_only(repo_dir):
     assert scaled["controller"]["law"] == "smc"
     for table in ("amsmc", "surface", "limits", "loop"):
         assert scaled[table] == original[table]
+
+
+def test_a_sensor_delay_lags_every_channel_and_keeps_the_other_overrides(tmp_path, repo_dir):
+    extra = "[rig.overrides.mechanics]\nmass_kg = 30.0\n[rig.overrides.sensors.position]\nnoise_sigma_m = 1.0e-6\n"
+    s = load_scenario(write(tmp_path, repo_dir, extra))
+    lagged = s.with_sensor_delay(3)
+    sensors = lagged.rig.sensors
+    assert (sensors.position.delay_samples, sensors.pressure.delay_samples, sensors.velocity.delay_samples) == (3, 3, 3)
+    assert lagged.rig.mechanics.mass_kg == 30.0 and sensors.position.noise_sigma_m == 1.0e-6
+    assert s.rig.sensors.position.delay_samples == 0, "the original scenario is unchanged"
+    assert lagged.name == "t-lag3"
+    with pytest.raises(ScenarioError, match="-1"):
+        s.with_sensor_delay(-1)
