@@ -8,7 +8,15 @@ same for all laws:
 
     J = max_dynamic_error_mm + 2 * mean_static_error_mm + 2 mm/V * chatter_hf_rms_v
 
-(a fault, or an incomplete log, makes a candidate ineligible). The static
+(a fault, or an incomplete log, makes a candidate ineligible). A candidate
+must also keep a delay margin: the same scenario with every sensor
+``DELAY_MARGIN_SAMPLES`` = 3 samples late (the real-time Modbus chain adds about
+one) must run without a fault and within ``DELAY_MARGIN_MAX_DYNAMIC_MM`` = 2 mm
+of dynamic error (the robustness set's bound) or within twice its own nominal
+dynamic error, whichever is larger (classic SMC tracks to ~16 mm at best here),
+or the candidate is ineligible.
+The lockstep runs see no delay, so J alone picked surfaces that lost the loop
+with 2 to 3 ms of delay. The static
 error is weighted because it is an order of magnitude smaller; chattering
 enters through its high-frequency RMS, so a law cannot win by tracking
 precisely with a valve that buzzes. The estimator (velocity differentiator,
@@ -28,14 +36,14 @@ Round 1:
   (k_p(0), γ_kp, dead zone) ∈ {(10, 30, 0.2), (30, 100, 0.1), (100, 300, 0.05)}.
 
 Round 2 (round-1 winners: smc ω = 10, ζ = 1; smc-boundary ω = 60, η = 500,
-φ = 2; super-twisting ω = 60, λ = 60, α = 1600; amsmc ω = 70, k_p(0) = 10,
-γ_kp = 30, ε = 0.2):
+φ = 2; super-twisting ω = 60, λ = 60, α = 1600; amsmc ω = 70, k_p(0) = 30,
+γ_kp = 100, ε = 0.1; all with the 3 ms pressure low-pass and the delay margin):
 
 * smc: η = 50; ω ∈ {8, 10, 12.5}, ζ ∈ {0.7, 1, 1.4, 2}.
 * smc-boundary: ω ∈ {60, 80, 100}; (η, φ) ∈ {(500, 2), (1000, 4), (1000, 2), (2000, 4)}.
 * super-twisting: ω ∈ {60, 80, 100}; (λ, α) ∈ {(60, 1600), (100, 4000), (150, 8000), (60, 4000)}.
 * amsmc: ω ∈ {60, 70, 80}; (k_p max, γ_kd) ∈ {(50, 0), (150, 0), (50, 1), (150, 1)}, with
-  k_p(0) = 10, γ_kp = 30, ε = 0.2. (Round 1 showed k_d running to its cap: with
+  k_p(0) = 30, γ_kp = 100, ε = 0.1. (Round 1 showed k_d running to its cap: with
   noise, E[S · Ṡ_filtered] > 0, so eq. 18 drifts k_d upwards; and k_p growing to 150.)
 
 Results go to ``DIR/tuning.json`` and a table; the chosen gains are what
@@ -52,7 +60,11 @@ from pathlib import Path
 
 from pybench.scenario import Scenario
 
-__all__ = ["GRIDS", "cost", "grid", "set_values", "tune"]
+__all__ = ["DELAY_MARGIN_MAX_DYNAMIC_MM", "DELAY_MARGIN_SAMPLES", "GRIDS", "cost", "grid", "keeps_delay_margin",
+           "set_values", "tune"]
+
+DELAY_MARGIN_SAMPLES = 3  # every sensor this many samples late in the margin run
+DELAY_MARGIN_MAX_DYNAMIC_MM = 2.0  # mm: max dynamic error allowed in the margin run (the robustness set's bound)
 
 
 def set_values(text: str, table: str, values: dict) -> str:
@@ -109,8 +121,8 @@ def _refined_grid(law: str) -> list[dict[str, dict]]:
                 for w in (60, 80, 100) for lam, a in ((60, 1600), (100, 4000), (150, 8000), (60, 4000))]
     if law == "amsmc":
         return [{"amsmc": {"c_initial": _surface(w), "c_min": [w * w / 4, w / 2], "c_max": [4 * w * w, 4 * w],
-                           "c_bound": [8 * w * w, 8 * w], "theta_initial": [10.0, 0.0], "gamma_theta": [30.0, gd],
-                           "theta_max": [kp_max, 0.5], "dead_zone": 0.2}}
+                           "c_bound": [8 * w * w, 8 * w], "theta_initial": [30.0, 0.0], "gamma_theta": [100.0, gd],
+                           "theta_max": [kp_max, 0.5], "dead_zone": 0.1}}
                 for w in (60, 70, 80) for kp_max, gd in ((50, 0.0), (150, 0.0), (50, 1.0), (150, 1.0))]
     raise ValueError(f"no tuning grid for law {law!r}")
 
@@ -118,9 +130,24 @@ def _refined_grid(law: str) -> list[dict[str, dict]]:
 GRIDS = {(law, r): grid(law, r) for law in ("smc", "smc-boundary", "super-twisting", "amsmc") for r in (1, 2)}
 
 
-def cost(metrics: dict) -> float:
-    """The tuning cost J (see the module docstring); inf when ineligible."""
+def keeps_delay_margin(nominal: dict, lagged: dict) -> bool:
+    """Whether the run with lagging sensors stayed in the loop: no fault, a complete log, and a
+    dynamic error within 2 mm or twice the nominal run's, whichever is larger."""
+    dyn, dyn_nominal = lagged.get("max_dynamic_error_mm"), nominal.get("max_dynamic_error_mm")
+    if lagged.get("faults") or not lagged.get("log_complete", True) or dyn is None or dyn_nominal is None:
+        return False
+    return math.isfinite(dyn) and dyn <= max(DELAY_MARGIN_MAX_DYNAMIC_MM, 2.0 * dyn_nominal)
+
+
+def cost(metrics: dict, lagged: dict | None = None) -> float:
+    """The tuning cost J of a run (see the module docstring); inf when ineligible.
+
+    ``lagged`` is the same candidate's run with every sensor late
+    (:data:`DELAY_MARGIN_SAMPLES`); when given, failing the margin makes J inf.
+    """
     if metrics.get("faults") or not metrics.get("log_complete", True):
+        return math.inf
+    if lagged is not None and not keeps_delay_margin(metrics, lagged):
         return math.inf
     values = [metrics.get(k) for k in ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")]
     if any(v is None or not math.isfinite(v) for v in values):
@@ -147,16 +174,22 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=("smc", "smc-boundary", "
             path = out / law / f"candidate_{i:02d}.toml"
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(text)
-            run = run_scenario(dataclasses.replace(scenario.for_law(law), controller_path=path), out / law / f"run_{i:02d}",
-                               progress=False, figures=False, verbose=False)
-            j = cost(run.metrics)
-            results[law].append({"candidate": candidate, "cost": j, "metrics": run.metrics})
+            nominal = dataclasses.replace(scenario.for_law(law), controller_path=path)
+            run = run_scenario(nominal, out / law / f"run_{i:02d}", progress=False, figures=False, verbose=False)
+            lagged = run_scenario(nominal.with_sensor_delay(DELAY_MARGIN_SAMPLES), out / law / f"run_{i:02d}_lag",
+                                  progress=False, figures=False, verbose=False)
+            j = cost(run.metrics, lagged.metrics)
+            results[law].append({"candidate": candidate, "cost": j, "metrics": run.metrics,
+                                 "lagged_metrics": lagged.metrics})
             m = run.metrics
             print(f"{law:<15} {i:2d} J={j:8.3f}  dyn {m['max_dynamic_error_mm']:8.3f} mm  static "
                   f"{m['mean_static_error_mm']:7.3f} mm  HF {m['chatter_hf_rms_v']:.3f} V  TV "
-                  f"{m['chatter_tv_v_per_s']:7.1f} V/s  {json.dumps(candidate)}", flush=True)
+                  f"{m['chatter_tv_v_per_s']:7.1f} V/s  lag{DELAY_MARGIN_SAMPLES} dyn "
+                  f"{lagged.metrics['max_dynamic_error_mm']:8.3f} mm  {json.dumps(candidate)}", flush=True)
     summary = {law: min(rows, key=lambda r: r["cost"]) for law, rows in results.items()}
-    (out / "tuning.json").write_text(json.dumps({"cost": "J = max_dyn_mm + 2 mean_static_mm + 2 hf_rms_V",
+    (out / "tuning.json").write_text(json.dumps({"cost": "J = max_dyn_mm + 2 mean_static_mm + 2 hf_rms_V; inf without "
+                                                         f"the delay margin ({DELAY_MARGIN_SAMPLES} samples, "
+                                                         f"<= max({DELAY_MARGIN_MAX_DYNAMIC_MM} mm, 2x nominal))",
                                                  "best": summary, "all": results}, indent=2, default=str) + "\n")
     print("\nchosen (lowest J):")
     for law, row in summary.items():

@@ -71,6 +71,23 @@ def test_amsmc_meets_the_robustness_set(scenario_path, tmp_path, mass_kg, phi_sc
     assert result.metrics["max_dynamic_error_mm"] <= 2.0, result.metrics
 
 
+@pytest.mark.parametrize("delay_samples", (2, 3))
+def test_amsmc_keeps_tracking_with_sensors_that_lag(scenario_path, tmp_path, delay_samples):
+    """Delay margin: every sensor 2 or 3 samples (ms) late, which the lockstep runs
+    never see but a real chain has (the Modbus/TCP chain adds about one sample).
+    With the pressure low-pass at 6 ms the former AMSMC gains lost the loop at 2
+    samples (35 mm, a +-10 V limit cycle), and the shipped ones lose it at 4
+    (50 mm), so both values here can fail; the 2 mm bound is the robustness set's
+    and the tuning's delay margin (pybench/tuning.py)."""
+    scenario = load_scenario(scenario_path).for_law("amsmc").with_sensor_delay(delay_samples)
+    assert all(c.delay_samples == delay_samples for c in
+               (scenario.rig.sensors.position, scenario.rig.sensors.pressure, scenario.rig.sensors.velocity))
+    result = run_scenario(scenario, tmp_path, progress=False, figures=False, verbose=False)
+    assert result.complete, result.missing
+    assert result.metrics["faults"] == 0
+    assert result.metrics["max_dynamic_error_mm"] <= 2.0, result.metrics
+
+
 def _commands(path):
     """The logged commands in seq order, as a packed array of their own fields only
     (a multi-field view would keep the other fields' bytes, the wall-clock log time among them)."""
