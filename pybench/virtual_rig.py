@@ -100,14 +100,14 @@ MAX_CATCH_UP_PERIODS = 100
 _REPO = Path(__file__).resolve().parents[1]
 _STOP_TIMEOUT_S = 5.0  # s: how long stop() waits for each thread before it reports a hang
 _SETTLE_ITERATIONS = 1000  # loop turns stop() waits at most for accepted connections to be set up
+_START_TIMEOUT_S = 10.0  # s: how long start() waits for the server to listen
+_FC_READ_INPUT = 4
+_FC_WRITES = (6, 16, 22, 23)  # functions whose request carries holding-register values
 
 
 def _sets_up_a_connection(task: asyncio.Task) -> bool:
     """Whether an asyncio task is the one that builds the transport of an accepted socket."""
     return getattr(task.get_coro(), "__qualname__", "").endswith("_accept_connection2")
-_START_TIMEOUT_S = 10.0  # s: how long start() waits for the server to listen
-_FC_READ_INPUT = 4
-_FC_WRITES = (6, 16, 22, 23)  # functions whose request carries holding-register values
 
 
 # ---------------------------------------------------------------------------
