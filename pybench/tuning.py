@@ -42,9 +42,14 @@ Round 2 (round-1 winners: smc ω = 10, ζ = 1; smc-boundary ω = 60, η = 500,
 * smc: η = 50; ω ∈ {8, 10, 12.5}, ζ ∈ {0.7, 1, 1.4, 2}.
 * smc-boundary: ω ∈ {60, 80, 100}; (η, φ) ∈ {(500, 2), (1000, 4), (1000, 2), (2000, 4)}.
 * super-twisting: ω ∈ {60, 80, 100}; (λ, α) ∈ {(60, 1600), (100, 4000), (150, 8000), (60, 4000)}.
-* amsmc: ω ∈ {60, 70, 80}; (k_p max, γ_kd) ∈ {(50, 0), (150, 0), (50, 1), (150, 1)}, with
-  k_p(0) = 30, γ_kp = 100, ε = 0.1. (Round 1 showed k_d running to its cap: with
-  noise, E[S · Ṡ_filtered] > 0, so eq. 18 drifts k_d upwards; and k_p growing to 150.)
+* amsmc: ω ∈ {60, 70, 80}; (k_p max, γ_kp) ∈ {(50, 100), (150, 100), (150, 30), (150, 300)},
+  with k_p(0) = 30, ε = 0.1 and k_d fixed at 0 (γ_kd = 0). Round 1 showed k_p
+  growing to 150 and k_d running to its cap: with noise, E[S · Ṡ_filtered] > 0, so
+  eq. 18 drifts k_d upwards. Worse, with γ_kd = 1 it flips k_d between 0 and its
+  cap within a step (S · Ṡ reaches 1e4 in SI units): a surface that needs k_d at
+  its cap loses the loop when k_d falls to 0. Through the real-time chain the
+  round-2 winner with γ_kd = 1 (−80 rad/s) did so in 1 run out of 22 (a 32 mm
+  limit cycle), and γ_kd = 1e-3 tuned the same as 0 (J equal to 0.002).
 
 Results go to ``DIR/tuning.json`` and a table; the chosen gains are what
 ``config/reference_controller.toml`` carries, with this cost in its comments.
@@ -121,9 +126,9 @@ def _refined_grid(law: str) -> list[dict[str, dict]]:
                 for w in (60, 80, 100) for lam, a in ((60, 1600), (100, 4000), (150, 8000), (60, 4000))]
     if law == "amsmc":
         return [{"amsmc": {"c_initial": _surface(w), "c_min": [w * w / 4, w / 2], "c_max": [4 * w * w, 4 * w],
-                           "c_bound": [8 * w * w, 8 * w], "theta_initial": [30.0, 0.0], "gamma_theta": [100.0, gd],
+                           "c_bound": [8 * w * w, 8 * w], "theta_initial": [30.0, 0.0], "gamma_theta": [g_kp, 0.0],
                            "theta_max": [kp_max, 0.5], "dead_zone": 0.1}}
-                for w in (60, 70, 80) for kp_max, gd in ((50, 0.0), (150, 0.0), (50, 1.0), (150, 1.0))]
+                for w in (60, 70, 80) for kp_max, g_kp in ((50, 100.0), (150, 100.0), (150, 30.0), (150, 300.0))]
     raise ValueError(f"no tuning grid for law {law!r}")
 
 

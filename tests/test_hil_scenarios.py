@@ -76,9 +76,9 @@ def test_amsmc_keeps_tracking_with_sensors_that_lag(scenario_path, tmp_path, del
     """Delay margin: every sensor 2 or 3 samples (ms) late, which the lockstep runs
     never see but a real chain has (the Modbus/TCP chain adds about one sample).
     With the pressure low-pass at 6 ms the former AMSMC gains lost the loop at 2
-    samples (35 mm, a +-10 V limit cycle), and the shipped ones lose it at 4
-    (50 mm), so both values here can fail; the 2 mm bound is the robustness set's
-    and the tuning's delay margin (pybench/tuning.py)."""
+    and 3 samples (35.8 and 50.0 mm, a +-10 V limit cycle), so both values here
+    can fail; the 2 mm bound is the robustness set's and the tuning's delay
+    margin (pybench/tuning.py)."""
     scenario = load_scenario(scenario_path).for_law("amsmc").with_sensor_delay(delay_samples)
     assert all(c.delay_samples == delay_samples for c in
                (scenario.rig.sensors.position, scenario.rig.sensors.pressure, scenario.rig.sensors.velocity))
