@@ -41,6 +41,7 @@ __all__ = ["RunResult", "lcm_logger_binary", "print_metrics_table", "run_scenari
 
 LOGGER_RECV_BUF = 16 * 1024 * 1024
 LOGGER_FIFO_PRIORITY = 10
+LOCKSTEP_LOG_ATTEMPTS = 3  # a lockstep run whose log came back incomplete is run again, at most this often
 
 
 def lcm_logger_binary() -> Path:
@@ -126,45 +127,42 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "run.lcmlog"
-    if log_path.exists():
-        log_path.unlink()
+    for stale in [log_path, *out.glob("run.attempt*.lcmlog")]:  # a previous run's, in the same directory
+        stale.unlink(missing_ok=True)
     controller_file = out / "controller.toml"
     controller_file.write_text(scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale,
                                                       scenario.psi_scale))
-    url = free_udpm_url()
-    channels = Channels()
-    bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
-    start = time.perf_counter()
     # The logger must keep every message. LCM drops what a receiver has not
     # dispatched once ~30 messages queue up (about 1.5 ms of a lockstep run), so
     # the logger gets SCHED_FIFO where the machine allows it, and a large socket
     # buffer (tools/ensure_host_settings.sh lets the kernel grant it). Whether it
-    # kept everything is checked on the log afterwards, not assumed.
-    logger = ManagedProcess([str(lcm_logger_binary()), f"--lcm-url={url}&recv_buf_size={LOGGER_RECV_BUF}",
-                             "--quiet", "--flush-interval=50", str(log_path)], fifo_priority=LOGGER_FIFO_PRIORITY)
-    controller = ControllerProcess(controller_file, url, ["--watchdog-timeout", repr(scenario.watchdog_s)])
-    try:
-        logger.start()
-        _wait_for_logger(logger, url, log_path)
-        controller.start()
-        plant = run_plant(scenario, url, channels, progress=bar)
-        plant.save(out / "truth.npz")
-        time.sleep(0.2)  # the last statuses leave the controller's publisher thread
-    finally:
-        bar.close()
-        code = controller.stop()
-        # SIGINT is lcm-logger's clean stop (it flushes and closes the file).
-        if logger.proc is not None and logger.proc.poll() is None:
-            time.sleep(0.1)
-            os.killpg(logger.proc.pid, signal.SIGINT)
-        logger.stop()
+    # kept everything is checked on the log afterwards, not assumed. On a shared
+    # machine the logger can still stall for a few ms now and then and lose a
+    # burst; a lockstep run is deterministic (the same seed gives a bit-identical
+    # command log), so it is then run again, up to LOCKSTEP_LOG_ATTEMPTS times.
+    # The incomplete log is kept beside the final one (run.attempt<N>.lcmlog)
+    # and what it lacked is reported in metrics.json; a real-time run is never
+    # repeated (it would be another run).
+    attempts = LOCKSTEP_LOG_ATTEMPTS if scenario.mode == "lockstep" else 1
+    incomplete_attempts: list[str] = []
+    start = time.perf_counter()
+    for attempt in range(1, attempts + 1):
+        plant, logger, controller, code = _run_processes(scenario, controller_file, log_path, progress)
+        summary = next((line for line in controller.stdout_lines if "stopped in" in line), "")
+        if code != 0:
+            raise RuntimeError(f"amsmc-controller exited with {code}: {' | '.join(controller.stderr_lines[-5:])}")
+        contents = read_log(log_path)
+        completeness = check_complete(contents)
+        if completeness.complete or attempt == attempts:
+            break
+        kept = log_path.with_name(f"run.attempt{attempt}.lcmlog")
+        log_path.replace(kept)
+        incomplete_attempts.append(f"attempt {attempt} ({kept.name}): {completeness.describe()}")
+        print(f"{scenario.name}: the logger lost messages on attempt {attempt} of {attempts}, running the "
+              f"deterministic lockstep run again; the incomplete log is kept as {kept}:\n  "
+              + completeness.describe().replace("\n", "\n  "), file=sys.stderr, flush=True)
     wall = time.perf_counter() - start
-    summary = next((line for line in controller.stdout_lines if "stopped in" in line), "")
-    if code != 0:
-        raise RuntimeError(f"amsmc-controller exited with {code}: {' | '.join(controller.stderr_lines[-5:])}")
 
-    contents = read_log(log_path)
-    completeness = check_complete(contents)
     start_utime = T0_US + int(round(scenario.trajectory_start_s / scenario.rig.sampling.period_s)) * int(
         round(scenario.rig.sampling.period_s * 1e6))
     arrays = run_arrays_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime,
@@ -189,7 +187,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
         "scenario": scenario.name, "law": scenario.law, "seed": scenario.seed, "mode": scenario.mode,
         "rig_overrides": scenario.rig_overrides, "phi_scale": scenario.phi_scale, "psi_scale": scenario.psi_scale,
         "criteria": [c.describe() for c in scenario.criteria], "failures": failures, "log": str(log_path),
-        "log_missing": missing, "controller_summary": summary, "wall_s": wall, **metrics,
+        "log_missing": missing, "log_attempts": len(incomplete_attempts) + 1,
+        "incomplete_attempts": incomplete_attempts, "controller_summary": summary, "wall_s": wall, **metrics,
     }
     (out / "metrics.json").write_text(json.dumps(record, indent=2, default=_json_default) + "\n")
     if figures:
@@ -202,6 +201,34 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
             print(f"  FAILED: {f}")
         print(f"  results in {out}")
     return result
+
+
+def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool):
+    """Logger, controller and plant on a fresh udpm URL; everything stopped whatever happens."""
+    if log_path.exists():
+        log_path.unlink()
+    url = free_udpm_url()
+    channels = Channels()
+    bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
+    logger = ManagedProcess([str(lcm_logger_binary()), f"--lcm-url={url}&recv_buf_size={LOGGER_RECV_BUF}",
+                             "--quiet", "--flush-interval=50", str(log_path)], fifo_priority=LOGGER_FIFO_PRIORITY)
+    controller = ControllerProcess(controller_file, url, ["--watchdog-timeout", repr(scenario.watchdog_s)])
+    try:
+        logger.start()
+        _wait_for_logger(logger, url, log_path)
+        controller.start()
+        plant = run_plant(scenario, url, channels, progress=bar)
+        plant.save(log_path.with_name("truth.npz"))
+        time.sleep(0.2)  # the last statuses leave the controller's publisher thread
+    finally:
+        bar.close()
+        code = controller.stop()
+        # SIGINT is lcm-logger's clean stop (it flushes and closes the file).
+        if logger.proc is not None and logger.proc.poll() is None:
+            time.sleep(0.1)
+            os.killpg(logger.proc.pid, signal.SIGINT)
+        logger.stop()
+    return plant, logger, controller, code
 
 
 def _json_default(value):

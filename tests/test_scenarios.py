@@ -9,34 +9,9 @@ import pytest
 
 from pybench.scenario import ScenarioError, load_scenario, scaled_controller_text
 
-BASE = """
-name = "t"
-duration_s = 2.0
-[rig]
-file = "{repo}/config/reference_rig.toml"
-[controller]
-file = "{repo}/config/reference_controller.toml"
-[trajectory]
-kind = "points"
-positions = [0.0, 0.02]
-move_s = 0.5
-rest_s = 0.5
-start_s = 0.2
-"""
 
-
-def write(tmp_path, repo_dir, extra: str = "", replace: tuple[str, str] | None = None):
-    text = BASE.format(repo=repo_dir) + extra
-    if replace:
-        assert replace[0] in text
-        text = text.replace(*replace)
-    path = tmp_path / "s.toml"
-    path.write_text(text)
-    return path
-
-
-def test_a_good_scenario_loads_with_its_defaults(tmp_path, repo_dir):
-    s = load_scenario(write(tmp_path, repo_dir))
+def test_a_good_scenario_loads_with_its_defaults(write_scenario):
+    s = load_scenario(write_scenario())
     assert s.law == "amsmc" and s.mode == "lockstep" and s.samples == 2000
     assert s.trajectory.duration_s == pytest.approx(1.0)  # one 0.5 s move, one 0.5 s rest
     assert s.enable_at_s < s.trajectory_start_s
@@ -68,15 +43,15 @@ def test_a_good_scenario_loads_with_its_defaults(tmp_path, repo_dir):
         ("[disturbance]\nkind = \"ramp\"\namplitude_n = 50.0\n", None, "duration_s"),
     ],
 )
-def test_a_bad_scenario_is_refused_naming_the_key_and_value(tmp_path, repo_dir, extra, replace, expected):
+def test_a_bad_scenario_is_refused_naming_the_key_and_value(tmp_path, write_scenario, extra, replace, expected):
     with pytest.raises(ScenarioError) as error:
-        load_scenario(write(tmp_path, repo_dir, extra, replace))
+        load_scenario(write_scenario(extra, replace))
     assert expected in str(error.value)
     assert str(tmp_path / "s.toml") in str(error.value)
 
 
-def test_the_cli_refuses_a_bad_scenario_and_starts_nothing(tmp_path, repo_dir, build_dir):
-    path = write(tmp_path, repo_dir, replace=('name = "t"', 'name = "t"\nmode = "fast"'))
+def test_the_cli_refuses_a_bad_scenario_and_starts_nothing(tmp_path, repo_dir, build_dir, write_scenario):
+    path = write_scenario(replace=('name = "t"', 'name = "t"\nmode = "fast"'))
     out = tmp_path / "out"
     result = subprocess.run([sys.executable, "-m", "pybench", "run", str(path), "--out", str(out)],
                             capture_output=True, text=True, timeout=60, cwd=repo_dir)
@@ -85,9 +60,9 @@ def test_the_cli_refuses_a_bad_scenario_and_starts_nothing(tmp_path, repo_dir, b
     assert not out.exists(), "nothing was started, not even the output directory"
 
 
-def test_per_law_criteria_replace_the_common_ones(tmp_path, repo_dir):
-    path = write(tmp_path, repo_dir, "[criteria]\nmax_dynamic_error_mm = 2.0\nfaults = 0\n"
-                                     "[criteria.smc]\nmax_dynamic_error_mm = 40.0\n")
+def test_per_law_criteria_replace_the_common_ones(write_scenario):
+    path = write_scenario("[criteria]\nmax_dynamic_error_mm = 2.0\nfaults = 0\n"
+                          "[criteria.smc]\nmax_dynamic_error_mm = 40.0\n")
     s = load_scenario(path)
     assert {c.metric: c.maximum for c in s.criteria} == {"max_dynamic_error_mm": 2.0, "faults": 0.0}
     assert {c.metric: c.maximum for c in s.for_law("smc").criteria} == {"max_dynamic_error_mm": 40.0, "faults": 0.0}
@@ -108,9 +83,9 @@ def test_model_error_scales_the_controllers_valve_polynomials_only(repo_dir):
         assert scaled[table] == original[table]
 
 
-def test_a_sensor_delay_lags_every_channel_and_keeps_the_other_overrides(tmp_path, repo_dir):
+def test_a_sensor_delay_lags_every_channel_and_keeps_the_other_overrides(write_scenario):
     extra = "[rig.overrides.mechanics]\nmass_kg = 30.0\n[rig.overrides.sensors.position]\nnoise_sigma_m = 1.0e-6\n"
-    s = load_scenario(write(tmp_path, repo_dir, extra))
+    s = load_scenario(write_scenario(extra))
     lagged = s.with_sensor_delay(3)
     sensors = lagged.rig.sensors
     assert (sensors.position.delay_samples, sensors.pressure.delay_samples, sensors.velocity.delay_samples) == (3, 3, 3)
