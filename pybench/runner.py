@@ -127,8 +127,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "run.lcmlog"
-    for stale in [log_path, *out.glob("run.attempt*.lcmlog")]:  # a previous run's, in the same directory
-        stale.unlink(missing_ok=True)
+    for stale in out.glob("run.attempt*.lcmlog"):  # a previous run's (_run_processes replaces run.lcmlog)
+        stale.unlink()
     controller_file = out / "controller.toml"
     controller_file.write_text(scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale,
                                                       scenario.psi_scale))
@@ -204,9 +204,9 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
 
 
 def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool):
-    """Logger, controller and plant on a fresh udpm URL; everything stopped whatever happens."""
-    if log_path.exists():
-        log_path.unlink()
+    """Logger, controller and plant on a fresh udpm URL into ``log_path`` (a file there is
+    removed first: the logger refuses to overwrite); everything stopped whatever happens."""
+    log_path.unlink(missing_ok=True)
     url = free_udpm_url()
     channels = Channels()
     bar = _Progress(f"{scenario.name} ({scenario.law})", progress)

@@ -135,11 +135,16 @@ def _refined_grid(law: str) -> list[dict[str, dict]]:
 GRIDS = {(law, r): grid(law, r) for law in ("smc", "smc-boundary", "super-twisting", "amsmc") for r in (1, 2)}
 
 
+def _ran_cleanly(metrics: dict) -> bool:
+    """No fault, and a complete log (runs from before the completeness check count as complete)."""
+    return not metrics.get("faults") and metrics.get("log_complete", True)
+
+
 def keeps_delay_margin(nominal: dict, lagged: dict) -> bool:
     """Whether the run with lagging sensors stayed in the loop: no fault, a complete log, and a
     dynamic error within 2 mm or twice the nominal run's, whichever is larger."""
     dyn, dyn_nominal = lagged.get("max_dynamic_error_mm"), nominal.get("max_dynamic_error_mm")
-    if lagged.get("faults") or not lagged.get("log_complete", True) or dyn is None or dyn_nominal is None:
+    if not _ran_cleanly(lagged) or dyn is None or dyn_nominal is None:
         return False
     return math.isfinite(dyn) and dyn <= max(DELAY_MARGIN_MAX_DYNAMIC_MM, 2.0 * dyn_nominal)
 
@@ -150,7 +155,7 @@ def cost(metrics: dict, lagged: dict | None = None) -> float:
     ``lagged`` is the same candidate's run with every sensor late
     (:data:`DELAY_MARGIN_SAMPLES`); when given, failing the margin makes J inf.
     """
-    if metrics.get("faults") or not metrics.get("log_complete", True):
+    if not _ran_cleanly(metrics):
         return math.inf
     if lagged is not None and not keeps_delay_margin(metrics, lagged):
         return math.inf
