@@ -17,6 +17,10 @@ endif()
 
 include(CTest)
 
+# The libraries are linked into the executables and into the Python module
+# (amsmc_loop), so they are position-independent: one build of the loop for both.
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(tomlplusplus REQUIRED)
 find_package(lcm 1.5.3 REQUIRED)

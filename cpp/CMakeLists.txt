@@ -50,3 +50,26 @@ endif()
 add_executable(amsmc-bench-loop bench/bench_loop.cpp)
 target_link_libraries(amsmc-bench-loop PRIVATE amsmc_bridge Threads::Threads amsmc_warnings)
 target_compile_definitions(amsmc-bench-loop PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+# The loop layer bound into Python (nanobind, from the venv) for the in-process
+# engine: build/python/amsmc_loop*.so, imported from the build tree as the
+# generated lcmtypes are (pybench.inproc), so no installed copy can go stale.
+option(AMSMC_PYTHON_BINDINGS "Build the amsmc_loop Python module (needs nanobind in Python3_EXECUTABLE's environment)" ON)
+if(AMSMC_PYTHON_BINDINGS)
+  find_package(Python3 3.9 COMPONENTS Interpreter Development.Module REQUIRED)
+  execute_process(COMMAND ${Python3_EXECUTABLE} -m nanobind --cmake_dir
+                  OUTPUT_VARIABLE AMSMC_NANOBIND_DIR OUTPUT_STRIP_TRAILING_WHITESPACE RESULT_VARIABLE _nb_result)
+  if(NOT _nb_result EQUAL 0)
+    message(FATAL_ERROR "nanobind is not installed for ${Python3_EXECUTABLE}: run `make venv` "
+                        "(or configure with -DAMSMC_PYTHON_BINDINGS=OFF)")
+  endif()
+  set(Python_EXECUTABLE ${Python3_EXECUTABLE})
+  find_package(Python 3.9 COMPONENTS Interpreter Development.Module REQUIRED)
+  find_package(nanobind CONFIG REQUIRED PATHS ${AMSMC_NANOBIND_DIR} NO_DEFAULT_PATH)
+  nanobind_add_module(amsmc_loop_python NB_STATIC python/loop_module.cpp)
+  set_target_properties(amsmc_loop_python PROPERTIES OUTPUT_NAME amsmc_loop
+                        LIBRARY_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/python)
+  # nanobind's own headers are not held to the project's warnings.
+  target_include_directories(amsmc_loop_python SYSTEM PRIVATE ${AMSMC_NANOBIND_DIR}/../include)
+  target_link_libraries(amsmc_loop_python PRIVATE amsmc_loop amsmc_warnings)
+endif()

@@ -146,8 +146,9 @@ void validate_loop_settings(const LoopSettings& l, const std::string& source) {
                   "limits.velocity_range_m_s", "> 0", l.velocity_range_m_s);
 }
 
-ProcessConfig load_process_config(const std::string& path) {
-  const toml::table root = parse_toml_file(path);
+namespace {
+
+ProcessConfig read_process_config(const toml::table& root, const std::string& path) {
   const TomlReader r(root, path);
   ProcessConfig p;
   p.controller = read_controller(r, path);
@@ -186,6 +187,14 @@ ProcessConfig load_process_config(const std::string& path) {
 
   read_process_settings(r, p.lcm, p.realtime);
   return p;
+}
+
+}  // namespace
+
+ProcessConfig load_process_config(const std::string& path) { return read_process_config(parse_toml_file(path), path); }
+
+ProcessConfig load_process_config_text(const std::string& text, const std::string& source) {
+  return read_process_config(parse_toml_text(text, source), source);
 }
 
 std::unique_ptr<ControlLaw<3>> make_law(const ControllerConfig& c, const std::string& law) {

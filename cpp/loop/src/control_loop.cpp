@@ -291,20 +291,20 @@ void ControlLoop::on_request(const Request& request) {
   if (state_ != LoopState::kRunning) command_.u_v = config_.safe_command_v;
 }
 
-void ControlLoop::on_trajectory(const TrajectoryRequest& t) {
+bool ControlLoop::on_trajectory(const TrajectoryRequest& t) {
   auto refuse = [&](const char* why) {
     ++status_.counters.rejected_trajectories;
     set_reason("trajectory %lld refused: %s", static_cast<long long>(t.seq), why);
   };
   if (state_ != LoopState::kRunning) {
     refuse(state_ == LoopState::kIdle ? "controller is IDLE; enable first" : "controller is in FAULT");
-    return;
+    return false;
   }
   char why[160];
   if (t.num_knots < 1 || t.num_knots > SepticHermiteTrajectory::kMaxKnots) {
     std::snprintf(why, sizeof why, "num_knots = %d is outside [1, %d]", t.num_knots, SepticHermiteTrajectory::kMaxKnots);
     refuse(why);
-    return;
+    return false;
   }
   const int spare = active_ == 0 ? 1 : 0;
   KnotCheck check = trajectories_[spare].assign(t.knots.data(), t.num_knots);
@@ -320,11 +320,12 @@ void ControlLoop::on_trajectory(const TrajectoryRequest& t) {
   if (!check.ok()) {
     check.describe(why, sizeof why);
     refuse(why);
-    return;
+    return false;
   }
   active_ = spare;
   trajectory_t0_us_ = t.start_utime_us > 0 ? t.start_utime_us : last_utime_us_;
   status_.trajectory_seq = t.seq;
+  return true;
 }
 
 }  // namespace amsmc

@@ -53,6 +53,9 @@ struct ProcessConfig {
 /// The whole file; throws ConfigError naming the key and the value.
 ProcessConfig load_process_config(const std::string& path);
 
+/// The same from TOML text; `source` stands for the file name in every error.
+ProcessConfig load_process_config_text(const std::string& text, const std::string& source);
+
 /// Validates loop settings (also after command-line overrides).
 void validate_loop_settings(const LoopSettings& loop, const std::string& source);
 

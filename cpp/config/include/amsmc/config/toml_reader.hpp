@@ -25,6 +25,17 @@ inline toml::table parse_toml_file(const std::string& path) {
   }
 }
 
+/// Parses TOML `text`; `source` names it in errors (a file name, or e.g. "<text>").
+inline toml::table parse_toml_text(const std::string& text, const std::string& source) {
+  try {
+    return toml::parse(text, source);
+  } catch (const toml::parse_error& e) {
+    std::ostringstream out;
+    out << source << ":" << e.source().begin.line << ":" << e.source().begin.column << ": " << e.description();
+    throw ConfigError(out.str());
+  }
+}
+
 // Reads typed values out of a parsed file, with the dotted key in every error.
 class TomlReader {
  public:

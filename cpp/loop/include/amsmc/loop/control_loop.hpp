@@ -51,7 +51,8 @@ class ControlLoop {
   const Command& on_tick(int64_t now_us, int64_t missed);
 
   void on_request(const Request& request);
-  void on_trajectory(const TrajectoryRequest& trajectory);
+  /// True when the trajectory was accepted; otherwise status().reason says why.
+  bool on_trajectory(const TrajectoryRequest& trajectory);
   void on_decode_failure() { ++status_.counters.decode_failures; }
 
   /// The watchdog alone (when no sample arrives); true if it just tripped.
