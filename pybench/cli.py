@@ -42,14 +42,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pybench.runner import run_scenario
     from pybench.scenario import ScenarioError, load_scenario
 
+    from pybench.schedule import RunError
+
     try:
         scenario = load_scenario(args.scenario)
         if args.law:
             scenario = scenario.for_law(args.law)
+        if args.engine == "inproc" and scenario.mode != "lockstep":
+            raise ScenarioError(f"{scenario.path}: mode = {scenario.mode!r} needs the processes: the inproc engine "
+                                "runs lockstep scenarios only (use --engine lcm)")
+        if args.log and args.engine != "inproc":
+            raise ScenarioError("--log is for --engine inproc: the lcm engine always writes run.lcmlog")
     except ScenarioError as error:
         print(f"pybench run: {error}", file=sys.stderr)
         return 2
-    result = run_scenario(scenario, args.out, progress=not args.no_progress)
+    try:
+        result = run_scenario(scenario, args.out, progress=not args.no_progress, engine=args.engine, log=args.log)
+    except RunError as error:
+        print(f"pybench run: {error}", file=sys.stderr)
+        return 3
     return 0 if result.passed else 1
 
 
@@ -112,6 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="directory for the log, figures and metrics.json")
     p.add_argument("--law", help="override the scenario's control law")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--engine", choices=("lcm", "inproc"), default="lcm",
+                   help="lcm (default): the real processes over LCM, logged by lcm-logger (HIL); inproc: the same "
+                        "ControlLoop in this process, no transport, the same commands bit for bit (lockstep only)")
+    p.add_argument("--log", action="store_true",
+                   help="inproc: also write run.lcmlog (lcm-logger format) of every message")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("compare", help="every law on one scenario: our Table 1 beside the paper's (make demo)")

@@ -39,6 +39,7 @@ __all__ = [
     "channel_kind",
     "check_complete",
     "message_dtype",
+    "message_row",
     "read_log",
     "seq_ranges",
 ]
@@ -148,7 +149,8 @@ class LogContents:
         return self.channels[name]
 
 
-def _as_row(msg, names: tuple[str, ...], log_utime: int) -> tuple:
+def message_row(msg, names: tuple[str, ...], log_utime: int) -> tuple:
+    """One decoded message as a row of :func:`message_dtype` (its fields ``names``, then ``log_utime``)."""
     values = []
     for name in names:
         v = getattr(msg, name)
@@ -208,7 +210,7 @@ def read_log(path: str | Path, channels: Iterable[str] | Channels | None = None)
             except Exception:  # noqa: BLE001 - generated decoders raise ValueError, struct.error, ...: count all
                 failures[channel] += 1
                 continue
-            rows[channel].append(_as_row(msg, names, int(event.timestamp)))
+            rows[channel].append(message_row(msg, names, int(event.timestamp)))
     finally:
         log.close()
     arrays = {ch: np.array(r, dtype=message_dtype(channel_kind(ch))) for ch, r in rows.items()}

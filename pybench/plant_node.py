@@ -17,8 +17,10 @@ Modes:
   counted.
 
 Sample k is taken at run time ``t = k T`` and stamped ``utime = T0 + k T``
-(microseconds, T0 = 1 s so that no utime is 0). The true state at every sample
-and the command applied after it are saved as ``truth.npz`` for the report.
+(microseconds, T0 = 1 s so that no utime is 0); the events and where they fall
+are :class:`pybench.schedule.EventSchedule`'s, which the in-process engine
+plays too. The true state at every sample and the command applied after it
+are saved as ``truth.npz`` for the report.
 """
 
 from __future__ import annotations
@@ -34,11 +36,10 @@ import numpy as np
 
 from pybench.lcm_link import Channels, import_lcmtypes
 from pybench.scenario import Scenario, load_scenario
+from pybench.schedule import T0_US, EventSchedule, RunError
 from pybench.simulator import RigSimulator
 
-__all__ = ["PlantRun", "T0_US", "plant_main", "run_plant"]
-
-T0_US = 1_000_000
+__all__ = ["PlantRun", "T0_US", "plant_main", "request_message", "run_plant", "trajectory_message"]
 
 
 @dataclass(frozen=True)
@@ -74,26 +75,22 @@ class PlantRun:
                  u_v=self.u_v, sent=self.sent, wall_s=self.wall_s, late_commands=self.late_commands)
 
 
-class _Events:
-    """The scenario's events by sample index."""
+def request_message(types, schedule: EventSchedule, event, k: int):
+    """The request_t of a scheduled request event before sample k."""
+    msg = types.request_t()
+    msg.utime, msg.seq, msg.action = schedule.utime(k), event.seq, event.action
+    return msg
 
-    def __init__(self, scenario: Scenario, period_s: float) -> None:
-        def k(t: float) -> int:
-            return int(round(t / period_s))
 
-        self.enable_k = k(scenario.enable_at_s)
-        self.trajectory_k = self.enable_k + 1
-        self.trajectory_start_utime = T0_US + k(scenario.trajectory_start_s) * int(round(period_s * 1e6))
-        self.dropped: set[int] = set()
-        self.nan: set[int] = set()
-        self.estop: set[int] = set()
-        for f in scenario.faults:
-            if f.kind == "sensor_dropout":
-                self.dropped.update(range(k(f.at_s), k(f.at_s) + max(1, k(f.duration_s))))
-            elif f.kind == "sensor_nan":
-                self.nan.add(k(f.at_s))
-            elif f.kind == "estop":
-                self.estop.add(k(f.at_s))
+def trajectory_message(types, schedule: EventSchedule, scenario: Scenario, k: int):
+    """The trajectory_t of the scenario, sent before sample k."""
+    msg = types.trajectory_t()
+    knots = scenario.trajectory.knots
+    msg.utime, msg.seq, msg.start_utime = schedule.utime(k), 1, schedule.trajectory_start_utime
+    msg.num_knots = len(knots)
+    for i, (t, y, v, a, j) in enumerate(knots):
+        msg.t_s[i], msg.y_m[i], msg.v_m_s[i], msg.a_m_s2[i], msg.j_m_s3[i] = t, y, v, a, j
+    return msg
 
 
 def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), progress=None,
@@ -105,7 +102,13 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     progress : callable(k, n) or None
         Called every 100 samples.
     answer_timeout_s : float
-        Lockstep: wall seconds to wait for a command before giving up (TimeoutError).
+        Lockstep: wall seconds to wait for a command before giving up.
+
+    Raises
+    ------
+    RunError
+        Naming the scenario, the engine and the sample (a lockstep command that
+        did not come within ``answer_timeout_s`` among the causes).
     """
     import lcm
 
@@ -114,7 +117,7 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     period = rig.sampling.period_s
     period_us = int(round(period * 1e6))
     n = scenario.samples
-    events = _Events(scenario, period)
+    schedule = EventSchedule(scenario)
     sim = RigSimulator(rig, seed=scenario.seed)
     lc = lcm.LCM(url)
 
@@ -127,23 +130,6 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
 
     sub = lc.subscribe(channels.command, on_command)
     sensor = types.sensor_t()
-    request = types.request_t()
-    request_seq = 0
-
-    def send_request(action: int, k: int) -> None:
-        nonlocal request_seq
-        request_seq += 1
-        request.utime, request.seq, request.action = T0_US + k * period_us, request_seq, action
-        lc.publish(channels.request, request.encode())
-
-    def send_trajectory(k: int) -> None:
-        msg = types.trajectory_t()
-        knots = scenario.trajectory.knots
-        msg.utime, msg.seq, msg.start_utime = T0_US + k * period_us, 1, events.trajectory_start_utime
-        msg.num_knots = len(knots)
-        for i, (t, y, v, a, j) in enumerate(knots):
-            msg.t_s[i], msg.y_m[i], msg.v_m_s[i], msg.a_m_s2[i], msg.j_m_s3[i] = t, y, v, a, j
-        lc.publish(channels.trajectory, msg.encode())
 
     rows = np.empty((n, 6))
     sent = np.ones(n, dtype=bool)
@@ -154,20 +140,19 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     sample = sim.sample
     start = time.perf_counter()
     next_deadline = start
+    k = None
     try:
         for k in range(n):
-            if k == events.enable_k:
-                send_request(types.request_t.ENABLE, k)
-            if k == events.trajectory_k:
-                send_trajectory(k)
-            if k in events.estop:
-                send_request(types.request_t.ESTOP, k)
+            for event in schedule.events_at(k):
+                msg = (trajectory_message(types, schedule, scenario, k) if event.kind == "trajectory"
+                       else request_message(types, schedule, event, k))
+                lc.publish(channels.trajectory if event.kind == "trajectory" else channels.request, msg.encode())
             rows[k] = (k * period, state.y_m, state.v_m_per_s, state.p_p_pa, state.p_n_pa, 0.0)
-            if k in events.dropped:
+            if schedule.dropped[k]:
                 sent[k] = False
             else:
                 sensor.utime, sensor.seq = T0_US + k * period_us, k + 1
-                sensor.position_m = math.nan if k in events.nan else sample.position_m
+                sensor.position_m = math.nan if schedule.nan_position[k] else sample.position_m
                 sensor.velocity_m_s = sample.velocity_m_s
                 sensor.pressure_p_pa, sensor.pressure_n_pa = sample.pressure_p_pa, sample.pressure_n_pa
                 lc.publish(channels.sensor, sensor.encode())
@@ -192,6 +177,10 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
             state, sample = sim.advance(u, period)
             if progress is not None and k % 100 == 0:
                 progress(k, n)
+    except (KeyboardInterrupt, RunError):
+        raise
+    except Exception as error:
+        raise RunError(scenario.name, "lcm", k, error) from error
     finally:
         lc.unsubscribe(sub)
     wall = time.perf_counter() - start
@@ -213,7 +202,7 @@ def plant_main(args: argparse.Namespace) -> int:
     print(f"plant: {scenario.name}, {scenario.mode}, {scenario.samples} samples, seed {scenario.seed}", flush=True)
     try:
         run = run_plant(scenario, args.lcm_url, Channels(args.channel_prefix), progress if args.progress else None)
-    except TimeoutError as error:
+    except RunError as error:
         print(f"plant: {error}", file=sys.stderr, flush=True)
         return 3
     if out is not None:

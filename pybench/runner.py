@@ -1,4 +1,5 @@
-"""``python -m pybench run``: one scenario, end to end, with real processes.
+"""``python -m pybench run``: one scenario, end to end, with real processes
+(``--engine lcm``, the default) or in process (``--engine inproc``).
 
 1. The scenario is validated completely (:func:`pybench.scenario.load_scenario`)
    before anything starts.
@@ -15,6 +16,11 @@
    (:mod:`pybench.metrics`) are computed from it, as on a real rig (measured
    position against the reference); the figures are drawn; ``DIR/metrics.json``
    holds the metrics, the pass criteria and the verdict.
+
+``--engine inproc`` replaces step 2 with :func:`pybench.inproc.run_inproc`
+(the same ControlLoop in this process, no transport) and step 4's log with the
+same messages held in memory (written as ``run.lcmlog`` with ``--log``); the
+metrics, figures and ``metrics.json`` come from the same code.
 """
 
 from __future__ import annotations
@@ -32,16 +38,18 @@ from pathlib import Path
 import numpy as np
 
 from pybench.lcm_link import Channels, free_udpm_url
-from pybench.plant_node import T0_US, run_plant
+from pybench.plant_node import run_plant
 from pybench.processes import ControllerProcess, ManagedProcess
 from pybench.scenario import Scenario, scaled_controller_text
+from pybench.schedule import T0_US, RunError
 
-__all__ = ["RunResult", "lcm_logger_binary", "print_metrics_table", "run_scenario"]
+__all__ = ["ENGINES", "RunResult", "lcm_logger_binary", "print_metrics_table", "run_scenario"]
 
 
 LOGGER_RECV_BUF = 16 * 1024 * 1024
 LOGGER_FIFO_PRIORITY = 10
-LOCKSTEP_LOG_ATTEMPTS = 3  # a lockstep run whose log came back incomplete is run again, at most this often
+LOCKSTEP_LOG_ATTEMPTS = 3
+PROBE_CHANNEL = "AMSMC_BENCH_PROBE"  # bench_probe_t: until the logger has written one  # a lockstep run whose log came back incomplete is run again, at most this often
 
 
 def lcm_logger_binary() -> Path:
@@ -105,10 +113,14 @@ def _wait_for_logger(logger: ManagedProcess, url: str, log_path: Path, timeout_s
     """Publish probes until the logger has written one: it is subscribed from then on."""
     import lcm
 
+    from pybench.lcm_link import import_lcmtypes
+
     lc = lcm.LCM(url)
+    probe = import_lcmtypes().bench_probe_t()
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        lc.publish("AMSMC_BENCH_PROBE", b"probe")
+        probe.utime, probe.seq = int(time.time() * 1e6), probe.seq + 1
+        lc.publish(PROBE_CHANNEL, probe.encode())
         time.sleep(0.05)
         if log_path.exists() and log_path.stat().st_size > 0:
             return
@@ -117,13 +129,41 @@ def _wait_for_logger(logger: ManagedProcess, url: str, log_path: Path, timeout_s
     raise TimeoutError(f"lcm-logger wrote nothing to {log_path} within {timeout_s} s")
 
 
+ENGINES = ("lcm", "inproc")
+
+
 def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True, figures: bool = True,
-                 verbose: bool = True) -> RunResult:
-    """Run ``scenario`` end to end into ``out_dir`` (created; its log and results replaced)."""
+                 verbose: bool = True, engine: str = "lcm", log: bool = False) -> RunResult:
+    """Run ``scenario`` end to end into ``out_dir`` (created; its log and results replaced).
+
+    Parameters
+    ----------
+    engine : str
+        ``"lcm"`` (default): the real processes over LCM, logged by lcm-logger
+        (HIL). ``"inproc"``: the same ControlLoop bound into Python, stepped
+        against the same rig with the same events (:mod:`pybench.inproc`);
+        lockstep scenarios only.
+    log : bool
+        inproc: also write ``run.lcmlog`` (lcm-logger format) of every message.
+        The lcm engine always writes it.
+
+    Raises
+    ------
+    ValueError
+        An unknown engine, or a real-time scenario for the inproc engine
+        (before anything starts).
+    RunError
+        The run raised: the message names the scenario, the engine and the sample.
+    """
     from pybench.figures import plot_run
-    from pybench.logs import check_complete, read_log
+    from pybench.logs import check_complete
     from pybench.metrics import metrics_from_log, run_arrays_from_log
 
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine == "inproc" and scenario.mode != "lockstep":
+        raise ValueError(f"{scenario.name}: the inproc engine runs lockstep scenarios only, got mode = "
+                         f"{scenario.mode!r} (a real-time run needs the processes: engine lcm)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "run.lcmlog"
@@ -132,35 +172,25 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     controller_file = out / "controller.toml"
     controller_file.write_text(scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale,
                                                       scenario.psi_scale))
-    # The logger must keep every message. LCM drops what a receiver has not
-    # dispatched once ~30 messages queue up (about 1.5 ms of a lockstep run), so
-    # the logger gets SCHED_FIFO where the machine allows it, and a large socket
-    # buffer (tools/ensure_host_settings.sh lets the kernel grant it). Whether it
-    # kept everything is checked on the log afterwards, not assumed. On a shared
-    # machine the logger can still stall for a few ms now and then and lose a
-    # burst; a lockstep run is deterministic (the same seed gives a bit-identical
-    # command log), so it is then run again, up to LOCKSTEP_LOG_ATTEMPTS times.
-    # The incomplete log is kept beside the final one (run.attempt<N>.lcmlog)
-    # and what it lacked is reported in metrics.json; a real-time run is never
-    # repeated (it would be another run).
-    attempts = LOCKSTEP_LOG_ATTEMPTS if scenario.mode == "lockstep" else 1
-    incomplete_attempts: list[str] = []
     start = time.perf_counter()
-    for attempt in range(1, attempts + 1):
-        plant, logger, controller, code = _run_processes(scenario, controller_file, log_path, progress)
-        summary = next((line for line in controller.stdout_lines if "stopped in" in line), "")
-        if code != 0:
-            raise RuntimeError(f"amsmc-controller exited with {code}: {' | '.join(controller.stderr_lines[-5:])}")
-        contents = read_log(log_path)
+    if engine == "lcm":
+        plant, contents, completeness, incomplete_attempts, summary, logger_realtime = _run_lcm(
+            scenario, controller_file, log_path, progress)
+        written_log: Path | None = log_path
+    else:
+        from pybench.inproc import run_inproc, write_event_log
+
+        bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
+        try:
+            run = run_inproc(scenario, controller_file.read_text(), str(controller_file), progress=bar)
+        finally:
+            bar.close()
+        plant, contents, summary = run.plant, run.contents, run.controller_summary
+        plant.save(out / "truth.npz")
         completeness = check_complete(contents)
-        if completeness.complete or attempt == attempts:
-            break
-        kept = log_path.with_name(f"run.attempt{attempt}.lcmlog")
-        log_path.replace(kept)
-        incomplete_attempts.append(f"attempt {attempt} ({kept.name}): {completeness.describe()}")
-        print(f"{scenario.name}: the logger lost messages on attempt {attempt} of {attempts}, running the "
-              f"deterministic lockstep run again; the incomplete log is kept as {kept}:\n  "
-              + completeness.describe().replace("\n", "\n  "), file=sys.stderr, flush=True)
+        incomplete_attempts, logger_realtime = [], None
+        log_path.unlink(missing_ok=True)  # a previous run's: it would not be this run's log
+        written_log = write_event_log(contents, log_path) if log else None
     wall = time.perf_counter() - start
 
     start_utime = T0_US + int(round(scenario.trajectory_start_s / scenario.rig.sampling.period_s)) * int(
@@ -170,7 +200,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     metrics = metrics_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime).to_dict()
     metrics["lockstep_realtime_factor"] = plant.t_s.size * scenario.rig.sampling.period_s / plant.wall_s
     metrics["log_complete"] = bool(completeness.complete)
-    metrics["logger_realtime"] = logger.realtime
+    metrics["logger_realtime"] = logger_realtime
 
     failures = []
     for criterion in scenario.criteria:
@@ -184,9 +214,10 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     missing = "" if completeness.complete else completeness.describe()
 
     record = {
-        "scenario": scenario.name, "law": scenario.law, "seed": scenario.seed, "mode": scenario.mode,
-        "rig_overrides": scenario.rig_overrides, "phi_scale": scenario.phi_scale, "psi_scale": scenario.psi_scale,
-        "criteria": [c.describe() for c in scenario.criteria], "failures": failures, "log": str(log_path),
+        "scenario": scenario.name, "law": scenario.law, "engine": engine, "seed": scenario.seed,
+        "mode": scenario.mode, "rig_overrides": scenario.rig_overrides, "phi_scale": scenario.phi_scale,
+        "psi_scale": scenario.psi_scale, "criteria": [c.describe() for c in scenario.criteria],
+        "failures": failures, "log": str(written_log) if written_log else None,
         "log_missing": missing, "log_attempts": len(incomplete_attempts) + 1,
         "incomplete_attempts": incomplete_attempts, "controller_summary": summary, "wall_s": wall, **metrics,
     }
@@ -201,6 +232,42 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
             print(f"  FAILED: {f}")
         print(f"  results in {out}")
     return result
+
+
+def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool):
+    """The lcm engine: the processes, with the deterministic repeat of a lockstep run whose log is incomplete."""
+    from pybench.logs import check_complete, read_log
+
+    # The logger must keep every message. LCM drops what a receiver has not
+    # dispatched once ~30 messages queue up (about 1.5 ms of a lockstep run), so
+    # the logger gets SCHED_FIFO where the machine allows it, and a large socket
+    # buffer (tools/ensure_host_settings.sh lets the kernel grant it). Whether it
+    # kept everything is checked on the log afterwards, not assumed. On a shared
+    # machine the logger can still stall for a few ms now and then and lose a
+    # burst; a lockstep run is deterministic (the same seed gives a bit-identical
+    # command log), so it is then run again, up to LOCKSTEP_LOG_ATTEMPTS times.
+    # The incomplete log is kept beside the final one (run.attempt<N>.lcmlog)
+    # and what it lacked is reported in metrics.json; a real-time run is never
+    # repeated (it would be another run).
+    attempts = LOCKSTEP_LOG_ATTEMPTS if scenario.mode == "lockstep" else 1
+    incomplete_attempts: list[str] = []
+    for attempt in range(1, attempts + 1):
+        plant, logger, controller, code = _run_processes(scenario, controller_file, log_path, progress)
+        summary = next((line for line in controller.stdout_lines if "stopped in" in line), "")
+        if code != 0:
+            raise RunError(scenario.name, "lcm", None, f"amsmc-controller exited with {code}: "
+                           + " | ".join(controller.stderr_lines[-5:]))
+        contents = read_log(log_path)
+        completeness = check_complete(contents)
+        if completeness.complete or attempt == attempts:
+            break
+        kept = log_path.with_name(f"run.attempt{attempt}.lcmlog")
+        log_path.replace(kept)
+        incomplete_attempts.append(f"attempt {attempt} ({kept.name}): {completeness.describe()}")
+        print(f"{scenario.name}: the logger lost messages on attempt {attempt} of {attempts}, running the "
+              f"deterministic lockstep run again; the incomplete log is kept as {kept}:\n  "
+              + completeness.describe().replace("\n", "\n  "), file=sys.stderr, flush=True)
+    return plant, contents, completeness, incomplete_attempts, summary, logger.realtime
 
 
 def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool):

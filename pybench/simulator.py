@@ -80,6 +80,7 @@ __all__ = [
     "SensorSample",
     "SimulationResult",
     "plant_parameter_array",
+    "step_workspace",
 ]
 
 # The simulator keeps everything its compiled step needs in one float64
@@ -380,6 +381,17 @@ def _advance_kernel(w, u):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
+def step_workspace(w, u):  # pragma: no cover - compiled
+    """One step of a simulator's workspace with u held, from compiled code (pybench.inproc).
+
+    The same step as :meth:`RigSimulator.advance`; the caller reads the state at
+    ``w[W_STATE + X_Y]``... and the readings at ``w[W_STATE + X_READINGS]``...,
+    and must have called :meth:`RigSimulator.reserve_steps` first.
+    """
+    _step(w, u, _next_noise_row(w))
+
+
+@njit(cache=True, error_model="numpy")
 def _measure_kernel(w):  # pragma: no cover - compiled
     """The first reading, at the initial state (returns the SensorSample fields)."""
     _measure(w, _next_noise_row(w))
@@ -550,6 +562,36 @@ class RigSimulator:
         self._state = state = _new_tuple(PlantState, state)
         self._sample = sample = _new_tuple(SensorSample, sample)
         return state, sample
+
+    # -- for compiled closed-loop engines (pybench.inproc) -----------------------
+    @property
+    def workspace(self) -> np.ndarray:
+        """The compiled step's float64 workspace (layout: the module's W_* and X_* constants)."""
+        return self._work
+
+    def reserve_steps(self, dt_s: float, wanted: int) -> int:
+        """Get ready for up to ``wanted`` :func:`step_workspace` calls of ``dt_s``.
+
+        Returns how many may run before the noise block must be refilled (at
+        least 1 when ``wanted`` >= 1); :meth:`commit_steps` must follow with the
+        number actually run. Together they do what :meth:`advance` does around
+        its compiled step, so that the results are the same, bit for bit.
+        """
+        if dt_s != self._dt:
+            self._set_dt(dt_s)
+        if self._noise_left == 0:
+            self._noise.refill()
+            self._noise_left = NOISE_ROWS
+        return min(int(wanted), self._noise_left)
+
+    def commit_steps(self, n: int) -> None:
+        """Account for ``n`` :func:`step_workspace` calls since :meth:`reserve_steps`."""
+        if not 0 <= n <= self._noise_left:
+            raise ValueError(f"n must be in [0, {self._noise_left}] (the steps reserved), got {n!r}")
+        self._noise_left -= n
+        state, sample = _state_and_sample(self._work)
+        self._state = _new_tuple(PlantState, state)
+        self._sample = _new_tuple(SensorSample, sample)
 
     def simulate(self, u_sequence, dt_s: float) -> SimulationResult:
         """Run a whole open-loop input sequence from the current state.
