@@ -17,10 +17,6 @@ endif()
 
 include(CTest)
 
-# The libraries are linked into the executables and into the Python module
-# (amsmc_loop), so they are position-independent: one build of the loop for both.
-set(CMAKE_POSITION_INDEPENDENT_CODE ON)
-
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(tomlplusplus REQUIRED)
 find_package(lcm 1.5.3 REQUIRED)
@@ -41,9 +37,9 @@ set(AMSMC_INSTALL_CONFDIR ${CMAKE_INSTALL_DATADIR}/amsmc/config)
 set(AMSMC_INSTALL_FULL_CONFDIR ${CMAKE_INSTALL_FULL_DATADIR}/amsmc/config)
 # liblcm comes from the lcm wheel, so it is installed beside the binaries,
 # which find it through their RPATH.
-set_target_properties(amsmc-controller amsmc-hwio amsmc-offline PROPERTIES
+set_target_properties(amsmc-controller amsmc-hwio amsmc-logger amsmc-offline PROPERTIES
   INSTALL_RPATH "$ORIGIN/../${CMAKE_INSTALL_LIBDIR}")
-install(TARGETS amsmc-controller amsmc-hwio amsmc-offline RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(TARGETS amsmc-controller amsmc-hwio amsmc-logger amsmc-offline RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 install(IMPORTED_RUNTIME_ARTIFACTS lcm LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 install(FILES config/reference_controller.toml config/reference_rig.toml config/hwio_virtual_rig.toml
         DESTINATION ${AMSMC_INSTALL_CONFDIR})

@@ -17,6 +17,11 @@ add_library(amsmc_loop loop/src/control_loop.cpp loop/src/realtime.cpp)
 target_include_directories(amsmc_loop PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/loop/include)
 target_link_libraries(amsmc_loop PUBLIC amsmc_config PRIVATE amsmc_warnings)
 
+# The loop's libraries go into the executables and into the Python module
+# (amsmc_loop) alike, so they are position-independent: one build of the loop
+# for both (the executables themselves stay non-PIE).
+set_target_properties(amsmc_core amsmc_config amsmc_loop PROPERTIES POSITION_INDEPENDENT_CODE ON)
+
 add_library(amsmc_bridge bridge/src/lcm_bridge.cpp)
 target_include_directories(amsmc_bridge PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/bridge/include)
 target_link_libraries(amsmc_bridge PUBLIC amsmc_loop amsmc_lcmtypes lcm PRIVATE amsmc_warnings)
@@ -34,6 +39,10 @@ target_link_libraries(amsmc_hwio PUBLIC amsmc_loop PRIVATE PkgConfig::LIBMODBUS 
 
 add_executable(amsmc-hwio apps/hwio_main.cpp)
 target_link_libraries(amsmc-hwio PRIVATE amsmc_hwio amsmc_bridge amsmc_warnings)
+
+# The bench's logger: lcm-logger's format with a deep subscription queue (see its header).
+add_executable(amsmc-logger apps/logger_main.cpp)
+target_link_libraries(amsmc-logger PRIVATE lcm amsmc_warnings)
 
 add_executable(amsmc-offline apps/offline_closed_loop.cpp)
 target_link_libraries(amsmc-offline PRIVATE amsmc_config amsmc_warnings)

@@ -7,13 +7,19 @@ the same per-step interface a lockstep plant node uses. The input is a scaled
 velocity feed-forward of the degree-7 reference, clipped to the valve limit
 (open loop: the carriage does not track it, which does not matter here).
 
-Output: progress on stderr; human lines and exactly one machine line on
-stdout::
+Output: progress on stderr; human lines and ``bench:`` lines on stdout, among
+them::
 
     bench: plant_realtime_factor <simulated seconds per wall second> x
 
 the median over the repetitions, after a warm-up run that excludes numba's
-compilation (or cache loading) time.
+compilation (or cache loading) time; ``plant_compiled_realtime_factor`` is the
+same input through :meth:`RigSimulator.simulate` (one compiled loop, the
+plant's own floor). Unless ``--plant-only``, the same run then measures the
+lockstep closed loop through the processes (:func:`lockstep_bench`), the
+in-process engine (:func:`inproc_bench`) and their ratios
+(``inproc_vs_plant_ratio``, ``inproc_vs_plant_compiled_ratio``,
+``inproc_vs_lockstep_speedup``), then the Modbus chain.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import numpy as np
 from pybench.rig_config import RigConfig, load_rig_config
 from pybench.simulator import RigSimulator
 
-__all__ = ["bench_main", "lockstep_bench", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
+__all__ = ["bench_main", "inproc_bench", "lockstep_bench", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
 
 SAMPLE_PERIOD_S = 1.0e-3
 MOVES_M = ((0.0, 0.125), (0.125, -0.125), (-0.125, 0.0))
@@ -112,15 +118,61 @@ def bench_main(args: argparse.Namespace) -> int:
           f"(max_substep_s = {rig.simulator.max_substep_s:g} s), paper-like open-loop input, {rig_path.name}")
     print(f"plant: median {median * 1e6 / n:.2f} us per step over {repeats} runs "
           f"(fastest {min(walls) * 1e6 / n:.2f} us); final y = {s.y_m * 1e3:.1f} mm")
-    print(f"bench: plant_realtime_factor {simulated_s / median:.1f} x")
+    plant_factor = simulated_s / median
+    print(f"bench: plant_realtime_factor {plant_factor:.1f} x")
+    # The plant alone in one compiled loop (simulate()): the floor of any engine that steps it.
+    compiled = []
+    for _ in range(repeats):
+        sim.reset()
+        start = time.perf_counter()
+        sim.simulate(u, period)
+        compiled.append(time.perf_counter() - start)
+    compiled_factor = simulated_s / statistics.median(compiled)
+    print(f"bench: plant_compiled_realtime_factor {compiled_factor:.1f} x")
     if not getattr(args, "plant_only", False):
-        lockstep_bench()
+        lockstep = lockstep_bench()
+        inproc = inproc_bench(repeats)
+        print(f"bench: inproc_vs_plant_ratio {inproc['inproc_realtime_factor'] / plant_factor:.2f} x")
+        print(f"bench: inproc_vs_plant_compiled_ratio {inproc['inproc_realtime_factor'] / compiled_factor:.2f} x")
+        print(f"bench: inproc_vs_lockstep_speedup "
+              f"{inproc['inproc_realtime_factor'] / lockstep['lockstep_realtime_factor']:.1f} x")
         from pybench.hwio_chain import modbus_bench
         from pybench.virtual_rig import modbus_transaction_bench
 
         modbus_bench()
         modbus_transaction_bench()
     return 0
+
+
+def inproc_bench(repeats: int = 5) -> dict[str, float]:
+    """The paper-like scenario (10 s, AMSMC) in process, ``repeats`` times after a warm-up.
+
+    Two figures, medians: the whole :func:`pybench.inproc.run_inproc` call
+    (building the loop and the rig, stepping, and turning the recording into
+    the run's messages), and the stepping alone (``PlantRun.wall_s``).
+    """
+    from pybench.inproc import run_inproc
+    from pybench.scenario import load_scenario, scaled_controller_text
+
+    repo = Path(__file__).resolve().parents[1]
+    scenario = load_scenario(repo / "scenarios" / "paper_like.toml").for_law("amsmc")
+    text = scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale, scenario.psi_scale)
+    run_inproc(scenario, text, str(scenario.controller_path))  # warm-up: numba compile or cache load
+    whole, stepping = [], []
+    for i in range(repeats):
+        start = time.perf_counter()
+        run = run_inproc(scenario, text, str(scenario.controller_path))
+        whole.append(time.perf_counter() - start)
+        stepping.append(run.plant.wall_s)
+        print(f"inproc run {i + 1}/{repeats}: {whole[-1] * 1e3:.1f} ms wall, "
+              f"{scenario.duration_s / whole[-1]:.0f}x real time", file=sys.stderr, flush=True)
+    figures = {"inproc_realtime_factor": scenario.duration_s / statistics.median(whole),
+               "inproc_stepping_realtime_factor": scenario.duration_s / statistics.median(stepping)}
+    print(f"inproc: {scenario.samples} samples ({scenario.duration_s:g} s simulated) of {scenario.name}, AMSMC, "
+          f"the bound ControlLoop stepped in process, median of {repeats}")
+    print(f"bench: inproc_realtime_factor {figures['inproc_realtime_factor']:.1f} x")
+    print(f"bench: inproc_stepping_realtime_factor {figures['inproc_stepping_realtime_factor']:.1f} x")
+    return figures
 
 
 def lockstep_bench(repeats: int = 3) -> dict[str, float]:

@@ -289,12 +289,15 @@ class Completeness:
         return text + (", complete" if self.complete else "")
 
 
-def _completeness(kind: str, channel: str | None, seqs: np.ndarray) -> Completeness:
+def _completeness(kind: str, channel: str | None, seqs: np.ndarray, never_sent=()) -> Completeness:
     if seqs.size == 0:
         return Completeness(kind, channel, 0, None, None, (), 0)
     unique = np.unique(seqs)
     gaps = np.flatnonzero(np.diff(unique) > 1)
     missing = tuple((int(unique[i]) + 1, int(unique[i + 1]) - 1) for i in gaps)
+    if missing and len(never_sent):
+        lacking = np.concatenate([np.arange(a, b + 1) for a, b in missing])
+        missing = seq_ranges(lacking[~np.isin(lacking, np.asarray(never_sent, dtype=np.int64))])
     return Completeness(kind, channel, int(seqs.size), int(unique[0]), int(unique[-1]), missing,
                         int(seqs.size - unique.size))
 
@@ -337,7 +340,8 @@ class LogCompleteness:
         return "\n".join(lines)
 
 
-def check_complete(contents: LogContents, prefix: str | None = None) -> LogCompleteness:
+def check_complete(contents: LogContents, prefix: str | None = None,
+                   unsent_sensor_seqs: Iterable[int] = ()) -> LogCompleteness:
     """Which sensor, command and status messages a log lacks.
 
     Parameters
@@ -346,12 +350,17 @@ def check_complete(contents: LogContents, prefix: str | None = None) -> LogCompl
         From :func:`read_log`.
     prefix : str, optional
         Channel prefix (see :meth:`LogContents.of_kind`).
+    unsent_sensor_seqs : iterable of int
+        Sample seqs the plant never sent (a scenario's sensor dropout): their
+        absence is not a loss.
     """
+    unsent = np.asarray(list(unsent_sensor_seqs), dtype=np.int64)
     per_kind = {}
     for kind in ("sensor", "command", "status"):
         messages = contents.of_kind(kind, prefix)
         names = [prefix + KIND_SUFFIXES[kind][0]] if prefix is not None else contents.channels_of(kind)
-        per_kind[kind] = _completeness(kind, names[0] if names else None, messages["seq"].astype(np.int64))
+        per_kind[kind] = _completeness(kind, names[0] if names else None, messages["seq"].astype(np.int64),
+                                       unsent if kind == "sensor" else ())
     sensor_seqs = contents.of_kind("sensor", prefix)["seq"]
     answered = contents.of_kind("command", prefix)["sensor_seq"]
     orphans = answered[~np.isin(answered, sensor_seqs)]

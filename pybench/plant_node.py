@@ -94,7 +94,7 @@ def trajectory_message(types, schedule: EventSchedule, scenario: Scenario, k: in
 
 
 def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), progress=None,
-              answer_timeout_s: float = 5.0) -> PlantRun:
+              answer_timeout_s: float = 5.0, pace_realtime_factor: float | None = None) -> PlantRun:
     """Run the scenario's plant side against a controller listening on ``url``.
 
     Parameters
@@ -103,6 +103,9 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
         Called every 100 samples.
     answer_timeout_s : float
         Lockstep: wall seconds to wait for a command before giving up.
+    pace_realtime_factor : float or None
+        Lockstep: run no faster than this many times real time (None: as fast
+        as the controller answers). The commands do not depend on it.
 
     Raises
     ------
@@ -175,6 +178,10 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
                 u = answer["u"]
             rows[k, 5] = u
             state, sample = sim.advance(u, period)
+            if pace_realtime_factor is not None and k % 10 == 9:
+                ahead = (k + 1) * period / pace_realtime_factor - (time.perf_counter() - start)
+                if ahead > 0:
+                    time.sleep(ahead)
             if progress is not None and k % 100 == 0:
                 progress(k, n)
     except (KeyboardInterrupt, RunError):

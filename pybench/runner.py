@@ -3,7 +3,9 @@
 
 1. The scenario is validated completely (:func:`pybench.scenario.load_scenario`)
    before anything starts.
-2. On a fresh udpm URL (``ttl=0``, a free port): the real ``lcm-logger`` records
+2. On a fresh udpm URL (``ttl=0``, a free port): ``amsmc-logger`` (lcm-logger's
+   format and event numbering, with a subscription queue deep enough to keep
+   every message; see ``cpp/apps/logger_main.cpp``) records
    every channel into ``DIR/run.lcmlog``; ``amsmc-controller`` starts with the
    scenario's controller file (law set, valve polynomials scaled for model-error
    runs: ``DIR/controller.toml``); the plant (:func:`pybench.plant_node.run_plant`)
@@ -41,15 +43,34 @@ from pybench.lcm_link import Channels, free_udpm_url
 from pybench.plant_node import run_plant
 from pybench.processes import ControllerProcess, ManagedProcess
 from pybench.scenario import Scenario, scaled_controller_text
-from pybench.schedule import T0_US, RunError
+from pybench.schedule import T0_US, EventSchedule, RunError
 
-__all__ = ["ENGINES", "RunResult", "lcm_logger_binary", "print_metrics_table", "run_scenario"]
+__all__ = ["ENGINES", "RunResult", "lcm_logger_binary", "logger_binary", "print_metrics_table", "run_scenario"]
 
 
-LOGGER_RECV_BUF = 16 * 1024 * 1024
+RECV_BUF = 16 * 1024 * 1024  # every participant's socket buffer (the kernel caps it at net.core.rmem_max)
 LOGGER_FIFO_PRIORITY = 10
-LOCKSTEP_LOG_ATTEMPTS = 3
-PROBE_CHANNEL = "AMSMC_BENCH_PROBE"  # bench_probe_t: until the logger has written one  # a lockstep run whose log came back incomplete is run again, at most this often
+LOCKSTEP_LOG_ATTEMPTS = 3  # a lockstep run whose log came back incomplete is run again, at most this often
+PROBE_CHANNEL = "AMSMC_BENCH_PROBE"  # bench_probe_t: until the logger has written one
+# Every channel of the project, any prefix; not LCM_SELF_TEST, the self-test each
+# new udpm instance sends, which has no type a log reader or lcm-spy could decode.
+LOGGED_CHANNELS = ".*AMSMC_.*"
+
+
+def logger_binary() -> Path:
+    """``amsmc-logger``, the runner's logger (lcm-logger's format, a deep subscription queue).
+
+    Raises
+    ------
+    FileNotFoundError
+        With the command to run when the build has not made it.
+    """
+    from pybench.lcm_link import build_dir
+
+    path = build_dir() / "cpp" / "amsmc-logger"
+    if not path.exists():
+        raise FileNotFoundError(f"no amsmc-logger at {path}: run `make build` first")
+    return path
 
 
 def lcm_logger_binary() -> Path:
@@ -125,8 +146,9 @@ def _wait_for_logger(logger: ManagedProcess, url: str, log_path: Path, timeout_s
         if log_path.exists() and log_path.stat().st_size > 0:
             return
         if logger.proc.poll() is not None:
-            raise RuntimeError(f"lcm-logger exited with {logger.proc.returncode}: {' '.join(logger.stderr_lines)}")
-    raise TimeoutError(f"lcm-logger wrote nothing to {log_path} within {timeout_s} s")
+            raise RuntimeError(f"{Path(logger.args[0]).name} exited with {logger.proc.returncode}: "
+                               f"{' '.join(logger.stderr_lines)}")
+    raise TimeoutError(f"{Path(logger.args[0]).name} wrote nothing to {log_path} within {timeout_s} s")
 
 
 ENGINES = ("lcm", "inproc")
@@ -139,7 +161,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     Parameters
     ----------
     engine : str
-        ``"lcm"`` (default): the real processes over LCM, logged by lcm-logger
+        ``"lcm"`` (default): the real processes over LCM, every message logged
         (HIL). ``"inproc"``: the same ControlLoop bound into Python, stepped
         against the same rig with the same events (:mod:`pybench.inproc`);
         lockstep scenarios only.
@@ -187,7 +209,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
             bar.close()
         plant, contents, summary = run.plant, run.contents, run.controller_summary
         plant.save(out / "truth.npz")
-        completeness = check_complete(contents)
+        completeness = check_complete(contents, unsent_sensor_seqs=EventSchedule(scenario).unsent_sensor_seqs)
         incomplete_attempts, logger_realtime = [], None
         log_path.unlink(missing_ok=True)  # a previous run's: it would not be this run's log
         written_log = write_event_log(contents, log_path) if log else None
@@ -251,6 +273,7 @@ def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress
     # repeated (it would be another run).
     attempts = LOCKSTEP_LOG_ATTEMPTS if scenario.mode == "lockstep" else 1
     incomplete_attempts: list[str] = []
+    unsent = EventSchedule(scenario).unsent_sensor_seqs
     for attempt in range(1, attempts + 1):
         plant, logger, controller, code = _run_processes(scenario, controller_file, log_path, progress)
         summary = next((line for line in controller.stdout_lines if "stopped in" in line), "")
@@ -258,7 +281,7 @@ def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress
             raise RunError(scenario.name, "lcm", None, f"amsmc-controller exited with {code}: "
                            + " | ".join(controller.stderr_lines[-5:]))
         contents = read_log(log_path)
-        completeness = check_complete(contents)
+        completeness = check_complete(contents, unsent_sensor_seqs=unsent)
         if completeness.complete or attempt == attempts:
             break
         kept = log_path.with_name(f"run.attempt{attempt}.lcmlog")
@@ -274,11 +297,13 @@ def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, pr
     """Logger, controller and plant on a fresh udpm URL into ``log_path`` (a file there is
     removed first: the logger refuses to overwrite); everything stopped whatever happens."""
     log_path.unlink(missing_ok=True)
-    url = free_udpm_url()
+    # Every participant receives every message of the group (its own included), so each
+    # gets a large socket buffer: a full one drops packets in the kernel, unseen.
+    url = f"{free_udpm_url()}&recv_buf_size={RECV_BUF}"
     channels = Channels()
     bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
-    logger = ManagedProcess([str(lcm_logger_binary()), f"--lcm-url={url}&recv_buf_size={LOGGER_RECV_BUF}",
-                             "--quiet", "--flush-interval=50", str(log_path)], fifo_priority=LOGGER_FIFO_PRIORITY)
+    logger = ManagedProcess([str(logger_binary()), "--lcm-url", url, "--channel", LOGGED_CHANNELS, "--quiet",
+                             "--flush-interval", "50", str(log_path)], fifo_priority=LOGGER_FIFO_PRIORITY)
     controller = ControllerProcess(controller_file, url, ["--watchdog-timeout", repr(scenario.watchdog_s)])
     try:
         logger.start()
@@ -290,7 +315,7 @@ def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, pr
     finally:
         bar.close()
         code = controller.stop()
-        # SIGINT is lcm-logger's clean stop (it flushes and closes the file).
+        # SIGINT is the logger's clean stop (it drains its queue, flushes and closes the file).
         if logger.proc is not None and logger.proc.poll() is None:
             time.sleep(0.1)
             os.killpg(logger.proc.pid, signal.SIGINT)

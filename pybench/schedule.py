@@ -123,6 +123,7 @@ class EventSchedule:
         """The sample indices that have events, ascending."""
         return sorted(self.events)
 
-    def sent(self, k: int) -> bool:
-        """Whether sample k reaches the controller (False during a dropout)."""
-        return not bool(self.dropped[k]) if k < self.samples else True
+    @property
+    def unsent_sensor_seqs(self) -> np.ndarray:
+        """The seqs of the samples a dropout keeps from the controller (k + 1 for each dropped k)."""
+        return np.flatnonzero(self.dropped) + 1

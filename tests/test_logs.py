@@ -129,7 +129,9 @@ class RealLogger:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.url = free_udpm_url()
-        self.proc = subprocess.Popen([str(logger_binary()), f"--lcm-url={self.url}", "--flush-interval=10",
+        # The runner's large receive buffer: with the default one a burst was lost now and then (4 of 120).
+        self.proc = subprocess.Popen([str(logger_binary()), f"--lcm-url={self.url}&recv_buf_size={16 * 1024 * 1024}",
+                                      "--flush-interval=10",
                                       "--quiet", str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      start_new_session=True)
         self.lc = lcm.LCM(self.url)
@@ -356,6 +358,20 @@ def test_check_complete_reports_gaps_duplicates_and_orphans(tmp_path, sensor_seq
     assert report.sensor.count == len(list(sensor_seqs))
 
 
+def test_samples_a_dropout_never_sent_are_not_a_loss_but_other_gaps_are(tmp_path):
+    """A scenario's sensor dropout leaves a seq gap by design (sent == False);
+    only the seqs the plant did not send are excused."""
+    sent = [s for s in range(1, 21) if not 8 <= s <= 10]
+    events = [(CH.sensor, sensor(s).encode()) for s in sent]
+    events += [(CH.command, command(c, s).encode()) for c, s in enumerate(sent, start=1)]
+    events += [(CH.status, status(c).encode()) for c in range(1, len(sent) + 1)]
+    contents = read_log(write_log(tmp_path / "a.lcmlog", events))
+    assert check_complete(contents, prefix=PREFIX).sensor.missing == ((8, 10),)
+    assert check_complete(contents, prefix=PREFIX, unsent_sensor_seqs=[8, 9, 10]).complete
+    partly = check_complete(contents, prefix=PREFIX, unsent_sensor_seqs=[8, 9])
+    assert not partly.complete and partly.sensor.missing == ((10, 10),)
+
+
 def test_log_contents_can_be_built_by_hand_for_other_tools():
     empty = np.zeros(0, dtype=message_dtype("sensor"))
     contents = LogContents(None, {"AMSMC_SENSOR": empty})
@@ -368,3 +384,65 @@ def test_sigint_ends_the_real_logger_cleanly(real_logger):
     real_logger.stop()
     assert real_logger.proc.returncode == 0
     assert os.path.getsize(real_logger.path) > 0
+
+
+# ---------------------------------------------------------------- amsmc-logger, the runner's logger
+
+
+def _amsmc_logger(build_dir, url: str, path: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([str(build_dir / "cpp" / "amsmc-logger"), "--lcm-url", url, "--flush-interval", "10",
+                             *extra, str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+
+
+def _wait_until_logged(lc, path: Path, channel: str, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        lc.publish(channel, b"marker")
+        time.sleep(0.02)
+        if path.exists() and path.stat().st_size > 0:
+            log = lcm.EventLog(str(path), "r")
+            try:
+                if any(event.channel == channel for event in log):
+                    return
+            finally:
+                log.close()
+    raise TimeoutError(f"amsmc-logger did not log {channel} within {timeout_s} s")
+
+
+def test_amsmc_logger_keeps_an_unpaced_burst_that_lcm_queues_would_drop(build_dir, tmp_path):
+    """3000 messages published back to back, 100 times LCM's default subscription
+    queue of 30: the deep queue keeps every one, in order, field by field, in
+    lcm-logger's format; SIGINT ends it cleanly with a summary."""
+    url = f"{free_udpm_url()}&recv_buf_size={16 * 1024 * 1024}"
+    path = tmp_path / "burst.lcmlog"
+    proc = _amsmc_logger(build_dir, url, path, "--channel", ".*")
+    lc = lcm.LCM(url)
+    try:
+        _wait_until_logged(lc, path, PROBE)
+        sensors = [sensor(k) for k in range(1, 3001)]
+        for msg in sensors:
+            lc.publish(CH.sensor, msg.encode())
+        _wait_until_logged(lc, path, END)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert "events written to" in err and "0 write failures" in err
+    contents = read_log(path)
+    assert_rows_equal(contents.channels[CH.sensor], sensors, "sensor")
+    events = list(lcm.EventLog(str(path), "r"))
+    assert [e.eventnum for e in events] == list(range(len(events))), "lcm-logger's event numbering"
+    assert all(b.timestamp >= a.timestamp for a, b in zip(events, events[1:]))
+
+
+def test_amsmc_logger_refuses_to_overwrite_and_bad_options(build_dir, tmp_path):
+    path = tmp_path / "kept.lcmlog"
+    path.write_bytes(b"already here")
+    proc = _amsmc_logger(build_dir, free_udpm_url(), path)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 2 and "exists; refusing to overwrite" in err
+    assert path.read_bytes() == b"already here"
+    proc = _amsmc_logger(build_dir, free_udpm_url(), path, "--queue", "0")
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 2 and "--queue must be >= 1, got 0" in err

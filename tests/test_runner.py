@@ -30,9 +30,9 @@ def loses_first_attempts(monkeypatch):
     real = pybench.logs.check_complete
     calls = {"n": 0, "lose": 1}
 
-    def check(contents, prefix=None):
+    def check(contents, prefix=None, unsent_sensor_seqs=()):
         calls["n"] += 1
-        result = real(contents, prefix)
+        result = real(contents, prefix, unsent_sensor_seqs)
         if calls["n"] <= calls["lose"]:
             return dataclasses.replace(result, orphan_commands=(123456,))
         return result
