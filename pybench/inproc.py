@@ -143,7 +143,10 @@ def _record_dtype(bindings) -> np.dtype:
 
 
 def _message_array(kind: str, rows: int, values: dict, log_utime) -> np.ndarray:
-    out = np.zeros(rows, dtype=message_dtype(kind))
+    dtype = message_dtype(kind)
+    # Every field given: no need to zero the array first (a tenth of a run's cost).
+    complete = set(values) == set(dtype.names) - {"log_utime"}
+    out = np.empty(rows, dtype=dtype) if complete else np.zeros(rows, dtype=dtype)
     for name, value in values.items():
         out[name] = value
     out["log_utime"] = log_utime

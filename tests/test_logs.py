@@ -161,9 +161,10 @@ class RealLogger:
 
     def publish(self, channel: str, data: bytes, k: int) -> None:
         self.lc.publish(channel, data)
-        if k % 10 == 9:
-            # Let the logger drain its socket: an unpaced burst of a few dozen packets on
-            # loopback multicast loses some (seen with 200 x 100 bytes: ~30 arrived).
+        if k % 3 == 2:
+            # Let the logger dispatch: LCM drops what a subscriber has not dispatched once
+            # 30 messages wait, and lcm-logger keeps that default (seen with 200 x 100 bytes
+            # unpaced: ~30 arrived; with 10 per ms, 8 of 360 lost on a busy machine).
             time.sleep(0.001)
 
     def stop(self) -> None:
