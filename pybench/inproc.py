@@ -24,7 +24,9 @@ so metrics and figures come from the one code path both engines share.
 
 Where it differs from HIL: there is no transport, so no message is ever lost
 or late and nothing measures latency (``latency_us`` and ``compute_time_us``
-are NaN, their metrics None). The controller's watchdog takes its time from
+are NaN, their metrics None), and no other controller can be heard. Each loop
+draws its own instance id, as each process does, so ``instance_id`` is the one
+field of the messages that differs from the lcm engine's run. The controller's watchdog takes its time from
 the caller; here that is the sample's utime, i.e. simulated time.
 """
 
@@ -257,10 +259,11 @@ def _contents(types, schedule: EventSchedule, channels: Channels, records: np.nd
 
     # The process publishes its safe command once more when it stops (seq + 1).
     commands = _message_array("command", records.size + 1, {}, 0)
-    for name in ("utime", "seq", "sensor_seq", "sensor_utime", "u_v", "state"):
+    for name in ("utime", "seq", "instance_id", "sensor_seq", "sensor_utime", "u_v", "state"):
         commands[name][:-1] = records["command_" + name]
     last = commands[-1:]
     last["utime"], last["seq"], last["sensor_seq"] = last_command.utime, last_command.seq + 1, last_command.sensor_seq
+    last["instance_id"] = last_command.instance_id
     last["sensor_utime"], last["u_v"], last["state"] = last_command.sensor_utime, safe_command, last_command.state
     commands["log_utime"] = commands["utime"]
 

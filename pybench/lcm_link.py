@@ -109,6 +109,9 @@ class LockstepLink:
             self.lc.subscribe(channels.command, self._on_command),
             self.lc.subscribe(channels.status, self._on_status),
         ]
+        for sub in self._subs:
+            # LCM drops what waits beyond 30 messages; statuses pile up between pumps.
+            sub.set_queue_capacity(1_000_000)
         self._request_seq = 0
         self._trajectory_seq = 0
 
@@ -166,6 +169,15 @@ class LockstepLink:
         deadline = time.monotonic() + duration_s
         while (remaining := deadline - time.monotonic()) > 0:
             self.lc.handle_timeout(max(1, int(remaining * 1000)))
+
+    def pump_until(self, condition, timeout_s: float, what: str) -> None:
+        """Handle messages until ``condition()`` holds; AssertionError naming ``what`` after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.lc.handle_timeout(20)
+            if condition():
+                return
+        raise AssertionError(f"timed out waiting for {what}")
 
     def request(self, action: int) -> None:
         """Publish a request_t (``types.request_t.ENABLE`` and so on)."""

@@ -58,6 +58,11 @@ class PlantRun:
         Wall time of the run loop.
     late_commands : int
         Realtime mode: periods that ended without a new command.
+    foreign_commands : int
+        Commands from another controller instance than the first one heard
+        (never applied: the valve is held at 0 V from the first on).
+    foreign_sources : tuple of int
+        Their instance ids.
     """
 
     t_s: np.ndarray
@@ -69,10 +74,14 @@ class PlantRun:
     sent: np.ndarray
     wall_s: float
     late_commands: int = 0
+    foreign_commands: int = 0
+    foreign_sources: tuple = ()
 
     def save(self, path: Path) -> None:
         np.savez(path, t_s=self.t_s, y_m=self.y_m, v_m_s=self.v_m_s, p_p_pa=self.p_p_pa, p_n_pa=self.p_n_pa,
-                 u_v=self.u_v, sent=self.sent, wall_s=self.wall_s, late_commands=self.late_commands)
+                 u_v=self.u_v, sent=self.sent, wall_s=self.wall_s, late_commands=self.late_commands,
+                 foreign_commands=self.foreign_commands,
+                 foreign_sources=np.asarray(self.foreign_sources, dtype=np.int64))
 
 
 def request_message(types, schedule: EventSchedule, event, k: int):
@@ -126,9 +135,19 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
 
     answer = {"seq": -1, "u": 0.0}
     command_t = types.command_t
+    # One controller per valve, as amsmc-hwio: latch to the first source; a command
+    # from any other is never applied, it is counted, and the valve is held at
+    # 0 V for the rest of the run (a run has no watchdog to unlatch on).
+    sources = {"latched": None, "foreign": 0, "ids": set()}
 
     def on_command(_channel: str, data: bytes) -> None:
         msg = command_t.decode(data)
+        if sources["latched"] is None:
+            sources["latched"] = msg.instance_id
+        if msg.instance_id != sources["latched"]:
+            sources["foreign"] += 1
+            sources["ids"].add(msg.instance_id)
+            return
         answer["seq"], answer["u"] = msg.sensor_seq, msg.u_v
 
     sub = lc.subscribe(channels.command, on_command)
@@ -168,6 +187,8 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
                                                f"within {answer_timeout_s} s: is the controller running on {url}?")
                         lc.handle_timeout(max(1, int(remaining * 1000)))
                     u = answer["u"]
+            if sources["foreign"]:
+                u = 0.0
             if not lockstep:
                 next_deadline += period
                 got = answer["seq"]
@@ -175,7 +196,7 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
                     lc.handle_timeout(max(0, int(remaining * 1000)))
                 if answer["seq"] == got and sent[k]:
                     late += 1
-                u = answer["u"]
+                u = 0.0 if sources["foreign"] else answer["u"]
             rows[k, 5] = u
             state, sample = sim.advance(u, period)
             if pace_realtime_factor is not None and k % 10 == 9:
@@ -193,7 +214,8 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     wall = time.perf_counter() - start
     if progress is not None:
         progress(n, n)
-    return PlantRun(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5], sent, wall, late)
+    return PlantRun(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5], sent, wall, late,
+                    sources["foreign"], tuple(sorted(sources["ids"])))
 
 
 def plant_main(args: argparse.Namespace) -> int:
@@ -217,5 +239,5 @@ def plant_main(args: argparse.Namespace) -> int:
         run.save(out / "truth.npz")
     print(f"plant: done, {len(run.t_s)} samples in {run.wall_s:.2f} s wall "
           f"({len(run.t_s) * scenario.rig.sampling.period_s / run.wall_s:.1f}x real time), "
-          f"late commands {run.late_commands}", flush=True)
+          f"late commands {run.late_commands}, foreign commands {run.foreign_commands}", flush=True)
     return 0

@@ -179,7 +179,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     """
     from pybench.figures import plot_run
     from pybench.logs import check_complete
-    from pybench.metrics import metrics_from_log, run_arrays_from_log
+    from pybench.metrics import RunMetrics, metrics_from_log, run_arrays_from_log
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -217,14 +217,24 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
 
     start_utime = T0_US + int(round(scenario.trajectory_start_s / scenario.rig.sampling.period_s)) * int(
         round(scenario.rig.sampling.period_s * 1e6))
-    arrays = run_arrays_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime,
-                                 name=scenario.law)
-    metrics = metrics_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime).to_dict()
+    metrics_error = None
+    try:
+        arrays = run_arrays_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime,
+                                     name=scenario.law)
+        metrics = metrics_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime).to_dict()
+    except ValueError as error:  # e.g. the controller never ran the trajectory: the run fails, saying why
+        arrays, metrics_error = None, f"no metrics from the log: {error}"
+        metrics = dict.fromkeys(RunMetrics.__dataclass_fields__)
     metrics["lockstep_realtime_factor"] = plant.t_s.size * scenario.rig.sampling.period_s / plant.wall_s
     metrics["log_complete"] = bool(completeness.complete)
     metrics["logger_realtime"] = logger_realtime
+    metrics["foreign_commands"] = plant.foreign_commands
 
-    failures = []
+    failures = [] if metrics_error is None else [metrics_error]
+    if plant.foreign_commands:
+        ids = ", ".join(f"{i & 0xFFFFFFFFFFFFFFFF:016x}" for i in plant.foreign_sources)
+        failures.append(f"{plant.foreign_commands} commands from another controller (instance {ids}) on this run's "
+                        "channels: the plant held the valve at 0 V from the first one")
     for criterion in scenario.criteria:
         value = metrics.get(criterion.metric)
         if not criterion.check(value):
@@ -244,7 +254,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
         "incomplete_attempts": incomplete_attempts, "controller_summary": summary, "wall_s": wall, **metrics,
     }
     (out / "metrics.json").write_text(json.dumps(record, indent=2, default=_json_default) + "\n")
-    if figures:
+    if figures and arrays is not None:
         plot_run(arrays, out / "figures", f"{scenario.name}: {scenario.law}")
     result = RunResult(scenario.name, scenario.law, out, metrics, passed, tuple(failures), completeness.complete,
                        missing, summary, wall, arrays)
@@ -282,8 +292,8 @@ def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress
                            + " | ".join(controller.stderr_lines[-5:]))
         contents = read_log(log_path)
         completeness = check_complete(contents, unsent_sensor_seqs=unsent)
-        if completeness.complete or attempt == attempts:
-            break
+        if completeness.complete or attempt == attempts or plant.foreign_commands:
+            break  # another controller answering is no logger loss: that run is the finding
         kept = log_path.with_name(f"run.attempt{attempt}.lcmlog")
         log_path.replace(kept)
         incomplete_attempts.append(f"attempt {attempt} ({kept.name}): {completeness.describe()}")

@@ -30,6 +30,8 @@ from pybench.schedule import T0_US, RunError
 WALL_CLOCK_METRICS = {"latency_median_us", "latency_p99_us", "compute_median_us", "compute_p99_us",
                       "lockstep_realtime_factor", "logger_realtime"}
 WALL_CLOCK_STATUS = {"compute_time_us", "latency_us", "log_utime"}
+# Drawn at random by each process and each bound loop: one controller instance each.
+IDENTITY = {"instance_id"}
 COMMAND_FIELDS = ["utime", "seq", "sensor_seq", "sensor_utime", "u_v", "state"]
 
 
@@ -101,7 +103,11 @@ def _assert_identical(lcm_run, inproc_run, scenario):
     a, b = _by_seq(logged.of_kind("command")), _by_seq(kept.of_kind("command"))
     assert len(a) == len(b) > 0.95 * scenario.samples
     assert _packed(a, COMMAND_FIELDS) == _packed(b, COMMAND_FIELDS), "the command sequence, bit for bit"
-    _assert_same_messages(_by_seq(logged.of_kind("status")), _by_seq(kept.of_kind("status")), WALL_CLOCK_STATUS)
+    _assert_same_messages(_by_seq(logged.of_kind("status")), _by_seq(kept.of_kind("status")),
+                          WALL_CLOCK_STATUS | IDENTITY)
+    for run in (logged, ours):  # one instance each, never 0, and not the same one
+        assert len(set(run.of_kind("command")["instance_id"]) | set(run.of_kind("status")["instance_id"])) == 1
+    assert 0 != a["instance_id"][0] != b["instance_id"][0] != 0
     _assert_same_messages(_by_seq(logged.of_kind("sensor")), _by_seq(kept.of_kind("sensor")), {"log_utime"})
     for kind in ("request", "trajectory"):
         _assert_same_messages(logged.of_kind(kind), ours.of_kind(kind), {"log_utime"})

@@ -23,6 +23,8 @@
 #include <cstring>
 #include <iostream>
 #include <memory>
+#include <optional>
+#include <random>
 #include <string>
 #include <thread>
 #include <vector>
@@ -50,6 +52,8 @@ below also exists in the TOML config (key in brackets); the command line wins.
                          internal: own CLOCK_MONOTONIC deadlines, newest sample   [loop.clock]
   --period S             internal-clock period in seconds (default 0.001)   [loop.period_s]
   --watchdog-timeout S   FAULT when RUNNING and no valid sample for S seconds   [loop.watchdog_timeout_s]
+  --startup-listen S     listen S seconds before ready; another controller heard: exit 5 (0 = off)
+                         [lcm.startup_listen_s, default 0.2]
   --rt-priority N        SCHED_FIFO priority 1..99, 0 = do not change   [realtime.priority]
   --cpu K                pin the loop thread to CPU K, -1 = no pinning   [realtime.cpu]
   --no-mlock             do not mlockall   [realtime.mlock = false]
@@ -57,7 +61,12 @@ below also exists in the TOML config (key in brackets); the command line wins.
   --help                 this text
 
 Exit codes: 0 after SIGINT/SIGTERM, 2 on a bad command line or config,
-3 when --require-rt and a real-time set-up failed, 4 when LCM cannot start.
+3 when --require-rt and a real-time set-up failed, 4 when LCM cannot start,
+5 when another controller already publishes on the same URL and channels.
+
+Every command_t and status_t carries this process's instance id (64 random
+bits drawn at start). A command_t or status_t of another instance on these
+channels, or one that does not decode, is a FAULT (fault_code 7).
 )";
 
 const CommandLine kCli("amsmc-controller", kUsage);
@@ -106,6 +115,8 @@ ProcessConfig parse_command_line(int argc, char** argv) {
       p.loop.period_s = kCli.number(a, value());
     } else if (a == "--watchdog-timeout") {
       p.loop.watchdog_timeout_s = kCli.number(a, value());
+    } else if (a == "--startup-listen") {
+      p.lcm.startup_listen_s = kCli.number(a, value());
     } else if (a == "--rt-priority") {
       p.realtime.priority = kCli.integer(a, value());
       if (p.realtime.priority < 0 || p.realtime.priority > 99) kCli.fail("--rt-priority must be in [0, 99]");
@@ -121,6 +132,7 @@ ProcessConfig parse_command_line(int argc, char** argv) {
   }
   try {
     validate_loop_settings(p.loop, "command line");
+    validate_startup_listen(p.lcm.startup_listen_s, "command line");
   } catch (const std::exception& e) {
     std::cerr << "amsmc-controller: " << e.what() << "\n";
     std::exit(2);
@@ -220,17 +232,43 @@ class WakeupHistogram {
   double max_us_ = 0.0;
 };
 
+// 64 random bits, never 0 (0 means "none" or "did not decode" in the contract).
+int64_t draw_instance_id() {
+  std::random_device device;
+  for (;;) {
+    const uint64_t id = (static_cast<uint64_t>(device()) << 32) ^ static_cast<uint64_t>(device());
+    if (id != 0) return static_cast<int64_t>(id);
+  }
+}
+
+// Before ready: another controller already publishing on our channels is heard
+// within the window (it publishes a status every step, and a command when it has
+// samples). Returns its instance id (0: a message of another build), or nothing.
+std::optional<int64_t> listen_for_another_controller(lcm::LCM& lcm, const Channels& channels, int64_t own_id,
+                                                     double window_s) {
+  std::optional<int64_t> heard;
+  if (window_s <= 0.0) return heard;
+  ForeignSourceWatch watch(lcm, channels, own_id, [&](int64_t id) {
+    if (!heard) heard = id;
+  });
+  const int64_t deadline = monotonic_us() + static_cast<int64_t>(window_s * 1e6);
+  for (int64_t now = monotonic_us(); now < deadline && !heard; now = monotonic_us()) {
+    lcm.handleTimeout(static_cast<int>(std::max<int64_t>(1, (deadline - now + 999) / 1000)));
+  }
+  return heard;
+}
+
 void print_summary(const ControlLoop& loop, int64_t steps, int64_t drops) {
   const LoopCounters& c = loop.status().counters;
   std::printf(
       "amsmc-controller: stopped in %s after %lld steps: missed_deadlines=%lld stale_samples=%lld "
       "rejected_samples=%lld decode_failures=%lld sequence_gaps=%lld watchdog_trips=%lld "
-      "rejected_trajectories=%lld status_drops=%lld\n",
+      "rejected_trajectories=%lld foreign_messages=%lld status_drops=%lld\n",
       to_string(loop.state()), static_cast<long long>(steps), static_cast<long long>(c.missed_deadlines),
       static_cast<long long>(c.stale_samples), static_cast<long long>(c.rejected_samples),
       static_cast<long long>(c.decode_failures), static_cast<long long>(c.sequence_gaps),
       static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.rejected_trajectories),
-      static_cast<long long>(drops));
+      static_cast<long long>(c.foreign_messages), static_cast<long long>(drops));
   std::fflush(stdout);
 }
 
@@ -238,9 +276,10 @@ void print_summary(const ControlLoop& loop, int64_t steps, int64_t drops) {
 
 int main(int argc, char** argv) {
   const ProcessConfig config = parse_command_line(argc, argv);
+  const int64_t instance_id = draw_instance_id();
   std::unique_ptr<ControlLoop> loop;
   try {
-    loop = std::make_unique<ControlLoop>(config.controller, config.loop);
+    loop = std::make_unique<ControlLoop>(config.controller, config.loop, instance_id);
   } catch (const std::exception& e) {
     std::cerr << "amsmc-controller: " << e.what() << "\n";
     return 2;
@@ -252,6 +291,19 @@ int main(int argc, char** argv) {
     return 4;
   }
   const Channels channels = Channels::with_prefix(config.lcm.channel_prefix);
+  const std::string prefix = config.lcm.channel_prefix.empty() ? "AMSMC_" : config.lcm.channel_prefix + "AMSMC_";
+  if (const auto other = listen_for_another_controller(lcm, channels, instance_id, config.lcm.startup_listen_s)) {
+    if (*other != 0) {
+      std::fprintf(stderr, "amsmc-controller: another controller (instance %016llx) publishes on %s channels %s*: "
+                           "refusing to start (one controller per valve)\n",
+                   static_cast<unsigned long long>(*other), config.lcm.url.c_str(), prefix.c_str());
+    } else {
+      std::fprintf(stderr, "amsmc-controller: a command_t or status_t that does not decode (an older build?) is "
+                           "published on %s channels %s*: refusing to start (one controller per valve)\n",
+                   config.lcm.url.c_str(), prefix.c_str());
+    }
+    return 5;
+  }
 
   install_stop_signals();
   std::atomic<bool>& stop = stop_requested();
@@ -269,11 +321,11 @@ int main(int argc, char** argv) {
   loop->status().rt_priority = static_cast<int16_t>(rt.priority);
   loop->status().rt_cpu = static_cast<int16_t>(rt.cpu);
   const bool internal = config.loop.clock == ClockMode::kInternal;
-  std::printf("amsmc-controller: law %s, clock %s%s, lcm %s, channels %s*, watchdog %.0f ms, rt: %s\n",
-              config.controller.law.c_str(), internal ? "internal" : "sensor",
+  std::printf("amsmc-controller: instance %016llx, law %s, clock %s%s, lcm %s, channels %s*, watchdog %.0f ms, rt: %s\n",
+              static_cast<unsigned long long>(instance_id), config.controller.law.c_str(), internal ? "internal" : "sensor",
               internal ? (" (" + std::to_string(static_cast<int>(std::lround(config.loop.period_s * 1e6))) + " us)").c_str()
                        : "",
-              config.lcm.url.c_str(), config.lcm.channel_prefix.empty() ? "AMSMC_" : (config.lcm.channel_prefix + "AMSMC_").c_str(),
+              config.lcm.url.c_str(), prefix.c_str(),
               config.loop.watchdog_timeout_s * 1e3, rt.summary().c_str());
   std::fflush(stdout);
 
@@ -301,6 +353,11 @@ int main(int argc, char** argv) {
          [&](const Request& r) { loop->on_request(r); },
          [&](const TrajectoryRequest& t) { loop->on_trajectory(t); },
          [&](const std::string&) { loop->on_decode_failure(); }});
+    ForeignSourceWatch watch(lcm, channels, instance_id, [&](int64_t id) {
+      const bool was_faulted = loop->state() == LoopState::kFault;
+      loop->on_foreign_source(id);
+      if (!was_faulted) publisher.post(loop->status());  // say so at once, even with no sample coming
+    });
     std::printf("amsmc-controller: ready\n");
     std::fflush(stdout);
     while (!stop.load()) {
@@ -334,6 +391,11 @@ int main(int argc, char** argv) {
            if (!trajectories->try_push(t)) dropped_inputs.fetch_add(1);
          },
          [&](const std::string&) { decode_failures.fetch_add(1); }});
+    std::atomic<int64_t> foreign_messages{0}, foreign_id{0};
+    ForeignSourceWatch watch(lcm, channels, instance_id, [&](int64_t id) {
+      foreign_id.store(id);
+      foreign_messages.fetch_add(1);
+    });
     std::printf("amsmc-controller: ready\n");
     std::fflush(stdout);
     // The receive thread must not run at the loop's SCHED_FIFO priority.
@@ -353,6 +415,7 @@ int main(int argc, char** argv) {
     };
     add_ns(next, period_ns);
     int64_t seen_decode_failures = 0;
+    int64_t seen_foreign = 0;
     Stamped stamped{};
     Request request{};
     auto trajectory = std::make_unique<TrajectoryRequest>();
@@ -372,6 +435,9 @@ int main(int argc, char** argv) {
       while (trajectories->try_pop(*trajectory)) loop->on_trajectory(*trajectory);
       for (const int64_t failures = decode_failures.load(); seen_decode_failures < failures; ++seen_decode_failures) {
         loop->on_decode_failure();
+      }
+      for (const int64_t foreign = foreign_messages.load(); seen_foreign < foreign; ++seen_foreign) {
+        loop->on_foreign_source(foreign_id.load());
       }
       bool fresh = false;
       while (samples->try_pop(stamped)) fresh = true;

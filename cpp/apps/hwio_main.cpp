@@ -191,7 +191,7 @@ int main(int argc, char** argv) {
     HwioLoop* loop;
     command_t msg;
     void on(const lcm::ReceiveBuffer* rbuf, const std::string&) {
-      if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) loop->on_command(msg.u_v);
+      if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) loop->on_command(msg.u_v, msg.instance_id);
     }
   } handler{&loop, {}};
   lcm.subscribe(channels.command, &CommandHandler::on, &handler);
@@ -228,6 +228,10 @@ int main(int argc, char** argv) {
     status.reconnects = c.reconnects;
     status.watchdog_trips = c.watchdog_trips;
     status.commands_written = c.commands_written;
+    status.latched_source_id = loop.latched_source_id();
+    status.foreign_fault = loop.foreign_fault() ? 1 : 0;
+    status.foreign_commands = c.foreign_commands;
+    status.foreign_source_id = loop.foreign_source_id();
     status.last_error = loop.last_error();
     lcm.publish(status_channel, &status);
   };
@@ -265,9 +269,10 @@ int main(int argc, char** argv) {
   const HwioCounters& c = loop.counters();
   std::printf(
       "amsmc-hwio: stopped, safe voltage %.3f V written: samples=%lld missed_periods=%lld read_errors=%lld "
-      "write_errors=%lld reconnects=%lld watchdog_trips=%lld commands_written=%lld\n",
+      "write_errors=%lld reconnects=%lld watchdog_trips=%lld commands_written=%lld foreign_commands=%lld\n",
       loop.last_written_v(), static_cast<long long>(c.samples), static_cast<long long>(c.missed_periods),
       static_cast<long long>(c.read_errors), static_cast<long long>(c.write_errors), static_cast<long long>(c.reconnects),
-      static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.commands_written));
+      static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.commands_written),
+      static_cast<long long>(c.foreign_commands));
   return 0;
 }

@@ -41,6 +41,7 @@
 #include <limits>
 #include <memory>
 #include <optional>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -58,14 +59,15 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 // One recorded control step: the command_t and the status_t of that step, as
 // plain 8-byte fields (no padding), described to Python by kRecordFields.
 struct StepRecord {
-  int64_t command_utime, command_seq, command_sensor_seq, command_sensor_utime;
+  int64_t command_utime, command_seq, command_instance_id, command_sensor_seq, command_sensor_utime;
   double command_u_v;
   int64_t command_state;
-  int64_t utime, seq, sensor_seq, trajectory_seq, state, order;
+  int64_t utime, seq, instance_id, sensor_seq, trajectory_seq, state, order;
   double reference[5], error[4], sliding_surface, sliding_surface_dot, c_hat[3], theta_hat[2], f, g, u_v,
       u_unsaturated_v, compute_time_us, period_us, latency_us;
   int64_t missed_deadlines, stale_samples, rejected_samples, decode_failures, sequence_gaps, watchdog_trips,
-      rejected_trajectories, rt_memory_locked, rt_priority, rt_cpu, status_drops, fault_code, reason_index;
+      rejected_trajectories, foreign_messages, foreign_instance_id, rt_memory_locked, rt_priority, rt_cpu,
+      status_drops, fault_code, reason_index;
 };
 
 struct RecordField {
@@ -77,9 +79,10 @@ struct RecordField {
 
 #define AMSMC_FIELD(name, kind, count) RecordField{#name, kind, count, offsetof(StepRecord, name)}
 const RecordField kRecordFields[] = {
-    AMSMC_FIELD(command_utime, 'i', 1), AMSMC_FIELD(command_seq, 'i', 1), AMSMC_FIELD(command_sensor_seq, 'i', 1),
+    AMSMC_FIELD(command_utime, 'i', 1), AMSMC_FIELD(command_seq, 'i', 1), AMSMC_FIELD(command_instance_id, 'i', 1),
+    AMSMC_FIELD(command_sensor_seq, 'i', 1),
     AMSMC_FIELD(command_sensor_utime, 'i', 1), AMSMC_FIELD(command_u_v, 'f', 1), AMSMC_FIELD(command_state, 'i', 1),
-    AMSMC_FIELD(utime, 'i', 1), AMSMC_FIELD(seq, 'i', 1), AMSMC_FIELD(sensor_seq, 'i', 1),
+    AMSMC_FIELD(utime, 'i', 1), AMSMC_FIELD(seq, 'i', 1), AMSMC_FIELD(instance_id, 'i', 1), AMSMC_FIELD(sensor_seq, 'i', 1),
     AMSMC_FIELD(trajectory_seq, 'i', 1), AMSMC_FIELD(state, 'i', 1), AMSMC_FIELD(order, 'i', 1),
     AMSMC_FIELD(reference, 'f', 5), AMSMC_FIELD(error, 'f', 4), AMSMC_FIELD(sliding_surface, 'f', 1),
     AMSMC_FIELD(sliding_surface_dot, 'f', 1), AMSMC_FIELD(c_hat, 'f', 3), AMSMC_FIELD(theta_hat, 'f', 2),
@@ -87,10 +90,20 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(compute_time_us, 'f', 1), AMSMC_FIELD(period_us, 'f', 1), AMSMC_FIELD(latency_us, 'f', 1),
     AMSMC_FIELD(missed_deadlines, 'i', 1), AMSMC_FIELD(stale_samples, 'i', 1), AMSMC_FIELD(rejected_samples, 'i', 1),
     AMSMC_FIELD(decode_failures, 'i', 1), AMSMC_FIELD(sequence_gaps, 'i', 1), AMSMC_FIELD(watchdog_trips, 'i', 1),
-    AMSMC_FIELD(rejected_trajectories, 'i', 1), AMSMC_FIELD(rt_memory_locked, 'i', 1),
+    AMSMC_FIELD(rejected_trajectories, 'i', 1), AMSMC_FIELD(foreign_messages, 'i', 1),
+    AMSMC_FIELD(foreign_instance_id, 'i', 1), AMSMC_FIELD(rt_memory_locked, 'i', 1),
     AMSMC_FIELD(rt_priority, 'i', 1), AMSMC_FIELD(rt_cpu, 'i', 1), AMSMC_FIELD(status_drops, 'i', 1),
     AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1)};
 #undef AMSMC_FIELD
+
+// 64 random bits, never 0, as the process draws its own: each loop is an instance.
+int64_t draw_instance_id() {
+  std::random_device device;
+  for (;;) {
+    const uint64_t id = (static_cast<uint64_t>(device()) << 32) ^ static_cast<uint64_t>(device());
+    if (id != 0) return static_cast<int64_t>(id);
+  }
+}
 
 std::string reason_of(const StatusReport& s) { return std::string(s.reason.data(), strnlen(s.reason.data(), s.reason.size())); }
 
@@ -98,7 +111,9 @@ std::string reason_of(const StatusReport& s) { return std::string(s.reason.data(
 class BoundLoop {
  public:
   BoundLoop(const ProcessConfig& config, std::string source)
-      : source_(std::move(source)), law_name_(config.controller.law), loop_(config.controller, config.loop),
+      : source_(std::move(source)),
+        law_name_(config.controller.law),
+        loop_(config.controller, config.loop, draw_instance_id()),
         watchdog_timeout_s_(config.loop.watchdog_timeout_s) {
     mark_unmeasured();
   }
@@ -159,12 +174,14 @@ class BoundLoop {
     StepRecord r{};
     r.command_utime = c.utime_us;
     r.command_seq = c.seq;
+    r.command_instance_id = c.instance_id;
     r.command_sensor_seq = c.sensor_seq;
     r.command_sensor_utime = c.sensor_utime_us;
     r.command_u_v = c.u_v;
     r.command_state = static_cast<int64_t>(c.state);
     r.utime = s.utime_us;
     r.seq = s.seq;
+    r.instance_id = s.instance_id;
     r.sensor_seq = s.sensor_seq;
     r.trajectory_seq = s.trajectory_seq;
     r.state = static_cast<int64_t>(s.state);
@@ -189,6 +206,8 @@ class BoundLoop {
     r.sequence_gaps = s.counters.sequence_gaps;
     r.watchdog_trips = s.counters.watchdog_trips;
     r.rejected_trajectories = s.counters.rejected_trajectories;
+    r.foreign_messages = s.counters.foreign_messages;
+    r.foreign_instance_id = s.foreign_instance_id;
     r.rt_memory_locked = s.rt_memory_locked;
     r.rt_priority = s.rt_priority;
     r.rt_cpu = s.rt_cpu;
@@ -338,6 +357,7 @@ NB_MODULE(amsmc_loop, m) {
   nb::class_<Command>(m, "Command", "One command_t: the answer to a sensor sample.")
       .def_ro("utime", &Command::utime_us)
       .def_ro("seq", &Command::seq)
+      .def_ro("instance_id", &Command::instance_id)
       .def_ro("sensor_seq", &Command::sensor_seq)
       .def_ro("sensor_utime", &Command::sensor_utime_us)
       .def_ro("u_v", &Command::u_v)
@@ -350,6 +370,7 @@ NB_MODULE(amsmc_loop, m) {
   nb::class_<StatusReport>(m, "Status", "A read-only snapshot of every field status_t carries, by status_t's names.")
       .def_ro("utime", &StatusReport::utime_us)
       .def_ro("seq", &StatusReport::seq)
+      .def_ro("instance_id", &StatusReport::instance_id)
       .def_ro("sensor_seq", &StatusReport::sensor_seq)
       .def_ro("trajectory_seq", &StatusReport::trajectory_seq)
       .def_prop_ro("state", [](const StatusReport& s) { return static_cast<int>(s.state); })
@@ -375,6 +396,8 @@ NB_MODULE(amsmc_loop, m) {
       .def_prop_ro("sequence_gaps", [](const StatusReport& s) { return s.counters.sequence_gaps; })
       .def_prop_ro("watchdog_trips", [](const StatusReport& s) { return s.counters.watchdog_trips; })
       .def_prop_ro("rejected_trajectories", [](const StatusReport& s) { return s.counters.rejected_trajectories; })
+      .def_prop_ro("foreign_messages", [](const StatusReport& s) { return s.counters.foreign_messages; })
+      .def_ro("foreign_instance_id", &StatusReport::foreign_instance_id)
       .def_prop_ro("rt_memory_locked", [](const StatusReport& s) { return static_cast<int>(s.rt_memory_locked); })
       .def_prop_ro("rt_priority", [](const StatusReport& s) { return static_cast<int>(s.rt_priority); })
       .def_prop_ro("rt_cpu", [](const StatusReport& s) { return static_cast<int>(s.rt_cpu); })
@@ -449,6 +472,8 @@ NB_MODULE(amsmc_loop, m) {
           "t_s"_a.none(), "y_m"_a.none(), "v_m_s"_a.none(), "a_m_s2"_a.none(), "j_m_s3"_a.none(), "seq"_a = 1, "start_utime"_a = 0, "utime"_a = 0,
           "A trajectory_t from knot arrays (s, m, m/s, m/s^2, m/s^3); start_utime = 0 starts on receipt. Returns "
           "(accepted, reason): a refused trajectory leaves the old one active, as in the process.")
+      .def("on_foreign_source", [](BoundLoop& self, int64_t instance_id) { self.loop().on_foreign_source(instance_id); },
+           "instance_id"_a, "What the process does when another controller publishes on its channels: a FAULT.")
       .def("check_watchdog", [](BoundLoop& self, int64_t now_us) { return self.loop().check_watchdog(now_us); },
            "now_us"_a, "The watchdog alone, as the process runs it when no sample arrives; True if it tripped.")
       .def_prop_ro("status", [](const BoundLoop& self) { return self.loop().status(); }, nb::rv_policy::copy,

@@ -33,8 +33,8 @@ template <typename V> void visit(amsmc::sensor_t& m, V& v) {
   v("pressure_p_pa", m.pressure_p_pa); v("pressure_n_pa", m.pressure_n_pa);
 }
 template <typename V> void visit(amsmc::command_t& m, V& v) {
-  v("utime", m.utime); v("seq", m.seq); v("sensor_seq", m.sensor_seq); v("sensor_utime", m.sensor_utime);
-  v("u_v", m.u_v); v("state", m.state);
+  v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("sensor_seq", m.sensor_seq);
+  v("sensor_utime", m.sensor_utime); v("u_v", m.u_v); v("state", m.state);
 }
 template <typename V> void visit(amsmc::trajectory_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("start_utime", m.start_utime); v("num_knots", m.num_knots);
@@ -45,8 +45,8 @@ template <typename V> void visit(amsmc::request_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("action", m.action);
 }
 template <typename V> void visit(amsmc::status_t& m, V& v) {
-  v("utime", m.utime); v("seq", m.seq); v("sensor_seq", m.sensor_seq); v("trajectory_seq", m.trajectory_seq);
-  v("state", m.state); v("law", m.law); v("order", m.order);
+  v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("sensor_seq", m.sensor_seq);
+  v("trajectory_seq", m.trajectory_seq); v("state", m.state); v("law", m.law); v("order", m.order);
   v.array("reference", m.reference, 5); v.array("error", m.error, 4);
   v("sliding_surface", m.sliding_surface); v("sliding_surface_dot", m.sliding_surface_dot);
   v.array("c_hat", m.c_hat, 3); v.array("theta_hat", m.theta_hat, 2);
@@ -55,7 +55,8 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("missed_deadlines", m.missed_deadlines); v("stale_samples", m.stale_samples);
   v("rejected_samples", m.rejected_samples); v("decode_failures", m.decode_failures);
   v("sequence_gaps", m.sequence_gaps); v("watchdog_trips", m.watchdog_trips);
-  v("rejected_trajectories", m.rejected_trajectories); v("rt_memory_locked", m.rt_memory_locked);
+  v("rejected_trajectories", m.rejected_trajectories); v("foreign_messages", m.foreign_messages);
+  v("foreign_instance_id", m.foreign_instance_id); v("rt_memory_locked", m.rt_memory_locked);
   v("rt_priority", m.rt_priority); v("rt_cpu", m.rt_cpu); v("status_drops", m.status_drops);
   v("fault_code", m.fault_code); v("reason", m.reason);
 }
@@ -64,7 +65,9 @@ template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("connected", m.connected); v("watchdog_active", m.watchdog_active);
   v("last_u_v", m.last_u_v); v("samples", m.samples); v("missed_periods", m.missed_periods);
   v("read_errors", m.read_errors); v("write_errors", m.write_errors); v("reconnects", m.reconnects);
-  v("watchdog_trips", m.watchdog_trips); v("commands_written", m.commands_written); v("last_error", m.last_error);
+  v("watchdog_trips", m.watchdog_trips); v("commands_written", m.commands_written);
+  v("latched_source_id", m.latched_source_id); v("foreign_fault", m.foreign_fault);
+  v("foreign_commands", m.foreign_commands); v("foreign_source_id", m.foreign_source_id); v("last_error", m.last_error);
 }
 
 class Filler {

@@ -273,3 +273,36 @@ TEST_F(ControlLoopTest, ADegenerateModelFaultsInsteadOfDividing) {
 
 }  // namespace
 }  // namespace amsmc
+
+namespace amsmc {
+namespace {
+
+TEST_F(ControlLoopTest, AnotherControllerOnTheChannelsFaultsItInAnyStateAndKeepsBeingCounted) {
+  const ProcessConfig config = load_process_config(kConfig);
+  ControlLoop loop(config.controller, config.loop, 0x1122334455667788);
+  loop.on_sensor(sample(1), now(1));
+  EXPECT_EQ(loop.last_command().instance_id, 0x1122334455667788) << "every command carries the instance id";
+  EXPECT_EQ(loop.status().instance_id, 0x1122334455667788);
+  // IDLE: a stale controller answering the same samples is a fault too.
+  loop.on_foreign_source(0x0abc);
+  EXPECT_EQ(loop.state(), LoopState::kFault);
+  EXPECT_EQ(loop.status().fault_code, FaultCode::kForeignController);
+  EXPECT_STREQ(loop.status().reason.data(),
+               "another controller (instance 0000000000000abc) publishes on this controller's channels");
+  EXPECT_EQ(loop.on_sensor(sample(2), now(2)).u_v, config.controller.safe_command_v);
+  loop.on_foreign_source(0x0abc);
+  EXPECT_EQ(loop.status().counters.foreign_messages, 2);
+  EXPECT_EQ(loop.status().foreign_instance_id, 0x0abc);
+  // RESET while the other is still there: the next of its messages faults again.
+  loop.on_request({0, 0, static_cast<int8_t>(RequestAction::kReset)});
+  EXPECT_EQ(loop.state(), LoopState::kIdle);
+  loop.on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
+  EXPECT_EQ(loop.state(), LoopState::kRunning);
+  loop.on_foreign_source(0);
+  EXPECT_EQ(loop.state(), LoopState::kFault);
+  EXPECT_NE(std::string(loop.status().reason.data()).find("does not decode"), std::string::npos);
+  EXPECT_EQ(loop.last_command().u_v, config.controller.safe_command_v);
+}
+
+}  // namespace
+}  // namespace amsmc

@@ -66,6 +66,9 @@ class HwioLoopTest : public ::testing::Test {
   HwioLoop loop_;
 };
 
+constexpr int64_t kSource = 0x1234abcd5678ef01;
+constexpr int64_t kIntruder = 0x0badc0ffee000042;
+
 TEST(ChannelScaling, CountsAndValuesRoundTripToHalfACount) {
   const HwioConfig c = load_hwio_config(kConfig);
   EXPECT_EQ(c.valve.to_count(0.0), 32768) << "0 V is exactly representable";
@@ -96,18 +99,18 @@ TEST_F(HwioLoopTest, PublishesOneSamplePerTickWithIncreasingSeq) {
 TEST_F(HwioLoopTest, WritesEachCommandOnReceipt) {
   SensorSample s;
   tick(1, s);
-  loop_.on_command(2.5);
-  loop_.on_command(-1.25);
+  loop_.on_command(2.5, kSource);
+  loop_.on_command(-1.25, kSource);
   EXPECT_EQ(fake_.writes, (std::vector<double>{0.0, 2.5, -1.25}));
   EXPECT_EQ(loop_.counters().commands_written, 2);
-  loop_.on_command(std::nan(""));
+  loop_.on_command(std::nan(""), kSource);
   EXPECT_EQ(fake_.writes.back(), 0.0) << "a non-finite command writes the safe voltage";
 }
 
 TEST_F(HwioLoopTest, TheCommandWatchdogWritesTheSafeVoltageOnceAndACommandEndsIt) {
   SensorSample s;
   tick(1, s);
-  loop_.on_command(3.0);
+  loop_.on_command(3.0, kSource);
   const int n = config_.command_timeout_periods;
   for (int k = 2; k < 2 + n - 1; ++k) tick(k, s);
   EXPECT_FALSE(loop_.watchdog_active()) << "one period short of the timeout";
@@ -119,7 +122,7 @@ TEST_F(HwioLoopTest, TheCommandWatchdogWritesTheSafeVoltageOnceAndACommandEndsIt
   const std::size_t writes = fake_.writes.size();
   for (int k = 0; k < 50; ++k) tick(3 + n + k, s);
   EXPECT_EQ(fake_.writes.size(), writes) << "written once, not every period";
-  loop_.on_command(1.0);
+  loop_.on_command(1.0, kSource);
   EXPECT_FALSE(loop_.watchdog_active());
   EXPECT_EQ(fake_.writes.back(), 1.0);
 }
@@ -146,10 +149,49 @@ TEST_F(HwioLoopTest, ALostLinkStopsSamplesAndReconnectsAtTheConfiguredInterval) 
   EXPECT_EQ(s.seq, 2) << "seq counts published samples: no gap is invented";
 }
 
+TEST_F(HwioLoopTest, ASecondCommandSourceHoldsTheSafeVoltageUntilTheLatchedOneIsGone) {
+  SensorSample s;
+  tick(1, s);
+  loop_.on_command(2.0, kSource);
+  EXPECT_EQ(loop_.latched_source_id(), kSource) << "the first source after start is latched";
+  loop_.on_command(7.0, kIntruder);
+  EXPECT_EQ(fake_.writes.back(), 0.0) << "the intruder's command is never written; the safe voltage is";
+  EXPECT_TRUE(loop_.foreign_fault());
+  EXPECT_EQ(loop_.counters().foreign_commands, 1);
+  EXPECT_EQ(loop_.foreign_source_id(), kIntruder);
+  // Held whatever the latched source sends, while both are there.
+  const int n = config_.command_timeout_periods;
+  for (int k = 2; k < 2 + 3 * n; ++k) {
+    loop_.on_command(3.0, kSource);
+    loop_.on_command(-3.0, kIntruder);
+    tick(k, s);
+  }
+  EXPECT_EQ(fake_.writes.back(), 0.0);
+  EXPECT_EQ(loop_.counters().foreign_commands, 1 + 3 * n);
+  EXPECT_EQ(loop_.counters().commands_written, 1) << "only the first, before the intruder came";
+  EXPECT_FALSE(loop_.watchdog_active()) << "the latched source is alive";
+  // The latched source goes: its watchdog trips, the driver unlatches, and the
+  // one source left is latched by its next command.
+  int k = 2 + 3 * n;
+  int periods = 0;
+  while (!loop_.watchdog_active() && periods < 2 * n) {
+    loop_.on_command(-3.0, kIntruder);
+    tick(k++, s);
+    ++periods;
+  }
+  EXPECT_TRUE(loop_.watchdog_active());
+  EXPECT_EQ(periods, n - 1) << "the latched source's last command was one period before";
+  EXPECT_EQ(loop_.latched_source_id(), 0);
+  EXPECT_FALSE(loop_.foreign_fault());
+  loop_.on_command(-1.5, kIntruder);
+  EXPECT_EQ(loop_.latched_source_id(), kIntruder);
+  EXPECT_EQ(fake_.writes.back(), -1.5);
+}
+
 TEST_F(HwioLoopTest, ShutdownWritesTheSafeVoltage) {
   SensorSample s;
   tick(1, s);
-  loop_.on_command(4.0);
+  loop_.on_command(4.0, kSource);
   loop_.shutdown();
   EXPECT_EQ(fake_.writes.back(), config_.safe_voltage_v);
   EXPECT_EQ(loop_.last_written_v(), config_.safe_voltage_v);

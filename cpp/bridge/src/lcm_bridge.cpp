@@ -36,6 +36,7 @@ void to_lcm(const SensorSample& s, sensor_t& m) {
 void to_lcm(const Command& c, command_t& m) {
   m.utime = c.utime_us;
   m.seq = c.seq;
+  m.instance_id = c.instance_id;
   m.sensor_seq = c.sensor_seq;
   m.sensor_utime = c.sensor_utime_us;
   m.u_v = c.u_v;
@@ -45,6 +46,7 @@ void to_lcm(const Command& c, command_t& m) {
 void to_lcm(const StatusReport& s, status_t& m) {
   m.utime = s.utime_us;
   m.seq = s.seq;
+  m.instance_id = s.instance_id;
   m.sensor_seq = s.sensor_seq;
   m.trajectory_seq = s.trajectory_seq;
   m.state = static_cast<int8_t>(s.state);
@@ -70,12 +72,63 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.sequence_gaps = s.counters.sequence_gaps;
   m.watchdog_trips = s.counters.watchdog_trips;
   m.rejected_trajectories = s.counters.rejected_trajectories;
+  m.foreign_messages = s.counters.foreign_messages;
+  m.foreign_instance_id = s.foreign_instance_id;
   m.rt_memory_locked = s.rt_memory_locked;
   m.rt_priority = s.rt_priority;
   m.rt_cpu = s.rt_cpu;
   m.status_drops = s.status_drops;
   m.fault_code = static_cast<int16_t>(s.fault_code);
   m.reason.assign(s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
+}
+
+namespace {
+
+int64_t read_big_endian_int64(const uint8_t* p) {
+  uint64_t v = 0;
+  for (int i = 0; i < 8; ++i) v = (v << 8) | p[i];
+  return static_cast<int64_t>(v);
+}
+
+}  // namespace
+
+bool peek_instance_id(const void* data, std::size_t size, int64_t fingerprint, int64_t& instance_id) {
+  // fingerprint, utime, seq, instance_id: four big-endian int64s.
+  if (size < 32) return false;
+  const auto* bytes = static_cast<const uint8_t*>(data);
+  if (read_big_endian_int64(bytes) != fingerprint) return false;
+  instance_id = read_big_endian_int64(bytes + 24);
+  return true;
+}
+
+ForeignSourceWatch::ForeignSourceWatch(lcm::LCM& lcm, const Channels& channels, int64_t own_id,
+                                       std::function<void(int64_t)> on_foreign)
+    : lcm_(lcm), own_id_(own_id), on_foreign_(std::move(on_foreign)) {
+  subscriptions_[0] = lcm_.subscribe(channels.command, &ForeignSourceWatch::on_command, this);
+  subscriptions_[1] = lcm_.subscribe(channels.status, &ForeignSourceWatch::on_status, this);
+}
+
+ForeignSourceWatch::~ForeignSourceWatch() {
+  for (lcm::Subscription* s : subscriptions_) {
+    if (s != nullptr) lcm_.unsubscribe(s);
+  }
+}
+
+void ForeignSourceWatch::check(const lcm::ReceiveBuffer* rbuf, int64_t fingerprint) {
+  int64_t id = 0;
+  if (!peek_instance_id(rbuf->data, rbuf->data_size, fingerprint, id)) {
+    on_foreign_(0);  // not of this build: nobody else may publish here
+  } else if (id != own_id_) {
+    on_foreign_(id);
+  }
+}
+
+void ForeignSourceWatch::on_command(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+  check(rbuf, command_t::getHash());
+}
+
+void ForeignSourceWatch::on_status(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+  check(rbuf, status_t::getHash());
 }
 
 ControllerInputs::ControllerInputs(lcm::LCM& lcm, const Channels& channels, Handlers handlers)

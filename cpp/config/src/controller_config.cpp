@@ -186,10 +186,17 @@ ProcessConfig read_process_config(const toml::table& root, const std::string& pa
   validate_loop_settings(l, path);
 
   read_process_settings(r, p.lcm, p.realtime);
+  p.lcm.startup_listen_s = r.number_or("lcm.startup_listen_s", p.lcm.startup_listen_s);
+  validate_startup_listen(p.lcm.startup_listen_s, path);
   return p;
 }
 
 }  // namespace
+
+void validate_startup_listen(double seconds, const std::string& source) {
+  require_setting(std::isfinite(seconds) && seconds >= 0.0 && seconds <= 60.0, source, "lcm.startup_listen_s",
+                  "in [0, 60] s", seconds);
+}
 
 ProcessConfig load_process_config(const std::string& path) { return read_process_config(parse_toml_file(path), path); }
 

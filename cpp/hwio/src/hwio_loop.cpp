@@ -45,6 +45,10 @@ bool HwioLoop::on_tick(int64_t now_us, int64_t missed, SensorSample& out) {
     ++counters_.watchdog_trips;
     state_changed_ = true;
     write(config_.safe_voltage_v);
+    // The latched source is gone: the next command's source is latched.
+    latched_ = false;
+    latched_source_ = 0;
+    foreign_fault_ = false;
   }
   out.utime_us = now_us;
   out.seq = ++seq_;
@@ -56,9 +60,25 @@ bool HwioLoop::on_tick(int64_t now_us, int64_t missed, SensorSample& out) {
   return true;
 }
 
-void HwioLoop::on_command(double u_v) {
+void HwioLoop::on_command(double u_v, int64_t source_id) {
+  if (!latched_) {
+    latched_ = true;
+    latched_source_ = source_id;
+    state_changed_ = true;
+  }
+  if (source_id != latched_source_) {
+    ++counters_.foreign_commands;
+    foreign_source_ = source_id;
+    if (!foreign_fault_) {
+      foreign_fault_ = true;
+      state_changed_ = true;
+      write(config_.safe_voltage_v);
+    }
+    return;
+  }
+  periods_without_command_ = 0;  // the latched source is alive
+  if (foreign_fault_) return;    // held at the safe voltage until it is gone
   if (!std::isfinite(u_v)) u_v = config_.safe_voltage_v;  // never write garbage to a valve
-  periods_without_command_ = 0;
   if (watchdog_active_) {
     watchdog_active_ = false;
     state_changed_ = true;

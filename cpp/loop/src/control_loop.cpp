@@ -28,11 +28,12 @@ const char* to_string(FaultCode code) {
     case FaultCode::kControlInvalid: return "invalid control";
     case FaultCode::kOverrunStreak: return "overrun streak";
     case FaultCode::kEstop: return "e-stop";
+    case FaultCode::kForeignController: return "another controller";
   }
   return "?";
 }
 
-ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& settings)
+ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& settings, int64_t instance_id)
     : config_(config),
       settings_(settings),
       model_(config.model),
@@ -42,6 +43,8 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter") {
   validate_loop_settings(settings, config.source);
   status_.law = law_->name();
+  status_.instance_id = instance_id;
+  command_.instance_id = instance_id;
   command_.u_v = config_.safe_command_v;
   clear_control_status();
 }
@@ -173,6 +176,22 @@ const Command& ControlLoop::on_tick(int64_t now_us, int64_t missed) {
   }
   newest_is_fresh_ = false;
   return on_sensor(newest_, newest_receipt_us_);
+}
+
+void ControlLoop::on_foreign_source(int64_t instance_id) {
+  ++status_.counters.foreign_messages;
+  status_.foreign_instance_id = instance_id;
+  if (state_ == LoopState::kFault) return;  // latched: counted, the first fault is kept
+  fault(FaultCode::kForeignController);
+  if (instance_id != 0) {
+    set_reason("another controller (instance %016llx) publishes on this controller's channels",
+               static_cast<unsigned long long>(instance_id));
+  } else {
+    set_reason("a command_t or status_t that does not decode (an older build?) on this controller's channels");
+  }
+  clear_control_status();
+  command_.u_v = config_.safe_command_v;
+  command_.state = state_;
 }
 
 bool ControlLoop::check_watchdog(int64_t now_us) {

@@ -34,6 +34,35 @@ void to_lcm(const Command& c, command_t& m);
 /// Assigns the law and reason strings: give `m` reserved capacity to avoid allocating.
 void to_lcm(const StatusReport& s, status_t& m);
 
+/// The sender's instance id of an encoded message of the type whose fingerprint is
+/// `fingerprint` (command_t::getHash(), status_t::getHash()), read in place: their
+/// first fields are utime, seq and instance_id, so nothing is decoded or
+/// allocated. False when the data is too short or of another type (an older build).
+bool peek_instance_id(const void* data, std::size_t size, int64_t fingerprint, int64_t& instance_id);
+
+/// Watches the command and status channels for a controller other than `own_id`:
+/// `on_foreign` gets its instance id, or 0 for a message that is not a command_t
+/// or status_t of this build. Our own messages come back too (multicast loops
+/// back to the sender) and are ignored.
+class ForeignSourceWatch {
+ public:
+  ForeignSourceWatch(lcm::LCM& lcm, const Channels& channels, int64_t own_id,
+                     std::function<void(int64_t instance_id)> on_foreign);
+  ~ForeignSourceWatch();
+  ForeignSourceWatch(const ForeignSourceWatch&) = delete;
+  ForeignSourceWatch& operator=(const ForeignSourceWatch&) = delete;
+
+ private:
+  void on_command(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
+  void on_status(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
+  void check(const lcm::ReceiveBuffer* rbuf, int64_t fingerprint);
+
+  lcm::LCM& lcm_;
+  int64_t own_id_;
+  std::function<void(int64_t)> on_foreign_;
+  lcm::Subscription* subscriptions_[2] = {nullptr, nullptr};
+};
+
 /// Receives the controller's inputs; each handler gets the decoded plain struct.
 class ControllerInputs {
  public:

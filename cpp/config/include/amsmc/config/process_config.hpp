@@ -34,6 +34,9 @@ struct LoopSettings {
 struct LcmSettings {
   std::string url = "udpm://239.255.76.67:7667?ttl=0";
   std::string channel_prefix;          ///< prepended to AMSMC_SENSOR, AMSMC_COMMAND, ...
+  /// The controller listens this long before it reports ready, and refuses to
+  /// start if another controller publishes on its channels (0 = do not listen).
+  double startup_listen_s = 0.2;
 };
 
 struct RealtimeSettings {
@@ -55,6 +58,9 @@ ProcessConfig load_process_config(const std::string& path);
 
 /// The same from TOML text; `source` stands for the file name in every error.
 ProcessConfig load_process_config_text(const std::string& text, const std::string& source);
+
+/// Validates lcm.startup_listen_s (also after a command-line override).
+void validate_startup_listen(double seconds, const std::string& source);
 
 /// Validates loop settings (also after command-line overrides).
 void validate_loop_settings(const LoopSettings& loop, const std::string& source);

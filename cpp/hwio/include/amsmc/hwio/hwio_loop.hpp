@@ -13,6 +13,12 @@
 //     and on_tick() reconnects every modbus.reconnect_interval_s. After a
 //     reconnection the safe voltage is written first.
 //  5. shutdown() writes the safe voltage (on exit and on a signal).
+//  6. One command source at a time: the driver latches to the instance id of
+//     the first command after start or after its watchdog tripped. A command
+//     from any other source is never written; it is counted, and it is a fault
+//     of the chain: the safe voltage is written and held, whatever the latched
+//     source sends, until the latched source is gone (the command watchdog
+//     trips), which unlatches; the next command's source is latched then.
 
 #include <cstdint>
 
@@ -31,6 +37,7 @@ struct HwioCounters {
   int64_t connect_failures = 0;
   int64_t watchdog_trips = 0;
   int64_t commands_written = 0;
+  int64_t foreign_commands = 0;  ///< commands from another source than the latched one
 };
 
 class HwioLoop {
@@ -40,13 +47,16 @@ class HwioLoop {
   /// One sample period at monotonic time now_us; `missed` whole periods were
   /// skipped before it. True when `out` holds a new sample to publish.
   bool on_tick(int64_t now_us, int64_t missed, SensorSample& out);
-  /// A command_t arrived: write it.
-  void on_command(double u_v);
+  /// A command_t from controller `source_id` arrived: write it (see 6 for other sources).
+  void on_command(double u_v, int64_t source_id);
   /// Write the safe voltage (exit, signal).
   void shutdown();
 
   [[nodiscard]] bool connected() const { return backend_.connected(); }
   [[nodiscard]] bool watchdog_active() const { return watchdog_active_; }
+  [[nodiscard]] int64_t latched_source_id() const { return latched_source_; }
+  [[nodiscard]] bool foreign_fault() const { return foreign_fault_; }
+  [[nodiscard]] int64_t foreign_source_id() const { return foreign_source_; }
   [[nodiscard]] double last_written_v() const { return last_written_v_; }
   [[nodiscard]] const HwioCounters& counters() const { return counters_; }
   [[nodiscard]] const std::string& last_error() const { return backend_.last_error(); }
@@ -61,6 +71,10 @@ class HwioLoop {
   HwioCounters counters_;
   int64_t periods_without_command_ = 0;
   bool watchdog_active_ = false;
+  bool latched_ = false;
+  int64_t latched_source_ = 0;
+  bool foreign_fault_ = false;
+  int64_t foreign_source_ = 0;
   bool ever_connected_ = false;
   bool state_changed_ = true;
   int64_t next_connect_us_ = 0;

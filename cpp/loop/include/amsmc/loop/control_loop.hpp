@@ -25,7 +25,10 @@
 //    safe command, and a FAULT if RUNNING;
 //  - repeated or out-of-order seq, or a utime that does not increase: rejected
 //    (counted), answered with the previous command, no step;
-//  - a gap in seq: counted, the sample is used.
+//  - a gap in seq: counted, the sample is used;
+//  - a command_t or status_t of another controller instance on this loop's
+//    channels (on_foreign_source): counted, and a FAULT whatever the state: two
+//    controllers answering one valve is never safe.
 
 #include <memory>
 
@@ -40,7 +43,8 @@ namespace amsmc {
 class ControlLoop {
  public:
   /// Builds the model and the law named by config.law; throws ConfigError on bad settings.
-  ControlLoop(const ControllerConfig& config, const LoopSettings& settings);
+  /// `instance_id` goes into every command and status (the process draws it at random).
+  ControlLoop(const ControllerConfig& config, const LoopSettings& settings, int64_t instance_id = 0);
 
   /// Sensor-paced step; `now_us` is the monotonic receipt time.
   const Command& on_sensor(const SensorSample& sample, int64_t now_us);
@@ -54,6 +58,8 @@ class ControlLoop {
   /// True when the trajectory was accepted; otherwise status().reason says why.
   bool on_trajectory(const TrajectoryRequest& trajectory);
   void on_decode_failure() { ++status_.counters.decode_failures; }
+  /// A command_t or status_t from another instance (`instance_id`, 0 when it did not decode).
+  void on_foreign_source(int64_t instance_id);
 
   /// The watchdog alone (when no sample arrives); true if it just tripped.
   bool check_watchdog(int64_t now_us);

@@ -45,6 +45,7 @@ enum class FaultCode : int16_t {
   kControlInvalid = 4,    ///< degenerate g or a non-finite command
   kOverrunStreak = 5,     ///< loop.overrun_fault_streak missed deadlines in a row
   kEstop = 6,             ///< e-stop requested
+  kForeignController = 7, ///< another controller instance publishes on this controller's channels
 };
 
 const char* to_string(LoopState state);
@@ -58,11 +59,13 @@ struct LoopCounters {
   int64_t sequence_gaps = 0;
   int64_t watchdog_trips = 0;
   int64_t rejected_trajectories = 0;
+  int64_t foreign_messages = 0;  ///< command_t or status_t of another instance on our channels
 };
 
 struct Command {
   int64_t utime_us = 0;
   int64_t seq = 0;
+  int64_t instance_id = 0;  ///< the sending controller's instance id
   int64_t sensor_seq = -1;
   int64_t sensor_utime_us = 0;
   double u_v = 0.0;
@@ -73,6 +76,7 @@ struct Command {
 struct StatusReport {
   int64_t utime_us = 0;
   int64_t seq = 0;
+  int64_t instance_id = 0;
   int64_t sensor_seq = -1;
   int64_t trajectory_seq = -1;
   LoopState state = LoopState::kIdle;
@@ -92,6 +96,7 @@ struct StatusReport {
   double period_us = 0.0;
   double latency_us = 0.0;
   LoopCounters counters;
+  int64_t foreign_instance_id = 0;  ///< of the last foreign message, 0 = none or undecodable
   int8_t rt_memory_locked = 0;
   int16_t rt_priority = 0;
   int16_t rt_cpu = -1;
