@@ -93,9 +93,14 @@ def test_a_second_controller_refuses_to_start_and_names_the_first(controller_fil
         assert first.proc.poll() is None, "the first one keeps running"
 
 
-def test_a_second_controller_started_without_the_window_makes_the_running_one_fault(controller_file, build_dir):
+@pytest.mark.parametrize("clock", ["sensor", "internal"])
+def test_a_second_controller_started_without_the_window_makes_the_running_one_fault(controller_file, build_dir,
+                                                                                    clock):
+    """In both timing modes of the running one (internal clock: the receive thread
+    hands the foreign ids to the loop thread)."""
     url = free_udpm_url()
-    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "1"]) as first, LockstepLink(url) as link:
+    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "1", "--clock", clock]) as first, \
+            LockstepLink(url) as link:
         first.wait_for_line("ready")
         first_id = instance_of(first)
         with SampleStream(url):

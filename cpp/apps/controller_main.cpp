@@ -24,7 +24,6 @@
 #include <iostream>
 #include <memory>
 #include <optional>
-#include <random>
 #include <string>
 #include <thread>
 #include <vector>
@@ -32,6 +31,7 @@
 #include "amsmc/bridge/lcm_bridge.hpp"
 #include "command_line.hpp"
 #include "amsmc/loop/control_loop.hpp"
+#include "amsmc/loop/instance_id.hpp"
 #include "amsmc/loop/realtime.hpp"
 #include "amsmc/loop/spsc_queue.hpp"
 
@@ -231,15 +231,6 @@ class WakeupHistogram {
   int64_t total_ = 0;
   double max_us_ = 0.0;
 };
-
-// 64 random bits, never 0 (0 means "none" or "did not decode" in the contract).
-int64_t draw_instance_id() {
-  std::random_device device;
-  for (;;) {
-    const uint64_t id = (static_cast<uint64_t>(device()) << 32) ^ static_cast<uint64_t>(device());
-    if (id != 0) return static_cast<int64_t>(id);
-  }
-}
 
 // Before ready: another controller already publishing on our channels is heard
 // within the window (it publishes a status every step, and a command when it has

@@ -41,12 +41,12 @@
 #include <limits>
 #include <memory>
 #include <optional>
-#include <random>
 #include <string>
 #include <vector>
 
 #include "amsmc/config/process_config.hpp"
 #include "amsmc/loop/control_loop.hpp"
+#include "amsmc/loop/instance_id.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
@@ -95,15 +95,6 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(rt_priority, 'i', 1), AMSMC_FIELD(rt_cpu, 'i', 1), AMSMC_FIELD(status_drops, 'i', 1),
     AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1)};
 #undef AMSMC_FIELD
-
-// 64 random bits, never 0, as the process draws its own: each loop is an instance.
-int64_t draw_instance_id() {
-  std::random_device device;
-  for (;;) {
-    const uint64_t id = (static_cast<uint64_t>(device()) << 32) ^ static_cast<uint64_t>(device());
-    if (id != 0) return static_cast<int64_t>(id);
-  }
-}
 
 std::string reason_of(const StatusReport& s) { return std::string(s.reason.data(), strnlen(s.reason.data(), s.reason.size())); }
 
