@@ -43,7 +43,7 @@ from pybench.lcm_link import Channels, free_udpm_url
 from pybench.plant_node import run_plant
 from pybench.processes import ControllerProcess, ManagedProcess
 from pybench.scenario import Scenario, scaled_controller_text
-from pybench.schedule import T0_US, EventSchedule, RunError
+from pybench.schedule import EventSchedule, RunError
 
 __all__ = ["ENGINES", "RunResult", "lcm_logger_binary", "logger_binary", "print_metrics_table", "run_scenario"]
 
@@ -194,10 +194,11 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     controller_file = out / "controller.toml"
     controller_file.write_text(scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale,
                                                       scenario.psi_scale))
+    schedule = EventSchedule(scenario)
     start = time.perf_counter()
     if engine == "lcm":
         plant, contents, completeness, incomplete_attempts, summary, logger_realtime = _run_lcm(
-            scenario, controller_file, log_path, progress)
+            scenario, controller_file, log_path, progress, schedule.unsent_sensor_seqs)
         written_log: Path | None = log_path
     else:
         from pybench.inproc import run_inproc, write_event_log
@@ -209,14 +210,13 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
             bar.close()
         plant, contents, summary = run.plant, run.contents, run.controller_summary
         plant.save(out / "truth.npz")
-        completeness = check_complete(contents, unsent_sensor_seqs=EventSchedule(scenario).unsent_sensor_seqs)
+        completeness = check_complete(contents, unsent_sensor_seqs=schedule.unsent_sensor_seqs)
         incomplete_attempts, logger_realtime = [], None
         log_path.unlink(missing_ok=True)  # a previous run's: it would not be this run's log
         written_log = write_event_log(contents, log_path) if log else None
     wall = time.perf_counter() - start
 
-    start_utime = T0_US + int(round(scenario.trajectory_start_s / scenario.rig.sampling.period_s)) * int(
-        round(scenario.rig.sampling.period_s * 1e6))
+    start_utime = schedule.trajectory_start_utime
     metrics_error = None
     try:
         arrays = run_arrays_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime,
@@ -266,24 +266,24 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     return result
 
 
-def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool):
+def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool, unsent):
     """The lcm engine: the processes, with the deterministic repeat of a lockstep run whose log is incomplete."""
     from pybench.logs import check_complete, read_log
 
-    # The logger must keep every message. LCM drops what a receiver has not
-    # dispatched once ~30 messages queue up (about 1.5 ms of a lockstep run), so
-    # the logger gets SCHED_FIFO where the machine allows it, and a large socket
-    # buffer (tools/ensure_host_settings.sh lets the kernel grant it). Whether it
-    # kept everything is checked on the log afterwards, not assumed. On a shared
-    # machine the logger can still stall for a few ms now and then and lose a
-    # burst; a lockstep run is deterministic (the same seed gives a bit-identical
-    # command log), so it is then run again, up to LOCKSTEP_LOG_ATTEMPTS times.
+    # The logger must keep every message. LCM drops what a subscriber has not
+    # dispatched once its queue holds 30 messages (about 1.5 ms of a lockstep
+    # run), which lcm-logger cannot raise; amsmc-logger's queue is deep, it gets
+    # SCHED_FIFO where the machine allows it, and every participant a large
+    # socket buffer (tools/ensure_host_settings.sh lets the kernel grant it).
+    # Whether it kept everything is checked on the log afterwards, not assumed.
+    # Should a log still come back incomplete, a lockstep run is deterministic
+    # (the same seed gives a bit-identical command log), so it is run again, up
+    # to LOCKSTEP_LOG_ATTEMPTS times.
     # The incomplete log is kept beside the final one (run.attempt<N>.lcmlog)
     # and what it lacked is reported in metrics.json; a real-time run is never
     # repeated (it would be another run).
     attempts = LOCKSTEP_LOG_ATTEMPTS if scenario.mode == "lockstep" else 1
     incomplete_attempts: list[str] = []
-    unsent = EventSchedule(scenario).unsent_sensor_seqs
     for attempt in range(1, attempts + 1):
         plant, logger, controller, code = _run_processes(scenario, controller_file, log_path, progress)
         summary = next((line for line in controller.stdout_lines if "stopped in" in line), "")
