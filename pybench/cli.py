@@ -86,6 +86,12 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from pybench.campaign import campaign_main
+
+    return campaign_main(args)
+
+
 def _cmd_virtual_rig(args: argparse.Namespace) -> int:
     from pybench.virtual_rig import virtual_rig_main
 
@@ -142,6 +148,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--law", action="append", help="only this law (repeatable)")
     p.add_argument("--round", action="append", type=int, choices=(1, 2), help="only this round (repeatable)")
     p.set_defaults(func=_cmd_tune)
+
+    p = sub.add_parser("campaign", help="many in-process runs over a rig's spread, on Ray, streamed to DIR/runs")
+    p.add_argument("campaign", help="campaign TOML file, e.g. campaigns/smoke.toml")
+    p.add_argument("--out", required=True, help="directory for runs/part-*.parquet and summary.json")
+    p.add_argument("--workers", type=int, help="local Ray: CPUs to use (default: every core)")
+    p.add_argument("--address", help="join this Ray cluster instead (ray start --head prints it)")
+    p.add_argument("--runs", type=int, help="only the first N draws")
+    p.add_argument("--resume", action="store_true", help="run only the (draw, law) pairs DIR/runs has no row for")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_campaign)
 
     p = sub.add_parser("virtual-rig", help="serve the simulated rig in real time as a Modbus/TCP remote I/O module")
     from pybench.virtual_rig import add_virtual_rig_arguments

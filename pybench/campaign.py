@@ -1,0 +1,570 @@
+"""Campaigns: many in-process runs over a rig's spread, on Ray, streamed to disk.
+
+``python -m pybench campaign CAMPAIGN.toml --out DIR [--workers N] [--address ADDR]
+[--runs N] [--resume]``
+
+A campaign file (``campaigns/*.toml``)::
+
+    name = "smoke"
+    scenario = "../scenarios/paper_like.toml"   # the base scenario, relative to this file
+    laws = ["amsmc", "smc-boundary"]
+    draws = 8                                    # random draws (or every point of the grid)
+    seed = 1                                     # draws and noise seeds follow from it and the draw id
+    sampling = "random"                          # random | grid
+    duration_s = 4.0                             # optional: the runs' duration
+
+    [parameters]                                 # key path = distribution
+    "rig.mechanics.mass_kg" = { uniform = [10.0, 60.0] }
+    "rig.mechanics.coulomb_friction_n" = { loguniform = [1.0, 120.0] }
+    "controller.psi_scale" = { normal = [1.0, 0.03], bounds = [0.95, 1.05] }
+    "sensors.delay_samples" = { choice = [0, 1, 2, 3] }
+    "rig.valve.spool_lag_enabled" = { fixed = true }
+    # grid: { grid = [v1, v2, ...] } on every parameter, and sampling = "grid"
+
+    [outcome]                                    # loss of loop when any bound is exceeded
+    faults = 0                                   # (these three are the defaults)
+    max_dynamic_error_mm = 10.0
+    saturated_fraction = 0.05
+
+Key paths: ``rig.<table>.<key>`` (any key of the rig file, nested tables such
+as ``rig.sensors.position.noise_sigma_m`` included), ``controller.phi_scale``
+and ``controller.psi_scale`` (the controller's valve model off by that
+factor), and two that set several rig keys at once: ``sensors.delay_samples``
+(every sensor that many samples late) and ``sensors.noise_scale`` (every
+sensor's noise sigma times that). The whole file, and every draw's scenario,
+is validated before anything runs; a bad key or value is named, with the file.
+
+Each (draw, law) is one run of :func:`pybench.inproc.run_inproc`, a Ray task
+(local by default with one worker per core, or a cluster with ``--address``).
+Its parameters and its noise seed come from the campaign seed and the draw id
+alone, so any worker, any time, computes the same run. A run that raises is
+recorded with its error (outcome ``error``), never dropped; a worker that dies
+is retried by Ray. Rows go to ``DIR/runs/part-*.parquet`` as runs finish, so
+an interrupted campaign loses at most the runs in flight, and ``--resume``
+runs only the (draw, law) pairs that have no row yet. ``DIR/summary.json`` and
+the printed table give, per law, the losses of loop with a 95 % Wilson
+interval, the p50/p95/max of the errors and the HF chattering, and the worst
+runs with their parameters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import socket
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from itertools import product
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from pybench.scenario import LAWS, Scenario, ScenarioError, load_scenario
+
+__all__ = ["Campaign", "CampaignError", "Parameter", "campaign_main", "load_campaign", "read_runs", "row_schema",
+           "run_campaign", "run_one", "summarize", "wilson_interval"]
+
+DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice", "fixed", "grid")
+VIRTUAL_KEYS = ("controller.phi_scale", "controller.psi_scale", "sensors.delay_samples", "sensors.noise_scale")
+TOP_KEYS = {"name", "description", "scenario", "laws", "draws", "seed", "sampling", "duration_s", "parameters",
+            "outcome"}
+DEFAULT_OUTCOME = {"faults": 0.0, "max_dynamic_error_mm": 10.0, "saturated_fraction": 0.05}
+NOISE_CHANNELS = {"position": "noise_sigma_m", "pressure": "noise_sigma_pa", "velocity": "noise_sigma_m_per_s"}
+
+
+class CampaignError(ValueError):
+    """A campaign that cannot run; the message names the file, the key and the value."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One campaign parameter: a key path and its distribution (see the module docstring)."""
+
+    path: str
+    kind: str
+    args: tuple
+    bounds: tuple[float, float] | None = None
+
+    def draw(self, rng: np.random.Generator):
+        if self.kind == "uniform":
+            return float(rng.uniform(*self.args))
+        if self.kind == "loguniform":
+            return float(math.exp(rng.uniform(math.log(self.args[0]), math.log(self.args[1]))))
+        if self.kind == "normal":
+            lo, hi = self.bounds if self.bounds else (-math.inf, math.inf)
+            for _ in range(1000):  # truncated normal by rejection
+                value = float(rng.normal(*self.args))
+                if lo <= value <= hi:
+                    return value
+            return float(min(max(self.args[0], lo), hi))
+        if self.kind == "choice":
+            return self.args[int(rng.integers(len(self.args)))]
+        return self.args[0]  # fixed
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A validated campaign file."""
+
+    name: str
+    path: Path
+    scenario_path: Path
+    laws: tuple[str, ...]
+    draws: int
+    seed: int
+    sampling: str
+    duration_s: float | None
+    parameters: tuple[Parameter, ...]
+    outcome: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_OUTCOME))
+
+    def draw(self, draw_id: int) -> dict[str, Any]:
+        """The parameter values of draw ``draw_id``: from the seed and the id alone."""
+        if self.sampling == "grid":
+            axes = [p.args for p in self.parameters]
+            point = list(product(*axes))[draw_id]
+            return {p.path: v for p, v in zip(self.parameters, point)}
+        rng = np.random.default_rng([self.seed, draw_id])
+        return {p.path: p.draw(rng) for p in self.parameters}
+
+    def noise_seed(self, draw_id: int) -> int:
+        """The sensor-noise seed of a draw (the same for every law: a fair comparison)."""
+        return int(np.random.default_rng([self.seed, draw_id, 7]).integers(0, 2**31 - 1))
+
+    def scenario(self, draw_id: int, law: str) -> Scenario:
+        """The scenario of one run; ScenarioError names the key and the value."""
+        return scenario_for(self.scenario_path, self.draw(draw_id), law, self.noise_seed(draw_id), self.duration_s)
+
+
+def _fail(source: str, key: str, message: str):
+    raise CampaignError(f"{source}: {key} {message}")
+
+
+def _number(source: str, key: str, value, integer: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        _fail(source, key, f"must be a finite number, got {value!r}")
+    if integer and (not isinstance(value, int)):
+        _fail(source, key, f"must be an integer, got {value!r}")
+    return value
+
+
+def _parameter(source: str, path: str, spec) -> Parameter:
+    key = f"parameters.\"{path}\""
+    if not (path.startswith("rig.") or path in VIRTUAL_KEYS):
+        _fail(source, key, f"is not a parameter path: use rig.<table>.<key> or one of {', '.join(VIRTUAL_KEYS)}")
+    if not isinstance(spec, Mapping):
+        _fail(source, key, f"must be a table such as {{ uniform = [lo, hi] }}, got {spec!r}")
+    kinds = [k for k in spec if k in DISTRIBUTIONS]
+    unknown = [k for k in spec if k not in DISTRIBUTIONS and k != "bounds"]
+    if unknown or len(kinds) != 1:
+        _fail(source, key, f"must name one distribution of {', '.join(DISTRIBUTIONS)} (and bounds for normal), "
+                           f"got {sorted(spec)}")
+    kind = kinds[0]
+    value = spec[kind]
+    bounds = None
+    if kind in ("uniform", "loguniform", "normal"):
+        if not isinstance(value, list) or len(value) != 2:
+            _fail(source, f"{key}.{kind}", f"must be [a, b], got {value!r}")
+        a, b = (_number(source, f"{key}.{kind}", v) for v in value)
+        if kind != "normal" and not a < b:
+            _fail(source, f"{key}.{kind}", f"must have lo < hi, got {value!r}")
+        if kind == "loguniform" and not a > 0:
+            _fail(source, f"{key}.{kind}", f"must be > 0 at both ends, got {value!r}")
+        if kind == "normal" and not b > 0:
+            _fail(source, f"{key}.{kind}", f"must be [mean, sigma > 0], got {value!r}")
+        if "bounds" in spec:
+            if kind != "normal":
+                _fail(source, f"{key}.bounds", "is for normal only")
+            lo_hi = spec["bounds"]
+            if not isinstance(lo_hi, list) or len(lo_hi) != 2 or not _number(source, f"{key}.bounds", lo_hi[0]) < \
+                    _number(source, f"{key}.bounds", lo_hi[1]):
+                _fail(source, f"{key}.bounds", f"must be [lo, hi] with lo < hi, got {lo_hi!r}")
+            if not lo_hi[0] <= a <= lo_hi[1]:
+                _fail(source, f"{key}.bounds", f"must contain the mean {a!r}, got {lo_hi!r}")
+            bounds = (float(lo_hi[0]), float(lo_hi[1]))
+        return Parameter(path, kind, (float(a), float(b)), bounds)
+    if "bounds" in spec:
+        _fail(source, f"{key}.bounds", "is for normal only")
+    if kind in ("choice", "grid"):
+        if not isinstance(value, list) or not value:
+            _fail(source, f"{key}.{kind}", f"must be a non-empty list, got {value!r}")
+        return Parameter(path, kind, tuple(value))
+    return Parameter(path, "fixed", (value,))
+
+
+def _set_path(tree: dict, parts: list[str], value) -> None:
+    for part in parts[:-1]:
+        tree = tree.setdefault(part, {})
+    tree[parts[-1]] = value
+
+
+def _merged(base: Mapping, extra: Mapping) -> dict:
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = _merged(out.get(k, {}), v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def scenario_for(base_path: Path, values: Mapping[str, Any], law: str, noise_seed: int,
+                 duration_s: float | None) -> Scenario:
+    """The base scenario with one draw's values, the law and the noise seed.
+
+    Raises
+    ------
+    ScenarioError
+        A value the rig, the controller or the scenario refuses (named).
+    """
+    base = load_scenario(base_path)
+    overrides: dict = {}
+    controller = {"file": str(base.controller_path), "law": law, "phi_scale": base.phi_scale,
+                  "psi_scale": base.psi_scale}
+    delay = None
+    for path, value in values.items():
+        if path.startswith("rig."):
+            _set_path(overrides, path.split(".")[1:], value)
+        elif path == "controller.phi_scale":
+            controller["phi_scale"] = value
+        elif path == "controller.psi_scale":
+            controller["psi_scale"] = value
+        elif path == "sensors.delay_samples":
+            delay = value
+        elif path == "sensors.noise_scale":
+            for channel, key in NOISE_CHANNELS.items():
+                sigma = getattr(getattr(base.rig.sensors, channel), key)
+                _set_path(overrides, ["sensors", channel, key], sigma * float(value))
+    changes: dict[str, Any] = {
+        "rig": {"file": str(base.rig_path), "overrides": _merged(dict(base.rig_overrides), overrides)},
+        "controller": controller, "seed": int(noise_seed)}
+    if duration_s is not None:
+        changes["duration_s"] = duration_s
+    scenario = load_scenario(base_path, **changes)
+    if delay is not None:
+        scenario = scenario.with_sensor_delay(int(delay))
+    return scenario.for_law(law)
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Read and validate a campaign file, and every draw's first-law scenario.
+
+    Raises
+    ------
+    CampaignError
+        Naming the file, the key and the value.
+    """
+    path = Path(path).resolve()
+    source = str(path)
+    if not path.exists():
+        raise CampaignError(f"{path}: no such campaign file")
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as error:
+        raise CampaignError(f"{path}: {error}") from error
+    for key in raw:
+        if key not in TOP_KEYS:
+            _fail(source, key, f"is not a known key (known: {', '.join(sorted(TOP_KEYS))})")
+    if "scenario" not in raw:
+        _fail(source, "scenario", "is required (the base scenario file)")
+    scenario_path = (path.parent / raw["scenario"]).resolve()
+    try:
+        base = load_scenario(scenario_path)
+    except ScenarioError as error:
+        _fail(source, "scenario", f"is refused: {error}")
+    if base.mode != "lockstep":
+        _fail(source, "scenario", f"must be a lockstep scenario (campaigns run in process), got mode {base.mode!r}")
+    laws = raw.get("laws", [base.law])
+    if not isinstance(laws, list) or not laws or any(law not in LAWS for law in laws) or len(set(laws)) != len(laws):
+        _fail(source, "laws", f"must be a non-empty list of distinct laws of {', '.join(LAWS)}, got {laws!r}")
+    seed = raw.get("seed", 1)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        _fail(source, "seed", f"must be a non-negative integer, got {seed!r}")
+    sampling = raw.get("sampling", "random")
+    if sampling not in ("random", "grid"):
+        _fail(source, "sampling", f"must be random or grid, got {sampling!r}")
+    spec = raw.get("parameters", {})
+    if not isinstance(spec, Mapping):
+        _fail(source, "parameters", f"must be a table, got {spec!r}")
+    parameters = tuple(_parameter(source, p, s) for p, s in spec.items())
+    if sampling == "grid":
+        not_grid = [p.path for p in parameters if p.kind not in ("grid", "fixed")]
+        if not_grid:
+            _fail(source, "sampling", f"= grid needs grid (or fixed) parameters, got random ones: {not_grid}")
+        draws = int(np.prod([len(p.args) for p in parameters])) if parameters else 1
+        if "draws" in raw and raw["draws"] != draws:
+            _fail(source, "draws", f"must be the grid's size {draws} (or absent), got {raw['draws']!r}")
+    else:
+        if any(p.kind == "grid" for p in parameters):
+            _fail(source, "sampling", "must be grid for grid parameters, got random")
+        draws = raw.get("draws", 1)
+        if isinstance(draws, bool) or not isinstance(draws, int) or draws < 1:
+            _fail(source, "draws", f"must be an integer >= 1, got {draws!r}")
+    duration = raw.get("duration_s")
+    if duration is not None and not (_number(source, "duration_s", duration) > 0):
+        _fail(source, "duration_s", f"must be > 0, got {duration!r}")
+    outcome = dict(DEFAULT_OUTCOME)
+    spec = raw.get("outcome", {})
+    for key, value in spec.items():
+        if key not in DEFAULT_OUTCOME:
+            _fail(source, f"outcome.{key}", f"is not an outcome bound (known: {', '.join(DEFAULT_OUTCOME)})")
+        outcome[key] = float(_number(source, f"outcome.{key}", value))
+    campaign = Campaign(str(raw.get("name", path.stem)), path, scenario_path, tuple(laws), draws, seed, sampling,
+                        None if duration is None else float(duration), parameters, outcome)
+    # Every draw must make a valid scenario: refuse now, not after an hour of runs.
+    for draw_id in range(draws):
+        try:
+            campaign.scenario(draw_id, laws[0])
+        except (ScenarioError, ValueError) as error:
+            _fail(source, "parameters", f"give draw {draw_id} ({campaign.draw(draw_id)}) a scenario that is "
+                                        f"refused: {error}")
+    return campaign
+
+
+# -- one run ---------------------------------------------------------------------------
+
+
+def saturated_fraction(statuses: np.ndarray) -> float:
+    """Share of the RUNNING steps whose command was clipped (u before saturation beyond u)."""
+    running = statuses[statuses["state"] == 1]
+    if running.size == 0:
+        return math.nan
+    return float(np.mean(np.abs(running["u_unsaturated_v"]) > np.abs(running["u_v"]) + 1e-12))
+
+
+def evaluate_outcome(metrics: Mapping[str, Any], bounds: Mapping[str, float]) -> tuple[str, list[str]]:
+    """``("ok", [])`` or ``("loss_of_loop", reasons)`` by the campaign's bounds."""
+    reasons = []
+    for key, bound in bounds.items():
+        value = metrics.get(key)
+        if value is None or (isinstance(value, float) and math.isnan(value)) or value > bound:
+            reasons.append(f"{key} = {value} > {bound:g}")
+    return ("loss_of_loop" if reasons else "ok"), reasons
+
+
+def run_one(campaign: Campaign, draw_id: int, law: str) -> dict[str, Any]:
+    """One (draw, law): its row, whatever happens (an error is recorded, never raised)."""
+    from pybench.inproc import run_inproc
+    from pybench.metrics import count_faults, metrics_from_log
+    from pybench.scenario import scaled_controller_text
+
+    start = time.perf_counter()
+    row: dict[str, Any] = {"run_id": int(draw_id), "law": law, "host": socket.gethostname(), "pid": os.getpid()}
+    row.update({f"p.{k}": v for k, v in campaign.draw(draw_id).items()})
+    try:
+        scenario = campaign.scenario(draw_id, law)
+        text = scaled_controller_text(scenario.controller_path, law, scenario.phi_scale, scenario.psi_scale)
+        run = run_inproc(scenario, text, str(scenario.controller_path))
+        from pybench.schedule import EventSchedule
+
+        statuses = run.contents.of_kind("status")
+        try:
+            metrics = metrics_from_log(run.contents, scenario.trajectory,
+                                       trajectory_start_utime=EventSchedule(scenario).trajectory_start_utime).to_dict()
+        except ValueError:
+            if not count_faults(statuses["state"]):
+                raise
+            metrics = {"faults": count_faults(statuses["state"])}  # faulted before it tracked: a loss of loop
+        metrics["saturated_fraction"] = saturated_fraction(statuses)
+        outcome, reasons = evaluate_outcome(metrics, campaign.outcome)
+        row.update(metrics)
+        row.update(outcome=outcome, reasons="; ".join(reasons), error="")
+    except Exception as error:  # noqa: BLE001 - a run that raises is a finding: recorded with its error
+        row.update(outcome="error", reasons="", error=f"{type(error).__name__}: {error}")
+    row["wall_s"] = time.perf_counter() - start
+    return row
+
+
+# -- the campaign on Ray -----------------------------------------------------------------
+
+
+def row_schema(campaign: Campaign):
+    """The columns of every row, whatever the run gave: the same schema in every part
+    (a run that raised or faulted early leaves its metrics null)."""
+    import pyarrow as pa
+
+    from pybench.metrics import RunMetrics
+
+    fields = [("run_id", pa.int64()), ("law", pa.string()), ("host", pa.string()), ("pid", pa.int64())]
+    for p in campaign.parameters:
+        values = list(p.args) if p.kind in ("choice", "grid", "fixed") else [0.0]
+        fields.append((f"p.{p.path}", pa.array(values).type))
+    fields += [(name, pa.float64()) for name in RunMetrics.__dataclass_fields__]
+    fields += [("saturated_fraction", pa.float64()), ("outcome", pa.string()), ("reasons", pa.string()),
+               ("error", pa.string()), ("wall_s", pa.float64())]
+    return pa.schema(fields)
+
+
+def _done_pairs(runs_dir: Path, schema) -> set[tuple[int, str]]:
+    if not runs_dir.exists() or not any(runs_dir.glob("part-*.parquet")):
+        return set()
+    table = read_runs(runs_dir.parent, schema)
+    return set(zip(table.column("run_id").to_pylist(), table.column("law").to_pylist()))
+
+
+def _write_part(runs_dir: Path, rows: list[dict], schema) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    index = len(list(runs_dir.glob("part-*.parquet")))
+    tmp = runs_dir / f".part-{index:06d}.tmp"
+    pq.write_table(pa.Table.from_pylist(rows, schema=schema), tmp)
+    tmp.replace(runs_dir / f"part-{index:06d}.parquet")  # a reader never sees half a file
+
+
+def read_runs(out_dir: str | Path, schema=None):
+    """Every row written so far (a pyarrow.Table; ``.to_pylist()`` gives dicts)."""
+    import pyarrow.dataset as ds
+
+    return ds.dataset(str(Path(out_dir) / "runs"), format="parquet", schema=schema).to_table()
+
+
+def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = None, address: str | None = None,
+                 runs: int | None = None, resume: bool = False, progress: bool = True) -> dict:
+    """Run the campaign's (draw, law) pairs on Ray; returns the summary (also in ``DIR/summary.json``).
+
+    Parameters
+    ----------
+    workers : int, optional
+        Local Ray: CPUs to give it (default: this machine's cores). Ignored with ``address``.
+    address : str, optional
+        An existing Ray cluster (``ray start --head`` prints it).
+    runs : int, optional
+        Only the first ``runs`` draws.
+    resume : bool
+        Skip the pairs ``DIR/runs`` already has; without it, ``DIR/runs`` must be empty.
+    """
+    import ray
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    runs_dir = out / "runs"
+    schema = row_schema(campaign)
+    done = _done_pairs(runs_dir, schema)
+    if done and not resume:
+        raise CampaignError(f"{runs_dir} already holds {len(done)} runs: pass --resume to continue, or another --out")
+    draws = campaign.draws if runs is None else min(campaign.draws, int(runs))
+    todo = [(d, law) for d in range(draws) for law in campaign.laws if (d, law) not in done]
+    out.mkdir(parents=True, exist_ok=True)
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
+                     object_store_memory=128 * 1024 * 1024, log_to_driver=False)
+    task = ray.remote(max_retries=3)(run_one)
+    campaign_ref = ray.put(campaign)
+    pending = [task.remote(campaign_ref, d, law) for d, law in todo]
+    bar = tqdm(total=len(todo), desc=campaign.name, unit="run", disable=not progress, file=sys.stderr)
+    losses = errors = 0
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=len(pending), timeout=0.5)
+            if not ready:
+                continue
+            rows = ray.get(ready)
+            _write_part(runs_dir, rows, schema)  # written as they finish: a kill loses only the runs in flight
+            losses += sum(r["outcome"] == "loss_of_loop" for r in rows)
+            errors += sum(r["outcome"] == "error" for r in rows)
+            bar.update(len(rows))
+            bar.set_postfix(losses=losses, errors=errors)
+    except KeyboardInterrupt:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        bar.close()
+        if started_here:
+            ray.shutdown()
+    summary = summarize(campaign, read_runs(out, schema).to_pylist())
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    return summary
+
+
+# -- the summary -------------------------------------------------------------------------
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial rate k / n (0, 1 when n = 0)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _quantiles(values) -> dict[str, float | None]:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return {"p50": None, "p95": None, "max": None}
+    return {"p50": float(np.percentile(v, 50)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def summarize(campaign: Campaign, rows: list[dict], worst: int = 5) -> dict:
+    """Per law: runs, losses of loop (count, rate, Wilson 95 %), errors, quantiles, the worst runs."""
+    laws = {}
+    for law in campaign.laws:
+        mine = [r for r in rows if r["law"] == law]
+        n = len(mine)
+        losses = sum(r["outcome"] == "loss_of_loop" for r in mine)
+        lo, hi = wilson_interval(losses, n)
+        def badness(r) -> float:  # no figure (faulted before tracking) ranks worst
+            value = r.get("max_dynamic_error_mm")
+            return math.inf if value is None or not math.isfinite(value) else value
+
+        ranked = sorted((r for r in mine if r["outcome"] != "error"), key=badness, reverse=True)
+        laws[law] = {
+            "runs": n, "loss_of_loop_count": losses, "loss_of_loop_rate": losses / n if n else None,
+            "loss_of_loop_rate_ci95": [lo, hi], "errors": sum(r["outcome"] == "error" for r in mine),
+            "max_dynamic_error_mm": _quantiles(r.get("max_dynamic_error_mm") for r in mine),
+            "mean_static_error_mm": _quantiles(r.get("mean_static_error_mm") for r in mine),
+            "chatter_hf_rms_v": _quantiles(r.get("chatter_hf_rms_v") for r in mine),
+            "worst": [{"run_id": r["run_id"], "max_dynamic_error_mm": r.get("max_dynamic_error_mm"),
+                       "outcome": r["outcome"], "parameters": {k[2:]: r[k] for k in r if k.startswith("p.")}}
+                      for r in ranked[:worst]],
+        }
+    return {"campaign": campaign.name, "file": str(campaign.path), "draws": campaign.draws, "seed": campaign.seed,
+            "outcome_bounds": dict(campaign.outcome), "laws": laws}
+
+
+def print_summary(summary: dict) -> None:
+    print(f"campaign {summary['campaign']}: loss of loop = any of "
+          + ", ".join(f"{k} > {v:g}" for k, v in summary["outcome_bounds"].items()))
+    print(f"{'law':<16} {'runs':>5} {'losses':>7} {'rate (95 % CI)':>22} {'err':>4} "
+          f"{'dyn mm p50/p95/max':>22} {'static mm p95':>14} {'HF V p95':>9}")
+
+    def f(x, d=2):
+        return "-" if x is None else f"{x:.{d}f}"
+
+    for law, s in summary["laws"].items():
+        d, st, hf = s["max_dynamic_error_mm"], s["mean_static_error_mm"], s["chatter_hf_rms_v"]
+        lo, hi = s["loss_of_loop_rate_ci95"]
+        rate = "-" if s["loss_of_loop_rate"] is None else f"{s['loss_of_loop_rate']:.3f} ({lo:.3f}-{hi:.3f})"
+        print(f"{law:<16} {s['runs']:>5} {s['loss_of_loop_count']:>7} {rate:>22} {s['errors']:>4} "
+              f"{f(d['p50']) + '/' + f(d['p95']) + '/' + f(d['max']):>22} {f(st['p95'], 3):>14} "
+              f"{f(hf['p95'], 3):>9}")
+        for w in s["worst"][:3]:
+            print(f"    worst run {w['run_id']}: {f(w['max_dynamic_error_mm'])} mm, {w['outcome']}, {w['parameters']}")
+
+
+def campaign_main(args: argparse.Namespace) -> int:
+    """``python -m pybench campaign``."""
+    try:
+        campaign = load_campaign(args.campaign)
+    except CampaignError as error:
+        print(f"pybench campaign: {error}", file=sys.stderr)
+        return 2
+    try:
+        summary = run_campaign(campaign, args.out, workers=args.workers, address=args.address, runs=args.runs,
+                               resume=args.resume, progress=not args.no_progress)
+    except CampaignError as error:
+        print(f"pybench campaign: {error}", file=sys.stderr)
+        return 2
+    print_summary(summary)
+    print(f"rows in {Path(args.out) / 'runs'}, summary in {Path(args.out) / 'summary.json'}")
+    return 0
