@@ -56,7 +56,6 @@ import os
 import socket
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from itertools import product
 from pathlib import Path
@@ -64,7 +63,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from pybench.scenario import LAWS, Scenario, ScenarioError, load_scenario
+from pybench.scenario import LAWS, Scenario, ScenarioError, load_scenario, read_toml
 
 __all__ = ["Campaign", "CampaignError", "Parameter", "campaign_main", "load_campaign", "read_runs", "row_schema",
            "run_campaign", "run_one", "summarize", "wilson_interval"]
@@ -257,13 +256,7 @@ def load_campaign(path: str | Path) -> Campaign:
     """
     path = Path(path).resolve()
     source = str(path)
-    if not path.exists():
-        raise CampaignError(f"{path}: no such campaign file")
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except tomllib.TOMLDecodeError as error:
-        raise CampaignError(f"{path}: {error}") from error
+    raw = read_toml(path, CampaignError, "campaign")
     for key in raw:
         if key not in TOP_KEYS:
             _fail(source, key, f"is not a known key (known: {', '.join(sorted(TOP_KEYS))})")

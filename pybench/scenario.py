@@ -75,7 +75,7 @@ from pybench.trajectories import (
     validate,
 )
 
-__all__ = ["Criterion", "Fault", "Scenario", "ScenarioError", "load_scenario", "scaled_controller_text"]
+__all__ = ["Criterion", "Fault", "Scenario", "ScenarioError", "load_scenario", "read_toml", "scaled_controller_text"]
 
 LAWS = ("smc", "smc-boundary", "super-twisting", "amsmc")
 MODES = ("lockstep", "realtime")
@@ -364,15 +364,20 @@ def load_scenario(path: str | Path, **changes: Any) -> Scenario:
         Naming the file, the key and the offending value.
     """
     path = Path(path).resolve()
-    if not path.exists():
-        raise ScenarioError(f"{path}: no such scenario file")
-    try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
-    except tomllib.TOMLDecodeError as error:
-        raise ScenarioError(f"{path}: {error}") from error
+    raw = read_toml(path, ScenarioError, "scenario")
     raw.update(changes)
     return _build(raw, path)
+
+
+def read_toml(path: Path, error: type[ValueError], kind: str) -> dict:
+    """A TOML file's tables; ``error`` names the file when it is missing or not TOML."""
+    if not path.exists():
+        raise error(f"{path}: no such {kind} file")
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as failure:
+        raise error(f"{path}: {failure}") from failure
 
 
 def scaled_controller_text(controller_path: Path, law: str, phi_scale: float, psi_scale: float) -> str:
