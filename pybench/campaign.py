@@ -337,6 +337,16 @@ def evaluate_outcome(metrics: Mapping[str, Any], bounds: Mapping[str, float]) ->
     return ("loss_of_loop" if reasons else "ok"), reasons
 
 
+def _ray_node() -> str:
+    """The Ray node this runs on ("" outside a Ray worker)."""
+    try:
+        import ray
+
+        return ray.get_runtime_context().get_node_id() if ray.is_initialized() else ""
+    except Exception:  # noqa: BLE001 - only a label
+        return ""
+
+
 def run_one(campaign: Campaign, draw_id: int, law: str) -> dict[str, Any]:
     """One (draw, law): its row, whatever happens (an error is recorded, never raised)."""
     from pybench.inproc import run_inproc
@@ -344,7 +354,8 @@ def run_one(campaign: Campaign, draw_id: int, law: str) -> dict[str, Any]:
     from pybench.scenario import scaled_controller_text
 
     start = time.perf_counter()
-    row: dict[str, Any] = {"run_id": int(draw_id), "law": law, "host": socket.gethostname(), "pid": os.getpid()}
+    row: dict[str, Any] = {"run_id": int(draw_id), "law": law, "host": socket.gethostname(), "pid": os.getpid(),
+                           "node": _ray_node()}
     row.update({f"p.{k}": v for k, v in campaign.draw(draw_id).items()})
     try:
         scenario = campaign.scenario(draw_id, law)
@@ -380,7 +391,8 @@ def row_schema(campaign: Campaign):
 
     from pybench.metrics import RunMetrics
 
-    fields = [("run_id", pa.int64()), ("law", pa.string()), ("host", pa.string()), ("pid", pa.int64())]
+    fields = [("run_id", pa.int64()), ("law", pa.string()), ("host", pa.string()), ("pid", pa.int64()),
+              ("node", pa.string())]
     for p in campaign.parameters:
         values = list(p.args) if p.kind in ("choice", "grid", "fixed") else [0.0]
         fields.append((f"p.{p.path}", pa.array(values).type))
