@@ -35,7 +35,7 @@ import numpy as np
 from pybench.rig_config import RigConfig, load_rig_config
 from pybench.simulator import RigSimulator
 
-__all__ = ["bench_main", "inproc_bench", "lockstep_bench", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
+__all__ = ["bench_main", "campaign_bench", "inproc_bench", "lockstep_bench", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
 
 SAMPLE_PERIOD_S = 1.0e-3
 MOVES_M = ((0.0, 0.125), (0.125, -0.125), (-0.125, 0.0))
@@ -136,6 +136,7 @@ def bench_main(args: argparse.Namespace) -> int:
         print(f"bench: inproc_vs_plant_compiled_ratio {inproc['inproc_realtime_factor'] / compiled_factor:.2f} x")
         print(f"bench: inproc_vs_lockstep_speedup "
               f"{inproc['inproc_realtime_factor'] / lockstep['lockstep_realtime_factor']:.1f} x")
+        campaign_bench()
         from pybench.hwio_chain import modbus_bench
         from pybench.virtual_rig import modbus_transaction_bench
 
@@ -223,4 +224,42 @@ def lockstep_bench(repeats: int = 3) -> dict[str, float]:
     print(f"bench: lockstep_realtime_factor {figures['lockstep_realtime_factor']:.1f} x")
     print(f"bench: lockstep_echo_floor_realtime_factor {figures['lockstep_echo_floor_realtime_factor']:.1f} x")
     print(f"bench: lockstep_vs_echo_ratio {figures['lockstep_vs_echo_ratio']:.2f} x")
+    return figures
+
+
+def campaign_bench(workers=(1, 2)) -> dict[str, float]:
+    """``campaigns/bench.toml`` (20 s runs, 2 laws) on a local Ray with 1, then 2 workers.
+
+    Each Ray session is warmed up first (one run per worker: imports, numba's
+    cache, the bindings), then every (draw, law) pair runs as in
+    :func:`pybench.campaign.run_campaign`; the figure is runs per wall minute
+    from submission to the last result.
+    """
+    import ray
+
+    from pybench.campaign import load_campaign, run_one
+
+    repo = Path(__file__).resolve().parents[1]
+    campaign = load_campaign(repo / "campaigns" / "bench.toml")
+    pairs = [(d, law) for d in range(campaign.draws) for law in campaign.laws]
+    figures = {}
+    for n in workers:
+        ray.init(num_cpus=n, include_dashboard=False, object_store_memory=128 * 1024 * 1024, log_to_driver=False)
+        try:
+            task = ray.remote(max_retries=3)(run_one)
+            ref = ray.put(campaign)
+            ray.get([task.remote(ref, d, campaign.laws[0]) for d in range(n)])  # warm-up
+            start = time.perf_counter()
+            rows = ray.get([task.remote(ref, d, law) for d, law in pairs])
+            wall = time.perf_counter() - start
+        finally:
+            ray.shutdown()
+        errors = sum(r["outcome"] == "error" for r in rows)
+        figures[n] = len(rows) / wall * 60.0
+        print(f"campaign: {len(rows)} runs of {campaign.duration_s:g} s with {n} worker(s) in {wall:.2f} s, "
+              f"{errors} errors", file=sys.stderr, flush=True)
+    for n, rate in figures.items():
+        print(f"bench: campaign_runs_per_minute_{n}_worker{'s' if n > 1 else ''} {rate:.0f} runs/min")
+    if 1 in figures and 2 in figures:
+        print(f"bench: campaign_scaling_2_workers {figures[2] / figures[1]:.2f} x")
     return figures
