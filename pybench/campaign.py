@@ -29,9 +29,11 @@ A campaign file (``campaigns/*.toml``)::
 Key paths: ``rig.<table>.<key>`` (any key of the rig file, nested tables such
 as ``rig.sensors.position.noise_sigma_m`` included), ``controller.phi_scale``
 and ``controller.psi_scale`` (the controller's valve model off by that
-factor), and two that set several rig keys at once: ``sensors.delay_samples``
+factor), two that set several rig keys at once: ``sensors.delay_samples``
 (every sensor that many samples late) and ``sensors.noise_scale`` (every
-sensor's noise sigma times that). The whole file, and every draw's scenario,
+sensor's noise sigma times that), and ``trajectory``, whose values are
+scenario ``[trajectory]`` tables (``{ choice = [{ kind = "paper_like" },
+{ kind = "sinusoid", amplitude_m = 0.05, ... }] }``; rows hold them as JSON). The whole file, and every draw's scenario,
 is validated before anything runs; a bad key or value is named, with the file.
 
 Each (draw, law) is one run of :func:`pybench.inproc.run_inproc`, a Ray task
@@ -69,7 +71,8 @@ __all__ = ["Campaign", "CampaignError", "Parameter", "campaign_main", "load_camp
            "run_campaign", "run_one", "summarize", "wilson_interval"]
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice", "fixed", "grid")
-VIRTUAL_KEYS = ("controller.phi_scale", "controller.psi_scale", "sensors.delay_samples", "sensors.noise_scale")
+VIRTUAL_KEYS = ("controller.phi_scale", "controller.psi_scale", "sensors.delay_samples", "sensors.noise_scale",
+                "trajectory")
 TOP_KEYS = {"name", "description", "scenario", "laws", "draws", "seed", "sampling", "duration_s", "parameters",
             "outcome"}
 DEFAULT_OUTCOME = {"faults": 0.0, "max_dynamic_error_mm": 10.0, "saturated_fraction": 0.05}
@@ -188,11 +191,13 @@ def _parameter(source: str, path: str, spec) -> Parameter:
         return Parameter(path, kind, (float(a), float(b)), bounds)
     if "bounds" in spec:
         _fail(source, f"{key}.bounds", "is for normal only")
-    if kind in ("choice", "grid"):
-        if not isinstance(value, list) or not value:
-            _fail(source, f"{key}.{kind}", f"must be a non-empty list, got {value!r}")
-        return Parameter(path, kind, tuple(value))
-    return Parameter(path, "fixed", (value,))
+    values = list(value) if kind in ("choice", "grid") else [value]
+    if kind in ("choice", "grid") and (not isinstance(value, list) or not value):
+        _fail(source, f"{key}.{kind}", f"must be a non-empty list, got {value!r}")
+    if (path == "trajectory") != all(isinstance(v, Mapping) for v in values):
+        _fail(source, f"{key}.{kind}", "must hold trajectory tables ({ kind = ..., ... }) for \"trajectory\", "
+                                       f"and only there, got {value!r}")
+    return Parameter(path, kind if kind != "fixed" else "fixed", tuple(values))
 
 
 def _set_path(tree: dict, parts: list[str], value) -> None:
@@ -231,6 +236,8 @@ def scenario_for(base_path: Path, values: Mapping[str, Any], law: str, noise_see
             controller["psi_scale"] = value
         elif path == "sensors.delay_samples":
             delay = value
+        elif path == "trajectory":
+            pass  # below: a scenario key of its own
         elif path == "sensors.noise_scale":
             for channel, key in NOISE_CHANNELS.items():
                 sigma = getattr(getattr(base.rig.sensors, channel), key)
@@ -240,6 +247,8 @@ def scenario_for(base_path: Path, values: Mapping[str, Any], law: str, noise_see
         "controller": controller, "seed": int(noise_seed)}
     if duration_s is not None:
         changes["duration_s"] = duration_s
+    if "trajectory" in values:
+        changes["trajectory"] = dict(values["trajectory"])
     scenario = load_scenario(base_path, **changes)
     if delay is not None:
         scenario = scenario.with_sensor_delay(int(delay))
@@ -337,6 +346,11 @@ def evaluate_outcome(metrics: Mapping[str, Any], bounds: Mapping[str, float]) ->
     return ("loss_of_loop" if reasons else "ok"), reasons
 
 
+def _cell(value):
+    """A parameter value as a row stores it: a trajectory table as its JSON."""
+    return json.dumps(value, sort_keys=True) if isinstance(value, Mapping) else value
+
+
 def _ray_node() -> str:
     """The Ray node this runs on ("" outside a Ray worker)."""
     try:
@@ -356,7 +370,7 @@ def run_one(campaign: Campaign, draw_id: int, law: str) -> dict[str, Any]:
     start = time.perf_counter()
     row: dict[str, Any] = {"run_id": int(draw_id), "law": law, "host": socket.gethostname(), "pid": os.getpid(),
                            "node": _ray_node()}
-    row.update({f"p.{k}": v for k, v in campaign.draw(draw_id).items()})
+    row.update({f"p.{k}": _cell(v) for k, v in campaign.draw(draw_id).items()})
     try:
         scenario = campaign.scenario(draw_id, law)
         text = scaled_controller_text(scenario.controller_path, law, scenario.phi_scale, scenario.psi_scale)
@@ -394,7 +408,7 @@ def row_schema(campaign: Campaign):
     fields = [("run_id", pa.int64()), ("law", pa.string()), ("host", pa.string()), ("pid", pa.int64()),
               ("node", pa.string())]
     for p in campaign.parameters:
-        values = list(p.args) if p.kind in ("choice", "grid", "fixed") else [0.0]
+        values = [_cell(v) for v in p.args] if p.kind in ("choice", "grid", "fixed") else [0.0]
         fields.append((f"p.{p.path}", pa.array(values).type))
     fields += [(name, pa.float64()) for name in RunMetrics.__dataclass_fields__]
     fields += [("saturated_fraction", pa.float64()), ("outcome", pa.string()), ("reasons", pa.string()),
@@ -428,7 +442,7 @@ def read_runs(out_dir: str | Path, schema=None):
 
 
 def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = None, address: str | None = None,
-                 runs: int | None = None, resume: bool = False, progress: bool = True) -> dict:
+                 runs: int | None = None, resume: bool = False, progress: bool = True, figures: bool = True) -> dict:
     """Run the campaign's (draw, law) pairs on Ray; returns the summary (also in ``DIR/summary.json``).
 
     Parameters
@@ -441,6 +455,8 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
         Only the first ``runs`` draws.
     resume : bool
         Skip the pairs ``DIR/runs`` already has; without it, ``DIR/runs`` must be empty.
+    figures : bool
+        Draw ``DIR/figures/`` (:func:`pybench.figures.plot_campaign`).
     """
     import ray
     from tqdm import tqdm
@@ -485,8 +501,14 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
         bar.close()
         if started_here:
             ray.shutdown()
-    summary = summarize(campaign, read_runs(out, schema).to_pylist())
+    rows = read_runs(out, schema).to_pylist()
+    summary = summarize(campaign, rows)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    if figures:
+        from pybench.figures import plot_campaign
+
+        plot_campaign(rows, campaign.laws, [p.path for p in campaign.parameters], out / "figures", campaign.name,
+                      campaign.outcome.get("max_dynamic_error_mm"), grid=campaign.sampling == "grid")
     return summary
 
 

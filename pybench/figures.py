@@ -37,7 +37,7 @@ from matplotlib.figure import Figure
 
 from pybench.metrics import PAPER_TABLE_1, RunArrays, RunMetrics, metrics_from_arrays
 
-__all__ = ["COMPARISON_FIGURES", "RUN_FIGURES", "plot_comparison", "plot_run"]
+__all__ = ["CAMPAIGN_FIGURES", "COMPARISON_FIGURES", "RUN_FIGURES", "plot_campaign", "plot_comparison", "plot_run"]
 
 #: The files :func:`plot_run` writes, without ``.png``.
 RUN_FIGURES = ("position", "error", "control", "pressures", "adaptive_gains", "surface_slopes", "sliding_surface",
@@ -303,4 +303,110 @@ def plot_comparison(runs: Mapping[str, RunArrays], out_dir: str | Path,
                  "authors' rig; the marks in brackets are its chattering column)")
     fig.savefig(out / "comparison_table1.png", dpi=_DPI)
     written.append(out / "comparison_table1.png")
+    return written
+
+
+#: The files :func:`plot_campaign` writes, without ``.png`` (``heatmap`` only for a 2-D grid).
+CAMPAIGN_FIGURES = ("ecdf_dynamic_error", "sensitivity")
+
+
+def plot_campaign(rows: list[dict], laws, parameters, out_dir: str | Path, title: str = "",
+                  loss_bound_mm: float | None = None, grid: bool = False) -> list[Path]:
+    """A campaign's figures: the ECDF of the dynamic error per law, the error
+    against each numeric parameter (sensitivity), and for a 2-D grid a heat
+    map of the median error per cell and law.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The campaign's rows (``pybench.campaign.read_runs(...).to_pylist()``).
+    laws : sequence of str
+    parameters : sequence of str
+        Parameter paths (the rows' ``p.<path>`` columns).
+    loss_bound_mm : float, optional
+        Drawn as a line: the loss-of-loop bound on the dynamic error.
+    grid : bool
+        The campaign is a grid: with two numeric parameters, also ``heatmap.png``.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+
+    def errors(law):
+        return np.array([r["max_dynamic_error_mm"] if r.get("max_dynamic_error_mm") is not None else np.inf
+                         for r in rows if r["law"] == law and r["outcome"] != "error"], dtype=float)
+
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.add_subplot()
+    for law in laws:
+        e = np.sort(errors(law))
+        if e.size:
+            ax.step(np.minimum(e, 1e4), np.arange(1, e.size + 1) / e.size, where="post", label=f"{law} ({e.size})")
+    if loss_bound_mm is not None:
+        ax.axvline(loss_bound_mm, color="k", ls="--", lw=0.8, label=f"loss of loop > {loss_bound_mm:g} mm")
+    ax.set_xscale("log")
+    ax.set_xlabel("max |e| in the dynamic stage (mm)")
+    ax.set_ylabel("fraction of runs ≤")
+    ax.set_title(f"{title}: ECDF of the dynamic error" if title else "ECDF of the dynamic error")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    written.append(out / "ecdf_dynamic_error.png")
+    fig.savefig(written[-1], dpi=_DPI, bbox_inches="tight")
+
+    numeric = [p for p in parameters if all(isinstance(r.get(f"p.{p}"), (int, float)) and
+                                            not isinstance(r.get(f"p.{p}"), bool) for r in rows)] if rows else []
+    cols = max(1, min(3, len(numeric)))
+    nrows = max(1, math.ceil(len(numeric) / cols))
+    fig = Figure(figsize=(4.2 * cols, 3.2 * nrows))
+    for i, p in enumerate(numeric or [None]):
+        ax = fig.add_subplot(nrows, cols, i + 1)
+        if p is None:
+            ax.text(0.5, 0.5, "no numeric parameter", ha="center", va="center", transform=ax.transAxes)
+            continue
+        for law in laws:
+            mine = [r for r in rows if r["law"] == law and r["outcome"] != "error"]
+            x = [r[f"p.{p}"] for r in mine]
+            y = [min(r["max_dynamic_error_mm"], 1e4) if r.get("max_dynamic_error_mm") is not None else 1e4
+                 for r in mine]
+            ax.scatter(x, y, s=6, alpha=0.5, label=law)
+        if loss_bound_mm is not None:
+            ax.axhline(loss_bound_mm, color="k", ls="--", lw=0.8)
+        ax.set_yscale("log")
+        ax.set_xlabel(p, fontsize=8)
+        ax.set_ylabel("max |e| dyn (mm)", fontsize=8)
+        ax.grid(True, alpha=0.3)
+        if i == 0:
+            ax.legend(fontsize=7)
+    fig.suptitle(f"{title}: sensitivity" if title else "sensitivity")
+    written.append(out / "sensitivity.png")
+    fig.savefig(written[-1], dpi=_DPI, bbox_inches="tight")
+
+    if grid and len(numeric) == 2:
+        px, py = numeric
+        xs = sorted({r[f"p.{px}"] for r in rows})
+        ys = sorted({r[f"p.{py}"] for r in rows})
+        fig = Figure(figsize=(4.5 * len(laws), 3.8))
+        for j, law in enumerate(laws):
+            cells = np.full((len(ys), len(xs)), np.nan)
+            for iy, vy in enumerate(ys):
+                for ix, vx in enumerate(xs):
+                    e = [r["max_dynamic_error_mm"] for r in rows if r["law"] == law and r[f"p.{px}"] == vx and
+                         r[f"p.{py}"] == vy and r.get("max_dynamic_error_mm") is not None]
+                    if e:
+                        cells[iy, ix] = float(np.median(e))
+            ax = fig.add_subplot(1, len(laws), j + 1)
+            image = ax.imshow(cells, origin="lower", aspect="auto", cmap="viridis")
+            ax.set_xticks(range(len(xs)), [f"{v:g}" for v in xs], fontsize=7)
+            ax.set_yticks(range(len(ys)), [f"{v:g}" for v in ys], fontsize=7)
+            ax.set_xlabel(px, fontsize=8)
+            ax.set_ylabel(py, fontsize=8)
+            ax.set_title(law, fontsize=9)
+            fig.colorbar(image, ax=ax, label="median max |e| dyn (mm)")
+        written.append(out / "heatmap.png")
+        fig.savefig(written[-1], dpi=_DPI, bbox_inches="tight")
     return written

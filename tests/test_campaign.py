@@ -143,3 +143,19 @@ def test_the_command_line_refuses_a_bad_file_before_anything_runs(tmp_path, repo
     assert "draws must be an integer >= 1, got -1" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+def test_a_grid_campaign_draws_its_ecdf_sensitivity_and_heat_map(ray_session, tmp_path, repo_dir):
+    path = write_campaign(tmp_path, repo_dir, 'laws = ["amsmc"]\nsampling = "grid"\nduration_s = 1.5\n'
+                                              '[parameters]\n"rig.mechanics.mass_kg" = { grid = [15.0, 40.0] }\n'
+                                              '"sensors.delay_samples" = { grid = [0, 2] }\n'
+                                              '"trajectory" = { fixed = { kind = "points", positions = [0.0, 0.01], '
+                                              'move_s = 0.5, start_s = 0.2 } }\n')
+    campaign = load_campaign(path)
+    run_campaign(campaign, tmp_path / "out", progress=False)
+    rows = read_runs(tmp_path / "out").to_pylist()
+    assert len(rows) == 4 and all(r["outcome"] == "ok" for r in rows), [r["reasons"] or r["error"] for r in rows]
+    assert rows[0]["p.trajectory"].startswith('{"kind": "points"')
+    for name in ("ecdf_dynamic_error", "sensitivity", "heatmap"):
+        png = tmp_path / "out" / "figures" / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000, name
