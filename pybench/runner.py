@@ -108,26 +108,21 @@ class RunResult:
 
 
 class _Progress:
-    """A one-line progress bar on stderr, shown once a run has taken a second."""
+    """A progress bar (tqdm) on stderr, shown once a run has taken a second; called as ``progress(k, n)``."""
 
     def __init__(self, label: str, enabled: bool) -> None:
-        self.label, self.enabled = label, enabled
-        self.start = time.perf_counter()
-        self.shown = False
+        from tqdm import tqdm
+
+        self.bar = tqdm(desc=f"  {label}", unit="sample", delay=1.0, disable=not enabled, file=sys.stderr,
+                        leave=True)
 
     def __call__(self, k: int, n: int) -> None:
-        if not self.enabled or (not self.shown and time.perf_counter() - self.start < 1.0):
-            return
-        self.shown = True
-        width = 30
-        done = int(width * k / max(n, 1))
-        sys.stderr.write(f"\r  {self.label:<28} [{'#' * done}{'.' * (width - done)}] {100 * k / max(n, 1):5.1f} %")
-        sys.stderr.flush()
+        if self.bar.total != n:
+            self.bar.total = n
+        self.bar.update(k - self.bar.n)
 
     def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        self.bar.close()
 
 
 def _wait_for_logger(logger: ManagedProcess, url: str, log_path: Path, timeout_s: float = 10.0) -> None:
