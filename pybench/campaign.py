@@ -1,7 +1,7 @@
 """Campaigns: many in-process runs over a rig's spread, on Ray, streamed to disk.
 
 ``python -m pybench campaign CAMPAIGN.toml --out DIR [--workers N] [--address ADDR]
-[--runs N] [--resume]``
+[--runs N] [--resume] [--replay-worst K]``
 
 A campaign file (``campaigns/*.toml``)::
 
@@ -46,7 +46,9 @@ an interrupted campaign loses at most the runs in flight, and ``--resume``
 runs only the (draw, law) pairs that have no row yet. ``DIR/summary.json`` and
 the printed table give, per law, the losses of loop with a 95 % Wilson
 interval, the p50/p95/max of the errors and the HF chattering, and the worst
-runs with their parameters.
+runs with their parameters. ``--replay-worst K`` runs the K worst draws of each
+law again through the lcm engine (real processes, logged) and checks that their
+metrics equal the in-process ones (:func:`replay_worst`).
 """
 
 from __future__ import annotations
@@ -67,8 +69,8 @@ import numpy as np
 
 from pybench.scenario import LAWS, Scenario, ScenarioError, load_scenario, read_toml
 
-__all__ = ["Campaign", "CampaignError", "Parameter", "campaign_main", "load_campaign", "read_runs", "row_schema",
-           "run_campaign", "run_one", "summarize", "wilson_interval"]
+__all__ = ["Campaign", "CampaignError", "Parameter", "campaign_main", "load_campaign", "read_runs", "replay_worst",
+           "row_schema", "run_campaign", "run_one", "summarize", "wilson_interval"]
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice", "fixed", "grid")
 VIRTUAL_KEYS = ("controller.phi_scale", "controller.psi_scale", "sensors.delay_samples", "sensors.noise_scale",
@@ -512,6 +514,51 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
     return summary
 
 
+# -- the worst runs through HIL ----------------------------------------------------------
+
+REPLAY_METRICS = ("max_dynamic_error_mm", "mean_static_error_mm", "max_error_mm", "chatter_tv_v_per_s",
+                  "chatter_hf_rms_v", "pressure_hf_rms_pa", "faults", "sequence_gaps", "rejected_samples")
+
+
+def _badness(row: Mapping) -> float:
+    """A row's dynamic error for ranking; no figure (faulted before tracking) ranks worst."""
+    value = row.get("max_dynamic_error_mm")
+    return math.inf if value is None or not math.isfinite(value) else value
+
+
+def _same(a, b) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def replay_worst(campaign: Campaign, out_dir: str | Path, k: int) -> list[dict]:
+    """Run the ``k`` worst draws of each law again through the lcm engine (the real
+    processes, logged), and check that their metrics equal the in-process row's.
+
+    Each replay keeps its directory (log, metrics.json, truth.npz, figures) under
+    ``DIR/replay/<law>-<run_id>`` for lcm-spy and lcm-logplayer; ``DIR/replay.json``
+    lists them with any difference.
+    """
+    from pybench.runner import run_scenario
+
+    out = Path(out_dir)
+    rows = read_runs(out, row_schema(campaign)).to_pylist()
+    replays = []
+    for law in campaign.laws:
+        ranked = sorted((r for r in rows if r["law"] == law and r["outcome"] != "error"), key=_badness, reverse=True)
+        for row in ranked[:k]:
+            scenario = campaign.scenario(row["run_id"], law)
+            where = out / "replay" / f"{law}-{row['run_id']:06d}"
+            result = run_scenario(scenario, where, progress=False, verbose=False, engine="lcm")
+            differences = {key: {"inproc": row.get(key), "lcm": result.metrics.get(key)} for key in REPLAY_METRICS
+                           if not _same(row.get(key), result.metrics.get(key))}
+            replays.append({"run_id": row["run_id"], "law": law, "dir": str(where), "log": str(where / "run.lcmlog"),
+                            "log_complete": result.complete, "equal": not differences, "differences": differences})
+    (out / "replay.json").write_text(json.dumps(replays, indent=2, default=float) + "\n")
+    return replays
+
+
 # -- the summary -------------------------------------------------------------------------
 
 
@@ -540,11 +587,7 @@ def summarize(campaign: Campaign, rows: list[dict], worst: int = 5) -> dict:
         n = len(mine)
         losses = sum(r["outcome"] == "loss_of_loop" for r in mine)
         lo, hi = wilson_interval(losses, n)
-        def badness(r) -> float:  # no figure (faulted before tracking) ranks worst
-            value = r.get("max_dynamic_error_mm")
-            return math.inf if value is None or not math.isfinite(value) else value
-
-        ranked = sorted((r for r in mine if r["outcome"] != "error"), key=badness, reverse=True)
+        ranked = sorted((r for r in mine if r["outcome"] != "error"), key=_badness, reverse=True)
         laws[law] = {
             "runs": n, "loss_of_loop_count": losses, "loss_of_loop_rate": losses / n if n else None,
             "loss_of_loop_rate_ci95": [lo, hi], "errors": sum(r["outcome"] == "error" for r in mine),
@@ -594,4 +637,11 @@ def campaign_main(args: argparse.Namespace) -> int:
         return 2
     print_summary(summary)
     print(f"rows in {Path(args.out) / 'runs'}, summary in {Path(args.out) / 'summary.json'}")
+    if args.replay_worst:
+        replays = replay_worst(campaign, args.out, args.replay_worst)
+        for r in replays:
+            verdict = "the same metrics as in process" if r["equal"] else f"DIFFERENT: {r['differences']}"
+            print(f"replayed {r['law']} run {r['run_id']} through the lcm engine: {verdict}; log {r['log']}")
+        if not all(r["equal"] for r in replays):
+            return 1
     return 0

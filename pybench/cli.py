@@ -156,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", help="join this Ray cluster instead (ray start --head prints it)")
     p.add_argument("--runs", type=int, help="only the first N draws")
     p.add_argument("--resume", action="store_true", help="run only the (draw, law) pairs DIR/runs has no row for")
+    p.add_argument("--replay-worst", type=int, default=0, metavar="K",
+                   help="then run the K worst draws of each law through the lcm engine and compare the metrics")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_campaign)
 

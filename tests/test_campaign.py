@@ -159,3 +159,21 @@ def test_a_grid_campaign_draws_its_ecdf_sensitivity_and_heat_map(ray_session, tm
     for name in ("ecdf_dynamic_error", "sensitivity", "heatmap"):
         png = tmp_path / "out" / "figures" / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000, name
+
+
+def test_the_worst_runs_replayed_through_the_lcm_engine_give_the_same_metrics(ray_session, smoke, tmp_path):
+    """The worst draw of each law again through the real processes, logged: the
+    metrics equal the in-process row's, and the log is kept for lcm-spy."""
+    from pybench.campaign import replay_worst
+
+    run_campaign(smoke, tmp_path, runs=2, progress=False, figures=False)
+    replays = replay_worst(smoke, tmp_path, 1)
+    assert sorted(r["law"] for r in replays) == sorted(smoke.laws)
+    for r in replays:
+        assert r["log_complete"] and r["equal"], r
+        assert (tmp_path / "replay" / f"{r['law']}-{r['run_id']:06d}" / "run.lcmlog").exists()
+    rows = read_runs(tmp_path).to_pylist()
+    worst = {law: max((x for x in rows if x["law"] == law), key=lambda x: x["max_dynamic_error_mm"])["run_id"]
+             for law in smoke.laws}
+    assert {r["law"]: r["run_id"] for r in replays} == worst
+    assert (tmp_path / "replay.json").exists()
