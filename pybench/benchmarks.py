@@ -237,14 +237,14 @@ def campaign_bench(workers=(1, 2)) -> dict[str, float]:
     """
     import ray
 
-    from pybench.campaign import load_campaign, run_one
+    from pybench.campaign import load_campaign, run_one, start_local_ray
 
     repo = Path(__file__).resolve().parents[1]
     campaign = load_campaign(repo / "campaigns" / "bench.toml")
     pairs = [(d, law) for d in range(campaign.draws) for law in campaign.laws]
     figures = {}
     for n in workers:
-        ray.init(num_cpus=n, include_dashboard=False, object_store_memory=128 * 1024 * 1024, log_to_driver=False)
+        start_local_ray(n)
         try:
             task = ray.remote(max_retries=3)(run_one)
             ref = ray.put(campaign)

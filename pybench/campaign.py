@@ -54,6 +54,7 @@ metrics equal the in-process ones (:func:`replay_worst`).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -70,7 +71,7 @@ import numpy as np
 from pybench.scenario import LAWS, Scenario, ScenarioError, load_scenario, read_toml
 
 __all__ = ["Campaign", "CampaignError", "Parameter", "campaign_main", "load_campaign", "read_runs", "replay_worst",
-           "row_schema", "run_campaign", "run_one", "summarize", "wilson_interval"]
+           "row_schema", "run_campaign", "run_one", "start_local_ray", "summarize", "wilson_interval"]
 
 DISTRIBUTIONS = ("uniform", "loguniform", "normal", "choice", "fixed", "grid")
 VIRTUAL_KEYS = ("controller.phi_scale", "controller.psi_scale", "sensors.delay_samples", "sensors.noise_scale",
@@ -199,7 +200,7 @@ def _parameter(source: str, path: str, spec) -> Parameter:
     if (path == "trajectory") != all(isinstance(v, Mapping) for v in values):
         _fail(source, f"{key}.{kind}", "must hold trajectory tables ({ kind = ..., ... }) for \"trajectory\", "
                                        f"and only there, got {value!r}")
-    return Parameter(path, kind if kind != "fixed" else "fixed", tuple(values))
+    return Parameter(path, kind, tuple(values))
 
 
 def _set_path(tree: dict, parts: list[str], value) -> None:
@@ -215,6 +216,20 @@ def _merged(base: Mapping, extra: Mapping) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _base_scenario(path: Path) -> Scenario:
+    """A campaign's base scenario, read once per process (every run of a draw starts from it)."""
+    return load_scenario(path)
+
+
+def start_local_ray(workers: int | None = None) -> None:
+    """A local Ray for campaigns: ``workers`` CPUs (default: every core), no dashboard, a small object store."""
+    import ray
+
+    ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, object_store_memory=128 * 1024 * 1024,
+             log_to_driver=False)
+
+
 def scenario_for(base_path: Path, values: Mapping[str, Any], law: str, noise_seed: int,
                  duration_s: float | None) -> Scenario:
     """The base scenario with one draw's values, the law and the noise seed.
@@ -224,7 +239,7 @@ def scenario_for(base_path: Path, values: Mapping[str, Any], law: str, noise_see
     ScenarioError
         A value the rig, the controller or the scenario refuses (named).
     """
-    base = load_scenario(base_path)
+    base = _base_scenario(Path(base_path))
     overrides: dict = {}
     controller = {"file": str(base.controller_path), "law": law, "phi_scale": base.phi_scale,
                   "psi_scale": base.psi_scale}
@@ -477,8 +492,7 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
-            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
-                     object_store_memory=128 * 1024 * 1024, log_to_driver=False)
+            start_local_ray(workers)
     task = ray.remote(max_retries=3)(run_one)
     campaign_ref = ray.put(campaign)
     pending = [task.remote(campaign_ref, d, law) for d, law in todo]

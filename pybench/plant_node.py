@@ -127,7 +127,6 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     types = import_lcmtypes()
     rig = scenario.rig
     period = rig.sampling.period_s
-    period_us = int(round(period * 1e6))
     n = scenario.samples
     schedule = EventSchedule(scenario)
     sim = RigSimulator(rig, seed=scenario.seed)
@@ -173,7 +172,7 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
             if schedule.dropped[k]:
                 sent[k] = False
             else:
-                sensor.utime, sensor.seq = T0_US + k * period_us, k + 1
+                sensor.utime, sensor.seq = schedule.utime(k), k + 1
                 sensor.position_m = math.nan if schedule.nan_position[k] else sample.position_m
                 sensor.velocity_m_s = sample.velocity_m_s
                 sensor.pressure_p_pa, sensor.pressure_n_pa = sample.pressure_p_pa, sample.pressure_n_pa

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pybench.lcm_link import Channels, free_udpm_url
+from pybench.lcm_link import Channels, build_dir, free_udpm_url, import_lcmtypes
 from pybench.plant_node import run_plant
 from pybench.processes import ControllerProcess, ManagedProcess
 from pybench.scenario import Scenario, scaled_controller_text
@@ -65,8 +65,6 @@ def logger_binary() -> Path:
     FileNotFoundError
         With the command to run when the build has not made it.
     """
-    from pybench.lcm_link import build_dir
-
     path = build_dir() / "cpp" / "amsmc-logger"
     if not path.exists():
         raise FileNotFoundError(f"no amsmc-logger at {path}: run `make build` first")
@@ -128,8 +126,6 @@ class _Progress:
 def _wait_for_logger(logger: ManagedProcess, url: str, log_path: Path, timeout_s: float = 10.0) -> None:
     """Publish probes until the logger has written one: it is subscribed from then on."""
     import lcm
-
-    from pybench.lcm_link import import_lcmtypes
 
     lc = lcm.LCM(url)
     probe = import_lcmtypes().bench_probe_t()

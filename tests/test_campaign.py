@@ -14,7 +14,7 @@ import shutil
 import pytest
 
 from pybench.campaign import (CampaignError, load_campaign, read_runs, row_schema, run_campaign, run_one,
-                              summarize, wilson_interval)
+                              start_local_ray, summarize, wilson_interval)
 
 METRIC_KEYS = ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v", "chatter_tv_v_per_s", "faults",
                "saturated_fraction", "outcome")
@@ -23,7 +23,7 @@ METRIC_KEYS = ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v
 @pytest.fixture(scope="module")
 def ray_session(build_dir):
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=128 * 1024 * 1024, log_to_driver=False)
+    start_local_ray(2)
     yield ray
     ray.shutdown()
 
