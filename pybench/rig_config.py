@@ -78,6 +78,13 @@ def _between(lo: float, hi: float) -> _Check:
     return check
 
 
+def _at_least(lo: float) -> _Check:
+    def check(value: float) -> str | None:
+        return None if value >= lo else f"must be >= {lo}"
+
+    return check
+
+
 def _increasing_pair(value: tuple[float, float]) -> str | None:
     return None if value[0] < value[1] else "must be [low, high] with low < high"
 
@@ -221,10 +228,17 @@ class MechanicsParameters(_Table):
     viscous_friction_n_s_per_m : float
         Viscous friction coefficient b_v, N s/m.
     coulomb_friction_n : float
-        Coulomb friction force, N (simulation only), smoothed as
+        Coulomb friction force F_c, N (simulation only), smoothed as
         ``F_c tanh(v / coulomb_smoothing_m_per_s)``.
     coulomb_smoothing_m_per_s : float
         Velocity scale of the tanh smoothing, m/s.
+    stribeck_peak_ratio : float
+        F_s / F_c >= 1: the static (breakaway) friction peak above Coulomb. The
+        dry friction is ``(F_c + (F_s - F_c) exp(-(v / v_s)^2)) tanh(v / v_c)``;
+        1 (the default) is plain Coulomb friction.
+    stribeck_velocity_m_per_s : float
+        The Stribeck velocity v_s, m/s, over which the friction falls from F_s
+        to F_c.
     end_stop_stiffness_n_per_m, end_stop_damping_n_s_per_m : float
         Penalty contact at y = +-l/2: stiffness, N/m, and damping, N s/m, acting
         only while the carriage penetrates the stop; the contact force only pushes.
@@ -247,6 +261,8 @@ class MechanicsParameters(_Table):
     end_stop_stiffness_n_per_m: float = _checked(_positive)
     end_stop_damping_n_s_per_m: float = _checked(_non_negative)
     end_stop_damping_depth_m: float = _checked(_non_negative, default=1.0e-4)
+    stribeck_peak_ratio: float = _checked(_at_least(1.0), default=1.0)
+    stribeck_velocity_m_per_s: float = _checked(_positive, default=0.01)
 
 
 @dataclass(frozen=True)
@@ -388,7 +404,8 @@ class SimulatorParameters(_Table):
     ----------
     max_substep_s : float
         Largest RK4 sub-step, s; each ``advance(u, dt)`` uses
-        ``ceil(dt / max_substep_s)`` equal sub-steps.
+        ``ceil(dt / max_substep_s)`` equal sub-steps, or more on a stiff
+        friction (``RigSimulator.substep_limit_s``).
     noise_seed : int
         Seed of the sensor noise generator (``numpy.random.default_rng``).
     """

@@ -37,7 +37,7 @@ per chamber alongside the state (:class:`SimulationResult`), and the tests
 check the identity above, which is what eq. 34 implies.
 
 Integration. Each :meth:`RigSimulator.advance` call holds u constant over dt
-(zero-order hold) and integrates with ``ceil(dt / max_substep_s)`` equal
+(zero-order hold) and integrates with ``ceil(dt / substep_limit_s)`` equal
 fixed-step RK4 sub-steps, all inside one compiled numba call; the sensor
 readings (:mod:`pybench.sensors`) are taken at the end of the step.
 :meth:`RigSimulator.simulate` runs a whole open-loop input sequence through
@@ -48,7 +48,9 @@ the tanh friction near v = 0, the contact damping and its 767 rad/s spring)
 reach about 3.5e3 1/s, so h lambda ~ 0.7, well inside RK4's stability limit
 of 2.8; against Radau at rtol 1e-9 the error is < 0.1 LSB of every sensor
 outside end-stop impacts and < 1 LSB during them (tests/test_simulator.py).
-0.1 ms sub-steps cut the impact error ~5x at ~1.3x the cost per step.
+0.1 ms sub-steps cut the impact error ~5x at ~1.3x the cost per step. The
+Stribeck peak falls off with a negative slope of at most 0.86 (F_s - F_c) / v_s
+(60 N over 10 mm/s: 5e3 N s/m, 520 1/s on 10 kg), slower than those modes.
 
 Why numba: one plant step is sequential (5 sub-steps x 4 stages of a small
 right-hand side), so vectorised numpy cannot help (its per-call overhead is
@@ -94,8 +96,9 @@ __all__ = [
 #   [W_RING, end)                   delay ring of the readings, (L + 1) x 4
 (P_MASS_INV, P_HALF_STROKE, P_SP, P_SN, P_VDP, P_VDN, P_BV, P_FC, P_VC_INV, P_KES, P_CES, P_DES,
  P_K, P_RT, P_TAU_SPOOL_INV, P_SPOOL_ON, P_TAU_VEL, P_TAU_VEL_INV, P_LOAD_KIND, P_LOAD_AMP,
- P_LOAD_START, P_LOAD_DURATION_INV, P_LOAD_OMEGA) = range(N_VALVE_CONSTANTS, N_VALVE_CONSTANTS + 23)
-W_SENSORS = N_VALVE_CONSTANTS + 23
+ P_LOAD_START, P_LOAD_DURATION_INV, P_LOAD_OMEGA, P_FS_EXCESS, P_VS_INV2) = range(N_VALVE_CONSTANTS,
+                                                                                 N_VALVE_CONSTANTS + 25)
+W_SENSORS = N_VALVE_CONSTANTS + 25
 # Kernel state: physical states, the velocity channel's analog filter, the
 # mass-balance integrals, time, the reading counter, the step and sub-steps,
 # the noise cursor, the ring size and the last readings.
@@ -212,6 +215,8 @@ def plant_parameter_array(rig: RigConfig) -> np.ndarray:
     par[P_BV] = m.viscous_friction_n_s_per_m
     par[P_FC] = m.coulomb_friction_n
     par[P_VC_INV] = 1.0 / m.coulomb_smoothing_m_per_s
+    par[P_FS_EXCESS] = (m.stribeck_peak_ratio - 1.0) * m.coulomb_friction_n
+    par[P_VS_INV2] = 1.0 / m.stribeck_velocity_m_per_s**2
     par[P_KES] = m.end_stop_stiffness_n_per_m
     par[P_CES] = m.end_stop_damping_n_s_per_m
     par[P_DES] = m.end_stop_damping_depth_m
@@ -267,13 +272,17 @@ def _end_stop_force(y, v, w):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _coulomb(v, w):  # pragma: no cover - compiled
+def _dry_friction(v, w):  # pragma: no cover - compiled
+    """Coulomb friction with the Stribeck peak: (F_c + (F_s - F_c) exp(-(v/v_s)^2)) tanh(v/v_c)."""
+    level = w[P_FC]
+    if w[P_FS_EXCESS] != 0.0:
+        level += w[P_FS_EXCESS] * math.exp(-v * v * w[P_VS_INV2])
     x = v * w[P_VC_INV]
     if x >= TANH_SATURATION:
-        return w[P_FC]
+        return level
     if x <= -TANH_SATURATION:
-        return -w[P_FC]
-    return w[P_FC] * math.tanh(x)
+        return -level
+    return level * math.tanh(x)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -291,7 +300,7 @@ def _derivatives(t, t_mid, y, v, pp, pn, us, z, u_held, w):  # pragma: no cover 
     rt = w[P_RT]
     dpp = k * (rt * qp - sp * pp * v) / vp
     dpn = k * (rt * qn + sn * pn * v) / vn
-    force = (sp * pp - sn * pn - w[P_BV] * v - _coulomb(v, w)
+    force = (sp * pp - sn * pn - w[P_BV] * v - _dry_friction(v, w)
              - (sp - sn) * w[V_P_EXHAUST] - _load_force(t, t_mid, w) - _end_stop_force(y, v, w))
     dv = force * w[P_MASS_INV]
     dus = (u_held - us) * w[P_TAU_SPOOL_INV] if w[P_SPOOL_ON] != 0.0 else 0.0
@@ -503,7 +512,7 @@ class RigSimulator:
     def _set_dt(self, dt_s: float) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
-        self._x[X_NSUB] = max(1, math.ceil(dt_s / self.rig.simulator.max_substep_s - 1e-9))
+        self._x[X_NSUB] = max(1, math.ceil(dt_s / self.substep_limit_s - 1e-9))
         self._x[X_DT] = dt_s
         self._dt = dt_s
 
@@ -523,6 +532,23 @@ class RigSimulator:
         return self._sample
 
     @property
+    def substep_limit_s(self) -> float:
+        """The longest RK4 sub-step: ``max_substep_s``, or shorter on a stiff friction.
+
+        While the carriage sticks, the dry friction acts as a damping of slope
+        F_s / v_c (the tanh at v = 0) plus b_v, a mode of rate
+        lambda_f = (F_s / v_c + b_v) / M. Sub-steps are kept to h lambda_f <= 1,
+        well inside RK4's stability limit of 2.8 (which 180 N of breakaway
+        friction on 10 kg would otherwise exceed, with a numerical chatter of the
+        stuck carriage). On the reference rig lambda_f = 2.4e3 1/s, and the limit
+        stays max_substep_s.
+        """
+        m = self.rig.mechanics
+        breakaway = m.coulomb_friction_n * m.stribeck_peak_ratio
+        rate = (breakaway / m.coulomb_smoothing_m_per_s + m.viscous_friction_n_s_per_m) / m.mass_kg
+        return min(self.rig.simulator.max_substep_s, 1.0 / rate) if rate > 0 else self.rig.simulator.max_substep_s
+
+    @property
     def substeps_per_step(self) -> int:
         """RK4 sub-steps per step for the last dt used (0 before the first step)."""
         return int(self._x[X_NSUB])
@@ -535,7 +561,7 @@ class RigSimulator:
         u_v : float
             Valve input, V (clipped to the input limit; chamber N gets -u).
         dt_s : float
-            Step, s (> 0), integrated with ``ceil(dt / max_substep_s)`` RK4 sub-steps.
+            Step, s (> 0), integrated with ``ceil(dt / substep_limit_s)`` RK4 sub-steps.
 
         Returns
         -------

@@ -93,7 +93,9 @@ class ReferenceRig:
         # eq. 34 as written in the paper
         dp_p = k * rt / volume_p * (self.chamber_flow(u_valve, p_p) - m.piston_area_p_m2 / rt * p_p * v)
         dp_n = k * rt / volume_n * (self.chamber_flow(-u_valve, p_n) + m.piston_area_n_m2 / rt * p_n * v)
-        friction = m.viscous_friction_n_s_per_m * v + m.coulomb_friction_n * math.tanh(v / m.coulomb_smoothing_m_per_s)
+        # Stribeck: the dry friction level falls from F_s at rest to F_c over v_s
+        dry = m.coulomb_friction_n * (1.0 + (m.stribeck_peak_ratio - 1.0) * math.exp(-(v / m.stribeck_velocity_m_per_s) ** 2))
+        friction = m.viscous_friction_n_s_per_m * v + dry * math.tanh(v / m.coulomb_smoothing_m_per_s)
         force = (m.piston_area_p_m2 * p_p - m.piston_area_n_m2 * p_n - friction
                  - (m.piston_area_p_m2 - m.piston_area_n_m2) * g.exhaust_pressure_pa
                  - self.load(t, t_segment_mid) - self.stop_force(y, v))

@@ -81,6 +81,8 @@ def test_unknown_override_key_is_refused_naming_it(overrides, key):
         ({"mechanics": {"dead_volume_n_m3": 0.0}}, "mechanics.dead_volume_n_m3 must be > 0, got 0.0"),
         ({"mechanics": {"coulomb_friction_n": -5.0}}, "mechanics.coulomb_friction_n must be >= 0, got -5.0"),
         ({"mechanics": {"end_stop_damping_depth_m": -1e-4}}, "mechanics.end_stop_damping_depth_m must be >= 0"),
+        ({"mechanics": {"stribeck_peak_ratio": 0.9}}, "mechanics.stribeck_peak_ratio must be >= 1.0, got 0.9"),
+        ({"mechanics": {"stribeck_velocity_m_per_s": 0.0}}, "mechanics.stribeck_velocity_m_per_s must be > 0"),
         ({"valve": {"critical_ratio": 1.2}}, "valve.critical_ratio must be in the open interval (0, 1), got 1.2"),
         ({"valve": {"critical_ratio": 0.0}}, "valve.critical_ratio must be in the open interval (0, 1), got 0.0"),
         ({"valve": {"laminar_ratio": 0.2}}, "valve.laminar_ratio must be > valve.critical_ratio = 0.3, got 0.2"),

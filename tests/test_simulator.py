@@ -62,6 +62,9 @@ SMOOTH = (5e-7, 3e-5, 1.5, 1.5)
 # in u (max(+-u, 0) in the conductances); RK4 loses order over those sub-steps: observed
 # 5.6e-7 m, 2.4e-5 m/s, 1.5 Pa, 6.6e-7 V. About 4x on that: still 0.26 LSB and 0.5 LSB.
 SPOOL = (2e-6, 1e-4, 5.0, 5.0, 3e-6)
+T300 = DT * np.arange(300)
+STRIBECK_RIG = RIG.with_overrides({"mechanics": {"coulomb_friction_n": 120.0, "stribeck_peak_ratio": 1.5,
+                                                 "stribeck_velocity_m_per_s": 0.01}})
 SMOOTH_CASES = {
     "step 4 V": (RIG, np.r_[np.zeros(20), np.full(280, 4.0)], (), SMOOTH),
     "sine 3 V 5 Hz": (RIG, 3.0 * np.sin(2 * np.pi * 5 * T200), (), SMOOTH),
@@ -73,6 +76,10 @@ SMOOTH_CASES = {
                                                           "frequency_hz": 8.0}}), np.full(200, -1.5), (), SMOOTH),
     "step load 400 N at 50 ms": (RIG.with_overrides({"load": {"kind": "step", "amplitude_n": 400.0,
                                                               "start_s": 0.05}}), np.full(150, 1.0), (50,), SMOOTH),
+    # Stick-slip: a slow sine on a carriage with 120 N Coulomb friction and a 1.5x
+    # breakaway peak over v_s = 10 mm/s, so the carriage sticks, breaks away and sticks
+    # again across the Stribeck curve (the same SMOOTH tolerances: the curve is smooth).
+    "Stribeck stick-slip 0.6 V 4 Hz": (STRIBECK_RIG, 0.6 * np.sin(2 * np.pi * 4 * T300), (), SMOOTH),
 }
 
 
@@ -85,6 +92,16 @@ def test_open_loop_run_matches_the_reference_integrator(name):
         assert_allclose(mine[:, column], reference[:, column], rtol=0, atol=atol[column],
                         err_msg=f"{name}, state {column}")
     assert np.abs(reference[:, 0]).max() < HALF  # no contact in these runs
+
+
+def test_the_stribeck_peak_changes_the_motion_well_beyond_the_reference_tolerance():
+    # The reference comparison above could only pass with the peak ignored on both sides
+    # if the peak did not matter; it does: against plain Coulomb friction the stick-slip
+    # run moves differently by far more than the tolerance.
+    u = 0.6 * np.sin(2 * np.pi * 4 * T300)
+    with_peak = RigSimulator(STRIBECK_RIG).simulate(u, DT).y_m
+    plain = RigSimulator(STRIBECK_RIG.with_overrides({"mechanics": {"stribeck_peak_ratio": 1.0}})).simulate(u, DT).y_m
+    assert np.abs(with_peak - plain).max() > 100 * SMOOTH[0]
 
 
 # Bang-bang into an end stop at ~0.2 m/s. The penalty contact is stiff (sqrt(K/M) = 767
@@ -165,6 +182,19 @@ def test_each_step_is_split_into_equal_substeps_no_longer_than_the_maximum(dt, s
     state, sample = sim.advance(1.0, dt)
     assert sim.substeps_per_step == substeps
     assert state.t_s == sample.t_s == dt
+
+
+@pytest.mark.parametrize("mass_kg, coulomb_n, ratio", [(10.0, 120.0, 1.5), (17.0, 120.0, 1.0), (60.0, 80.0, 1.2)])
+def test_a_stiff_sticking_friction_shortens_the_substeps_to_one_over_its_rate(mass_kg, coulomb_n, ratio):
+    # A stuck carriage sees a damping F_s / v_c + b_v: its rate on M bounds the sub-step
+    # (h lambda <= 1) wherever that is below max_substep_s.
+    rig = RIG.with_overrides({"mechanics": {"mass_kg": mass_kg, "coulomb_friction_n": coulomb_n,
+                                            "stribeck_peak_ratio": ratio}})
+    m = rig.mechanics
+    rate = (coulomb_n * ratio / m.coulomb_smoothing_m_per_s + m.viscous_friction_n_s_per_m) / mass_kg
+    sim = RigSimulator(rig)
+    sim.advance(0.0, DT)
+    assert sim.substeps_per_step == max(5, math.ceil(DT * rate))
 
 
 def test_input_saturates_at_the_valve_limit():
