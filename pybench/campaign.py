@@ -41,7 +41,10 @@ Each (draw, law) is one run of :func:`pybench.inproc.run_inproc`, a Ray task
 Its parameters and its noise seed come from the campaign seed and the draw id
 alone, so any worker, any time, computes the same run. A run that raises is
 recorded with its error (outcome ``error``), never dropped; a worker that dies
-is retried by Ray. Rows go to ``DIR/runs/part-*.parquet`` as runs finish, so
+is retried by Ray, up to ``MAX_RETRIES`` times: each attempt reports itself to
+an :class:`AttemptLedger` actor, a row's ``attempt`` says which attempt gave it,
+the summary counts ``retries`` per law, and a run whose every attempt lost its
+worker is an ``error`` row. Rows go to ``DIR/runs/part-*.parquet`` as runs finish, so
 an interrupted campaign loses at most the runs in flight, and ``--resume``
 runs only the (draw, law) pairs that have no row yet. ``DIR/summary.json`` and
 the printed table give, per law, the losses of loop with a 95 % Wilson
@@ -64,7 +67,7 @@ import time
 from dataclasses import dataclass, field
 from itertools import product
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -429,7 +432,7 @@ def row_schema(campaign: Campaign):
         fields.append((f"p.{p.path}", pa.array(values).type))
     fields += [(name, pa.float64()) for name in RunMetrics.__dataclass_fields__]
     fields += [("saturated_fraction", pa.float64()), ("outcome", pa.string()), ("reasons", pa.string()),
-               ("error", pa.string()), ("wall_s", pa.float64())]
+               ("error", pa.string()), ("wall_s", pa.float64()), ("attempt", pa.int64())]
     return pa.schema(fields)
 
 
@@ -458,8 +461,57 @@ def read_runs(out_dir: str | Path, schema=None):
     return ds.dataset(str(Path(out_dir) / "runs"), format="parquet", schema=schema).to_table()
 
 
+MAX_RETRIES = 3  # Ray re-runs a task whose worker died this many times
+
+
+class AttemptLedger:
+    """A Ray actor that counts the attempts at each (draw, law): Ray re-runs a task
+    whose worker died without telling the task, so each attempt reports itself here."""
+
+    def __init__(self) -> None:
+        self._attempts: dict[tuple[int, str], int] = {}
+
+    def start(self, draw_id: int, law: str) -> int:
+        """Count one more attempt at (draw, law); returns its number, 1 for the first."""
+        key = (int(draw_id), law)
+        self._attempts[key] = self._attempts.get(key, 0) + 1
+        return self._attempts[key]
+
+    def attempts(self, draw_id: int, law: str) -> int:
+        return self._attempts.get((int(draw_id), law), 0)
+
+
+def _campaign_task(run: Callable, campaign: Campaign, draw_id: int, law: str, ledger) -> dict[str, Any]:
+    """The Ray task of one (draw, law): report the attempt, then run it."""
+    import ray
+
+    attempt = ray.get(ledger.start.remote(draw_id, law))
+    row = run(campaign, draw_id, law)
+    row["attempt"] = attempt
+    return row
+
+
+def _row_of(ref, pair: tuple[int, str], campaign: Campaign, ledger) -> dict[str, Any]:
+    """A finished task's row; a task whose every attempt lost its worker becomes an error row."""
+    import ray
+    from ray.exceptions import RayError
+
+    try:
+        return ray.get(ref)
+    except RayError as error:  # the worker died MAX_RETRIES + 1 times: recorded, never dropped
+        draw_id, law = pair
+        attempts = ray.get(ledger.attempts.remote(draw_id, law))
+        row: dict[str, Any] = {"run_id": int(draw_id), "law": law, "host": "", "pid": None, "node": "",
+                               "outcome": "error", "reasons": "", "attempt": attempts, "wall_s": None,
+                               "error": f"{type(error).__name__} after {attempts} attempts: "
+                                        f"{str(error).strip().splitlines()[0] if str(error).strip() else ''}"}
+        row.update({f"p.{k}": _cell(v) for k, v in campaign.draw(draw_id).items()})
+        return row
+
+
 def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = None, address: str | None = None,
-                 runs: int | None = None, resume: bool = False, progress: bool = True, figures: bool = True) -> dict:
+                 runs: int | None = None, resume: bool = False, progress: bool = True, figures: bool = True,
+                 run: Callable | None = None) -> dict:
     """Run the campaign's (draw, law) pairs on Ray; returns the summary (also in ``DIR/summary.json``).
 
     Parameters
@@ -474,6 +526,8 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
         Skip the pairs ``DIR/runs`` already has; without it, ``DIR/runs`` must be empty.
     figures : bool
         Draw ``DIR/figures/`` (:func:`pybench.figures.plot_campaign`).
+    run : callable, optional
+        ``run(campaign, draw_id, law) -> row``; :func:`run_one` by default.
     """
     import ray
     from tqdm import tqdm
@@ -484,6 +538,7 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
     done = _done_pairs(runs_dir, schema)
     if done and not resume:
         raise CampaignError(f"{runs_dir} already holds {len(done)} runs: pass --resume to continue, or another --out")
+    run = run_one if run is None else run
     draws = campaign.draws if runs is None else min(campaign.draws, int(runs))
     todo = [(d, law) for d in range(draws) for law in campaign.laws if (d, law) not in done]
     out.mkdir(parents=True, exist_ok=True)
@@ -493,22 +548,24 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
             ray.init(address=address, log_to_driver=False)
         else:
             start_local_ray(workers)
-    task = ray.remote(max_retries=3)(run_one)
+    ledger = ray.remote(num_cpus=0)(AttemptLedger).remote()
+    task = ray.remote(max_retries=MAX_RETRIES)(_campaign_task)
     campaign_ref = ray.put(campaign)
-    pending = [task.remote(campaign_ref, d, law) for d, law in todo]
+    pending = {task.remote(run, campaign_ref, d, law, ledger): (d, law) for d, law in todo}
     bar = tqdm(total=len(todo), desc=campaign.name, unit="run", disable=not progress, file=sys.stderr)
-    losses = errors = 0
+    losses = errors = retried = 0
     try:
         while pending:
-            ready, pending = ray.wait(pending, num_returns=len(pending), timeout=0.5)
+            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.5)
             if not ready:
                 continue
-            rows = ray.get(ready)
+            rows = [_row_of(ref, pending.pop(ref), campaign, ledger) for ref in ready]
             _write_part(runs_dir, rows, schema)  # written as they finish: a kill loses only the runs in flight
             losses += sum(r["outcome"] == "loss_of_loop" for r in rows)
             errors += sum(r["outcome"] == "error" for r in rows)
+            retried += sum(r["attempt"] > 1 for r in rows)
             bar.update(len(rows))
-            bar.set_postfix(losses=losses, errors=errors)
+            bar.set_postfix(losses=losses, errors=errors, retried=retried)
     except KeyboardInterrupt:
         for ref in pending:
             ray.cancel(ref, force=True)
@@ -608,6 +665,8 @@ def summarize(campaign: Campaign, rows: list[dict], worst: int = 5) -> dict:
             "max_dynamic_error_mm": _quantiles(r.get("max_dynamic_error_mm") for r in mine),
             "mean_static_error_mm": _quantiles(r.get("mean_static_error_mm") for r in mine),
             "chatter_hf_rms_v": _quantiles(r.get("chatter_hf_rms_v") for r in mine),
+            "retried_runs": sum((r.get("attempt") or 1) > 1 for r in mine),
+            "retries": sum(max((r.get("attempt") or 1) - 1, 0) for r in mine),
             "worst": [{"run_id": r["run_id"], "max_dynamic_error_mm": r.get("max_dynamic_error_mm"),
                        "outcome": r["outcome"], "parameters": {k[2:]: r[k] for k in r if k.startswith("p.")}}
                       for r in ranked[:worst]],
@@ -625,6 +684,9 @@ def print_summary(summary: dict) -> None:
     def f(x, d=2):
         return "-" if x is None else f"{x:.{d}f}"
 
+    retries = sum(s["retries"] for s in summary["laws"].values())
+    retried = sum(s["retried_runs"] for s in summary["laws"].values())
+    print(f"Ray retried {retried} runs whose worker died ({retries} retries)")
     for law, s in summary["laws"].items():
         d, st, hf = s["max_dynamic_error_mm"], s["mean_static_error_mm"], s["chatter_hf_rms_v"]
         lo, hi = s["loss_of_loop_rate_ci95"]

@@ -13,7 +13,7 @@ import shutil
 
 import pytest
 
-from pybench.campaign import (CampaignError, load_campaign, read_runs, row_schema, run_campaign, run_one,
+from pybench.campaign import (MAX_RETRIES, CampaignError, load_campaign, read_runs, row_schema, run_campaign, run_one,
                               start_local_ray, summarize, wilson_interval)
 
 METRIC_KEYS = ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v", "chatter_tv_v_per_s", "faults",
@@ -113,6 +113,35 @@ def test_a_run_that_raises_is_recorded_with_its_error(ray_session, repo_dir, tmp
     assert set(rows[0]) == set(row_schema(campaign).names) and rows[0]["max_dynamic_error_mm"] is None
     assert all("no such scenario file" in r["error"] for r in rows)
     assert summary["laws"]["amsmc"]["errors"] == 2 and summary["laws"]["amsmc"]["loss_of_loop_count"] == 0
+
+
+def test_a_worker_that_dies_is_retried_and_the_retries_are_reported(ray_session, smoke, tmp_path):
+    # Real worker deaths (os._exit in the task): draw 0 loses its worker on its first
+    # attempt only, draw 1 on every attempt; the other draws run normally.
+    marker = tmp_path / "died-once"
+
+    def dying(campaign, draw_id, law):
+        import os
+
+        from pybench.campaign import run_one
+        if draw_id == 1 or (draw_id == 0 and law == "amsmc" and not marker.exists()):
+            marker.touch()
+            os._exit(3)
+        return run_one(campaign, draw_id, law)
+
+    summary = run_campaign(smoke, tmp_path / "out", runs=3, progress=False, run=dying)
+    rows = {(r["run_id"], r["law"]): r for r in read_runs(tmp_path / "out").to_pylist()}
+    assert len(rows) == 3 * len(smoke.laws), "no run dropped"
+    assert rows[(0, "amsmc")]["attempt"] == 2 and rows[(0, "amsmc")]["error"] == ""
+    assert rows[(0, "amsmc")]["max_dynamic_error_mm"] == run_one(smoke, 0, "amsmc")["max_dynamic_error_mm"]
+    for law in smoke.laws:
+        died = rows[(1, law)]
+        assert died["outcome"] == "error" and died["attempt"] == MAX_RETRIES + 1, died
+        assert f"after {MAX_RETRIES + 1} attempts" in died["error"]
+        assert rows[(2, law)]["attempt"] == 1
+    assert summary["laws"]["amsmc"]["retries"] == 1 + MAX_RETRIES
+    assert summary["laws"]["amsmc"]["retried_runs"] == 2
+    assert summary["laws"]["smc-boundary"]["retries"] == MAX_RETRIES
 
 
 def test_the_summary_counts_losses_with_a_wilson_interval(smoke):
