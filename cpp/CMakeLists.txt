@@ -62,7 +62,7 @@ target_compile_definitions(amsmc-bench-loop PRIVATE AMSMC_SOURCE_DIR="${PROJECT_
 
 # The loop layer bound into Python (nanobind, from the venv) for the in-process
 # engine: build/python/amsmc_loop*.so, imported from the build tree as the
-# generated lcmtypes are (pybench.inproc), so no installed copy can go stale.
+# generated lcmtypes are (pybench.campaign.inproc), so no installed copy can go stale.
 option(AMSMC_PYTHON_BINDINGS "Build the amsmc_loop Python module (needs nanobind in Python3_EXECUTABLE's environment)" ON)
 if(AMSMC_PYTHON_BINDINGS)
   find_package(Python3 3.9 COMPONENTS Interpreter Development.Module REQUIRED)

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pybench.rig_config import RigConfig, load_rig_config
-from pybench.simulator import RigSimulator
+from pybench.rig.rig_config import RigConfig, load_rig_config
+from pybench.rig.simulator import RigSimulator
 
 __all__ = ["bench_main", "campaign_bench", "inproc_bench", "lockstep_bench", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
 
@@ -137,8 +137,8 @@ def bench_main(args: argparse.Namespace) -> int:
         print(f"bench: inproc_vs_lockstep_speedup "
               f"{inproc['inproc_realtime_factor'] / lockstep['lockstep_realtime_factor']:.1f} x")
         campaign_bench()
-        from pybench.hwio_chain import modbus_bench
-        from pybench.virtual_rig import modbus_transaction_bench
+        from pybench.hil.hwio_chain import modbus_bench
+        from pybench.hil.virtual_rig import modbus_transaction_bench
 
         modbus_bench()
         modbus_transaction_bench()
@@ -148,11 +148,11 @@ def bench_main(args: argparse.Namespace) -> int:
 def inproc_bench(repeats: int = 5) -> dict[str, float]:
     """The paper-like scenario (10 s, AMSMC) in process, ``repeats`` times after a warm-up.
 
-    Two figures, medians: the whole :func:`pybench.inproc.run_inproc` call
+    Two figures, medians: the whole :func:`pybench.campaign.inproc.run_inproc` call
     (building the loop and the rig, stepping, and turning the recording into
     the run's messages), and the stepping alone (``PlantRun.wall_s``).
     """
-    from pybench.inproc import run_inproc
+    from pybench.campaign.inproc import run_inproc
     from pybench.scenario import load_scenario, scaled_controller_text
 
     repo = Path(__file__).resolve().parents[1]
@@ -179,7 +179,7 @@ def inproc_bench(repeats: int = 5) -> dict[str, float]:
 def lockstep_bench(repeats: int = 3) -> dict[str, float]:
     """The lockstep closed loop of the 9 s paper-like scenario, beside its floor.
 
-    The same plant loop (:func:`pybench.plant_node.run_plant`) runs, in
+    The same plant loop (:func:`pybench.hil.plant_node.run_plant`) runs, in
     alternation, against ``amsmc-controller`` (the closed loop) and against a
     bare LCM echo (``amsmc-bench-loop --echo``: sensor_t in, command_t out, no
     control), ``repeats`` times each; the medians are compared. No logger
@@ -188,9 +188,9 @@ def lockstep_bench(repeats: int = 3) -> dict[str, float]:
     """
     import dataclasses
 
-    from pybench.lcm_link import build_dir, free_udpm_url
-    from pybench.plant_node import run_plant
-    from pybench.processes import ControllerProcess, ManagedProcess
+    from pybench.hil.lcm_link import build_dir, free_udpm_url
+    from pybench.hil.plant_node import run_plant
+    from pybench.hil.processes import ControllerProcess, ManagedProcess
     from pybench.scenario import load_scenario
 
     repo = Path(__file__).resolve().parents[1]
@@ -232,12 +232,12 @@ def campaign_bench(workers=(1, 2)) -> dict[str, float]:
 
     Each Ray session is warmed up first (one run per worker: imports, numba's
     cache, the bindings), then every (draw, law) pair runs as in
-    :func:`pybench.campaign.run_campaign`; the figure is runs per wall minute
+    :func:`pybench.campaign.campaigns.run_campaign`; the figure is runs per wall minute
     from submission to the last result.
     """
     import ray
 
-    from pybench.campaign import load_campaign, run_one, start_local_ray
+    from pybench.campaign.campaigns import load_campaign, run_one, start_local_ray
 
     repo = Path(__file__).resolve().parents[1]
     campaign = load_campaign(repo / "campaigns" / "bench.toml")

@@ -14,14 +14,14 @@ __all__ = ["build_parser", "main"]
 
 
 def _cmd_plot_offline(args: argparse.Namespace) -> int:
-    from pybench.offline_report import plot_offline
+    from pybench.analysis.offline_report import plot_offline
 
     plot_offline(args.run_dir)
     return 0
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
-    from pybench.identify import identify_main
+    from pybench.rig.identify import identify_main
 
     return identify_main(args)
 
@@ -33,16 +33,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_plant(args: argparse.Namespace) -> int:
-    from pybench.plant_node import plant_main
+    from pybench.hil.plant_node import plant_main
 
     return plant_main(args)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from pybench.runner import run_scenario
+    from pybench.hil.runner import run_scenario
     from pybench.scenario import ScenarioError, load_scenario
 
-    from pybench.schedule import RunError
+    from pybench.hil.schedule import RunError
 
     try:
         scenario = load_scenario(args.scenario)
@@ -66,7 +66,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from pybench.scenario import load_scenario
-    from pybench.tuning import tune
+    from pybench.campaign.tuning import tune
 
     tune(load_scenario(args.scenario), args.out, laws=args.law or ("smc", "smc-boundary", "super-twisting", "amsmc"),
          rounds=tuple(args.round or (1, 2)))
@@ -74,7 +74,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from pybench.comparison import compare
+    from pybench.analysis.comparison import compare
     from pybench.scenario import ScenarioError, load_scenario
 
     try:
@@ -87,13 +87,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    from pybench.campaign import campaign_main
+    from pybench.campaign.campaigns import campaign_main
 
     return campaign_main(args)
 
 
 def _cmd_virtual_rig(args: argparse.Namespace) -> int:
-    from pybench.virtual_rig import virtual_rig_main
+    from pybench.hil.virtual_rig import virtual_rig_main
 
     return virtual_rig_main(args)
 
@@ -162,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_campaign)
 
     p = sub.add_parser("virtual-rig", help="serve the simulated rig in real time as a Modbus/TCP remote I/O module")
-    from pybench.virtual_rig import add_virtual_rig_arguments
+    from pybench.hil.virtual_rig import add_virtual_rig_arguments
 
     add_virtual_rig_arguments(p)
     p.set_defaults(func=_cmd_virtual_rig)

@@ -61,7 +61,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from pybench.rig_config import RigConfig, load_rig_config
+from pybench.rig.rig_config import RigConfig, load_rig_config
 from pybench.trajectories import (
     Trajectory,
     TrajectoryError,
@@ -244,7 +244,7 @@ def _trajectory(source: str, base: Path, spec: Mapping[str, Any]) -> Trajectory:
 
 
 def _known_metrics() -> set[str]:
-    from pybench.metrics import RunMetrics
+    from pybench.analysis.metrics import RunMetrics
 
     return set(RunMetrics.__dataclass_fields__)
 

@@ -158,7 +158,7 @@ class Trajectory:
 
     def as_tuples(self) -> list[tuple[float, float, float, float, float]]:
         """The knots as ``[(t, y, v, a, j), ...]`` of Python floats, for
-        :meth:`pybench.lcm_link.LockstepLink.send_trajectory`."""
+        :meth:`pybench.hil.lcm_link.LockstepLink.send_trajectory`."""
         return [tuple(float(x) for x in row) for row in self.knots]  # type: ignore[misc]
 
     def evaluate(self, t: float | Sequence[float] | np.ndarray) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 It is written again from ``shared/design/RIG.md`` and the paper's eqs. 31-36
 in plain Python/numpy, sharing nothing with the compiled kernels of
-``pybench.simulator`` and ``pybench.valve`` but the parameter values, and is
+``pybench.rig.simulator`` and ``pybench.rig.valve`` but the parameter values, and is
 integrated with scipy's ``solve_ivp`` (Radau, rtol 1e-9), restarted at every
 change of the zero-order-held input so that the integrator never steps across
 an input discontinuity.
@@ -15,7 +15,7 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from pybench.rig_config import RigConfig
+from pybench.rig.rig_config import RigConfig
 
 __all__ = ["ReferenceRig", "reference_flow"]
 

@@ -13,7 +13,7 @@ import shutil
 
 import pytest
 
-from pybench.campaign import (MAX_RETRIES, CampaignError, load_campaign, read_runs, row_schema, run_campaign, run_one,
+from pybench.campaign.campaigns import (MAX_RETRIES, CampaignError, load_campaign, read_runs, row_schema, run_campaign, run_one,
                               start_local_ray, summarize, wilson_interval)
 
 METRIC_KEYS = ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v", "chatter_tv_v_per_s", "faults",
@@ -123,7 +123,7 @@ def test_a_worker_that_dies_is_retried_and_the_retries_are_reported(ray_session,
     def dying(campaign, draw_id, law):
         import os
 
-        from pybench.campaign import run_one
+        from pybench.campaign.campaigns import run_one
         if draw_id == 1 or (draw_id == 0 and law == "amsmc" and not marker.exists()):
             marker.touch()
             os._exit(3)
@@ -193,7 +193,7 @@ def test_a_grid_campaign_draws_its_ecdf_sensitivity_and_heat_map(ray_session, tm
 def test_the_worst_runs_replayed_through_the_lcm_engine_give_the_same_metrics(ray_session, smoke, tmp_path):
     """The worst draw of each law again through the real processes, logged: the
     metrics equal the in-process row's, and the log is kept for lcm-spy."""
-    from pybench.campaign import replay_worst
+    from pybench.campaign.campaigns import replay_worst
 
     run_campaign(smoke, tmp_path, runs=2, progress=False, figures=False)
     replays = replay_worst(smoke, tmp_path, 1)

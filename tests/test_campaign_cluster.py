@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from pybench.campaign import load_campaign, read_runs, run_campaign, run_one
+from pybench.campaign.campaigns import load_campaign, read_runs, run_campaign, run_one
 
 
 @pytest.fixture(scope="module")

@@ -18,10 +18,10 @@ import subprocess
 
 import pytest
 
-from pybench.lcm_link import Channels, LockstepLink, free_udpm_url
-from pybench.processes import ControllerProcess, controller_binary
-from pybench.rig_config import load_rig_config
-from pybench.simulator import RigSimulator
+from pybench.hil.lcm_link import Channels, LockstepLink, free_udpm_url
+from pybench.hil.processes import ControllerProcess, controller_binary
+from pybench.rig.rig_config import load_rig_config
+from pybench.rig.simulator import RigSimulator
 
 DT = 1e-3
 T0_US = 1_000_000

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from pybench.figures import COMPARISON_FIGURES, RUN_FIGURES, plot_comparison, plot_run
-from pybench.metrics import RunArrays, metrics_from_arrays
+from pybench.analysis.figures import COMPARISON_FIGURES, RUN_FIGURES, plot_comparison, plot_run
+from pybench.analysis.metrics import RunArrays, metrics_from_arrays
 from pybench.trajectories import paper_like
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -11,8 +11,8 @@ import itertools
 import numpy as np
 import pytest
 
-from pybench.logs import read_log
-from pybench.runner import run_scenario
+from pybench.hil.logs import read_log
+from pybench.hil.runner import run_scenario
 from pybench.scenario import LAWS, load_scenario
 
 
@@ -78,7 +78,7 @@ def test_amsmc_keeps_tracking_with_sensors_that_lag(scenario_path, tmp_path, del
     With the pressure low-pass at 6 ms the former AMSMC gains lost the loop at 2
     and 3 samples (35.8 and 50.0 mm, a +-10 V limit cycle), so both values here
     can fail; the 2 mm bound is the robustness set's and the tuning's delay
-    margin (pybench/tuning.py)."""
+    margin (pybench/campaign/tuning.py)."""
     scenario = load_scenario(scenario_path).for_law("amsmc").with_sensor_delay(delay_samples)
     assert all(c.delay_samples == delay_samples for c in
                (scenario.rig.sensors.position, scenario.rig.sensors.pressure, scenario.rig.sensors.velocity))

@@ -15,12 +15,12 @@ import time
 import numpy as np
 import pytest
 
-from pybench.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
-from pybench.lcm_link import LockstepLink, free_udpm_url, import_lcmtypes
-from pybench.logs import read_log
-from pybench.metrics import metrics_from_log, run_arrays_from_log
-from pybench.processes import ControllerProcess, ManagedProcess
-from pybench.runner import lcm_logger_binary
+from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
+from pybench.hil.lcm_link import LockstepLink, free_udpm_url, import_lcmtypes
+from pybench.hil.logs import read_log
+from pybench.analysis.metrics import metrics_from_log, run_arrays_from_log
+from pybench.hil.processes import ControllerProcess, ManagedProcess
+from pybench.hil.runner import lcm_logger_binary
 from pybench.trajectories import paper_like
 
 

@@ -1,4 +1,4 @@
-"""Identification of the control model's valve polynomials (pybench.identify)."""
+"""Identification of the control model's valve polynomials (pybench.rig.identify)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 from numpy.polynomial import Polynomial
 from numpy.testing import assert_allclose
 
-from pybench.identify import (
+from pybench.rig.identify import (
     MARKER_BEGIN,
     MARKER_END,
     extract_model_block,
@@ -24,7 +24,7 @@ from pybench.identify import (
     splice_model_block,
     write_model_block,
 )
-from pybench.rig_config import load_rig_config
+from pybench.rig.rig_config import load_rig_config
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG_FILE = ROOT / "config" / "reference_rig.toml"
@@ -89,7 +89,7 @@ def test_fit_error_between_the_measured_points_stays_near_the_reported_one(ident
 
 
 def _reference_valve_flow(u, p):
-    from pybench.valve import ServoValve
+    from pybench.rig.valve import ServoValve
 
     return ServoValve.from_rig(RIG).mass_flow(u, p)
 
@@ -120,7 +120,7 @@ def test_fit_with_non_positive_psi_is_refused(name, psi_pos, psi_neg):
 
 
 def test_cli_refuses_a_non_positive_fit_and_leaves_the_file_alone(tmp_path, capsys, monkeypatch):
-    import pybench.identify as identify
+    import pybench.rig.identify as identify
 
     out = tmp_path / "controller.toml"
     original = f"[controller]\n{MARKER_BEGIN}\nold = 1\n{MARKER_END}\n"

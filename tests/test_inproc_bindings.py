@@ -13,11 +13,11 @@ import math
 import numpy as np
 import pytest
 
-from pybench.inproc import load_bindings
-from pybench.lcm_link import Channels, LockstepLink, free_udpm_url
-from pybench.processes import ControllerProcess
-from pybench.rig_config import load_rig_config
-from pybench.simulator import RigSimulator
+from pybench.campaign.inproc import load_bindings
+from pybench.hil.lcm_link import Channels, LockstepLink, free_udpm_url
+from pybench.hil.processes import ControllerProcess
+from pybench.rig.rig_config import load_rig_config
+from pybench.rig.simulator import RigSimulator
 
 T0_US = 1_000_000
 DT_US = 1000

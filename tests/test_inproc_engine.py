@@ -18,13 +18,13 @@ import numpy as np
 import pytest
 
 from pybench.cli import main
-from pybench.lcm_link import free_udpm_url, import_lcmtypes
-from pybench.logs import LogContents, check_complete, read_log
-from pybench.metrics import metrics_from_log
-from pybench.plant_node import run_plant
-from pybench.runner import run_scenario
+from pybench.hil.lcm_link import free_udpm_url, import_lcmtypes
+from pybench.hil.logs import LogContents, check_complete, read_log
+from pybench.analysis.metrics import metrics_from_log
+from pybench.hil.plant_node import run_plant
+from pybench.hil.runner import run_scenario
 from pybench.scenario import LAWS, load_scenario
-from pybench.schedule import T0_US, RunError
+from pybench.hil.schedule import T0_US, RunError
 
 # Measured by the process around its transport (or the run's wall time): not the control's.
 WALL_CLOCK_METRICS = {"latency_median_us", "latency_p99_us", "compute_median_us", "compute_p99_us",
@@ -157,12 +157,12 @@ def test_a_changed_input_changes_the_commands(paper, tmp_path):
 
 
 def test_the_inproc_log_reads_back_as_the_messages_held_in_memory(paper, tmp_path):
-    from pybench.inproc import run_inproc
+    from pybench.campaign.inproc import run_inproc
     from pybench.scenario import scaled_controller_text
 
     scenario = faulty(paper)
     run = run_inproc(scenario, scaled_controller_text(scenario.controller_path, scenario.law, 1.0, 1.0), "c.toml")
-    from pybench.inproc import write_event_log
+    from pybench.campaign.inproc import write_event_log
 
     contents = read_log(write_event_log(run.contents, tmp_path / "run.lcmlog"))
     assert sorted(contents.channels) == sorted(run.contents.channels)
@@ -210,7 +210,7 @@ def test_a_run_that_raises_names_the_scenario_the_engine_and_the_sample(paper, t
             seen.append(k)
             raise ValueError("stopped by the test")
 
-    from pybench.inproc import run_inproc
+    from pybench.campaign.inproc import run_inproc
     from pybench.scenario import scaled_controller_text
 
     text = scaled_controller_text(paper.controller_path, paper.law, 1.0, 1.0)

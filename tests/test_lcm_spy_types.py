@@ -17,8 +17,8 @@ import subprocess
 
 import pytest
 
-from pybench.lcm_link import import_lcmtypes
-from pybench.runner import run_scenario
+from pybench.hil.lcm_link import import_lcmtypes
+from pybench.hil.runner import run_scenario
 from pybench.scenario import load_scenario
 
 

@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from pybench.lcm_link import Channels, free_udpm_url, import_lcmtypes
-from pybench.logs import (
+from pybench.hil.lcm_link import Channels, free_udpm_url, import_lcmtypes
+from pybench.hil.logs import (
     LogContents,
     channel_kind,
     check_complete,

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pybench.lcm_link import Channels, import_lcmtypes
-from pybench.logs import read_log
-from pybench.metrics import (
+from pybench.hil.lcm_link import Channels, import_lcmtypes
+from pybench.hil.logs import read_log
+from pybench.analysis.metrics import (
     PAPER_TABLE_1,
     RunArrays,
     compute_metrics,

@@ -17,9 +17,9 @@ import time
 import numpy as np
 import pytest
 
-from pybench.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
-from pybench.lcm_link import Channels, LockstepLink, free_udpm_url, import_lcmtypes
-from pybench.processes import ControllerProcess, ManagedProcess, controller_binary
+from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
+from pybench.hil.lcm_link import Channels, LockstepLink, free_udpm_url, import_lcmtypes
+from pybench.hil.processes import ControllerProcess, ManagedProcess, controller_binary
 from pybench.scenario import load_scenario
 
 FOREIGN = 7  # status_t.fault_code: another controller on the channels
@@ -127,7 +127,7 @@ def test_a_second_controller_started_without_the_window_makes_the_running_one_fa
 def test_a_lone_controller_never_faults_on_its_own_messages(controller_file, build_dir, repo_dir):
     """Multicast loops every command and status back to its sender: 2 s of
     lockstep, RUNNING, with its own messages all heard and none counted."""
-    from pybench.plant_node import run_plant
+    from pybench.hil.plant_node import run_plant
 
     url = free_udpm_url()
     scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml", duration_s=2.0)
@@ -144,7 +144,7 @@ def test_a_lone_controller_never_faults_on_its_own_messages(controller_file, bui
 
 def test_the_plant_node_refuses_a_second_source_and_the_run_fails_saying_so(controller_file, build_dir, repo_dir,
                                                                            tmp_path, monkeypatch):
-    import pybench.runner as runner
+    import pybench.hil.runner as runner
 
     real_run_plant = runner.run_plant
     seen = {}

@@ -1,4 +1,4 @@
-"""Loading and validating the rig configuration (pybench.rig_config)."""
+"""Loading and validating the rig configuration (pybench.rig.rig_config)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pybench.rig_config import LoadProfile, MechanicsParameters, RigConfig, load_rig_config
+from pybench.rig.rig_config import LoadProfile, MechanicsParameters, RigConfig, load_rig_config
 
 RIG_FILE = Path(__file__).resolve().parent.parent / "config" / "reference_rig.toml"
 RIG = load_rig_config(RIG_FILE)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from pybench.rig_config import load_rig_config
-from pybench.simulator import PlantState, RigSimulator
+from pybench.rig.rig_config import load_rig_config
+from pybench.rig.simulator import PlantState, RigSimulator
 
 RIG = load_rig_config(Path(__file__).resolve().parent.parent / "config" / "reference_rig.toml")
 DT = 1e-3

@@ -1,4 +1,4 @@
-"""The runner's repeat of a lockstep run whose log came back incomplete (pybench.runner).
+"""The runner's repeat of a lockstep run whose log came back incomplete (pybench.hil.runner).
 
 The logger losing a burst is a rare event on a shared machine and cannot be
 provoked on demand, so the completeness check is made to report a loss on the
@@ -12,9 +12,9 @@ import json
 
 import pytest
 
-import pybench.logs
-from pybench.logs import read_log
-from pybench.runner import LOCKSTEP_LOG_ATTEMPTS, run_scenario
+import pybench.hil.logs
+from pybench.hil.logs import read_log
+from pybench.hil.runner import LOCKSTEP_LOG_ATTEMPTS, run_scenario
 from pybench.scenario import load_scenario
 
 
@@ -27,7 +27,7 @@ def _scenario(write_scenario, mode):
 @pytest.fixture
 def loses_first_attempts(monkeypatch):
     """check_complete reports a loss (an orphan command) for its first ``calls["lose"]`` calls, then the truth."""
-    real = pybench.logs.check_complete
+    real = pybench.hil.logs.check_complete
     calls = {"n": 0, "lose": 1}
 
     def check(contents, prefix=None, unsent_sensor_seqs=()):
@@ -37,7 +37,7 @@ def loses_first_attempts(monkeypatch):
             return dataclasses.replace(result, orphan_commands=(123456,))
         return result
 
-    monkeypatch.setattr(pybench.logs, "check_complete", check)
+    monkeypatch.setattr(pybench.hil.logs, "check_complete", check)
     return calls
 
 

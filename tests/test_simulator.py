@@ -1,4 +1,4 @@
-"""The simulated rig (pybench.simulator, pybench.sensors) against independent references.
+"""The simulated rig (pybench.rig.simulator, pybench.rig.sensors) against independent references.
 
 The whole-model reference is ``rig_reference.ReferenceRig``: the same
 equations written again in plain Python and integrated by scipy's Radau at
@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from pybench.rig_config import load_rig_config
-from pybench.sensors import sensor_channels
-from pybench.simulator import PlantState, RigSimulator
+from pybench.rig.rig_config import load_rig_config
+from pybench.rig.sensors import sensor_channels
+from pybench.rig.simulator import PlantState, RigSimulator
 from rig_reference import ReferenceRig
 
 RIG = load_rig_config(Path(__file__).resolve().parent.parent / "config" / "reference_rig.toml")

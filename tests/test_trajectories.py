@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from pybench.lcm_link import Channels, LockstepLink, free_udpm_url
-from pybench.processes import ControllerProcess
+from pybench.hil.lcm_link import Channels, LockstepLink, free_udpm_url
+from pybench.hil.processes import ControllerProcess
 from pybench.trajectories import (
     MAX_KNOTS,
     Trajectory,

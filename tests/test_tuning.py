@@ -1,4 +1,4 @@
-"""The tuning cost and its delay-margin rule (pybench.tuning), on hand-made metrics."""
+"""The tuning cost and its delay-margin rule (pybench.campaign.tuning), on hand-made metrics."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from pybench.tuning import DELAY_MARGIN_MAX_DYNAMIC_MM, cost, grid, keeps_delay_margin
+from pybench.campaign.tuning import DELAY_MARGIN_MAX_DYNAMIC_MM, cost, grid, keeps_delay_margin
 
 GOOD = {"faults": 0, "log_complete": True, "max_dynamic_error_mm": 0.7, "mean_static_error_mm": 0.2,
         "chatter_hf_rms_v": 0.1}

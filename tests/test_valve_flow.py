@@ -1,4 +1,4 @@
-"""ISO 6358 flow of the simulated servovalve (pybench.valve) against RIG.md.
+"""ISO 6358 flow of the simulated servovalve (pybench.rig.valve) against RIG.md.
 
 The expected values come from the closed-form expressions of RIG.md, written
 again here and in ``rig_reference.reference_flow``, never from the module
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from pybench.rig_config import load_rig_config
-from pybench.valve import ServoValve, chamber_mass_flow, iso6358_mass_flow
+from pybench.rig.rig_config import load_rig_config
+from pybench.rig.valve import ServoValve, chamber_mass_flow, iso6358_mass_flow
 from rig_reference import reference_flow
 
 RIG = load_rig_config(Path(__file__).resolve().parent.parent / "config" / "reference_rig.toml")

@@ -1,4 +1,4 @@
-"""The virtual rig: the register map, Modbus/TCP serving of the running rig, stop/restart (pybench.virtual_rig).
+"""The virtual rig: the register map, Modbus/TCP serving of the running rig, stop/restart (pybench.hil.virtual_rig).
 
 Every test that serves uses real loopback sockets on a free port. Nothing here
 times anything: the rig's progress is read from its own period counter, and
@@ -25,9 +25,9 @@ import pytest
 from numpy.testing import assert_allclose
 from pymodbus.client import ModbusTcpClient
 
-from pybench.rig_config import load_rig_config
-from pybench.simulator import RigSimulator
-from pybench.virtual_rig import (CHANNELS, INPUT_CHANNELS, RegisterMap, VirtualRig, load_register_map,
+from pybench.rig.rig_config import load_rig_config
+from pybench.rig.simulator import RigSimulator
+from pybench.hil.virtual_rig import (CHANNELS, INPUT_CHANNELS, RegisterMap, VirtualRig, load_register_map,
                                  modbus_transaction_bench, register_map_from_dict, virtual_rig_main)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -379,7 +379,7 @@ def test_cli_function_refuses_a_bad_map(tmp_path, capsys):
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_cli_process_stops_on_a_signal_with_exit_status_0(signum):
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "pybench.virtual_rig", "--rig", str(RIG_FILE), "--io", str(IO_FILE),
+    proc = subprocess.Popen([sys.executable, "-m", "pybench.hil.virtual_rig", "--rig", str(RIG_FILE), "--io", str(IO_FILE),
                              "--port", str(port), "--seed", str(SEED)],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -1,5 +1,5 @@
 // amsmc_loop: the loop layer (ControlLoop and its configuration loading) bound
-// into Python with nanobind, for the in-process engine (pybench.inproc).
+// into Python with nanobind, for the in-process engine (pybench.campaign.inproc).
 //
 // It is the same ControlLoop the amsmc-controller process runs, built from the
 // same static libraries: the process is ControlLoop + LCM + a clock, this

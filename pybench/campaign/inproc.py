@@ -2,14 +2,14 @@
 stepped against the simulated rig without any transport.
 
 Same loop, same law, same plant, same events as a lockstep run through the
-real processes (:mod:`pybench.plant_node` and ``amsmc-controller`` over LCM),
+real processes (:mod:`pybench.hil.plant_node` and ``amsmc-controller`` over LCM),
 and the same commands, bit for bit (``tests/test_inproc.py`` holds it to that):
 
 * the loop is ``amsmc_loop.ControlLoop`` (``cpp/python/loop_module.cpp``),
   built by the project's CMake from the same libraries as the process, and
   configured from the same controller file with the same checks;
-* the plant is :class:`pybench.simulator.RigSimulator`'s compiled step;
-* the events are :class:`pybench.schedule.EventSchedule`'s, delivered before
+* the plant is :class:`pybench.rig.simulator.RigSimulator`'s compiled step;
+* the events are :class:`pybench.hil.schedule.EventSchedule`'s, delivered before
   the same samples.
 
 Speed. A Python call per sample would cost more than the plant step, so the
@@ -19,7 +19,7 @@ the bindings' C entry point (``amsmc_loop.on_sensor_address``, through
 ctypes). Only events (ENABLE, the trajectory, e-stops) and the noise refills of
 the simulator come back to Python. The loop records each step's command and
 status in C++; at the end they become the same message arrays that
-:func:`pybench.logs.read_log` makes of a log (:class:`pybench.logs.LogContents`),
+:func:`pybench.hil.logs.read_log` makes of a log (:class:`pybench.hil.logs.LogContents`),
 so metrics and figures come from the one code path both engines share.
 
 Where it differs from HIL: there is no transport, so no message is ever lost
@@ -42,12 +42,12 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from pybench.lcm_link import Channels, build_dir, import_lcmtypes
-from pybench.logs import KIND_SUFFIXES, LogContents, channel_kind, message_dtype, message_row
-from pybench.plant_node import PlantRun, request_message, trajectory_message
+from pybench.hil.lcm_link import Channels, build_dir, import_lcmtypes
+from pybench.hil.logs import KIND_SUFFIXES, LogContents, channel_kind, message_dtype, message_row
+from pybench.hil.plant_node import PlantRun, request_message, trajectory_message
 from pybench.scenario import Scenario
-from pybench.schedule import EventSchedule, RunError
-from pybench.simulator import W_STATE, X_PN, X_PP, X_READINGS, X_V, X_Y, RigSimulator, step_workspace
+from pybench.hil.schedule import EventSchedule, RunError
+from pybench.rig.simulator import W_STATE, X_PN, X_PP, X_READINGS, X_V, X_Y, RigSimulator, step_workspace
 
 __all__ = ["InprocRun", "load_bindings", "run_inproc", "write_event_log"]
 
@@ -120,7 +120,7 @@ class InprocRun:
     plant : PlantRun
         The rig's true state and the applied command per sample (as the LCM engine's).
     contents : LogContents
-        Every message of the run, as :func:`pybench.logs.read_log` would decode
+        Every message of the run, as :func:`pybench.hil.logs.read_log` would decode
         them from its log (``path`` None); ``log_utime`` is sensor time.
     law : str
         The law the loop ran (status_t.law).
@@ -250,7 +250,7 @@ def run_inproc(scenario: Scenario, controller_text: str, controller_source: str,
 
 def _contents(types, schedule: EventSchedule, channels: Channels, records: np.ndarray, reasons, law: str,
               readings: np.ndarray, sent: np.ndarray, events, last_command, safe_command: float) -> LogContents:
-    """The run's messages as :func:`pybench.logs.read_log` returns them (sensor time as log time)."""
+    """The run's messages as :func:`pybench.hil.logs.read_log` returns them (sensor time as log time)."""
     k_sent = np.flatnonzero(sent)
     utimes = schedule.utime(0) + k_sent.astype(np.int64) * schedule.period_us
     sensors = _message_array("sensor", k_sent.size, {
@@ -290,7 +290,7 @@ def write_event_log(contents: LogContents, path: str | Path) -> Path:
 
     Messages go in sensor-time order and, at one sample, as the bench sends
     them and the controller answers: requests and trajectories, the sample, the
-    command, the status. :func:`pybench.logs.read_log`, lcm-logplayer and
+    command, the status. :func:`pybench.hil.logs.read_log`, lcm-logplayer and
     lcm-spy read it as any log.
     """
     import lcm

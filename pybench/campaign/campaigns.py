@@ -36,7 +36,7 @@ scenario ``[trajectory]`` tables (``{ choice = [{ kind = "paper_like" },
 { kind = "sinusoid", amplitude_m = 0.05, ... }] }``; rows hold them as JSON). The whole file, and every draw's scenario,
 is validated before anything runs; a bad key or value is named, with the file.
 
-Each (draw, law) is one run of :func:`pybench.inproc.run_inproc`, a Ray task
+Each (draw, law) is one run of :func:`pybench.campaign.inproc.run_inproc`, a Ray task
 (local by default with one worker per core, or a cluster with ``--address``).
 Its parameters and its noise seed come from the campaign seed and the draw id
 alone, so any worker, any time, computes the same run. A run that raises is
@@ -383,8 +383,8 @@ def _ray_node() -> str:
 
 def run_one(campaign: Campaign, draw_id: int, law: str) -> dict[str, Any]:
     """One (draw, law): its row, whatever happens (an error is recorded, never raised)."""
-    from pybench.inproc import run_inproc
-    from pybench.metrics import count_faults, metrics_from_log
+    from pybench.campaign.inproc import run_inproc
+    from pybench.analysis.metrics import count_faults, metrics_from_log
     from pybench.scenario import scaled_controller_text
 
     start = time.perf_counter()
@@ -395,7 +395,7 @@ def run_one(campaign: Campaign, draw_id: int, law: str) -> dict[str, Any]:
         scenario = campaign.scenario(draw_id, law)
         text = scaled_controller_text(scenario.controller_path, law, scenario.phi_scale, scenario.psi_scale)
         run = run_inproc(scenario, text, str(scenario.controller_path))
-        from pybench.schedule import EventSchedule
+        from pybench.hil.schedule import EventSchedule
 
         statuses = run.contents.of_kind("status")
         try:
@@ -423,7 +423,7 @@ def row_schema(campaign: Campaign):
     (a run that raised or faulted early leaves its metrics null)."""
     import pyarrow as pa
 
-    from pybench.metrics import RunMetrics
+    from pybench.analysis.metrics import RunMetrics
 
     fields = [("run_id", pa.int64()), ("law", pa.string()), ("host", pa.string()), ("pid", pa.int64()),
               ("node", pa.string())]
@@ -525,7 +525,7 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
     resume : bool
         Skip the pairs ``DIR/runs`` already has; without it, ``DIR/runs`` must be empty.
     figures : bool
-        Draw ``DIR/figures/`` (:func:`pybench.figures.plot_campaign`).
+        Draw ``DIR/figures/`` (:func:`pybench.analysis.figures.plot_campaign`).
     run : callable, optional
         ``run(campaign, draw_id, law) -> row``; :func:`run_one` by default.
     """
@@ -578,7 +578,7 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
     summary = summarize(campaign, rows)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
     if figures:
-        from pybench.figures import plot_campaign
+        from pybench.analysis.figures import plot_campaign
 
         plot_campaign(rows, campaign.laws, [p.path for p in campaign.parameters], out / "figures", campaign.name,
                       campaign.outcome.get("max_dynamic_error_mm"), grid=campaign.sampling == "grid")
@@ -611,7 +611,7 @@ def replay_worst(campaign: Campaign, out_dir: str | Path, k: int) -> list[dict]:
     ``DIR/replay/<law>-<run_id>`` for lcm-spy and lcm-logplayer; ``DIR/replay.json``
     lists them with any difference.
     """
-    from pybench.runner import run_scenario
+    from pybench.hil.runner import run_scenario
 
     out = Path(out_dir)
     rows = read_runs(out, row_schema(campaign)).to_pylist()

@@ -1,7 +1,7 @@
 """``python -m pybench compare`` (``make demo``): every law on the same scenario,
 our Table 1 beside the paper's.
 
-Each law runs the scenario end to end (:func:`pybench.runner.run_scenario`).
+Each law runs the scenario end to end (:func:`pybench.hil.runner.run_scenario`).
 The table puts our simulated figures next to the paper's experimental ones:
 our ``smc`` (η = 50, as in the paper) against the paper's SMC, ``super-twisting``
 (a second-order sliding mode) against its high-order SMC, ``amsmc`` against
@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from pybench.metrics import PAPER_TABLE_1, PAPER_TABLE_1_SOURCE
+from pybench.analysis.metrics import PAPER_TABLE_1, PAPER_TABLE_1_SOURCE
 from pybench.scenario import LAWS, Scenario
 
 __all__ = ["PAPER_ROW_OF", "compare", "shape_checks"]
@@ -52,8 +52,8 @@ def _cell(value, digits=3) -> str:
 
 def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool = True) -> dict:
     """Run every law in ``laws`` on ``scenario``; print and write the comparison."""
-    from pybench.figures import plot_comparison
-    from pybench.runner import print_metrics_table, run_scenario
+    from pybench.analysis.figures import plot_comparison
+    from pybench.hil.runner import print_metrics_table, run_scenario
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

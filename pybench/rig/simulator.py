@@ -10,7 +10,7 @@ Model (paper section 5.1, made richer the way a real rig is)::
     V_P = V_DP + S_P (l/2 + y),   V_N = V_DN + S_N (l/2 - y)               (35-36)
 
 * q_m is the ISO 6358 net flow of a three-way servovalve with leakage
-  (:mod:`pybench.valve`); u is clipped to the input limit; chamber N gets -u.
+  (:mod:`pybench.rig.valve`); u is clipped to the input limit; chamber N gets -u.
 * u_s is the spool position in volts: u itself, or with the optional
   first-order spool lag ``du_s/dt = (u - u_s) / tau_spool``.
 * F_stop is a penalty contact at y = +-l/2: ``K d + C(d) v`` with d the
@@ -39,7 +39,7 @@ check the identity above, which is what eq. 34 implies.
 Integration. Each :meth:`RigSimulator.advance` call holds u constant over dt
 (zero-order hold) and integrates with ``ceil(dt / substep_limit_s)`` equal
 fixed-step RK4 sub-steps, all inside one compiled numba call; the sensor
-readings (:mod:`pybench.sensors`) are taken at the end of the step.
+readings (:mod:`pybench.rig.sensors`) are taken at the end of the step.
 :meth:`RigSimulator.simulate` runs a whole open-loop input sequence through
 the same compiled step and gives bit-identical results. The reference rig uses
 0.2 ms sub-steps (5 per 1 ms sample, ``[simulator] max_substep_s``). The
@@ -70,10 +70,10 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from pybench.rig_config import RigConfig
-from pybench.sensors import (N_SENSOR_PARAMETERS, NoiseStream, measure_channels, sensor_channels,
+from pybench.rig.rig_config import RigConfig
+from pybench.rig.sensors import (N_SENSOR_PARAMETERS, NoiseStream, measure_channels, sensor_channels,
                              sensor_parameter_array)
-from pybench.valve import (N_VALVE_CONSTANTS, V_P_EXHAUST, V_U_LIMIT, ServoValve, chamber_mass_flow,
+from pybench.rig.valve import (N_VALVE_CONSTANTS, V_P_EXHAUST, V_U_LIMIT, ServoValve, chamber_mass_flow,
                            valve_constant_array)
 
 __all__ = [
@@ -88,7 +88,7 @@ __all__ = [
 # The simulator keeps everything its compiled step needs in one float64
 # workspace, so that a step is a single compiled call with a single array
 # argument (each array argument costs dispatch time):
-#   [0, N_VALVE_CONSTANTS)          valve constants (pybench.valve layout)
+#   [0, N_VALVE_CONSTANTS)          valve constants (pybench.rig.valve layout)
 #   [N_VALVE_CONSTANTS, W_SENSORS)  plant parameters P_*
 #   [W_SENSORS, W_STATE)            sensor parameters, 4 x N_SENSOR_PARAMETERS
 #   [W_STATE, W_NOISE)              kernel state X_*, relative to W_STATE
@@ -391,7 +391,7 @@ def _advance_kernel(w, u):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def step_workspace(w, u):  # pragma: no cover - compiled
-    """One step of a simulator's workspace with u held, from compiled code (pybench.inproc).
+    """One step of a simulator's workspace with u held, from compiled code (pybench.campaign.inproc).
 
     The same step as :meth:`RigSimulator.advance`; the caller reads the state at
     ``w[W_STATE + X_Y]``... and the readings at ``w[W_STATE + X_READINGS]``...,
@@ -589,7 +589,7 @@ class RigSimulator:
         self._sample = sample = _new_tuple(SensorSample, sample)
         return state, sample
 
-    # -- for compiled closed-loop engines (pybench.inproc) -----------------------
+    # -- for compiled closed-loop engines (pybench.campaign.inproc) -----------------------
     @property
     def workspace(self) -> np.ndarray:
         """The compiled step's float64 workspace (layout: the module's W_* and X_* constants)."""

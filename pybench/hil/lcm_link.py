@@ -18,7 +18,7 @@ import lcm
 
 __all__ = ["Channels", "LockstepLink", "build_dir", "free_udpm_url", "import_lcmtypes"]
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def build_dir() -> Path:

@@ -3,7 +3,7 @@
 Each law gets a grid of 12 candidate gain sets over its own parameters, and
 every candidate runs the same scenario (the paper-like trajectory on the
 simulated rig, with sensor noise, in lockstep) through the real processes
-(:func:`pybench.runner.run_scenario`). The winner minimises one cost, the
+(:func:`pybench.hil.runner.run_scenario`). The winner minimises one cost, the
 same for all laws:
 
     J = max_dynamic_error_mm + 2 * mean_static_error_mm + 2 mm/V * chatter_hf_rms_v
@@ -168,7 +168,7 @@ def cost(metrics: dict, lagged: dict | None = None) -> float:
 def tune(scenario: Scenario, out_dir: str | Path, laws=("smc", "smc-boundary", "super-twisting", "amsmc"),
          rounds=(1, 2)) -> dict:
     """Run every law's grids on ``scenario``; returns and writes the results."""
-    from pybench.runner import run_scenario
+    from pybench.hil.runner import run_scenario
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

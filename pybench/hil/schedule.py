@@ -7,9 +7,9 @@ this order: ENABLE, the trajectory (one sample after ENABLE), e-stops. Then
 sample k goes to the controller, unless it is dropped (a sensor dropout: a seq
 gap), and with its position NaN on a ``sensor_nan`` fault.
 
-The LCM engine (:mod:`pybench.plant_node`) publishes each event on its channel
+The LCM engine (:mod:`pybench.hil.plant_node`) publishes each event on its channel
 just before the sample it belongs to; the in-process engine
-(:mod:`pybench.inproc`) calls the loop with it at the same point. Loads and
+(:mod:`pybench.campaign.inproc`) calls the loop with it at the same point. Loads and
 sensor delays are the rig's (``[load]``, ``sensors.*.delay_samples``), played
 by the one simulator both engines step, at the same sample indices.
 

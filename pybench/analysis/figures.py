@@ -1,7 +1,7 @@
 """Figures of a run like the paper's Figures 2-14, and a comparison of runs.
 
-:func:`plot_run` draws one run (a :class:`pybench.metrics.RunArrays`, e.g.
-from :func:`pybench.metrics.run_arrays_from_log`) into one PNG per quantity,
+:func:`plot_run` draws one run (a :class:`pybench.analysis.metrics.RunArrays`, e.g.
+from :func:`pybench.analysis.metrics.run_arrays_from_log`) into one PNG per quantity,
 with the paper's figure numbers (SMC: Figs. 2-6, AMSMC: Figs. 7-14):
 
 ========================  ===========================================  ============
@@ -20,7 +20,7 @@ file                      content                                      paper
 Static stages (rests) are shaded grey when the run knows them. Quantities a
 law does not have (θ̂ for SMC) are drawn as a note, so every run has the same
 files. :func:`plot_comparison` puts every run's error and u side by side and
-draws the Table 1 metrics next to the paper's (:data:`pybench.metrics.PAPER_TABLE_1`).
+draws the Table 1 metrics next to the paper's (:data:`pybench.analysis.metrics.PAPER_TABLE_1`).
 
 Figures are drawn on :class:`matplotlib.figure.Figure` objects with the Agg
 renderer: no pyplot state, no display needed.
@@ -35,7 +35,7 @@ from typing import Mapping
 import numpy as np
 from matplotlib.figure import Figure
 
-from pybench.metrics import PAPER_TABLE_1, RunArrays, RunMetrics, metrics_from_arrays
+from pybench.analysis.metrics import PAPER_TABLE_1, RunArrays, RunMetrics, metrics_from_arrays
 
 __all__ = ["CAMPAIGN_FIGURES", "COMPARISON_FIGURES", "RUN_FIGURES", "plot_campaign", "plot_comparison", "plot_run"]
 
@@ -221,7 +221,7 @@ def plot_comparison(runs: Mapping[str, RunArrays], out_dir: str | Path,
         Created when missing.
     metrics : mapping of str to RunMetrics, optional
         Metrics per label; missing ones are computed with
-        :func:`pybench.metrics.metrics_from_arrays` (default cut-off) when the
+        :func:`pybench.analysis.metrics.metrics_from_arrays` (default cut-off) when the
         run has a static mask, else shown as absent.
     title : str
         Put at the top of both figures.
@@ -319,7 +319,7 @@ def plot_campaign(rows: list[dict], laws, parameters, out_dir: str | Path, title
     Parameters
     ----------
     rows : list of dict
-        The campaign's rows (``pybench.campaign.read_runs(...).to_pylist()``).
+        The campaign's rows (``pybench.campaign.campaigns.read_runs(...).to_pylist()``).
     laws : sequence of str
     parameters : sequence of str
         Parameter paths (the rows' ``p.<path>`` columns).

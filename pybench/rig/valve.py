@@ -46,7 +46,7 @@ import numpy as np
 from numba import njit
 from scipy.optimize import brentq
 
-from pybench.rig_config import GasParameters, RigConfig, ValveParameters
+from pybench.rig.rig_config import GasParameters, RigConfig, ValveParameters
 
 __all__ = ["N_VALVE_CONSTANTS", "ServoValve", "chamber_mass_flow", "iso6358_mass_flow", "valve_constant_array"]
 

@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pybench.lcm_link import build_dir
+from pybench.hil.lcm_link import build_dir
 
 __all__ = ["ControllerProcess", "ManagedProcess", "controller_binary"]
 
@@ -127,7 +127,7 @@ class ControllerProcess(ManagedProcess):
     config : path
         Controller TOML file.
     url : str
-        LCM URL (use :func:`pybench.lcm_link.free_udpm_url` for isolation).
+        LCM URL (use :func:`pybench.hil.lcm_link.free_udpm_url` for isolation).
     extra_args : list of str
         More command-line options (``--law``, ``--clock``, ...).
     realtime : bool

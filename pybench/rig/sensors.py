@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from pybench.rig_config import RigConfig
+from pybench.rig.rig_config import RigConfig
 
 __all__ = [
     "CHANNEL_NAMES",

@@ -18,7 +18,7 @@ Modes:
 
 Sample k is taken at run time ``t = k T`` and stamped ``utime = T0 + k T``
 (microseconds, T0 = 1 s so that no utime is 0); the events and where they fall
-are :class:`pybench.schedule.EventSchedule`'s, which the in-process engine
+are :class:`pybench.hil.schedule.EventSchedule`'s, which the in-process engine
 plays too. The true state at every sample and the command applied after it
 are saved as ``truth.npz`` for the report.
 """
@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pybench.lcm_link import Channels, import_lcmtypes
+from pybench.hil.lcm_link import Channels, import_lcmtypes
 from pybench.scenario import Scenario, load_scenario
-from pybench.schedule import T0_US, EventSchedule, RunError
-from pybench.simulator import RigSimulator
+from pybench.hil.schedule import T0_US, EventSchedule, RunError
+from pybench.rig.simulator import RigSimulator
 
 __all__ = ["PlantRun", "T0_US", "plant_main", "request_message", "run_plant", "trajectory_message"]
 

@@ -404,21 +404,21 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
     Each status is joined with the sample it used (``status.sensor_seq`` =
     ``sensor.seq``) and the command computed in the same step
     (``status.seq`` = ``command.seq``); steps missing either are dropped (see
-    :func:`pybench.logs.check_complete`). Position and pressures come from the
+    :func:`pybench.hil.logs.check_complete`). Position and pressures come from the
     sample (measured), the reference ``reference[0]``, ĉ, θ̂ and S from the
     status, u from the command. Rows are in controller time order.
 
     Parameters
     ----------
-    contents : pybench.logs.LogContents
-        From :func:`pybench.logs.read_log`.
+    contents : pybench.hil.logs.LogContents
+        From :func:`pybench.hil.logs.read_log`.
     trajectory : pybench.trajectories.Trajectory, optional
         The trajectory the run tracked. With it, ``t_s`` is on the
         trajectory's time axis, ``static_mask`` is its stage split and
         ``tracking_mask`` marks the RUNNING steps with that trajectory active.
         Without it, ``t_s`` starts at 0 at the first step and both masks are None.
     prefix : str, optional
-        Channel prefix (see :meth:`pybench.logs.LogContents.of_kind`).
+        Channel prefix (see :meth:`pybench.hil.logs.LogContents.of_kind`).
     trajectory_seq : int, optional
         Which trajectory (``status_t.trajectory_seq``); default: the only one
         the statuses show.

@@ -8,18 +8,18 @@
    every message; see ``cpp/apps/logger_main.cpp``) records
    every channel into ``DIR/run.lcmlog``; ``amsmc-controller`` starts with the
    scenario's controller file (law set, valve polynomials scaled for model-error
-   runs: ``DIR/controller.toml``); the plant (:func:`pybench.plant_node.run_plant`)
+   runs: ``DIR/controller.toml``); the plant (:func:`pybench.hil.plant_node.run_plant`)
    runs the rig in this process, in lockstep or real time, with a progress bar
    on runs longer than a second.
 3. Everything is stopped cleanly, whatever happens (Ctrl-C included): the
    controller with SIGTERM (it publishes its safe command and prints its
    counters), the logger with SIGINT (it flushes), SIGKILL after a grace period.
 4. The log is read back and checked for completeness; the metrics
-   (:mod:`pybench.metrics`) are computed from it, as on a real rig (measured
+   (:mod:`pybench.analysis.metrics`) are computed from it, as on a real rig (measured
    position against the reference); the figures are drawn; ``DIR/metrics.json``
    holds the metrics, the pass criteria and the verdict.
 
-``--engine inproc`` replaces step 2 with :func:`pybench.inproc.run_inproc`
+``--engine inproc`` replaces step 2 with :func:`pybench.campaign.inproc.run_inproc`
 (the same ControlLoop in this process, no transport) and step 4's log with the
 same messages held in memory (written as ``run.lcmlog`` with ``--log``); the
 metrics, figures and ``metrics.json`` come from the same code.
@@ -39,11 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pybench.lcm_link import Channels, build_dir, free_udpm_url, import_lcmtypes
-from pybench.plant_node import run_plant
-from pybench.processes import ControllerProcess, ManagedProcess
+from pybench.hil.lcm_link import Channels, build_dir, free_udpm_url, import_lcmtypes
+from pybench.hil.plant_node import run_plant
+from pybench.hil.processes import ControllerProcess, ManagedProcess
 from pybench.scenario import Scenario, scaled_controller_text
-from pybench.schedule import EventSchedule, RunError
+from pybench.hil.schedule import EventSchedule, RunError
 
 __all__ = ["ENGINES", "RunResult", "lcm_logger_binary", "logger_binary", "print_metrics_table", "run_scenario"]
 
@@ -154,7 +154,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     engine : str
         ``"lcm"`` (default): the real processes over LCM, every message logged
         (HIL). ``"inproc"``: the same ControlLoop bound into Python, stepped
-        against the same rig with the same events (:mod:`pybench.inproc`);
+        against the same rig with the same events (:mod:`pybench.campaign.inproc`);
         lockstep scenarios only.
     log : bool
         inproc: also write ``run.lcmlog`` (lcm-logger format) of every message.
@@ -168,9 +168,9 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     RunError
         The run raised: the message names the scenario, the engine and the sample.
     """
-    from pybench.figures import plot_run
-    from pybench.logs import check_complete
-    from pybench.metrics import RunMetrics, metrics_from_log, run_arrays_from_log
+    from pybench.analysis.figures import plot_run
+    from pybench.hil.logs import check_complete
+    from pybench.analysis.metrics import RunMetrics, metrics_from_log, run_arrays_from_log
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -192,7 +192,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
             scenario, controller_file, log_path, progress, schedule.unsent_sensor_seqs)
         written_log: Path | None = log_path
     else:
-        from pybench.inproc import run_inproc, write_event_log
+        from pybench.campaign.inproc import run_inproc, write_event_log
 
         bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
         try:
@@ -259,7 +259,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
 
 def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool, unsent):
     """The lcm engine: the processes, with the deterministic repeat of a lockstep run whose log is incomplete."""
-    from pybench.logs import check_complete, read_log
+    from pybench.hil.logs import check_complete, read_log
 
     # The logger must keep every message. LCM drops what a subscriber has not
     # dispatched once its queue holds 30 messages (about 1.5 ms of a lockstep

@@ -9,12 +9,12 @@ import socket
 import sys
 from pathlib import Path
 
-from pybench.lcm_link import build_dir
-from pybench.processes import ManagedProcess
+from pybench.hil.lcm_link import build_dir
+from pybench.hil.processes import ManagedProcess
 
 __all__ = ["HwioProcess", "VirtualRigProcess", "free_tcp_port", "hwio_binary", "modbus_bench"]
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 HWIO_CONFIG = REPO / "config" / "hwio_virtual_rig.toml"
 RIG_CONFIG = REPO / "config" / "reference_rig.toml"
 

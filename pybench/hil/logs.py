@@ -29,7 +29,7 @@ from typing import Iterable
 import lcm
 import numpy as np
 
-from pybench.lcm_link import Channels, import_lcmtypes
+from pybench.hil.lcm_link import Channels, import_lcmtypes
 
 __all__ = [
     "KIND_SUFFIXES",
@@ -167,7 +167,7 @@ def read_log(path: str | Path, channels: Iterable[str] | Channels | None = None)
     path : str or pathlib.Path
         The log (``lcm-logger`` output or ``lcm.EventLog(path, "w")``).
     channels : iterable of str or Channels, optional
-        Only these channel names (a :class:`pybench.lcm_link.Channels` means
+        Only these channel names (a :class:`pybench.hil.lcm_link.Channels` means
         its five); None decodes every channel of a known kind.
 
     Returns

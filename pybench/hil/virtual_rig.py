@@ -2,7 +2,7 @@
 
 ``amsmc-hwio`` (the C++ hardware I/O driver) talks Modbus/TCP to a remote I/O
 module wired to the real rig. The virtual rig is that module with the
-simulated rig (:class:`pybench.simulator.RigSimulator`) behind it, running in
+simulated rig (:class:`pybench.rig.simulator.RigSimulator`) behind it, running in
 real time, so that the driver, and the controller behind it, can be tested
 end to end without hardware (``python -m pybench virtual-rig``).
 
@@ -68,8 +68,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pybench.rig_config import RigConfig, load_rig_config
-from pybench.simulator import RigSimulator
+from pybench.rig.rig_config import RigConfig, load_rig_config
+from pybench.rig.simulator import RigSimulator
 
 __all__ = [
     "CHANNELS",
@@ -97,7 +97,7 @@ COUNT_MAX = 65535
 MAX_CATCH_UP_PERIODS = 100
 """Periods the loop catches up without sleeping before it skips instead (0.1 s at 1 ms)."""
 
-_REPO = Path(__file__).resolve().parents[1]
+_REPO = Path(__file__).resolve().parents[2]
 _STOP_TIMEOUT_S = 5.0  # s: how long stop() waits for each thread before it reports a hang
 _SETTLE_ITERATIONS = 1000  # loop turns stop() waits at most for accepted connections to be set up
 _START_TIMEOUT_S = 10.0  # s: how long start() waits for the server to listen
@@ -742,8 +742,8 @@ def virtual_rig_main(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m pybench.virtual_rig``: the same as ``python -m pybench virtual-rig``."""
-    parser = argparse.ArgumentParser(prog="python -m pybench.virtual_rig",
+    """``python -m pybench.hil.virtual_rig``: the same as ``python -m pybench virtual-rig``."""
+    parser = argparse.ArgumentParser(prog="python -m pybench.hil.virtual_rig",
                                      description="Serve the simulated rig as a Modbus/TCP remote I/O module.")
     add_virtual_rig_arguments(parser)
     return virtual_rig_main(parser.parse_args(argv))

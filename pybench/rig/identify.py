@@ -14,7 +14,7 @@ polynomials by least squares and writes them into the controller's TOML file.
 Measurement
     u over ``{-u_lim, ..., -0.5, 0, 0.5, ..., u_lim}`` V (0.5 V steps) and p
     over the working range in 5 kPa steps, through the simulator's own valve
-    function (:meth:`pybench.valve.ServoValve.mass_flow`). Optional Gaussian
+    function (:meth:`pybench.rig.valve.ServoValve.mass_flow`). Optional Gaussian
     measurement noise (seeded); the committed file comes from a noise-free
     measurement so that it is reproducible.
 
@@ -63,8 +63,8 @@ import numpy as np
 from numpy.polynomial import Chebyshev, Polynomial
 from numpy.polynomial import chebyshev as cheb
 
-from pybench.rig_config import RigConfig, load_rig_config
-from pybench.valve import ServoValve
+from pybench.rig.rig_config import RigConfig, load_rig_config
+from pybench.rig.valve import ServoValve
 
 __all__ = [
     "MARKER_BEGIN",

@@ -1,0 +1,1 @@
+"""What a run gives: metrics, figures, the comparison table and the offline report."""
