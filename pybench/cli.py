@@ -10,6 +10,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from pybench.scenario import LAWS
+
 __all__ = ["build_parser", "main"]
 
 
@@ -65,11 +67,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from pybench.scenario import load_scenario
+    from pybench.campaign.campaigns import CampaignError
     from pybench.campaign.tuning import tune
+    from pybench.scenario import ScenarioError, load_scenario
 
-    tune(load_scenario(args.scenario), args.out, laws=args.law or ("smc", "smc-boundary", "super-twisting", "amsmc"),
-         rounds=tuple(args.round or (1, 2)))
+    if args.trials < 1 or args.set_size < 0:
+        print(f"pybench tune: --trials must be >= 1 and --set-size >= 0, got {args.trials} and {args.set_size}",
+              file=sys.stderr)
+        return 2
+    try:
+        scenario = load_scenario(args.scenario)
+        tune(scenario, args.out, laws=tuple(args.law or LAWS), trials=args.trials, set_size=args.set_size,
+             robustness=args.robustness, seed=args.seed, workers=args.workers, address=args.address,
+             progress=not args.no_progress)
+    except (ScenarioError, CampaignError) as error:
+        print(f"pybench tune: {error}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -142,11 +155,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_compare)
 
-    p = sub.add_parser("tune", help="the same tuning grid for every law on one scenario (slow: 12 runs a law)")
-    p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_like.toml")
-    p.add_argument("--out", required=True, help="directory for the runs and tuning.json")
-    p.add_argument("--law", action="append", help="only this law (repeatable)")
-    p.add_argument("--round", action="append", type=int, choices=(1, 2), help="only this round (repeatable)")
+    p = sub.add_parser("tune", help="every law tuned by seeded TPE with the same trial budget over a robustness set")
+    p.add_argument("scenario", help="the nominal scenario, e.g. scenarios/paper_like.toml")
+    p.add_argument("--out", required=True, help="directory for trials.jsonl, tuning.json, pareto.json and the files")
+    p.add_argument("--law", action="append", choices=LAWS, help="only this law (repeatable)")
+    p.add_argument("--trials", type=int, default=200, help="trials per law (default 200)")
+    p.add_argument("--set-size", type=int, default=16, help="draws of the robustness campaign besides the nominal run")
+    p.add_argument("--robustness", help="the campaign the set's draws come from (default campaigns/robustness.toml)")
+    p.add_argument("--seed", type=int, default=2026, help="the TPE sampler's seed")
+    p.add_argument("--workers", type=int, help="local Ray CPUs (default: every core)")
+    p.add_argument("--address", help="an existing Ray cluster")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("campaign", help="many in-process runs over a rig's spread, on Ray, streamed to DIR/runs")

@@ -380,14 +380,16 @@ def read_toml(path: Path, error: type[ValueError], kind: str) -> dict:
         raise error(f"{path}: {failure}") from failure
 
 
-def scaled_controller_text(controller_path: Path, law: str, phi_scale: float, psi_scale: float) -> str:
-    """The controller file with the law set and the valve polynomials scaled.
+def scaled_controller_text(controller_path: Path, law: str, phi_scale: float, psi_scale: float,
+                           text: str | None = None) -> str:
+    """The controller file (or ``text``, a controller file's contents, named
+    ``controller_path`` in errors) with the law set and the valve polynomials scaled.
 
     The scales model a controller whose identified valve is off (the
     robustness set: phi +-15 %, psi +-5 %); the rest of the file is kept
     byte for byte.
     """
-    text = controller_path.read_text()
+    text = controller_path.read_text() if text is None else text
 
     def scale(key: str, factor: float, body: str) -> str:
         pattern = re.compile(rf"^({key}\s*=\s*)\[([^\]]*)\]", re.MULTILINE)

@@ -1,41 +1,133 @@
-"""The tuning cost and its delay-margin rule (pybench.campaign.tuning), on hand-made metrics."""
+"""The tuner (pybench.campaign.tuning): its cost on hand-made runs, the Pareto front
+against a brute-force reference, search spaces that only ever give controller files
+the real loop accepts, the warm start at the shipped gains, and a smoke-sized study
+on Ray that writes every trial."""
 
 from __future__ import annotations
 
+import json
 import math
+import random
 
+import numpy as np
 import pytest
 
-from pybench.campaign.tuning import DELAY_MARGIN_MAX_DYNAMIC_MM, cost, grid, keeps_delay_margin
+from pybench.campaign.tuning import (DISQUALIFIED, SPACES, cost, pareto_front, set_values, shipped_params, tune,
+                                     values_of)
+from pybench.scenario import LAWS, load_scenario
 
-GOOD = {"faults": 0, "log_complete": True, "max_dynamic_error_mm": 0.7, "mean_static_error_mm": 0.2,
-        "chatter_hf_rms_v": 0.1}
-
-
-def test_cost_is_the_documented_sum():
-    assert cost(GOOD) == pytest.approx(0.7 + 2 * 0.2 + 2 * 0.1)
+GOOD = {"outcome": "ok", "max_dynamic_error_mm": 0.7, "mean_static_error_mm": 0.2, "chatter_hf_rms_v": 0.1}
 
 
-@pytest.mark.parametrize("change", [{"faults": 1}, {"log_complete": False}, {"chatter_hf_rms_v": math.nan}])
-def test_a_fault_an_incomplete_log_or_a_missing_figure_is_ineligible(change):
-    assert cost({**GOOD, **change}) == math.inf
+def runs_with(dyn, static, hf):
+    return [{**GOOD, "max_dynamic_error_mm": d, "mean_static_error_mm": s, "chatter_hf_rms_v": h}
+            for d, s, h in zip(dyn, static, hf)]
 
 
-def test_the_delay_margin_admits_up_to_2_mm_or_twice_the_nominal_error():
-    lagged = {**GOOD, "max_dynamic_error_mm": DELAY_MARGIN_MAX_DYNAMIC_MM}
-    assert keeps_delay_margin(GOOD, lagged) and cost(GOOD, lagged) == cost(GOOD)
-    assert not keeps_delay_margin(GOOD, {**lagged, "max_dynamic_error_mm": 2.01})
-    assert cost(GOOD, {**lagged, "max_dynamic_error_mm": 35.8}) == math.inf  # the old 6 ms filter's failure
-    slow = {**GOOD, "max_dynamic_error_mm": 16.0}  # classic SMC's level: the bound is twice its own error
-    assert keeps_delay_margin(slow, {**GOOD, "max_dynamic_error_mm": 31.9})
-    assert not keeps_delay_margin(slow, {**GOOD, "max_dynamic_error_mm": 32.1})
+def test_the_cost_is_the_documented_sum_of_p95s():
+    dyn = np.linspace(0.5, 2.4, 20)  # p95 of 20 evenly spaced values: linear interpolation
+    static, hf = np.linspace(0.0, 0.19, 20), np.linspace(0.1, 1.05, 20)
+    score = cost(runs_with(dyn, static, hf))
+    p95 = lambda lo, hi: lo + 0.95 * (hi - lo)  # noqa: E731 - np.percentile's linear rule on a uniform grid
+    assert score["qualified"] and score["losses"] == 0
+    assert score["p95_dynamic_mm"] == pytest.approx(p95(0.5, 2.4))
+    assert score["cost"] == pytest.approx(p95(0.5, 2.4) + 2 * p95(0.0, 0.19) + 2 * p95(0.1, 1.05))
 
 
-@pytest.mark.parametrize("change", [{"faults": 2}, {"log_complete": False}, {"max_dynamic_error_mm": math.nan}])
-def test_a_lagged_run_that_faults_or_is_incomplete_loses_the_margin(change):
-    assert not keeps_delay_margin(GOOD, {**GOOD, **change})
+def test_one_loss_of_loop_or_error_in_the_set_disqualifies():
+    runs = runs_with([0.5] * 16, [0.0] * 16, [0.1] * 16)
+    lost = cost(runs + [{**GOOD, "outcome": "loss_of_loop", "max_dynamic_error_mm": 40.0}])
+    assert not lost["qualified"] and lost["losses"] == 1 and lost["p95_dynamic_mm"] is None
+    assert lost["cost"] == pytest.approx(DISQUALIFIED + 10 + 0.5 / 10)
+    errored = cost(runs + [{"outcome": "error", "error": "RunError"}])
+    assert not errored["qualified"] and errored["errors"] == 1
+    # Worse losses score worse, so TPE learns the direction.
+    many = cost([{**GOOD, "outcome": "loss_of_loop", "max_dynamic_error_mm": 80.0}] * 17)
+    assert many["cost"] > lost["cost"] > cost(runs)["cost"]
 
 
-@pytest.mark.parametrize("law", ["smc", "smc-boundary", "super-twisting", "amsmc"])
-def test_every_law_gets_the_same_number_of_candidates(law):
-    assert len(grid(law, 1)) == len(grid(law, 2)) == 12
+def test_the_pareto_front_is_the_non_dominated_set():
+    rng = random.Random(4)
+    points = [(rng.uniform(0, 10), rng.uniform(0, 10)) for _ in range(300)] + [(1.0, 5.0), (1.0, 5.0)]
+    front = set(pareto_front(points))
+
+    def dominated(i):
+        return any(q[0] <= points[i][0] and q[1] <= points[i][1] and q != points[i] for q in points)
+
+    reference = {i for i in range(len(points)) if not dominated(i)}
+    # Ties: one of two equal points is kept.
+    assert {points[i] for i in front} == {points[i] for i in reference}
+    assert len(front) == len({points[i] for i in reference})
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_every_point_of_a_space_gives_a_file_the_real_loop_accepts(law, repo_dir, build_dir):
+    from pybench.campaign.inproc import load_bindings
+
+    bindings = load_bindings()
+    base = (repo_dir / "config" / "reference_controller.toml").read_text()
+    rng = np.random.default_rng(7)
+    space = SPACES[law]
+    corners = [{k: (lo if (i >> j) & 1 else hi) for j, (k, (lo, hi, _)) in enumerate(space.items())}
+               for i in (0, (1 << len(space)) - 1)]
+    randoms = [{k: float(np.exp(rng.uniform(np.log(lo), np.log(hi))) if log else rng.uniform(lo, hi))
+                for k, (lo, hi, log) in space.items()} for _ in range(40)]
+    for point in corners + randoms:
+        text = base
+        for table, values in values_of(law, point).items():
+            text = set_values(text, table, values)
+        bindings.ControlLoop.from_toml(text, "candidate", law=law)  # raises ConfigError naming the key
+
+
+@pytest.mark.parametrize("law", ["smc", "smc-boundary", "super-twisting"])
+def test_the_warm_start_is_the_shipped_gain_set(law, repo_dir):
+    import tomllib
+
+    text = (repo_dir / "config" / "reference_controller.toml").read_text()
+    table = {"smc": "smc", "smc-boundary": "smc_boundary", "super-twisting": "super_twisting"}[law]
+    shipped = tomllib.loads(text)[table]
+    again = values_of(law, shipped_params(law, text))[table]
+    for key, value in again.items():
+        assert np.allclose(value, shipped[key], rtol=1e-12), key
+
+
+def test_set_values_keeps_comments_and_appends_missing_keys():
+    text = "[a]\nx = 1.0   # note\n\n[b]\ny = 2.0\n"
+    out = set_values(text, "a", {"x": 3.0, "z": [1, 2], "mode": "damped", "on": True})
+    assert out.startswith("[a]\nx = 3.0   # note\n")
+    assert 'z = [1.0, 2.0]\nmode = "damped"\non = true\n' in out and out.endswith("[b]\ny = 2.0\n")
+
+
+@pytest.fixture(scope="module")
+def ray_session(build_dir):
+    pytest.importorskip("ray")
+    from pybench.campaign.campaigns import start_local_ray
+    import ray
+
+    start_local_ray(2)
+    yield
+    ray.shutdown()
+
+
+def test_a_smoke_study_scores_every_trial_over_the_set_and_writes_them(ray_session, repo_dir, tmp_path):
+    scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml", duration_s=3.0)
+    seen = []
+    summary = tune(scenario, tmp_path, laws=("super-twisting",), trials=3, set_size=2,
+                   robustness=repo_dir / "campaigns" / "smoke.toml", progress=False, on_trial=seen.append)
+    lines = [json.loads(line) for line in (tmp_path / "trials.jsonl").read_text().splitlines()]
+    assert [r["trial"] for r in lines] == [0, 1, 2] == [r["trial"] for r in seen]
+    assert all(len(r["runs"]) == 3 for r in lines), "the nominal run and 2 draws"
+    assert [r["member"] for r in lines[0]["runs"]] == ["nominal", "draw 1000", "draw 1001"]
+    # Trial 0 is the shipped gain set, and its score is the cost of its own runs.
+    assert lines[0]["values"]["super_twisting"]["lambda"] == pytest.approx(60.0)
+    for r in lines:
+        assert r["cost"] == pytest.approx(cost(r["runs"])["cost"])
+    written = json.loads((tmp_path / "tuning.json").read_text())
+    assert len(written["all"]["super-twisting"]) == 3 and len(written["set"]) == 3
+    assert (tmp_path / "pareto.json").exists() and (tmp_path / "pareto.png").exists()
+    if summary["best"]:
+        best = summary["best"]["super-twisting"]
+        assert best["cost"] == min(r["cost"] for r in lines if r["qualified"])
+        assert (tmp_path / "super-twisting.toml").exists()
+        front = json.loads((tmp_path / "pareto.json").read_text())["fronts"]["super-twisting"]
+        assert front and all(math.isfinite(f["p95_dynamic_mm"]) for f in front)

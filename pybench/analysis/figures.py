@@ -410,3 +410,45 @@ def plot_campaign(rows: list[dict], laws, parameters, out_dir: str | Path, title
         written.append(out / "heatmap.png")
         fig.savefig(written[-1], dpi=_DPI, bbox_inches="tight")
     return written
+
+
+def plot_pareto(results: Mapping[str, list], fronts: Mapping[str, list], path: str | Path,
+                matched: Mapping[str, float] | None = None) -> Path:
+    """Tracking against chattering per law: every qualified tuning trial (p95 dynamic
+    error over the set against its p95 HF RMS of u), the non-dominated front as a line,
+    and the chosen trial (lowest cost) as a star.
+
+    ``results`` maps a law to its trial rows (``pybench.campaign.tuning``), ``fronts`` to
+    its front (``pareto.json``'s ``fronts``). ``matched``: vertical lines, by label, at
+    dynamic errors (mm) where the comparison matches the laws.
+    """
+    fig = Figure(figsize=(7.5, 5))
+    ax = fig.add_subplot()
+    colours = {}
+    for law, rows in results.items():
+        ok = [r for r in rows if r["qualified"]]
+        if not ok:
+            continue
+        points = ax.scatter([r["p95_dynamic_mm"] for r in ok], [r["p95_hf_v"] for r in ok], s=8, alpha=0.35,
+                            label=f"{law}: {len(ok)} of {len(rows)} trials qualified")
+        colours[law] = points.get_facecolor()[0]
+        best = min(ok, key=lambda r: r["cost"])
+        ax.scatter([best["p95_dynamic_mm"]], [best["p95_hf_v"]], marker="*", s=160, color=colours[law],
+                   edgecolor="k", zorder=5)
+    for law, front in fronts.items():
+        if front:
+            ax.step([f["p95_dynamic_mm"] for f in front], [f["p95_hf_v"] for f in front], where="post",
+                    color=colours.get(law), lw=1.5)
+    for label, x in (matched or {}).items():
+        ax.axvline(x, color="k", ls="--", lw=0.8, label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("p95 over the set of the max |e| in the dynamic stage (mm)")
+    ax.set_ylabel("p95 over the set of the HF RMS of u (V)")
+    ax.set_title("tuning trials: tracking against chattering (line: front, star: chosen)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI, bbox_inches="tight")
+    return path

@@ -57,6 +57,7 @@ metrics equal the in-process ones (:func:`replay_worst`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import math
@@ -233,6 +234,25 @@ def start_local_ray(workers: int | None = None) -> None:
              log_to_driver=False)
 
 
+@contextlib.contextmanager
+def ray_session(workers: int | None = None, address: str | None = None):
+    """Ray for the duration of a ``with``: the one already running in this process, else
+    the cluster at ``address``, else a local one (:func:`start_local_ray`), shut down after."""
+    import ray
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            start_local_ray(workers)
+    try:
+        yield ray
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
 def scenario_for(base_path: Path, values: Mapping[str, Any], law: str, noise_seed: int,
                  duration_s: float | None) -> Scenario:
     """The base scenario with one draw's values, the law and the noise seed.
@@ -381,34 +401,48 @@ def _ray_node() -> str:
         return ""
 
 
-def run_one(campaign: Campaign, draw_id: int, law: str) -> dict[str, Any]:
-    """One (draw, law): its row, whatever happens (an error is recorded, never raised)."""
-    from pybench.campaign.inproc import run_inproc
+def run_member(scenario: Scenario, outcome: Mapping[str, float], controller_text: str | None = None) -> dict[str, Any]:
+    """One in-process run of ``scenario``: its metrics, ``saturated_fraction``, ``outcome`` and ``reasons``.
+
+    ``controller_text`` replaces the contents of the scenario's controller file
+    (a tuning candidate); the scenario's law and valve-model scales apply to it.
+    Raises what the run raises.
+    """
     from pybench.analysis.metrics import count_faults, metrics_from_log
+    from pybench.campaign.inproc import run_inproc
+    from pybench.hil.schedule import EventSchedule
     from pybench.scenario import scaled_controller_text
 
+    text = scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale, scenario.psi_scale,
+                                  text=controller_text)
+    run = run_inproc(scenario, text, str(scenario.controller_path))
+    statuses = run.contents.of_kind("status")
+    try:
+        metrics = metrics_from_log(run.contents, scenario.trajectory,
+                                   trajectory_start_utime=EventSchedule(scenario).trajectory_start_utime).to_dict()
+    except ValueError:
+        if not count_faults(statuses["state"]):
+            raise
+        metrics = {"faults": count_faults(statuses["state"])}  # faulted before it tracked: a loss of loop
+    metrics["saturated_fraction"] = saturated_fraction(statuses)
+    verdict, reasons = evaluate_outcome(metrics, outcome)
+    metrics.update(outcome=verdict, reasons="; ".join(reasons))
+    return metrics
+
+
+def run_one(campaign: Campaign, draw_id: int, law: str, controller_text: str | None = None) -> dict[str, Any]:
+    """One (draw, law): its row, whatever happens (an error is recorded, never raised).
+
+    ``controller_text``: a controller file's contents to run instead of the base
+    scenario's controller file (a tuning candidate).
+    """
     start = time.perf_counter()
     row: dict[str, Any] = {"run_id": int(draw_id), "law": law, "host": socket.gethostname(), "pid": os.getpid(),
                            "node": _ray_node()}
     row.update({f"p.{k}": _cell(v) for k, v in campaign.draw(draw_id).items()})
     try:
-        scenario = campaign.scenario(draw_id, law)
-        text = scaled_controller_text(scenario.controller_path, law, scenario.phi_scale, scenario.psi_scale)
-        run = run_inproc(scenario, text, str(scenario.controller_path))
-        from pybench.hil.schedule import EventSchedule
-
-        statuses = run.contents.of_kind("status")
-        try:
-            metrics = metrics_from_log(run.contents, scenario.trajectory,
-                                       trajectory_start_utime=EventSchedule(scenario).trajectory_start_utime).to_dict()
-        except ValueError:
-            if not count_faults(statuses["state"]):
-                raise
-            metrics = {"faults": count_faults(statuses["state"])}  # faulted before it tracked: a loss of loop
-        metrics["saturated_fraction"] = saturated_fraction(statuses)
-        outcome, reasons = evaluate_outcome(metrics, campaign.outcome)
-        row.update(metrics)
-        row.update(outcome=outcome, reasons="; ".join(reasons), error="")
+        row.update(run_member(campaign.scenario(draw_id, law), campaign.outcome, controller_text))
+        row["error"] = ""
     except Exception as error:  # noqa: BLE001 - a run that raises is a finding: recorded with its error
         row.update(outcome="error", reasons="", error=f"{type(error).__name__}: {error}")
     row["wall_s"] = time.perf_counter() - start
@@ -542,38 +576,31 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
     draws = campaign.draws if runs is None else min(campaign.draws, int(runs))
     todo = [(d, law) for d in range(draws) for law in campaign.laws if (d, law) not in done]
     out.mkdir(parents=True, exist_ok=True)
-    started_here = not ray.is_initialized()
-    if started_here:
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            start_local_ray(workers)
-    ledger = ray.remote(num_cpus=0)(AttemptLedger).remote()
-    task = ray.remote(max_retries=MAX_RETRIES)(_campaign_task)
-    campaign_ref = ray.put(campaign)
-    pending = {task.remote(run, campaign_ref, d, law, ledger): (d, law) for d, law in todo}
-    bar = tqdm(total=len(todo), desc=campaign.name, unit="run", disable=not progress, file=sys.stderr)
-    losses = errors = retried = 0
-    try:
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.5)
-            if not ready:
-                continue
-            rows = [_row_of(ref, pending.pop(ref), campaign, ledger) for ref in ready]
-            _write_part(runs_dir, rows, schema)  # written as they finish: a kill loses only the runs in flight
-            losses += sum(r["outcome"] == "loss_of_loop" for r in rows)
-            errors += sum(r["outcome"] == "error" for r in rows)
-            retried += sum(r["attempt"] > 1 for r in rows)
-            bar.update(len(rows))
-            bar.set_postfix(losses=losses, errors=errors, retried=retried)
-    except KeyboardInterrupt:
-        for ref in pending:
-            ray.cancel(ref, force=True)
-        raise
-    finally:
-        bar.close()
-        if started_here:
-            ray.shutdown()
+    with ray_session(workers, address):
+        ledger = ray.remote(num_cpus=0)(AttemptLedger).remote()
+        task = ray.remote(max_retries=MAX_RETRIES)(_campaign_task)
+        campaign_ref = ray.put(campaign)
+        pending = {task.remote(run, campaign_ref, d, law, ledger): (d, law) for d, law in todo}
+        bar = tqdm(total=len(todo), desc=campaign.name, unit="run", disable=not progress, file=sys.stderr)
+        losses = errors = retried = 0
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.5)
+                if not ready:
+                    continue
+                rows = [_row_of(ref, pending.pop(ref), campaign, ledger) for ref in ready]
+                _write_part(runs_dir, rows, schema)  # written as they finish: a kill loses only the runs in flight
+                losses += sum(r["outcome"] == "loss_of_loop" for r in rows)
+                errors += sum(r["outcome"] == "error" for r in rows)
+                retried += sum(r["attempt"] > 1 for r in rows)
+                bar.update(len(rows))
+                bar.set_postfix(losses=losses, errors=errors, retried=retried)
+        except KeyboardInterrupt:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+        finally:
+            bar.close()
     rows = read_runs(out, schema).to_pylist()
     summary = summarize(campaign, rows)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")

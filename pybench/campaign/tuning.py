@@ -1,81 +1,76 @@
-"""``python -m pybench tune``: the same tuning effort for every law.
+"""``python -m pybench tune``: every law tuned by the same optimizer, with the same budget.
 
-Each law gets a grid of 12 candidate gain sets over its own parameters, and
-every candidate runs the same scenario (the paper-like trajectory on the
-simulated rig, with sensor noise, in lockstep) through the real processes
-(:func:`pybench.hil.runner.run_scenario`). The winner minimises one cost, the
-same for all laws:
+Each law gets its own Optuna study: a seeded TPE sampler (multivariate), the
+same number of trials (``--trials``, 200 by default), and all of its gains free
+within wide log-scaled ranges (:data:`SPACES`): classic SMC's η and its surface
+included. Every law's first trial is its currently shipped gain set (the same
+warm start for all), so the tuner's choice can only be better on the set.
 
-    J = max_dynamic_error_mm + 2 * mean_static_error_mm + 2 mm/V * chatter_hf_rms_v
+**The robustness set.** A trial is scored over the nominal scenario (the one
+given on the command line, at its own duration) plus ``--set-size`` (16) draws
+of ``campaigns/robustness.toml`` (mass, Coulomb and Stribeck friction, spool
+lag, sensor delay 0-3 samples, valve-model error, supply, noise, trajectory),
+the draws ``SET_FIRST_DRAW`` (1000) on: the same distributions as the
+campaign's 1000 draws, but not the same draws, so a campaign run afterwards
+checks the choice on runs the tuner never saw. Every run is a Ray task of the
+in-process engine (:func:`pybench.campaign.campaigns.run_member`).
 
-(a fault, or an incomplete log, makes a candidate ineligible). A candidate
-must also keep a delay margin: the same scenario with every sensor
-``DELAY_MARGIN_SAMPLES`` = 3 samples late (the real-time Modbus chain adds about
-one) must run without a fault and within ``DELAY_MARGIN_MAX_DYNAMIC_MM`` = 2 mm
-of dynamic error (the robustness set's bound) or within twice its own nominal
-dynamic error, whichever is larger (classic SMC tracks to ~16 mm at best here),
-or the candidate is ineligible.
-The lockstep runs see no delay, so J alone picked surfaces that lost the loop
-with 2 to 3 ms of delay. The static
-error is weighted because it is an order of magnitude smaller; chattering
-enters through its high-frequency RMS, so a law cannot win by tracking
-precisely with a valve that buzzes. The estimator (velocity differentiator,
-pressure low-pass) is the same for every law and is not tuned here.
+**Disqualified:** a trial with any loss of loop (the campaign's outcome rule:
+a FAULT, a dynamic error above 10 mm, or more than 5 % of the steps saturated)
+or any run error in the set. TPE is still told: such a trial scores
+``DISQUALIFIED + 10 · losses + median dynamic error (mm, capped at 100) / 10``,
+so the sampler learns where the loop is lost, and how badly.
 
-Two rounds of 12 candidates per law; ω is the double root of the surface
-polynomial, c = [ω², 2ζω] (ζ = 1 unless given). Round 1 spans each law's
-parameters coarsely; round 2 refines around each law's round-1 winner
-(recorded in ``tuning.json``), so every law gets the same 24 runs.
+**The cost** of a qualified trial, over the runs of the set:
 
-Round 1:
+    J = p95(max dynamic error, mm) + 2 · p95(mean static error, mm) + 2 mm/V · p95(HF RMS of u, V)
 
-* smc: η = 50 m/s³ fixed (the paper's value); ω ∈ {5, 7.5, 10, 15, 20, 30} rad/s, ζ ∈ {1, 2}.
-* smc-boundary: ω ∈ {10, 20, 40, 60}; (η, φ) ∈ {(50, 0.5), (200, 1), (500, 2)}.
-* super-twisting: ω ∈ {10, 20, 40, 60}; (λ, α) ∈ {(10, 100), (30, 400), (60, 1600)}.
-* amsmc: ω ∈ {40, 50, 60, 70} for ĉ(0), with the box [ω²/4, 4ω²] × [ω/2, 4ω];
-  (k_p(0), γ_kp, dead zone) ∈ {(10, 30, 0.2), (30, 100, 0.1), (100, 300, 0.05)}.
+p95 and not the mean: a gain set is judged by the bad rigs it holds, not by the
+average one (with 17 runs, p95 sits between the worst and the second worst).
+The static error is weighted 2 because it is an order of magnitude smaller than
+the dynamic error; the HF chattering enters at 2 mm per volt so that a law
+cannot win by tracking with a buzzing valve (1 V of HF RMS is about what a
+classic SMC makes, and costs as much as 2 mm of error). The same cost for every
+law; it is the one of the grid tuning before, with p95 over the set in place of
+a single run, and the delay margin is now a part of the set (3 of its draws are
+3 samples late).
 
-Round 2 (round-1 winners: smc ω = 10, ζ = 1; smc-boundary ω = 60, η = 500,
-φ = 2; super-twisting ω = 60, λ = 60, α = 1600; amsmc ω = 70, k_p(0) = 30,
-γ_kp = 100, ε = 0.1; all with the 3 ms pressure low-pass and the delay margin):
-
-* smc: η = 50; ω ∈ {8, 10, 12.5}, ζ ∈ {0.7, 1, 1.4, 2}.
-* smc-boundary: ω ∈ {60, 80, 100}; (η, φ) ∈ {(500, 2), (1000, 4), (1000, 2), (2000, 4)}.
-* super-twisting: ω ∈ {60, 80, 100}; (λ, α) ∈ {(60, 1600), (100, 4000), (150, 8000), (60, 4000)}.
-* amsmc: ω ∈ {60, 70, 80}; (k_p max, γ_kp) ∈ {(50, 100), (150, 100), (150, 30), (150, 300)},
-  with k_p(0) = 30, ε = 0.1 and k_d fixed at 0 (γ_kd = 0). Round 1 showed k_p
-  growing to 150 and k_d running to its cap: with noise, E[S · Ṡ_filtered] > 0, so
-  eq. 18 drifts k_d upwards. Worse, with γ_kd = 1 it flips k_d between 0 and its
-  cap within a step (S · Ṡ reaches 1e4 in SI units): a surface that needs k_d at
-  its cap loses the loop when k_d falls to 0. Through the real-time chain the
-  round-2 winner with γ_kd = 1 (−80 rad/s) did so in 1 run out of 22 (a 32 mm
-  limit cycle), and γ_kd = 1e-3 tuned the same as 0 (J equal to 0.002).
-
-Results go to ``DIR/tuning.json`` and a table; the chosen gains are what
-``config/reference_controller.toml`` carries, with this cost in its comments.
+Outputs in ``DIR``: ``trials.jsonl`` (one line per trial as it finishes),
+``tuning.json`` (every trial: its parameters, the controller values, the set's
+figures, qualified or not, the cost; the best per law), ``pareto.json`` and
+``pareto.png`` (per law, the qualified trials' front of p95 dynamic error
+against p95 HF chattering), ``<law>.toml`` (each law's best as a full controller
+file) and ``tuned_controller.toml`` (the base file with every law's best).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import re
+import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable, Mapping
 
-from pybench.scenario import Scenario
+import numpy as np
 
-__all__ = ["DELAY_MARGIN_MAX_DYNAMIC_MM", "DELAY_MARGIN_SAMPLES", "GRIDS", "cost", "grid", "keeps_delay_margin",
-           "set_values", "tune"]
+from pybench.scenario import LAWS, Scenario
 
-DELAY_MARGIN_SAMPLES = 3  # every sensor this many samples late in the margin run
-DELAY_MARGIN_MAX_DYNAMIC_MM = 2.0  # mm: max dynamic error allowed in the margin run (the robustness set's bound)
+__all__ = ["DISQUALIFIED", "SPACES", "RobustnessSet", "cost", "pareto_front", "set_values", "shipped_params",
+           "suggest", "tune"]
+
+DISQUALIFIED = 1.0e3  # the score TPE gets for a trial that lost the loop somewhere in the set
+SET_FIRST_DRAW = 1000  # the set's draws: past the robustness campaign's own 1000
+TABLES = {"smc": "smc", "smc-boundary": "smc_boundary", "super-twisting": "super_twisting", "amsmc": "amsmc"}
 
 
 def set_values(text: str, table: str, values: dict) -> str:
     """``text`` (a controller TOML) with ``key = value`` lines of ``[table]`` set.
 
     Keys that the table lacks are appended to it; comments after values are kept.
+    Strings are written quoted, booleans as ``true``/``false``.
     """
     header = f"[{table}]\n"
     start = text.index(header)
@@ -83,8 +78,7 @@ def set_values(text: str, table: str, values: dict) -> str:
     end = len(text) if end < 0 else end
     block = text[start:end]
     for key, value in values.items():
-        rendered = ("[" + ", ".join(repr(float(v)) for v in value) + "]") if isinstance(value, (list, tuple)) \
-            else repr(float(value))
+        rendered = _render(value)
         block, n = re.subn(rf"^{re.escape(key)} = [^#\n]*?(\s*#|$)", lambda m: f"{key} = {rendered}{m.group(1)}",
                            block, count=1, flags=re.MULTILINE)
         if n == 0:
@@ -92,116 +86,281 @@ def set_values(text: str, table: str, values: dict) -> str:
     return text[:start] + block + text[end:]
 
 
-def _surface(w: float, zeta: float = 1.0) -> list[float]:
-    return [w * w, 2.0 * zeta * w]
+def _render(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(repr(float(v)) for v in value) + "]"
+    return repr(float(value))
 
 
-def grid(law: str, round_: int = 1) -> list[dict[str, dict]]:
-    """The 12 candidates of ``law`` in round 1 or 2: each a mapping table -> {key: value}."""
-    if round_ == 2:
-        return _refined_grid(law)
+# -- the search spaces ---------------------------------------------------------------------
+#
+# Each law's space: name -> (low, high, log). A surface is its double-root-like pair
+# (omega, zeta): c = [omega^2, 2 zeta omega], so every candidate surface is Hurwitz.
+
+SURFACE = {"omega": (3.0, 200.0, True), "zeta": (0.5, 3.0, False)}
+SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
+    "smc": {**SURFACE, "eta": (1.0, 2.0e4, True)},
+    "smc-boundary": {**SURFACE, "eta": (1.0, 2.0e4, True), "boundary_width": (0.01, 100.0, True)},
+    "super-twisting": {**SURFACE, "lambda": (0.1, 2.0e3, True), "alpha": (1.0, 1.0e5, True)},
+    "amsmc": {
+        **SURFACE,                                   # c_hat(0)
+        "box_low": (0.2, 0.9, False),                # c_min = [(low omega)^2, 2 zeta low omega]
+        "box_high": (1.1, 5.0, False),               # c_max = [(high omega)^2, 2 zeta high omega] (x2 on c_2)
+        "gamma_c1": (1.0, 1.0e5, True),
+        "gamma_c2": (1.0e-2, 1.0e3, True),
+        "kp0": (1.0, 300.0, True),
+        "kp_max_ratio": (1.0, 20.0, True),           # k_p max = kp0 x this
+        "gamma_kp": (0.1, 3.0e3, True),
+        "kd_max": (1.0e-3, 1.0, True),
+        "gamma_kd": (1.0e-7, 1.0e-1, True),
+        "dead_zone": (1.0e-3, 2.0, True),
+    },
+}
+
+
+def _surface(omega: float, zeta: float) -> list[float]:
+    return [omega * omega, 2.0 * zeta * omega]
+
+
+def values_of(law: str, p: Mapping[str, float]) -> dict[str, dict]:
+    """The controller tables a point of ``law``'s space sets: {table: {key: value}}."""
     if law == "smc":
-        return [{"smc": {"eta": 50.0, "c": _surface(w, z)}} for w in (5, 7.5, 10, 15, 20, 30) for z in (1.0, 2.0)]
+        return {"smc": {"c": _surface(p["omega"], p["zeta"]), "eta": p["eta"]}}
     if law == "smc-boundary":
-        return [{"smc_boundary": {"c": _surface(w), "eta": e, "boundary_width": phi}}
-                for w in (10, 20, 40, 60) for e, phi in ((50, 0.5), (200, 1.0), (500, 2.0))]
+        return {"smc_boundary": {"c": _surface(p["omega"], p["zeta"]), "eta": p["eta"],
+                                 "boundary_width": p["boundary_width"]}}
     if law == "super-twisting":
-        return [{"super_twisting": {"c": _surface(w), "lambda": lam, "alpha": a}}
-                for w in (10, 20, 40, 60) for lam, a in ((10, 100), (30, 400), (60, 1600))]
+        return {"super_twisting": {"c": _surface(p["omega"], p["zeta"]), "lambda": p["lambda"], "alpha": p["alpha"]}}
     if law == "amsmc":
-        return [{"amsmc": {"c_initial": _surface(w), "c_min": [w * w / 4, w / 2], "c_max": [4 * w * w, 4 * w],
-                           "c_bound": [8 * w * w, 8 * w], "theta_initial": [kp, 0.0], "gamma_theta": [g, 1.0],
-                           "dead_zone": dz}}
-                for w in (40, 50, 60, 70) for kp, g, dz in ((10, 30, 0.2), (30, 100, 0.1), (100, 300, 0.05))]
-    raise ValueError(f"no tuning grid for law {law!r}")
+        w, z = p["omega"], p["zeta"]
+        lo, hi = w * p["box_low"], w * p["box_high"]
+        c_min = [lo * lo, 2.0 * z * lo * 0.5]  # the floor of c_2 at half the damping of c_hat(0)
+        c_max = [hi * hi, 2.0 * z * hi * 2.0]
+        kp_max = p["kp0"] * p["kp_max_ratio"]
+        return {"amsmc": {"c_initial": _surface(w, z), "c_min": c_min, "c_max": c_max,
+                          "c_bound": [2.0 * c_max[0], 2.0 * c_max[1]], "gamma_c": [p["gamma_c1"], p["gamma_c2"]],
+                          "theta_initial": [p["kp0"], 0.0], "theta_min": [0.0, 0.0], "theta_max": [kp_max, p["kd_max"]],
+                          "theta_bound": 2.0 * math.hypot(kp_max, p["kd_max"]),
+                          "gamma_theta": [p["gamma_kp"], p["gamma_kd"]], "dead_zone": p["dead_zone"]}}
+    raise ValueError(f"no search space for law {law!r}")
 
-def _refined_grid(law: str) -> list[dict[str, dict]]:
-    if law == "smc":
-        return [{"smc": {"eta": 50.0, "c": _surface(w, z)}} for w in (8, 10, 12.5) for z in (0.7, 1.0, 1.4, 2.0)]
+
+def suggest(trial, law: str) -> dict[str, float]:
+    """Draw a point of ``law``'s space through an Optuna trial."""
+    return {name: trial.suggest_float(name, lo, hi, log=log) for name, (lo, hi, log) in SPACES[law].items()}
+
+
+def shipped_params(law: str, text: str) -> dict[str, float] | None:
+    """The point of ``law``'s space nearest the shipped controller file's gains (the warm
+    start), clipped into the space; None when the file lacks a table."""
+    import tomllib
+
+    config = tomllib.loads(text)
+    t = config.get(TABLES[law])
+    if t is None:
+        return None
+    c = t.get("c", config.get("surface", {}).get("c")) if law != "amsmc" else t["c_initial"]
+    omega = math.sqrt(c[0])
+    p: dict[str, float] = {"omega": omega, "zeta": c[1] / (2.0 * omega)}
+    if law in ("smc", "smc-boundary"):
+        p["eta"] = t["eta"]
     if law == "smc-boundary":
-        return [{"smc_boundary": {"c": _surface(w), "eta": e, "boundary_width": phi}}
-                for w in (60, 80, 100) for e, phi in ((500, 2.0), (1000, 4.0), (1000, 2.0), (2000, 4.0))]
+        p["boundary_width"] = t["boundary_width"]
     if law == "super-twisting":
-        return [{"super_twisting": {"c": _surface(w), "lambda": lam, "alpha": a}}
-                for w in (60, 80, 100) for lam, a in ((60, 1600), (100, 4000), (150, 8000), (60, 4000))]
+        p.update({"lambda": t["lambda"], "alpha": t["alpha"]})
     if law == "amsmc":
-        return [{"amsmc": {"c_initial": _surface(w), "c_min": [w * w / 4, w / 2], "c_max": [4 * w * w, 4 * w],
-                           "c_bound": [8 * w * w, 8 * w], "theta_initial": [30.0, 0.0], "gamma_theta": [g_kp, 0.0],
-                           "theta_max": [kp_max, 0.5], "dead_zone": 0.1}}
-                for w in (60, 70, 80) for kp_max, g_kp in ((50, 100.0), (150, 100.0), (150, 30.0), (150, 300.0))]
-    raise ValueError(f"no tuning grid for law {law!r}")
+        kp0 = max(t["theta_initial"][0], 1e-9)
+        p.update({"box_low": math.sqrt(t["c_min"][0]) / omega, "box_high": math.sqrt(t["c_max"][0]) / omega,
+                  "gamma_c1": t["gamma_c"][0], "gamma_c2": t["gamma_c"][1], "kp0": kp0,
+                  "kp_max_ratio": t["theta_max"][0] / kp0, "gamma_kp": t["gamma_theta"][0],
+                  "kd_max": t["theta_max"][1], "gamma_kd": t["gamma_theta"][1], "dead_zone": t["dead_zone"]})
+    space = SPACES[law]
+    return {k: float(min(max(v, space[k][0]), space[k][1])) for k, v in p.items()}
 
 
-GRIDS = {(law, r): grid(law, r) for law in ("smc", "smc-boundary", "super-twisting", "amsmc") for r in (1, 2)}
+# -- the robustness set and the cost ---------------------------------------------------------
+
+@dataclass(frozen=True)
+class Member:
+    """One run of the set: a label and how to make its scenario for a law."""
+
+    label: str
+    draw_id: int | None  # None: the nominal scenario
 
 
-def _ran_cleanly(metrics: dict) -> bool:
-    """No fault, and a complete log (runs from before the completeness check count as complete)."""
-    return not metrics.get("faults") and metrics.get("log_complete", True)
+@dataclass(frozen=True)
+class RobustnessSet:
+    """The nominal scenario plus ``size`` draws of a campaign, from ``SET_FIRST_DRAW`` on."""
+
+    nominal: Scenario
+    campaign: Any  # pybench.campaign.campaigns.Campaign
+    size: int
+
+    @property
+    def members(self) -> list[Member]:
+        return [Member("nominal", None)] + [Member(f"draw {d}", d)
+                                            for d in range(SET_FIRST_DRAW, SET_FIRST_DRAW + self.size)]
+
+    def scenario(self, member: Member, law: str) -> Scenario:
+        return self.nominal.for_law(law) if member.draw_id is None else self.campaign.scenario(member.draw_id, law)
+
+    def describe(self) -> list[dict]:
+        return [{"label": m.label, **({} if m.draw_id is None else self.campaign.draw(m.draw_id))}
+                for m in self.members]
 
 
-def keeps_delay_margin(nominal: dict, lagged: dict) -> bool:
-    """Whether the run with lagging sensors stayed in the loop: no fault, a complete log, and a
-    dynamic error within 2 mm or twice the nominal run's, whichever is larger."""
-    dyn, dyn_nominal = lagged.get("max_dynamic_error_mm"), nominal.get("max_dynamic_error_mm")
-    if not _ran_cleanly(lagged) or dyn is None or dyn_nominal is None:
-        return False
-    return math.isfinite(dyn) and dyn <= max(DELAY_MARGIN_MAX_DYNAMIC_MM, 2.0 * dyn_nominal)
+def _p95(values) -> float:
+    return float(np.percentile(np.asarray(list(values), dtype=float), 95))
 
 
-def cost(metrics: dict, lagged: dict | None = None) -> float:
-    """The tuning cost J of a run (see the module docstring); inf when ineligible.
+def cost(runs: list[Mapping]) -> dict[str, Any]:
+    """The set's figures and the trial's score: ``qualified``, ``losses``, ``errors``, the p95s, ``cost``."""
+    losses = sum(r["outcome"] == "loss_of_loop" for r in runs)
+    errors = sum(r["outcome"] == "error" for r in runs)
+    out: dict[str, Any] = {"losses": losses, "errors": errors, "qualified": losses == 0 and errors == 0}
+    if not out["qualified"]:
+        # 10 per loss, and the median dynamic error (capped at 100 mm) / 10 so that TPE
+        # still sees which of two trials that lose everywhere is nearer holding the loop.
+        dyn = [r.get("max_dynamic_error_mm") for r in runs]
+        dyn = [min(d, 100.0) if d is not None and math.isfinite(d) else 100.0 for d in dyn]
+        out.update(cost=DISQUALIFIED + 10.0 * (losses + errors) + float(np.median(dyn)) / 10.0,
+                   p95_dynamic_mm=None, p95_static_mm=None, p95_hf_v=None)
+        return out
+    dyn = _p95(r["max_dynamic_error_mm"] for r in runs)
+    static = _p95(r["mean_static_error_mm"] for r in runs)
+    hf = _p95(r["chatter_hf_rms_v"] for r in runs)
+    out.update(p95_dynamic_mm=dyn, p95_static_mm=static, p95_hf_v=hf, cost=dyn + 2.0 * static + 2.0 * hf)
+    return out
 
-    ``lagged`` is the same candidate's run with every sensor late
-    (:data:`DELAY_MARGIN_SAMPLES`); when given, failing the margin makes J inf.
-    """
-    if not _ran_cleanly(metrics):
-        return math.inf
-    if lagged is not None and not keeps_delay_margin(metrics, lagged):
-        return math.inf
-    values = [metrics.get(k) for k in ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")]
-    if any(v is None or not math.isfinite(v) for v in values):
-        return math.inf
-    return values[0] + 2.0 * values[1] + 2.0 * values[2]
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the non-dominated points (both coordinates minimised), by the first coordinate."""
+    order = sorted(range(len(points)), key=lambda i: (points[i][0], points[i][1]))
+    front, best = [], math.inf
+    for i in order:
+        if points[i][1] < best:
+            front.append(i)
+            best = points[i][1]
+    return front
 
 
-def tune(scenario: Scenario, out_dir: str | Path, laws=("smc", "smc-boundary", "super-twisting", "amsmc"),
-         rounds=(1, 2)) -> dict:
-    """Run every law's grids on ``scenario``; returns and writes the results."""
-    from pybench.hil.runner import run_scenario
+# -- the study ---------------------------------------------------------------------------------
+
+def _run_member_task(scenario: Scenario, outcome: Mapping[str, float], text: str) -> dict[str, Any]:
+    from pybench.campaign.campaigns import run_member
+
+    try:
+        return run_member(scenario, outcome, text)
+    except Exception as error:  # noqa: BLE001 - recorded, the trial is disqualified
+        return {"outcome": "error", "error": f"{type(error).__name__}: {error}"}
+
+
+KEPT = ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v", "chatter_tv_v_per_s", "faults",
+        "saturated_fraction", "outcome", "reasons", "error")
+
+
+def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, set_size: int = 16,
+         robustness: str | Path | None = None, seed: int = 2026, workers: int | None = None,
+         address: str | None = None, progress: bool = True,
+         on_trial: Callable[[dict], None] | None = None) -> dict:
+    """Tune every law of ``laws`` over the robustness set; returns the best per law (also written to DIR)."""
+    import optuna
+    from tqdm import tqdm
+
+    from pybench.campaign.campaigns import CampaignError, load_campaign, ray_session
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    robustness = Path(robustness) if robustness else Path(__file__).resolve().parents[2] / "campaigns" / "robustness.toml"
+    campaign = load_campaign(robustness)
+    if campaign.sampling == "grid":
+        raise CampaignError(f"{campaign.path}: the robustness set needs random draws, not a grid")
+    rset = RobustnessSet(scenario, campaign, int(set_size))
     base = scenario.controller_path.read_text()
-    results: dict[str, list] = {}
-    for law in laws:
-        results[law] = []
-        candidates = [c for r in rounds for c in grid(law, r)]
-        for i, candidate in enumerate(candidates):
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    outcome = dict(rset.campaign.outcome)
+    results: dict[str, list] = {law: [] for law in laws}
+    with ray_session(workers, address) as ray, (out / "trials.jsonl").open("w") as log:
+        task = ray.remote(max_retries=3)(_run_member_task)
+        scenarios = {law: [ray.put(rset.scenario(m, law)) for m in rset.members] for law in laws}
+        for law in laws:
+            study = optuna.create_study(direction="minimize", study_name=law,
+                                        sampler=optuna.samplers.TPESampler(seed=seed, multivariate=True))
+            warm = shipped_params(law, base)
+            if warm is not None:
+                study.enqueue_trial(warm)
+            bar = tqdm(total=trials, desc=f"tune {law}", unit="trial", disable=not progress, file=sys.stderr)
+            for _ in range(trials):
+                trial = study.ask()
+                point = suggest(trial, law)
+                values = values_of(law, point)
+                text = base
+                for table, v in values.items():
+                    text = set_values(text, table, v)
+                start = time.perf_counter()
+                runs = ray.get([task.remote(s, outcome, text) for s in scenarios[law]])
+                score = cost(runs)
+                study.tell(trial, score["cost"])
+                row = {"law": law, "trial": trial.number, "params": point, "values": values, **score,
+                       "wall_s": time.perf_counter() - start,
+                       "runs": [{"member": m.label, **{k: r.get(k) for k in KEPT}} for m, r in zip(rset.members, runs)]}
+                results[law].append(row)
+                log.write(json.dumps(row, default=float) + "\n")
+                log.flush()  # a killed study keeps every finished trial
+                if on_trial is not None:
+                    on_trial(row)
+                bar.update(1)
+                bar.set_postfix(best=f"{study.best_value:.3f}", qualified=sum(r["qualified"] for r in results[law]))
+            bar.close()
+    return write_results(out, base, rset, results, seed, trials)
+
+
+def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, list], seed: int, trials: int) -> dict:
+    """tuning.json, pareto.json and its figure, each law's best controller file, and the tuned file."""
+    best: dict[str, dict] = {}
+    fronts: dict[str, list] = {}
+    tuned = base
+    for law, rows in results.items():
+        qualified = [r for r in rows if r["qualified"]]
+        if qualified:
+            best[law] = min(qualified, key=lambda r: r["cost"])
             text = base
-            for table, values in candidate.items():
-                text = set_values(text, table, values)
-            path = out / law / f"candidate_{i:02d}.toml"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(text)
-            nominal = dataclasses.replace(scenario.for_law(law), controller_path=path)
-            run = run_scenario(nominal, out / law / f"run_{i:02d}", progress=False, figures=False, verbose=False)
-            lagged = run_scenario(nominal.with_sensor_delay(DELAY_MARGIN_SAMPLES), out / law / f"run_{i:02d}_lag",
-                                  progress=False, figures=False, verbose=False)
-            j = cost(run.metrics, lagged.metrics)
-            results[law].append({"candidate": candidate, "cost": j, "metrics": run.metrics,
-                                 "lagged_metrics": lagged.metrics})
-            m = run.metrics
-            print(f"{law:<15} {i:2d} J={j:8.3f}  dyn {m['max_dynamic_error_mm']:8.3f} mm  static "
-                  f"{m['mean_static_error_mm']:7.3f} mm  HF {m['chatter_hf_rms_v']:.3f} V  TV "
-                  f"{m['chatter_tv_v_per_s']:7.1f} V/s  lag{DELAY_MARGIN_SAMPLES} dyn "
-                  f"{lagged.metrics['max_dynamic_error_mm']:8.3f} mm  {json.dumps(candidate)}", flush=True)
-    summary = {law: min(rows, key=lambda r: r["cost"]) for law, rows in results.items()}
-    (out / "tuning.json").write_text(json.dumps({"cost": "J = max_dyn_mm + 2 mean_static_mm + 2 hf_rms_V; inf without "
-                                                         f"the delay margin ({DELAY_MARGIN_SAMPLES} samples, "
-                                                         f"<= max({DELAY_MARGIN_MAX_DYNAMIC_MM} mm, 2x nominal))",
-                                                 "best": summary, "all": results}, indent=2, default=str) + "\n")
-    print("\nchosen (lowest J):")
-    for law, row in summary.items():
-        print(f"  {law:<15} J={row['cost']:.3f}  {json.dumps(row['candidate'])}")
+            for table, v in best[law]["values"].items():
+                text = set_values(text, table, v)
+                tuned = set_values(tuned, table, v)
+            (out / f"{law}.toml").write_text(text)
+        points = [(r["p95_dynamic_mm"], r["p95_hf_v"]) for r in qualified]
+        fronts[law] = [{"trial": qualified[i]["trial"], "p95_dynamic_mm": points[i][0], "p95_hf_v": points[i][1],
+                        "cost": qualified[i]["cost"], "values": qualified[i]["values"]}
+                       for i in pareto_front(points)]
+    (out / "tuned_controller.toml").write_text(tuned)
+    summary = {
+        "cost": "J = p95 dyn mm + 2 p95 static mm + 2 mm/V p95 HF V over the set; any loss of loop disqualifies "
+                f"(scored {DISQUALIFIED:g} + 10 per loss + median dyn mm / 10)",
+        "sampler": f"optuna TPE (multivariate), seed {seed}, {trials} trials per law, trial 0 = the shipped gains",
+        "set": rset.describe(), "outcome": dict(rset.campaign.outcome),
+        "best": {law: {k: r[k] for k in ("trial", "cost", "p95_dynamic_mm", "p95_static_mm", "p95_hf_v", "params",
+                                         "values")} for law, r in best.items()},
+        "qualified": {law: sum(r["qualified"] for r in rows) for law, rows in results.items()},
+        "all": results,
+    }
+    (out / "tuning.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    (out / "pareto.json").write_text(json.dumps({"axes": ["p95_dynamic_mm", "p95_hf_v"], "fronts": fronts},
+                                                indent=1, default=float) + "\n")
+    from pybench.analysis.figures import plot_pareto
+
+    plot_pareto(results, fronts, out / "pareto.png")
+    print("\nchosen (lowest J among the qualified trials):")
+    for law in results:
+        r = best.get(law)
+        if r is None:
+            print(f"  {law:<15} no qualified trial in {len(results[law])}: every one lost the loop somewhere in the set")
+            continue
+        print(f"  {law:<15} trial {r['trial']:3d}  J={r['cost']:.3f}  p95 dyn {r['p95_dynamic_mm']:.3f} mm  "
+              f"p95 static {r['p95_static_mm']:.3f} mm  p95 HF {r['p95_hf_v']:.3f} V  "
+              f"({summary['qualified'][law]} of {len(results[law])} qualified)")
     return summary
