@@ -10,7 +10,11 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from pathlib import Path
+
 from pybench.scenario import LAWS
+
+DEFAULT_FRONTS = Path(__file__).resolve().parent.parent / "config" / "pareto_fronts.json"
 
 __all__ = ["build_parser", "main"]
 
@@ -95,7 +99,15 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     except ScenarioError as error:
         print(f"pybench compare: {error}", file=sys.stderr)
         return 2
-    compare(scenario, args.out, progress=not args.no_progress)
+    from pybench.analysis.comparison import load_fronts
+
+    path = args.fronts if args.fronts is not None else (DEFAULT_FRONTS if DEFAULT_FRONTS.exists() else None)
+    try:
+        fronts = None if path is None else load_fronts(path)
+    except ValueError as error:
+        print(f"pybench compare: --fronts {error}", file=sys.stderr)
+        return 2
+    compare(scenario, args.out, progress=not args.no_progress, fronts=fronts, fronts_file=path)
     return 0
 
 
@@ -153,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_like.toml")
     p.add_argument("--out", required=True, help="directory for every run, the figures and comparison.json")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--fronts", help="the tuner's pareto.json for the comparison at matched tracking "
+                                     "(default config/pareto_fronts.json when it exists)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("tune", help="every law tuned by seeded TPE with the same trial budget over a robustness set")

@@ -12,7 +12,7 @@ import random
 import numpy as np
 import pytest
 
-from pybench.campaign.tuning import (DISQUALIFIED, SPACES, cost, pareto_front, set_values, shipped_params, tune,
+from pybench.campaign.tuning import (DISQUALIFIED, SPACES, cost, front_basis, pareto_front, set_values, shipped_params, tune,
                                      values_of)
 from pybench.scenario import LAWS, load_scenario
 
@@ -37,13 +37,28 @@ def test_the_cost_is_the_documented_sum_of_p95s():
 def test_one_loss_of_loop_or_error_in_the_set_disqualifies():
     runs = runs_with([0.5] * 16, [0.0] * 16, [0.1] * 16)
     lost = cost(runs + [{**GOOD, "outcome": "loss_of_loop", "max_dynamic_error_mm": 40.0}])
-    assert not lost["qualified"] and lost["losses"] == 1 and lost["p95_dynamic_mm"] is None
+    assert not lost["qualified"] and lost["losses"] == 1
+    assert lost["p95_dynamic_mm"] == pytest.approx(0.5 + 0.2 * (40.0 - 0.5))  # index 15.2 of 17 sorted values
     assert lost["cost"] == pytest.approx(DISQUALIFIED + 10 + 0.5 / 10)
     errored = cost(runs + [{"outcome": "error", "error": "RunError"}])
-    assert not errored["qualified"] and errored["errors"] == 1
+    assert not errored["qualified"] and errored["errors"] == 1 and errored["p95_dynamic_mm"] == math.inf
     # Worse losses score worse, so TPE learns the direction.
     many = cost([{**GOOD, "outcome": "loss_of_loop", "max_dynamic_error_mm": 80.0}] * 17)
     assert many["cost"] > lost["cost"] > cost(runs)["cost"]
+
+
+def test_a_law_without_a_qualified_trial_draws_its_front_from_the_least_losing_ones():
+    def trial(n, losses, dyn):
+        runs = [{**GOOD, "outcome": "loss_of_loop" if i < losses else "ok", "max_dynamic_error_mm": dyn}
+                for i in range(17)]
+        return {"trial": n, "runs": runs, **cost(runs)}
+
+    rows = [trial(0, 5, 20.0), trial(1, 2, 30.0), trial(2, 2, 12.0), trial(3, 9, 11.0)]
+    basis, how = front_basis(rows)
+    assert [r["trial"] for r in basis] == [1, 2] and "fewest losses of loop (2 of 17 runs)" in how
+    rows.append(trial(4, 0, 3.0))
+    basis, how = front_basis(rows)
+    assert [r["trial"] for r in basis] == [4] and how == "qualified trials"
 
 
 def test_the_pareto_front_is_the_non_dominated_set():

@@ -16,19 +16,35 @@ It also checks the shape the paper reports, on both chattering measures:
 * its chattering (TV of u per second, and RMS of u above the cut-off) at least
   10 times below SMC's.
 
-``DIR/comparison.json`` holds every law's metrics, the paper's table and the
-shape checks; ``DIR/figures`` the side-by-side figures; ``DIR/<law>/`` each run.
+**At matched tracking** (with a fronts file, ``config/pareto_fronts.json`` by
+default: the tuner's Pareto fronts, ``pybench tune``'s ``pareto.json``). A law
+can always trade tracking for chattering, so chattering is compared at equal
+tracking: every gain set on a baseline's front (and its shipped one) runs the
+same scenario in process (the same loop and rig; the engines agree bit for
+bit), and the baseline's figure is its lowest HF chattering among those that
+track at least as well as AMSMC's shipped gains here. A baseline whose front
+never reaches AMSMC's dynamic error is compared at its own best tracking, and
+says so. Classic SMC at the paper's η = 50 (with the surface the grid tuning
+found best for it) keeps a row of its own, labelled as such, unmatched.
+``comparison.json``'s ``matched_tracking`` has, per law, ``chatter_hf_rms_v``,
+``ratio_to_amsmc`` (its chattering over AMSMC's), ``matched_at_mm``, whether the
+front reached AMSMC's error, and every point run.
+
+``DIR/comparison.json`` holds every law's metrics, the paper's table, the
+shape checks and the matched comparison; ``DIR/figures`` the side-by-side
+figures; ``DIR/<law>/`` each run.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from pybench.analysis.metrics import PAPER_TABLE_1, PAPER_TABLE_1_SOURCE
 from pybench.scenario import LAWS, Scenario
 
-__all__ = ["PAPER_ROW_OF", "compare", "shape_checks"]
+__all__ = ["PAPER_ROW_OF", "PAPER_SMC", "compare", "matched_tracking", "shape_checks"]
 
 #: Which row of the paper's Table 1 each of our laws stands beside.
 PAPER_ROW_OF = {"smc": "SMC", "smc-boundary": None, "super-twisting": "High-order SMC", "amsmc": "AMSMC"}
@@ -46,12 +62,90 @@ def shape_checks(metrics: dict[str, dict]) -> dict[str, dict]:
     return {name: {"value": v, "limit": lim, "passed": bool(v <= lim)} for name, (v, lim) in checks.items()}
 
 
+#: Classic SMC as the paper ran it: eta = 50 m/s^3; the paper gives no surface, so this is
+#: the one the grid tuning (issue 5) found best at eta = 50 (a double root at -12.5 rad/s).
+PAPER_SMC = {"eta": 50.0, "c": [156.25, 17.5]}
+PAPER_SMC_ROW = "smc (paper's eta = 50)"
+
+
+def _nominal_point(scenario: Scenario, law: str, text: str) -> dict:
+    from pybench.campaign.campaigns import DEFAULT_OUTCOME, run_member
+
+    m = run_member(scenario.for_law(law), DEFAULT_OUTCOME, text)
+    return {"max_dynamic_error_mm": m.get("max_dynamic_error_mm"), "mean_static_error_mm": m.get("mean_static_error_mm"),
+            "chatter_hf_rms_v": m.get("chatter_hf_rms_v"), "outcome": m["outcome"]}
+
+
+def load_fronts(path: str | Path) -> dict[str, list]:
+    """A tuner's ``pareto.json``: its ``fronts``, checked; ValueError names the file and what is wrong."""
+    path = Path(path)
+    try:
+        fronts = json.loads(path.read_text())["fronts"]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{path}: not a tuner's pareto.json with a 'fronts' table ({type(error).__name__}: {error})")
+    if not isinstance(fronts, dict):
+        raise ValueError(f"{path}: fronts must map each law to its list of points, got {type(fronts).__name__}")
+    for law, front in fronts.items():
+        if law not in LAWS:
+            raise ValueError(f"{path}: fronts.{law} is not a law (laws: {', '.join(LAWS)})")
+        for i, point in enumerate(front):
+            if not isinstance(point, dict) or not isinstance(point.get("values"), dict):
+                raise ValueError(f"{path}: fronts.{law}[{i}] has no 'values' table of controller values")
+    return fronts
+
+
+def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[str, list]) -> dict[str, dict]:
+    """Each baseline's lowest HF chattering at AMSMC's dynamic error (module docstring)."""
+    from pybench.campaign.tuning import set_values
+
+    target = metrics["amsmc"]["max_dynamic_error_mm"]
+    amsmc_hf = metrics["amsmc"]["chatter_hf_rms_v"]
+    base = scenario.controller_path.read_text()
+    out: dict[str, dict] = {}
+    for law, front in fronts.items():
+        if law == "amsmc" or law not in metrics:
+            continue
+        points = [{"trial": "shipped", **{k: metrics[law].get(k) for k in
+                                          ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")},
+                   "outcome": "ok" if not metrics[law].get("faults") else "loss_of_loop"}]
+        for f in front:
+            text = base
+            for table, values in f["values"].items():
+                text = set_values(text, table, values)
+            points.append({"trial": f["trial"], **_nominal_point(scenario, law, text)})
+        usable = [p for p in points if p["max_dynamic_error_mm"] is not None and math.isfinite(p["max_dynamic_error_mm"])
+                  and p["chatter_hf_rms_v"] is not None]
+        reach = [p for p in usable if p["max_dynamic_error_mm"] <= target]
+        chosen = min(reach, key=lambda p: p["chatter_hf_rms_v"]) if reach else \
+            min(usable, key=lambda p: p["max_dynamic_error_mm"])
+        out[law] = {"chatter_hf_rms_v": chosen["chatter_hf_rms_v"],
+                    "ratio_to_amsmc": chosen["chatter_hf_rms_v"] / amsmc_hf,
+                    "matched_at_mm": target if reach else chosen["max_dynamic_error_mm"],
+                    "dynamic_error_mm": chosen["max_dynamic_error_mm"], "reached_amsmc_error": bool(reach),
+                    "trial": chosen["trial"],
+                    "note": "at AMSMC's dynamic error" if reach else
+                            "its front never reaches AMSMC's dynamic error: at its own best tracking",
+                    "points": points}
+    paper = _nominal_point(scenario, "smc", set_values(base, "smc", PAPER_SMC))
+    out[PAPER_SMC_ROW] = {"chatter_hf_rms_v": paper["chatter_hf_rms_v"],
+                          "ratio_to_amsmc": paper["chatter_hf_rms_v"] / amsmc_hf,
+                          "matched_at_mm": paper["max_dynamic_error_mm"], "dynamic_error_mm": paper["max_dynamic_error_mm"],
+                          "reached_amsmc_error": bool(paper["max_dynamic_error_mm"] <= target), "trial": "paper",
+                          "note": "the paper's eta = 50, not matched: at its own tracking", "points": [paper]}
+    return out
+
+
 def _cell(value, digits=3) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
-def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool = True) -> dict:
-    """Run every law in ``laws`` on ``scenario``; print and write the comparison."""
+def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool = True,
+            fronts: dict[str, list] | None = None, fronts_file: str | Path | None = None) -> dict:
+    """Run every law in ``laws`` on ``scenario``; print and write the comparison.
+
+    ``fronts``: the tuner's fronts (:func:`load_fronts` of ``fronts_file``); with
+    them (and AMSMC among the laws), also the comparison at matched tracking.
+    """
     from pybench.analysis.figures import plot_comparison
     from pybench.hil.runner import print_metrics_table, run_scenario
 
@@ -84,13 +178,24 @@ def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool =
         print("\nthe paper's shape on our figures:")
         for name, c in checks.items():
             print(f"  {name:<36} {c['value']:10.3f} <= {c['limit']:10.3f}  {'yes' if c['passed'] else 'NO'}")
+    matched = {}
+    if fronts is not None and "amsmc" in metrics:
+        matched = matched_tracking(scenario, metrics, fronts)
+        a = metrics["amsmc"]
+        print(f"\nat matched tracking (each baseline's front, run here; AMSMC {a['max_dynamic_error_mm']:.3f} mm, "
+              f"HF {a['chatter_hf_rms_v']:.3f} V):")
+        print(f"{'controller':<26} {'at mm':>8} {'its dyn mm':>11} {'HF V':>8} {'x AMSMC':>8}  note")
+        for law, m in matched.items():
+            print(f"{law:<26} {m['matched_at_mm']:8.3f} {m['dynamic_error_mm']:11.3f} {m['chatter_hf_rms_v']:8.3f} "
+                  f"{m['ratio_to_amsmc']:8.2f}  {m['note']}")
     figures = plot_comparison({law: r.arrays for law, r in results.items()}, out / "figures",
                               title=f"{scenario.name} on the simulated rig")
     record = {
         "scenario": scenario.name, "description": scenario.description, "seed": scenario.seed,
         "laws": metrics,
         "paper_table_1": {k: vars(v) for k, v in PAPER_TABLE_1.items()}, "paper_source": PAPER_TABLE_1_SOURCE,
-        "paper_row_of": PAPER_ROW_OF, "shape_checks": checks,
+        "paper_row_of": PAPER_ROW_OF, "shape_checks": checks, "matched_tracking": matched,
+        "fronts_file": None if fronts_file is None else str(fronts_file),
         "figures": [str(p) for p in figures] + [str(out / law / "figures") for law in results],
     }
     (out / "comparison.json").write_text(json.dumps(record, indent=2, default=str) + "\n")

@@ -418,19 +418,21 @@ def plot_pareto(results: Mapping[str, list], fronts: Mapping[str, list], path: s
     error over the set against its p95 HF RMS of u), the non-dominated front as a line,
     and the chosen trial (lowest cost) as a star.
 
-    ``results`` maps a law to its trial rows (``pybench.campaign.tuning``), ``fronts`` to
-    its front (``pareto.json``'s ``fronts``). ``matched``: vertical lines, by label, at
+    ``results`` maps a law to the trial rows its front is drawn from
+    (``pybench.campaign.tuning.front_basis``), ``fronts`` to its front (``pareto.json``'s
+    ``fronts``). ``matched``: vertical lines, by label, at
     dynamic errors (mm) where the comparison matches the laws.
     """
     fig = Figure(figsize=(7.5, 5))
     ax = fig.add_subplot()
     colours = {}
     for law, rows in results.items():
-        ok = [r for r in rows if r["qualified"]]
+        ok = rows
         if not ok:
             continue
+        qualified = all(r["qualified"] for r in ok)
         points = ax.scatter([r["p95_dynamic_mm"] for r in ok], [r["p95_hf_v"] for r in ok], s=8, alpha=0.35,
-                            label=f"{law}: {len(ok)} of {len(rows)} trials qualified")
+                            label=f"{law}: {len(ok)} {'qualified' if qualified else 'least-losing (none qualified)'} trials")
         colours[law] = points.get_facecolor()[0]
         best = min(ok, key=lambda r: r["cost"])
         ax.scatter([best["p95_dynamic_mm"]], [best["p95_hf_v"]], marker="*", s=160, color=colours[law],

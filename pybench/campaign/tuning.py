@@ -213,28 +213,51 @@ class RobustnessSet:
                 for m in self.members]
 
 
-def _p95(values) -> float:
-    return float(np.percentile(np.asarray(list(values), dtype=float), 95))
-
-
 def cost(runs: list[Mapping]) -> dict[str, Any]:
-    """The set's figures and the trial's score: ``qualified``, ``losses``, ``errors``, the p95s, ``cost``."""
+    """The set's figures and the trial's score: ``qualified``, ``losses``, ``errors``, the p95s, ``cost``.
+
+    The p95s are given for every trial (a run without a figure counts as infinite);
+    ``cost`` is J for a qualified trial, else the disqualified score.
+    """
     losses = sum(r["outcome"] == "loss_of_loop" for r in runs)
     errors = sum(r["outcome"] == "error" for r in runs)
-    out: dict[str, Any] = {"losses": losses, "errors": errors, "qualified": losses == 0 and errors == 0}
-    if not out["qualified"]:
+
+    def figures(key):
+        return [r[key] if r.get(key) is not None and math.isfinite(r[key]) else math.inf for r in runs]
+
+    dyn, static, hf = (_p95(figures(k)) for k in ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v"))
+    out: dict[str, Any] = {"losses": losses, "errors": errors, "qualified": losses == 0 and errors == 0,
+                           "p95_dynamic_mm": dyn, "p95_static_mm": static, "p95_hf_v": hf}
+    if out["qualified"]:
+        out["cost"] = dyn + 2.0 * static + 2.0 * hf
+    else:
         # 10 per loss, and the median dynamic error (capped at 100 mm) / 10 so that TPE
         # still sees which of two trials that lose everywhere is nearer holding the loop.
-        dyn = [r.get("max_dynamic_error_mm") for r in runs]
-        dyn = [min(d, 100.0) if d is not None and math.isfinite(d) else 100.0 for d in dyn]
-        out.update(cost=DISQUALIFIED + 10.0 * (losses + errors) + float(np.median(dyn)) / 10.0,
-                   p95_dynamic_mm=None, p95_static_mm=None, p95_hf_v=None)
-        return out
-    dyn = _p95(r["max_dynamic_error_mm"] for r in runs)
-    static = _p95(r["mean_static_error_mm"] for r in runs)
-    hf = _p95(r["chatter_hf_rms_v"] for r in runs)
-    out.update(p95_dynamic_mm=dyn, p95_static_mm=static, p95_hf_v=hf, cost=dyn + 2.0 * static + 2.0 * hf)
+        median = float(np.median(np.minimum(figures("max_dynamic_error_mm"), 100.0)))
+        out["cost"] = DISQUALIFIED + 10.0 * (losses + errors) + median / 10.0
     return out
+
+
+def _p95(values) -> float:
+    values = np.asarray(list(values), dtype=float)
+    if np.isinf(values).sum() > 0.05 * values.size:  # more than 5 % without a figure: no p95 either
+        return math.inf
+    return float(np.percentile(values, 95))
+
+
+def front_basis(rows: list[dict]) -> tuple[list[dict], str]:
+    """The trials a law's front is drawn from: the qualified ones, or, when none qualified,
+    those with the fewest losses of loop (said so)."""
+    qualified = [r for r in rows if r["qualified"]]
+    if qualified:
+        return qualified, "qualified trials"
+    finite = [r for r in rows if math.isfinite(r["p95_dynamic_mm"]) and math.isfinite(r["p95_hf_v"])]
+    if not finite:
+        return [], "no trial with figures"
+    fewest = min(r["losses"] + r["errors"] for r in finite)
+    return [r for r in finite if r["losses"] + r["errors"] == fewest], \
+        f"no qualified trial: the {sum(r['losses'] + r['errors'] == fewest for r in finite)} trials with the " \
+        f"fewest losses of loop ({fewest} of {len(rows[0]['runs'])} runs)"
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
@@ -323,6 +346,7 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
     """tuning.json, pareto.json and its figure, each law's best controller file, and the tuned file."""
     best: dict[str, dict] = {}
     fronts: dict[str, list] = {}
+    bases: dict[str, str] = {}
     tuned = base
     for law, rows in results.items():
         qualified = [r for r in rows if r["qualified"]]
@@ -333,10 +357,12 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
                 text = set_values(text, table, v)
                 tuned = set_values(tuned, table, v)
             (out / f"{law}.toml").write_text(text)
-        points = [(r["p95_dynamic_mm"], r["p95_hf_v"]) for r in qualified]
-        fronts[law] = [{"trial": qualified[i]["trial"], "p95_dynamic_mm": points[i][0], "p95_hf_v": points[i][1],
-                        "cost": qualified[i]["cost"], "values": qualified[i]["values"]}
+        basis, how = front_basis(rows)
+        points = [(r["p95_dynamic_mm"], r["p95_hf_v"]) for r in basis]
+        fronts[law] = [{"trial": basis[i]["trial"], "p95_dynamic_mm": points[i][0], "p95_hf_v": points[i][1],
+                        "cost": basis[i]["cost"], "losses": basis[i]["losses"], "values": basis[i]["values"]}
                        for i in pareto_front(points)]
+        bases[law] = how
     (out / "tuned_controller.toml").write_text(tuned)
     summary = {
         "cost": "J = p95 dyn mm + 2 p95 static mm + 2 mm/V p95 HF V over the set; any loss of loop disqualifies "
@@ -349,11 +375,12 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
         "all": results,
     }
     (out / "tuning.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
-    (out / "pareto.json").write_text(json.dumps({"axes": ["p95_dynamic_mm", "p95_hf_v"], "fronts": fronts},
+    (out / "pareto.json").write_text(json.dumps({"axes": ["p95_dynamic_mm", "p95_hf_v"], "drawn_from": bases,
+                                                 "fronts": fronts},
                                                 indent=1, default=float) + "\n")
     from pybench.analysis.figures import plot_pareto
 
-    plot_pareto(results, fronts, out / "pareto.png")
+    plot_pareto({law: front_basis(rows)[0] for law, rows in results.items()}, fronts, out / "pareto.png")
     print("\nchosen (lowest J among the qualified trials):")
     for law in results:
         r = best.get(law)
