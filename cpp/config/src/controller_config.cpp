@@ -34,6 +34,36 @@ PneumaticParameters read_model(const TomlReader& r) {
   return m;
 }
 
+// The robust-adaptation options of [amsmc]; each absent key keeps the
+// core's default, which is the paper's law (README, "Where the paper is loose").
+void read_robust_adaptation(const TomlReader& r, AdaptiveMovingSmcParameters<3>& a) {
+  const std::string set = r.string_or("amsmc.surface_set", "box");
+  if (set == "box") {
+    a.surface_set = SurfaceSet::kBox;
+  } else if (set == "damped") {
+    a.surface_set = SurfaceSet::kDamped;
+  } else {
+    r.fail("amsmc.surface_set must be \"box\" or \"damped\", got \"" + set + "\"");
+  }
+  a.zeta_min = r.number_or("amsmc.zeta_min", a.zeta_min);
+  a.omega_min_rad_s = r.number_or("amsmc.omega_min_rad_s", a.omega_min_rad_s);
+  a.omega_max_rad_s = r.number_or("amsmc.omega_max_rad_s", a.omega_max_rad_s);
+  a.leakage_c = r.number_or("amsmc.leakage_c", a.leakage_c);
+  a.leakage_theta = r.number_or("amsmc.leakage_theta", a.leakage_theta);
+  a.theta_normalisation = r.number_or("amsmc.theta_normalisation", a.theta_normalisation);
+  a.c_normalisation = r.number_or("amsmc.c_normalisation", a.c_normalisation);
+  const std::string saturated = r.string_or("amsmc.saturated_adaptation", "freeze");
+  if (saturated == "freeze") {
+    a.saturated_adaptation = SaturatedAdaptation::kFreeze;
+  } else if (saturated == "leak") {
+    a.saturated_adaptation = SaturatedAdaptation::kLeak;
+  } else if (saturated == "conditional") {
+    a.saturated_adaptation = SaturatedAdaptation::kConditional;
+  } else {
+    r.fail("amsmc.saturated_adaptation must be \"freeze\", \"leak\" or \"conditional\", got \"" + saturated + "\"");
+  }
+}
+
 template <typename Build>
 void check(const TomlReader& r, Build build) {
   try {
@@ -100,6 +130,7 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
   a.dead_zone = r.number("amsmc.dead_zone");
   a.s_dot_filter_tau_s = r.number("amsmc.s_dot_filter_tau_s");
   a.s_dot_filter_order = r.integer_or("amsmc.s_dot_filter_order", 1);
+  read_robust_adaptation(r, a);
   a.common = common;
 
   // Construct everything once: the constructors are the validation.

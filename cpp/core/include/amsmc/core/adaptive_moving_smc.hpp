@@ -23,15 +23,38 @@
 // - Gamma_k may differ per component (k_p and k_d multiply S and S', whose
 //   units differ); the paper's scalar gamma_k is the case of equal entries.
 //
+// Robust-adaptation options (each off by default, which is the law above):
+// - surface_set = kDamped (n = 3 only): c_hat stays in a convex polygon inside
+//   {zeta >= zeta_min, omega in [omega_min, omega_max]} ∩ the box
+//   (DampedSurfaceSet), retracted after each step in the metric diag(1/gamma_c);
+// - leakage (sigma-modification) towards the initial estimates:
+//       c_hat'     = gamma_c S e^(i) / n_c - sigma_c (c_hat - c_hat(0))
+//       theta_hat' = Gamma_k S Psi / n_theta - sigma_theta (theta_hat - theta_hat(0))
+//   The leakage part is integrated exactly (a factor exp(-sigma dt) on the
+//   distance to the initial value, after the Euler step of the gradient part),
+//   so a long stall cannot overshoot. It acts in the dead zone too: there the
+//   estimates drift back to nominal;
+// - normalisation: n_theta = 1 + ||Psi||^2 / m_theta^2, n_c = 1 + ||e_(1..n-1)||^2 / m_c^2
+//   (m = 0: n = 1). It bounds the rate: |k_d'| <= gamma_kd m_theta^2 / 2 whatever S S';
+// - saturated_adaptation: while |U| > u_max, kFreeze stops everything (the
+//   default), kLeak lets only the leakage act, kConditional also keeps each
+//   gradient component whose first-order effect on U points away from the
+//   saturated bound (dU/dp_j rate_j of the sign opposite to U's).
+//
 // Throws std::invalid_argument at construction naming the parameter and value.
 
+#include <limits>
 #include <string>
 
 #include "amsmc/core/control_law.hpp"
+#include "amsmc/core/damped_surface_set.hpp"
 #include "amsmc/core/filtered_differentiator.hpp"
 #include "amsmc/core/projection.hpp"
 
 namespace amsmc {
+
+enum class SurfaceSet { kBox, kDamped };
+enum class SaturatedAdaptation { kFreeze, kLeak, kConditional };
 
 template <int N>
 struct AdaptiveMovingSmcParameters {
@@ -49,6 +72,15 @@ struct AdaptiveMovingSmcParameters {
   double dead_zone = 0.0;                    ///< epsilon on |S|, >= 0, units of S
   double s_dot_filter_tau_s = 0.002;         ///< S' differentiator time constant
   int s_dot_filter_order = 1;
+  SurfaceSet surface_set = SurfaceSet::kBox;  ///< kDamped: DampedSurfaceSet (n = 3)
+  double zeta_min = 0.7;                      ///< kDamped: least damping of the surface, > 0
+  double omega_min_rad_s = 0.0;               ///< kDamped: least sqrt(c_1), >= 0 (with c_min)
+  double omega_max_rad_s = std::numeric_limits<double>::infinity();  ///< kDamped: largest sqrt(c_1)
+  double leakage_c = 0.0;                     ///< sigma_c (1/s), >= 0
+  double leakage_theta = 0.0;                 ///< sigma_theta (1/s), >= 0
+  double theta_normalisation = 0.0;           ///< m_theta, units of Psi, >= 0 (0 = off)
+  double c_normalisation = 0.0;               ///< m_c, units of e', e'', ..., >= 0 (0 = off)
+  SaturatedAdaptation saturated_adaptation = SaturatedAdaptation::kFreeze;
   CommonLawParameters common;
 };
 
@@ -60,6 +92,19 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
 
   explicit AdaptiveMovingSmc(const Parameters& p)
       : p_(validated(p)), s_dot_(p.s_dot_filter_tau_s, p.s_dot_filter_order, "amsmc.s_dot_filter") {
+    if constexpr (N == 3) {
+      if (p_.surface_set == SurfaceSet::kDamped) {
+        damped_ = DampedSurfaceSet(p_.zeta_min, p_.omega_min_rad_s, p_.omega_max_rad_s, p_.c_min,
+                                   p_.c_max.cwiseMin(p_.c_bound), p_.gamma_c, "amsmc");
+        if (!damped_.contains(p_.c_initial)) {
+          throw std::invalid_argument(
+              "amsmc.c_initial must lie in the damped set (zeta >= amsmc.zeta_min = " + format_value(p_.zeta_min) +
+              " within the tangent polygon, sqrt(c_1) in [" + format_value(damped_.omega_lo()) + ", " +
+              format_value(damped_.omega_hi()) + "] rad/s), got " + format_value(p_.c_initial) +
+              " (zeta = " + format_value(DampedSurfaceSet::damping(p_.c_initial)) + ")");
+        }
+      }
+    }
     reset();
   }
 
@@ -78,11 +123,30 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     const Eigen::Vector2d psi(out.s, out.s_dot);
     const double equivalent = -terms.f + reference(N) - SlidingSurface<N>::slope_term(c_hat_, e);
     out = invert_affine(equivalent, theta_hat_.dot(psi), terms.g_positive, terms.g_negative, p_.common, out);
-    if (out.status == ControlStatus::kOk && !out.saturated && std::abs(out.s) > p_.dead_zone && dt > 0.0) {
-      adapt(out.s, e, psi, dt);
+    if (out.status != ControlStatus::kOk || !(dt > 0.0)) return out;
+    const bool outside_dead_zone = std::abs(out.s) > p_.dead_zone;
+    if (!out.saturated) {
+      if (outside_dead_zone) {
+        adapt(out.s, e, psi, dt, Gates::all());
+      } else if (leaks()) {
+        adapt(out.s, e, psi, dt, Gates::none());
+      }
+    } else if (p_.saturated_adaptation == SaturatedAdaptation::kConditional && outside_dead_zone) {
+      adapt(out.s, e, psi, dt, away_from_saturation(out, e, psi, dt));
+    } else if (p_.saturated_adaptation != SaturatedAdaptation::kFreeze && leaks()) {
+      adapt(out.s, e, psi, dt, Gates::none());
     }
     return out;
   }
+
+  /// Which gradient components of eqs. 17-18 act in a step (1 = on, 0 = off);
+  /// the leakage always acts when adapt() is called.
+  struct Gates {
+    Slopes c;
+    Eigen::Vector2d theta;
+    static Gates all() { return {Slopes::Ones(), Eigen::Vector2d::Ones()}; }
+    static Gates none() { return {Slopes::Zero(), Eigen::Vector2d::Zero()}; }
+  };
 
   [[nodiscard]] const char* name() const override { return "amsmc"; }
   [[nodiscard]] Slopes surface_slopes() const override { return c_hat_; }
@@ -92,24 +156,84 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   /// One step of eqs. 17-18 with projection; public so that tests can drive
   /// the adaptation with adversarial inputs directly.
   void adapt(double s, const typename ControlLaw<N>::Errors& e, const Eigen::Vector2d& psi, double dt) {
-    if (!std::isfinite(s) || !e.allFinite() || !psi.allFinite() || !(dt > 0.0) || !std::isfinite(dt)) return;
-    // eq. 17 with eq. 29 per component, then the interval [c_min, c_max] ∩ [-M, M].
-    const Slopes c_rate_raw = p_.gamma_c.cwiseProduct(s * e.template tail<N - 1>());
-    for (int i = 0; i < N - 1; ++i) {
-      const Eigen::Matrix<double, 1, 1> ci(c_hat_(i));
-      const Eigen::Matrix<double, 1, 1> rate(c_rate_raw(i));
-      const double projected = project_ball_rate<1>(ci, rate, p_.c_bound(i))(0);
-      const double next = c_hat_(i) + dt * projected;
-      const double lo = std::max(p_.c_min(i), -p_.c_bound(i));
-      const double hi = std::min(p_.c_max(i), p_.c_bound(i));
-      c_hat_(i) = std::isfinite(next) ? std::clamp(next, lo, hi) : c_hat_(i);
-    }
-    // eq. 18 with eq. 28/30, then box ∩ ball.
-    const Eigen::Vector2d theta_rate = project_ball_rate<2>(theta_hat_, p_.gamma_theta.cwiseProduct(s * psi), p_.theta_bound);
-    theta_hat_ = retract_into_box_and_ball<2>(theta_hat_ + dt * theta_rate, p_.theta_min, p_.theta_max, p_.theta_bound);
+    adapt(s, e, psi, dt, Gates::all());
   }
 
- private:
+  void adapt(double s, const typename ControlLaw<N>::Errors& e, const Eigen::Vector2d& psi, double dt,
+             const Gates& gates) {
+    if (!std::isfinite(s) || !e.allFinite() || !psi.allFinite() || !(dt > 0.0) || !std::isfinite(dt)) return;
+    const Slopes slope_errors = e.template tail<N - 1>();
+    const double c_norm = p_.c_normalisation > 0.0
+                              ? 1.0 + slope_errors.squaredNorm() / (p_.c_normalisation * p_.c_normalisation)
+                              : 1.0;
+    const double theta_norm = p_.theta_normalisation > 0.0
+                                  ? 1.0 + psi.squaredNorm() / (p_.theta_normalisation * p_.theta_normalisation)
+                                  : 1.0;
+    // A huge ||e|| or ||Psi|| can overflow the squared norm: the rate is then 0, not NaN.
+    const Slopes c_gradient = p_.gamma_c.cwiseProduct(s * slope_errors) / c_norm;
+    const Slopes c_rate_raw = std::isfinite(c_norm) ? Slopes((gates.c.array() > 0.0).select(c_gradient.array(), 0.0))
+                                                    : Slopes(Slopes::Zero());
+    const double c_keep = std::exp(-p_.leakage_c * dt);
+    if (p_.surface_set == SurfaceSet::kBox) {
+      // eq. 17 with eq. 29 per component, then the interval [c_min, c_max] ∩ [-M, M].
+      for (int i = 0; i < N - 1; ++i) {
+        const Eigen::Matrix<double, 1, 1> ci(c_hat_(i));
+        const Eigen::Matrix<double, 1, 1> rate(c_rate_raw(i));
+        const double projected = project_ball_rate<1>(ci, rate, p_.c_bound(i))(0);
+        const double next = leak(c_hat_(i) + dt * projected, p_.c_initial(i), p_.leakage_c, c_keep);
+        const double lo = std::max(p_.c_min(i), -p_.c_bound(i));
+        const double hi = std::min(p_.c_max(i), p_.c_bound(i));
+        c_hat_(i) = std::isfinite(next) ? std::clamp(next, lo, hi) : c_hat_(i);
+      }
+    } else if constexpr (N == 3) {
+      // The ball of eq. 29 is one of the polygon's half-planes (c_max ∩ c_bound).
+      Slopes next = c_hat_ + dt * c_rate_raw;
+      for (int i = 0; i < N - 1; ++i) next(i) = leak(next(i), p_.c_initial(i), p_.leakage_c, c_keep);
+      if (next.allFinite()) c_hat_ = damped_.retract(next);
+    }
+    // eq. 18 with eq. 28/30, then box ∩ ball.
+    const Eigen::Vector2d theta_gradient = p_.gamma_theta.cwiseProduct(s * psi) / theta_norm;
+    const Eigen::Vector2d theta_rate_raw =
+        std::isfinite(theta_norm) ? Eigen::Vector2d((gates.theta.array() > 0.0).select(theta_gradient.array(), 0.0))
+                                  : Eigen::Vector2d(Eigen::Vector2d::Zero());
+    const Eigen::Vector2d theta_rate = project_ball_rate<2>(theta_hat_, theta_rate_raw, p_.theta_bound);
+    const double theta_keep = std::exp(-p_.leakage_theta * dt);
+    Eigen::Vector2d theta_next = theta_hat_ + dt * theta_rate;
+    for (int i = 0; i < 2; ++i) theta_next(i) = leak(theta_next(i), p_.theta_initial(i), p_.leakage_theta, theta_keep);
+    theta_hat_ = retract_into_box_and_ball<2>(theta_next, p_.theta_min, p_.theta_max, p_.theta_bound);
+  }
+
+  private:
+  // The exact solution of x' = -sigma (x - x0) over dt, applied after the
+  // Euler step of the gradient part; sigma = 0 leaves x bit for bit.
+  static double leak(double x, double x0, double sigma, double keep) {
+    return sigma > 0.0 ? x0 + (x - x0) * keep : x;
+  }
+
+  [[nodiscard]] bool leaks() const { return p_.leakage_c > 0.0 || p_.leakage_theta > 0.0; }
+
+  // Conditional integration while saturated: keep gradient component j only if
+  // its first-order effect on the bracket of eq. 16, d(bracket)/dp_j rate_j,
+  // has the sign opposite to U (it moves U back towards the linear range).
+  // d(bracket)/dc_i = -(e^(i) + k_p e^(i-1) + k_d e^(i-1) / (tau + dt)) (S and
+  // the first-order S' filter both move with c_hat), d/dk_p = -S, d/dk_d = -S'.
+  Gates away_from_saturation(const ControlOutput& out, const typename ControlLaw<N>::Errors& e,
+                             const Eigen::Vector2d& psi, double dt) const {
+    const double sign_u = out.u_unsaturated > 0.0 ? 1.0 : -1.0;
+    const double through_s = theta_hat_(0) + theta_hat_(1) / (s_dot_.tau() + dt);
+    Gates g = Gates::none();
+    for (int i = 0; i < N - 1; ++i) {
+      const double d_bracket = -(e(i + 1) + through_s * e(i));
+      const double rate = p_.gamma_c(i) * out.s * e(i + 1);
+      g.c(i) = sign_u * d_bracket * rate < 0.0 ? 1.0 : 0.0;
+    }
+    for (int i = 0; i < 2; ++i) {
+      const double rate = p_.gamma_theta(i) * out.s * psi(i);
+      g.theta(i) = sign_u * (-psi(i)) * rate < 0.0 ? 1.0 : 0.0;
+    }
+    return g;
+  }
+
   static const Parameters& validated(const Parameters& p) {
     require_each("amsmc.c_min", p.c_min, require_positive);
     require_each("amsmc.gamma_c", p.gamma_c, require_non_negative);
@@ -144,12 +268,26 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     require(p.theta_initial.norm() <= p.theta_bound, "amsmc.theta_bound",
             ">= ||theta_initial|| = " + format_value(p.theta_initial.norm()), p.theta_bound);
     require_non_negative("amsmc.dead_zone", p.dead_zone);
+    require_positive("amsmc.zeta_min", p.zeta_min);
+    require_non_negative("amsmc.omega_min_rad_s", p.omega_min_rad_s);
+    require(!std::isnan(p.omega_max_rad_s) && p.omega_max_rad_s > p.omega_min_rad_s, "amsmc.omega_max_rad_s",
+            "> amsmc.omega_min_rad_s = " + format_value(p.omega_min_rad_s), p.omega_max_rad_s);
+    require_non_negative("amsmc.leakage_c", p.leakage_c);
+    require_non_negative("amsmc.leakage_theta", p.leakage_theta);
+    require_non_negative("amsmc.theta_normalisation", p.theta_normalisation);
+    require_non_negative("amsmc.c_normalisation", p.c_normalisation);
+    if (p.surface_set == SurfaceSet::kDamped && N != 3) {
+      throw std::invalid_argument(
+          "amsmc.surface_set = \"damped\" is defined for n = 3 (S = c_1 e + c_2 e' + e'', whose roots have a "
+          "damping ratio), got n = " + std::to_string(N));
+    }
     validate_common(p.common, "amsmc");
     return p;
   }
 
   Parameters p_;
   FilteredDifferentiator s_dot_;
+  DampedSurfaceSet damped_;  // used with SurfaceSet::kDamped (n = 3) only
   Slopes c_hat_;
   Eigen::Vector2d theta_hat_;
 };
