@@ -6,7 +6,9 @@
 //
 // Conventions: the plant state starts with [y, v]. The law sees the state with
 // v replaced by a filtered differentiator of y (as on the paper's rig), unless
-// `measure_velocity` is set. This runner allocates (it records every sample).
+// `measure_velocity` is set. A measurement hook, when set, turns the true state
+// into what the sensors report (noise, quantisation) before that. This runner
+// allocates (it records every sample).
 
 #include <functional>
 #include <vector>
@@ -44,10 +46,14 @@ class ClosedLoopSimulation {
   using State = typename Model::State;
   /// dx/dt of the plant given t (s), x and u: the model itself, or a model plus a disturbance.
   using PlantDerivative = std::function<State(double, const State&, double)>;
+  /// What the sensors report at t (s) given the true state.
+  using Measurement = std::function<State(double, const State&)>;
 
   ClosedLoopSimulation(const Model& model, PlantDerivative plant, ClosedLoopOptions options)
       : model_(model), plant_(std::move(plant)), options_(options),
         velocity_(options.velocity_filter_tau_s, options.velocity_filter_order, "velocity_filter") {}
+
+  void set_measurement(Measurement measurement) { measurement_ = std::move(measurement); }
 
   /// Runs `law` from x0 along `trajectory`; records one entry per sample.
   std::vector<ClosedLoopRecord<N, NX>> run(ControlLaw<N>& law, const SepticHermiteTrajectory& trajectory,
@@ -61,8 +67,8 @@ class ClosedLoopSimulation {
     const double T = options_.sample_period_s;
     for (int k = 0; k <= samples; ++k) {
       const double t = k * T;
-      State measured = x;
-      const double v_estimate = velocity_.update(x(0), k == 0 ? 0.0 : T);
+      State measured = measurement_ ? measurement_(t, x) : x;
+      const double v_estimate = velocity_.update(measured(0), k == 0 ? 0.0 : T);
       if (!options_.measure_velocity) measured(1) = k == 0 ? x(1) : v_estimate;
       ClosedLoopRecord<N, NX> r;
       r.t = t;
@@ -95,6 +101,7 @@ class ClosedLoopSimulation {
  private:
   const Model& model_;
   PlantDerivative plant_;
+  Measurement measurement_;
   ClosedLoopOptions options_;
   FilteredDifferentiator velocity_;
 };

@@ -6,16 +6,21 @@
 //     omega = sqrt(c_1),   zeta = c_2 / (2 sqrt(c_1)).
 // The damped set {c_2 >= 2 zeta_min sqrt(c_1)} is not convex (it lies above a
 // concave curve), and a projection onto a non-convex set does not keep the
-// Lyapunov argument of eqs. 21-27. A tangent of the concave curve lies above
-// it, so each half-plane
-//     c_2 >= zeta_min (w_j + c_1 / w_j)          (the tangent at c_1 = w_j^2)
-// implies zeta >= zeta_min. This set is the intersection of kTangents such
-// half-planes, w_j geometric over [omega_lo, omega_hi], with the box
-//     c_1 in [max(omega_min^2, lower_1), min(omega_max^2, upper_1)],
+// Lyapunov argument of eqs. 21-27. A tangent of a concave curve lies above the
+// whole curve, so the half-plane
+//     c_2 >= zeta_min (w_t + c_1 / w_t)          (the tangent at c_1 = w_t^2)
+// implies zeta >= zeta_min everywhere; and it is the best one can do with a
+// convex set: a convex lower boundary g >= 2 zeta_min sqrt(c_1) touches the
+// curve at one point at most, where it must lie above that point's tangent.
+// This set is that half-plane, with w_t = sqrt(omega_lo omega_hi), intersected
+// with the box
+//     c_1 in [omega_lo^2, omega_hi^2] = [max(omega_min^2, lower_1), min(omega_max^2, upper_1)],
 //     c_2 in [lower_2, upper_2]:
-// a convex polygon inside the damped set. It is conservative between tangent
-// points by at most a factor (sqrt(r) + 1 / sqrt(r)) / 2 on zeta, r the ratio
-// of neighbouring w_j: 1.001 for a 4:1 frequency range.
+// a convex polygon inside the damped set. At omega = sqrt(c_1) it demands
+//     zeta >= zeta_min (rho + 1 / rho) / 2,   rho = omega / w_t,
+// exact at w_t and strictest at the ends of the range, (sqrt(R) + 1 / sqrt(R)) / 2
+// with R = omega_hi / omega_lo: 1.06 for R = 2, 1.25 for R = 4. A narrow
+// frequency range keeps it tight.
 //
 // retract() is the nearest point of the polygon in the metric
 // ||x||_W^2 = sum_i x_i^2 / gamma_i, the metric of the Lyapunov function (21):
@@ -40,8 +45,7 @@ namespace amsmc {
 
 class DampedSurfaceSet {
  public:
-  static constexpr int kTangents = 16;
-  static constexpr int kMaxHalfPlanes = kTangents + 4;
+  static constexpr int kMaxHalfPlanes = 5;  // the box and the tangent
   static constexpr int kMaxVertices = kMaxHalfPlanes;  // a polygon of k half-planes has at most k vertices
 
   DampedSurfaceSet() = default;
@@ -78,13 +82,10 @@ class DampedSurfaceSet {
     vertices_[1] = {c1_hi, lower(1)};
     vertices_[2] = {c1_hi, upper(1)};
     vertices_[3] = {c1_lo, upper(1)};
-    const double ratio = omega_hi_ / omega_lo_;
-    for (int j = 0; j < kTangents; ++j) {
-      const double w = omega_lo_ * std::pow(ratio, static_cast<double>(j) / (kTangents - 1));
-      // zeta (w + c_1 / w) <= c_2  <=>  (zeta / w) c_1 - c_2 <= -zeta w
-      add_half_plane(zeta_min / w, -1.0, -zeta_min * w);
-      clip(count_ - 1);
-    }
+    tangent_omega_ = std::sqrt(omega_lo_ * omega_hi_);
+    // zeta (w + c_1 / w) <= c_2  <=>  (zeta / w) c_1 - c_2 <= -zeta w
+    add_half_plane(zeta_min / tangent_omega_, -1.0, -zeta_min * tangent_omega_);
+    clip(count_ - 1);
     double area = 0.0;
     centroid_.setZero();
     for (int k = 0; k < vertex_count_; ++k) {
@@ -96,8 +97,9 @@ class DampedSurfaceSet {
     if (vertex_count_ < 3 || !(area > 0.0)) {
       throw std::invalid_argument(name + ".zeta_min = " + format_value(zeta_min) +
                                   " leaves no surface in c_min/c_max/c_bound and [omega_min, omega_max]: it needs "
-                                  "c_max[1] > 2 zeta_min omega_min = " +
-                                  format_value(2.0 * zeta_min * omega_lo_) + ", got " + format_value(upper(1)));
+                                  "c_max[1] > zeta_min (w_t + omega_lo^2 / w_t) = " +
+                                  format_value(zeta_min * (tangent_omega_ + omega_lo_ * omega_lo_ / tangent_omega_)) +
+                                  ", got " + format_value(upper(1)));
     }
     centroid_ /= vertex_count_;
   }
@@ -142,6 +144,13 @@ class DampedSurfaceSet {
   /// The frequency range actually enforced (omega bounds ∩ the c_1 box), rad/s.
   [[nodiscard]] double omega_lo() const { return omega_lo_; }
   [[nodiscard]] double omega_hi() const { return omega_hi_; }
+  /// w_t, where the tangent touches the curve (rad/s).
+  [[nodiscard]] double tangent_omega() const { return tangent_omega_; }
+  /// The damping the set demands at natural frequency omega (>= zeta_min).
+  [[nodiscard]] double least_damping(double omega) const {
+    const double rho = omega / tangent_omega_;
+    return zeta_min_ * (rho + 1.0 / rho) / 2.0;
+  }
   [[nodiscard]] int vertex_count() const { return vertex_count_; }
   [[nodiscard]] const Eigen::Vector2d& vertex(int k) const { return vertices_[k]; }
   [[nodiscard]] const Eigen::Vector2d& centroid() const { return centroid_; }
@@ -173,6 +182,7 @@ class DampedSurfaceSet {
   double zeta_min_ = 0.0;
   double omega_lo_ = 0.0;
   double omega_hi_ = 0.0;
+  double tangent_omega_ = 0.0;
   Eigen::Vector2d metric_ = Eigen::Vector2d::Ones();
   std::array<Eigen::Vector2d, kMaxHalfPlanes> normals_{};
   std::array<double, kMaxHalfPlanes> offsets_{};
