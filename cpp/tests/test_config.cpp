@@ -72,7 +72,41 @@ INSTANTIATE_TEST_SUITE_P(
         BadFile{R"(phi_kg_per_s = \[[^\]]*\])", "phi_kg_per_s = [1.0, 2.0, 3.0]",
                 "model.valve.phi_kg_per_s must be an array of 6 numbers"},
         BadFile{R"(boundary_width = [^\n]*)", "", "missing key smc_boundary.boundary_width"},
-        BadFile{R"(\[smc\])", "[smc", "Error while parsing table header"}));
+        BadFile{R"(\[smc\])", "[smc", "Error while parsing table header"},
+        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsurface_set = \"round\" ",
+                R"(amsmc.surface_set must be "box" or "damped", got "round")"},
+        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsaturated_adaptation = \"always\" ",
+                R"(amsmc.saturated_adaptation must be "freeze", "leak" or "conditional", got "always")"},
+        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nleakage_c = -1.0 ", "amsmc.leakage_c must be >= 0, got -1"},
+        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsurface_set = \"damped\"\nzeta_min = 1.2 ",
+                "amsmc.c_initial must lie in the damped set"},
+        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\ntheta_normalisation = \"big\" ",
+                "amsmc.theta_normalisation must be a number, got 'big'"}));
+
+TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {
+  const ControllerConfig reference = load_controller_config(kReference);
+  EXPECT_EQ(reference.amsmc.surface_set, SurfaceSet::kBox);
+  EXPECT_EQ(reference.amsmc.leakage_c, 0.0);
+  EXPECT_EQ(reference.amsmc.leakage_theta, 0.0);
+  EXPECT_EQ(reference.amsmc.theta_normalisation, 0.0);
+  EXPECT_EQ(reference.amsmc.c_normalisation, 0.0);
+  EXPECT_EQ(reference.amsmc.saturated_adaptation, SaturatedAdaptation::kFreeze);
+  const std::string path = with_line(
+      R"(dead_zone = 0\.1 )",
+      "dead_zone = 0.1\nsurface_set = \"damped\"\nzeta_min = 0.8\nomega_min_rad_s = 50.0\nomega_max_rad_s = 100.0\n"
+      "leakage_c = 1.5\nleakage_theta = 2.5\ntheta_normalisation = 10.0\nc_normalisation = 0.5\n"
+      "saturated_adaptation = \"conditional\" ");
+  const ControllerConfig c = load_controller_config(path);
+  EXPECT_EQ(c.amsmc.surface_set, SurfaceSet::kDamped);
+  EXPECT_EQ(c.amsmc.zeta_min, 0.8);
+  EXPECT_EQ(c.amsmc.omega_min_rad_s, 50.0);
+  EXPECT_EQ(c.amsmc.omega_max_rad_s, 100.0);
+  EXPECT_EQ(c.amsmc.leakage_c, 1.5);
+  EXPECT_EQ(c.amsmc.leakage_theta, 2.5);
+  EXPECT_EQ(c.amsmc.theta_normalisation, 10.0);
+  EXPECT_EQ(c.amsmc.c_normalisation, 0.5);
+  EXPECT_EQ(c.amsmc.saturated_adaptation, SaturatedAdaptation::kConditional);
+}
 
 TEST(ControllerConfig, AFixedSurfaceLawMayHaveItsOwnSlopesOrTheCommonOnes) {
   const ControllerConfig reference = load_controller_config(kReference);
