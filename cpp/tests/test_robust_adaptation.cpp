@@ -439,5 +439,94 @@ TEST(AdaptiveMovingSmcSaturation, WithNormalisationEachModeConvergesWithoutALimi
   EXPECT_GT(paper.fast_toggles, 5) << "without normalisation: in and out of saturation every few samples";
 }
 
+// (a), (c) on the pneumatic control model: the committed controller file with
+// the damped set, leakage and normalisation, the paper-like trajectory and then
+// a long hold, with sensor noise and a force disturbance. The estimates stay
+// inside their sets at every sample; the same run on the wide box takes zeta
+// far below zeta_min (eq. 17 lowers c_2, as on the rig of issue 11).
+struct PneumaticRun {
+  double least_damping = 1e9;
+  double worst_error_m = 0.0;
+  bool inside = true;
+};
+
+PneumaticRun run_pneumatic(const AdaptiveMovingSmcParameters<3>& p, double duration) {
+  const ControllerConfig config =
+      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  const auto knots = load_trajectory_knots(std::string(AMSMC_SOURCE_DIR) + "/config/trajectories/paper_like.toml");
+  SepticHermiteTrajectory trajectory;
+  EXPECT_TRUE(trajectory.assign(knots.data(), static_cast<int>(knots.size())).ok());
+  const PneumaticControlModel model(config.model);
+  ClosedLoopOptions options;
+  options.duration_s = duration;
+  options.velocity_filter_tau_s = config.velocity.tau_s;
+  options.velocity_filter_order = config.velocity.order;
+  const double mass = config.model.mass_kg;
+  ClosedLoopSimulation<3, 4> sim(
+      model,
+      [&model, mass](double t, const PneumaticControlModel::State& x, double u) {
+        PneumaticControlModel::State dx = model.state_derivative(x, u);
+        dx(1) += (40.0 * std::sin(3.0 * t) + 15.0 * std::sin(17.0 * t)) / mass;  // N: unmodelled force
+        return dx;
+      },
+      options);
+  std::mt19937 rng(9);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  sim.set_measurement([rng, gauss](double, const PneumaticControlModel::State& x) mutable {
+    PneumaticControlModel::State m = x;
+    m(0) += 1e-5 * gauss(rng);   // m
+    m(2) += 300.0 * gauss(rng);  // Pa
+    m(3) += 300.0 * gauss(rng);
+    return m;
+  });
+  PneumaticControlModel::State x0;
+  const double pp = 4e5;
+  const auto& m = config.model;
+  x0 << 0.0, 0.0, pp,
+      (m.piston_area_p_m2 * pp - (m.piston_area_p_m2 - m.piston_area_n_m2) * m.exhaust_pressure_pa) / m.piston_area_n_m2;
+  AdaptiveMovingSmcParameters<3> q = p;
+  q.common = config.amsmc.common;
+  AdaptiveMovingSmc<3> law(q);
+  const auto records = sim.run(law, trajectory, x0);
+  PneumaticRun out;
+  for (const auto& r : records) {
+    const Eigen::Vector2d c = r.slopes;
+    out.least_damping = std::min(out.least_damping, DampedSurfaceSet::damping(c));
+    out.worst_error_m = std::max(out.worst_error_m, std::abs(r.state(0) - r.reference(0)));
+    if (p.surface_set == SurfaceSet::kDamped) {
+      out.inside = out.inside && DampedSurfaceSet::damping(c) >= p.zeta_min - 1e-12 &&
+                   std::sqrt(c(0)) >= p.omega_min_rad_s * (1.0 - 1e-12) &&
+                   std::sqrt(c(0)) <= p.omega_max_rad_s * (1.0 + 1e-12) && c(1) <= p.c_max(1) * (1.0 + 1e-12);
+    }
+    out.inside = out.inside && r.gains(0) >= p.theta_min(0) && r.gains(0) <= p.theta_max(0) &&
+                 r.gains(1) >= p.theta_min(1) && r.gains(1) <= p.theta_max(1) && r.gains.allFinite();
+  }
+  return out;
+}
+
+TEST(AdaptiveMovingSmcOnThePneumaticModel, EstimatesStayInTheDampedSetUnderNoiseAndDisturbance) {
+  const ControllerConfig config =
+      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  AdaptiveMovingSmcParameters<3> box = config.amsmc;
+  box.c_min << 400.0, 10.0;  // the wide box: zeta down to 0.036
+  box.gamma_theta << 100.0, 0.01;
+  AdaptiveMovingSmcParameters<3> robust = box;
+  robust.surface_set = SurfaceSet::kDamped;
+  robust.zeta_min = kZetaMin;
+  robust.omega_min_rad_s = 50.0;
+  robust.omega_max_rad_s = 100.0;
+  robust.leakage_c = 0.5;
+  robust.leakage_theta = 0.5;
+  robust.theta_normalisation = 10.0;
+  robust.saturated_adaptation = SaturatedAdaptation::kLeak;
+  const PneumaticRun r = run_pneumatic(robust, 40.0);
+  EXPECT_TRUE(r.inside);
+  EXPECT_GE(r.least_damping, kZetaMin - 1e-12);
+  EXPECT_LT(r.worst_error_m, 2e-3) << "it tracks";
+  const PneumaticRun b = run_pneumatic(box, 40.0);
+  EXPECT_TRUE(b.inside);
+  EXPECT_LT(b.least_damping, 0.5 * kZetaMin) << "on the box eq. 17 takes the damping down";
+}
+
 }  // namespace
 }  // namespace amsmc
