@@ -68,6 +68,39 @@ TEST(NoAllocation, AControlStepOfEveryLawAllocatesNothing) {
   }
 }
 
+TEST(NoAllocation, AmsmcWithEveryRobustAdaptationOptionAllocatesNothing) {
+  ControllerConfig config =
+      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  const PneumaticControlModel model(config.model);
+  for (auto mode : {SaturatedAdaptation::kLeak, SaturatedAdaptation::kConditional}) {
+    AdaptiveMovingSmcParameters<3> p = config.amsmc;
+    p.surface_set = SurfaceSet::kDamped;
+    p.zeta_min = 0.7;
+    p.omega_min_rad_s = 50.0;
+    p.omega_max_rad_s = 100.0;
+    p.leakage_c = 1.0;
+    p.leakage_theta = 1.0;
+    p.theta_normalisation = 10.0;
+    p.c_normalisation = 1.0;
+    p.saturated_adaptation = mode;
+    p.gamma_c *= 100.0;  // fast adaptation, so that c_hat meets the polygon's sides
+    AdaptiveMovingSmc<3> law(p);
+    PneumaticControlModel::State x;
+    x << 0.0, 0.0, 4.0e5, 4.3e5;
+    int saturated = 0;
+    CountAllocations counter;
+    for (int k = 0; k < 5000; ++k) {
+      const double t = k * 1e-3;
+      x(0) = 0.05 * std::sin(3 * t);
+      x(1) = 0.15 * std::cos(3 * t);
+      const ControlOutput out = law.compute(model.evaluate(x), Reference<3>::Zero(), 1e-3);
+      saturated += out.saturated ? 1 : 0;
+    }
+    EXPECT_EQ(counter.count(), 0) << static_cast<int>(mode);
+    EXPECT_GT(saturated, 0) << "the saturated branch ran";
+  }
+}
+
 TEST(NoAllocation, TheGenericLawOnTheSecondPlantAllocatesNothing) {
   const MassSpringDamper plant({});
   AdaptiveMovingSmcParameters<2> p;
