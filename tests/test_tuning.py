@@ -83,10 +83,15 @@ def test_every_point_of_a_space_gives_a_file_the_real_loop_accepts(law, repo_dir
     base = (repo_dir / "config" / "reference_controller.toml").read_text()
     rng = np.random.default_rng(7)
     space = SPACES[law]
-    corners = [{k: (lo if (i >> j) & 1 else hi) for j, (k, (lo, hi, _)) in enumerate(space.items())}
-               for i in (0, (1 << len(space)) - 1)]
-    randoms = [{k: float(np.exp(rng.uniform(np.log(lo), np.log(hi))) if log else rng.uniform(lo, hi))
-                for k, (lo, hi, log) in space.items()} for _ in range(40)]
+    numeric = {k: v for k, v in space.items() if v[0] != "choice"}
+    choices = {k: v[1] for k, v in space.items() if v[0] == "choice"}
+    corners = [{**{k: (lo if (i >> j) & 1 else hi) for j, (k, (lo, hi, _)) in enumerate(numeric.items())},
+                **{k: options[i % len(options)] for k, options in choices.items()}}
+               for i in (0, (1 << len(numeric)) - 1)]
+    randoms = [{**{k: float(np.exp(rng.uniform(np.log(lo), np.log(hi))) if log else rng.uniform(lo, hi))
+                   for k, (lo, hi, log) in numeric.items()},
+                **{k: options[int(rng.integers(len(options)))] for k, options in choices.items()}}
+               for _ in range(40)]
     for point in corners + randoms:
         text = base
         for table, values in values_of(law, point).items():

@@ -59,7 +59,7 @@ import numpy as np
 from pybench.scenario import LAWS, Scenario
 
 __all__ = ["DISQUALIFIED", "SPACES", "RobustnessSet", "cost", "pareto_front", "set_values", "shipped_params",
-           "suggest", "tune"]
+           "suggest", "tune", "values_of"]
 
 DISQUALIFIED = 1.0e3  # the score TPE gets for a trial that lost the loop somewhere in the set
 SET_FIRST_DRAW = 1000  # the set's draws: past the robustness campaign's own 1000
@@ -102,14 +102,20 @@ def _render(value) -> str:
 # (omega, zeta): c = [omega^2, 2 zeta omega], so every candidate surface is Hurwitz.
 
 SURFACE = {"omega": (3.0, 200.0, True), "zeta": (0.5, 3.0, False)}
-SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
+SATURATED = ("freeze", "leak", "conditional")
+SPACES: dict[str, dict[str, tuple]] = {
     "smc": {**SURFACE, "eta": (1.0, 2.0e4, True)},
     "smc-boundary": {**SURFACE, "eta": (1.0, 2.0e4, True), "boundary_width": (0.01, 100.0, True)},
     "super-twisting": {**SURFACE, "lambda": (0.1, 2.0e3, True), "alpha": (1.0, 1.0e5, True)},
+    # AMSMC with its robust adaptation (README, "Where the paper is loose"): the damped
+    # surface set is the design (robust by construction), its zeta_min and frequency
+    # range free; the leakages, normalisations and the saturated rule are free too.
     "amsmc": {
-        **SURFACE,                                   # c_hat(0)
-        "box_low": (0.2, 0.9, False),                # c_min = [(low omega)^2, 2 zeta low omega]
-        "box_high": (1.1, 5.0, False),               # c_max = [(high omega)^2, 2 zeta high omega] (x2 on c_2)
+        "omega": (20.0, 200.0, True),                # sqrt(c_hat_1(0)), rad/s
+        "zeta_min": (0.4, 1.2, False),               # the damped set's least damping
+        "zeta_margin": (0.0, 1.5, False),            # zeta(0) = zeta_min x tangent factor x (1 + this)
+        "box_low": (0.2, 0.9, False),                # omega_min = omega x this
+        "box_high": (1.1, 5.0, False),               # omega_max = omega x this
         "gamma_c1": (1.0, 1.0e5, True),
         "gamma_c2": (1.0e-2, 1.0e3, True),
         "kp0": (1.0, 300.0, True),
@@ -118,6 +124,11 @@ SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
         "kd_max": (1.0e-3, 1.0, True),
         "gamma_kd": (1.0e-7, 1.0e-1, True),
         "dead_zone": (1.0e-3, 2.0, True),
+        "leakage_c": (1.0e-3, 10.0, True),           # 1/s
+        "leakage_theta": (1.0e-3, 10.0, True),       # 1/s
+        "theta_normalisation": (0.1, 1.0e3, True),   # units of Psi
+        "c_normalisation": (1.0e-2, 1.0e2, True),    # units of (e', e'')
+        "saturated_adaptation": ("choice", SATURATED),
     },
 }
 
@@ -126,7 +137,7 @@ def _surface(omega: float, zeta: float) -> list[float]:
     return [omega * omega, 2.0 * zeta * omega]
 
 
-def values_of(law: str, p: Mapping[str, float]) -> dict[str, dict]:
+def values_of(law: str, p: Mapping[str, Any]) -> dict[str, dict]:
     """The controller tables a point of ``law``'s space sets: {table: {key: value}}."""
     if law == "smc":
         return {"smc": {"c": _surface(p["omega"], p["zeta"]), "eta": p["eta"]}}
@@ -136,25 +147,41 @@ def values_of(law: str, p: Mapping[str, float]) -> dict[str, dict]:
     if law == "super-twisting":
         return {"super_twisting": {"c": _surface(p["omega"], p["zeta"]), "lambda": p["lambda"], "alpha": p["alpha"]}}
     if law == "amsmc":
-        w, z = p["omega"], p["zeta"]
+        w = p["omega"]
         lo, hi = w * p["box_low"], w * p["box_high"]
-        c_min = [lo * lo, 2.0 * z * lo * 0.5]  # the floor of c_2 at half the damping of c_hat(0)
-        c_max = [hi * hi, 2.0 * z * hi * 2.0]
+        # The damped set's tangent sits at sqrt(lo hi) = r w; at omega = w it asks
+        # zeta >= zeta_min (r + 1/r) / 2, so c_hat(0) starts that far inside, times 1 + margin.
+        r = math.sqrt(p["box_low"] * p["box_high"])
+        zeta0 = p["zeta_min"] * 0.5 * (r + 1.0 / r) * (1.0 + p["zeta_margin"]) * (1.0 + 1e-6)
+        c_initial = _surface(w, zeta0)
+        c_min = [lo * lo, p["zeta_min"] * lo]  # the tangent is the real floor of c_2
+        c_max = [hi * hi, 4.0 * zeta0 * hi]
         kp_max = p["kp0"] * p["kp_max_ratio"]
-        return {"amsmc": {"c_initial": _surface(w, z), "c_min": c_min, "c_max": c_max,
+        return {"amsmc": {"c_initial": c_initial, "c_min": c_min, "c_max": c_max,
                           "c_bound": [2.0 * c_max[0], 2.0 * c_max[1]], "gamma_c": [p["gamma_c1"], p["gamma_c2"]],
                           "theta_initial": [p["kp0"], 0.0], "theta_min": [0.0, 0.0], "theta_max": [kp_max, p["kd_max"]],
                           "theta_bound": 2.0 * math.hypot(kp_max, p["kd_max"]),
-                          "gamma_theta": [p["gamma_kp"], p["gamma_kd"]], "dead_zone": p["dead_zone"]}}
+                          "gamma_theta": [p["gamma_kp"], p["gamma_kd"]], "dead_zone": p["dead_zone"],
+                          "surface_set": "damped", "zeta_min": p["zeta_min"], "omega_min_rad_s": lo,
+                          "omega_max_rad_s": hi, "leakage_c": p["leakage_c"], "leakage_theta": p["leakage_theta"],
+                          "theta_normalisation": p["theta_normalisation"], "c_normalisation": p["c_normalisation"],
+                          "saturated_adaptation": p["saturated_adaptation"]}}
     raise ValueError(f"no search space for law {law!r}")
 
 
-def suggest(trial, law: str) -> dict[str, float]:
+def suggest(trial, law: str) -> dict[str, Any]:
     """Draw a point of ``law``'s space through an Optuna trial."""
-    return {name: trial.suggest_float(name, lo, hi, log=log) for name, (lo, hi, log) in SPACES[law].items()}
+    point: dict[str, Any] = {}
+    for name, spec in SPACES[law].items():
+        if spec[0] == "choice":
+            point[name] = trial.suggest_categorical(name, list(spec[1]))
+        else:
+            lo, hi, log = spec
+            point[name] = trial.suggest_float(name, lo, hi, log=log)
+    return point
 
 
-def shipped_params(law: str, text: str) -> dict[str, float] | None:
+def shipped_params(law: str, text: str) -> dict[str, Any] | None:
     """The point of ``law``'s space nearest the shipped controller file's gains (the warm
     start), clipped into the space; None when the file lacks a table."""
     import tomllib
@@ -172,14 +199,23 @@ def shipped_params(law: str, text: str) -> dict[str, float] | None:
         p["boundary_width"] = t["boundary_width"]
     if law == "super-twisting":
         p.update({"lambda": t["lambda"], "alpha": t["alpha"]})
-    if law == "amsmc":
+    if law == "amsmc":  # the shipped gains in the damped design: its box, zeta_min at the space's floor
         kp0 = max(t["theta_initial"][0], 1e-9)
-        p.update({"box_low": math.sqrt(t["c_min"][0]) / omega, "box_high": math.sqrt(t["c_max"][0]) / omega,
+        low, high = math.sqrt(t["c_min"][0]) / omega, math.sqrt(t["c_max"][0]) / omega
+        r = math.sqrt(low * high)
+        zeta_min = SPACES["amsmc"]["zeta_min"][0]
+        p.update({"zeta_min": zeta_min, "zeta_margin": p.pop("zeta") / (zeta_min * 0.5 * (r + 1.0 / r)) - 1.0,
+                  "box_low": low, "box_high": high,
                   "gamma_c1": t["gamma_c"][0], "gamma_c2": t["gamma_c"][1], "kp0": kp0,
                   "kp_max_ratio": t["theta_max"][0] / kp0, "gamma_kp": t["gamma_theta"][0],
-                  "kd_max": t["theta_max"][1], "gamma_kd": t["gamma_theta"][1], "dead_zone": t["dead_zone"]})
+                  "kd_max": t["theta_max"][1], "gamma_kd": t["gamma_theta"][1], "dead_zone": t["dead_zone"],
+                  "leakage_c": t.get("leakage_c", 0.0), "leakage_theta": t.get("leakage_theta", 0.0),
+                  # 0 (off) is the weakest normalisation: the space's largest m
+                  "theta_normalisation": t.get("theta_normalisation", 0.0) or math.inf,
+                  "c_normalisation": t.get("c_normalisation", 0.0) or math.inf,
+                  "saturated_adaptation": t.get("saturated_adaptation", "freeze")})
     space = SPACES[law]
-    return {k: float(min(max(v, space[k][0]), space[k][1])) for k, v in p.items()}
+    return {k: v if space[k][0] == "choice" else float(min(max(v, space[k][0]), space[k][1])) for k, v in p.items()}
 
 
 # -- the robustness set and the cost ---------------------------------------------------------
