@@ -120,6 +120,19 @@ TEST(ControllerConfig, AFixedSurfaceLawMayHaveItsOwnSlopesOrTheCommonOnes) {
   EXPECT_EQ(c.smc.c, Eigen::Vector2d(1600.0, 80.0));
 }
 
+TEST(ControllerConfig, TheRobustCandidateLoadsWithItsOptionsOn) {
+  const ControllerConfig c =
+      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/candidates/amsmc_robust.toml");
+  EXPECT_EQ(c.amsmc.surface_set, SurfaceSet::kDamped);
+  EXPECT_GT(c.amsmc.leakage_theta, 0.0);
+  EXPECT_GT(c.amsmc.theta_normalisation, 0.0);
+  EXPECT_STREQ(make_law(c, "amsmc")->name(), "amsmc");
+  // Everything but [amsmc] is the reference file's.
+  const ControllerConfig reference = load_controller_config(kReference);
+  EXPECT_EQ(c.model.mass_kg, reference.model.mass_kg);
+  EXPECT_EQ(c.super_twisting.alpha, reference.super_twisting.alpha);
+}
+
 TEST(ControllerConfig, AMissingFileIsAClearError) {
   EXPECT_THROW((void)load_controller_config("/nonexistent/amsmc.toml"), ConfigError);
 }
