@@ -530,3 +530,77 @@ TEST(AdaptiveMovingSmcOnThePneumaticModel, EstimatesStayInTheDampedSetUnderNoise
 
 }  // namespace
 }  // namespace amsmc
+
+namespace amsmc {
+namespace {
+
+// A held reference with a constant disturbance d0: without the integral term the
+// PD part holds S at d0 / k_p, so e settles at d0 / (k_p c_1); with it, S' = 0 at
+// rest forces e = 0 and z carries the disturbance (c_0 z = d0 / k_p at rest).
+std::vector<ClosedLoopRecord<2, 2>> run_held(AdaptiveMovingSmc<2>& law, double d0, double duration) {
+  static const MassSpringDamper plant({});
+  ClosedLoopOptions options;
+  options.duration_s = duration;
+  options.measure_velocity = true;
+  options.substeps = 10;
+  ClosedLoopSimulation<2, 2> sim(
+      plant, [d0](double, const MassSpringDamper::State& x, double u) { return plant.state_derivative(x, u, d0); },
+      options);
+  std::vector<TrajectoryKnot> knots{{0.0, 0.1, 0.0, 0.0, 0.0}, {duration + 1.0, 0.1, 0.0, 0.0, 0.0}};
+  SepticHermiteTrajectory held;
+  EXPECT_TRUE(held.assign(knots.data(), static_cast<int>(knots.size())).ok());
+  return sim.run(law, held, MassSpringDamper::State(0.1, 0.0));
+}
+
+AdaptiveMovingSmcParameters<2> held_law(double integral_gain, double limit = 10.0) {
+  AdaptiveMovingSmcParameters<2> p = msd_law(0.0);
+  p.gamma_theta << 0.0, 0.0;  // fixed k_p: the integral term alone makes the difference
+  p.integral_gain = integral_gain;
+  p.integral_limit = limit;
+  return p;
+}
+
+TEST(AdaptiveMovingSmcIntegral, RemovesTheStaticErrorOfAConstantDisturbance) {
+  const double d0 = 2.0, c1 = 5.0, duration = 20.0;
+  AdaptiveMovingSmc<2> plain(held_law(0.0));
+  const auto a = run_held(plain, d0, duration);
+  // The analytic offset without it (the sign: the disturbance pushes y up).
+  EXPECT_NEAR(a.back().state(0) - 0.1, d0 / (kKp0 * c1), 1e-3 * d0 / (kKp0 * c1));
+  AdaptiveMovingSmc<2> integral(held_law(4.0));  // p^2 + 5 p + 4: roots -1 and -4, settled in 20 s
+  const auto b = run_held(integral, d0, duration);
+  EXPECT_LT(std::abs(b.back().state(0) - 0.1), 1e-4 * d0 / (kKp0 * c1));
+  EXPECT_NEAR(4.0 * integral.error_integral(), d0 / kKp0, 1e-3 * d0 / kKp0) << "c_0 z balances the disturbance";
+}
+
+TEST(AdaptiveMovingSmcIntegral, IsBoundedByItsLimitAndHeldWhileSaturated) {
+  // A disturbance the limit cannot balance: c_0 z stops at the limit, and e keeps the rest.
+  const double d0 = 2.0, limit = 0.02;  // d0 / k_p = 0.1 > limit
+  AdaptiveMovingSmc<2> law(held_law(4.0, limit));
+  const auto r = run_held(law, d0, 20.0);
+  EXPECT_NEAR(std::abs(4.0 * law.error_integral()), limit, 1e-12);
+  EXPECT_NEAR(r.back().state(0) - 0.1, (d0 / kKp0 - limit) / 5.0, 1e-3);
+  // Saturated every step: z never moves.
+  AdaptiveMovingSmcParameters<2> p = held_law(4.0);
+  p.common.u_max = 1e-6;
+  AdaptiveMovingSmc<2> saturated(p);
+  run_held(saturated, d0, 2.0);
+  EXPECT_EQ(saturated.error_integral(), 0.0);
+}
+
+TEST(AdaptiveMovingSmcIntegral, IsRefusedWhereItWouldLeaveTheSurfaceNonHurwitz) {
+  AdaptiveMovingSmcParameters<3> p = wide_box();
+  p.integral_gain = 1.01 * p.c_min(0) * p.c_min(1);
+  try {
+    AdaptiveMovingSmc<3> law(p);
+    FAIL() << "an integral gain above c_min_1 c_min_2 must be refused";
+  } catch (const std::invalid_argument& error) {
+    EXPECT_NE(std::string(error.what()).find("amsmc.integral_gain"), std::string::npos) << error.what();
+  }
+  p.integral_gain = 0.99 * p.c_min(0) * p.c_min(1);
+  EXPECT_NO_THROW(AdaptiveMovingSmc<3> law(p));
+  p.integral_limit = 0.0;
+  EXPECT_THROW(AdaptiveMovingSmc<3> law(p), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace amsmc

@@ -52,6 +52,8 @@ void read_robust_adaptation(const TomlReader& r, AdaptiveMovingSmcParameters<3>&
   a.leakage_theta = r.number_or("amsmc.leakage_theta", a.leakage_theta);
   a.theta_normalisation = r.number_or("amsmc.theta_normalisation", a.theta_normalisation);
   a.c_normalisation = r.number_or("amsmc.c_normalisation", a.c_normalisation);
+  a.integral_gain = r.number_or("amsmc.integral_gain", a.integral_gain);
+  a.integral_limit = r.number_or("amsmc.integral_limit", a.integral_limit);
   const std::string saturated = r.string_or("amsmc.saturated_adaptation", "freeze");
   if (saturated == "freeze") {
     a.saturated_adaptation = SaturatedAdaptation::kFreeze;

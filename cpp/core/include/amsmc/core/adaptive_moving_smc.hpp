@@ -81,6 +81,8 @@ struct AdaptiveMovingSmcParameters {
   double theta_normalisation = 0.0;           ///< m_theta, units of Psi, >= 0 (0 = off)
   double c_normalisation = 0.0;               ///< m_c, units of e', e'', ..., >= 0 (0 = off)
   SaturatedAdaptation saturated_adaptation = SaturatedAdaptation::kFreeze;
+  double integral_gain = 0.0;                 ///< c_0 (1/s^n) of the integral term c_0 int e dt in S, >= 0 (0 = off)
+  double integral_limit = 1.0;                ///< bound on |c_0 int e dt|, units of S, > 0
   CommonLawParameters common;
 };
 
@@ -111,6 +113,7 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   void reset() override {
     c_hat_ = p_.c_initial;
     theta_hat_ = p_.theta_initial;
+    integral_ = 0.0;
     s_dot_.reset();
   }
 
@@ -118,12 +121,20 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
                                       double dt) override {
     const auto e = ControlLaw<N>::tracking_errors(terms, reference);
     ControlOutput out;
-    out.s = SlidingSurface<N>::value(c_hat_, e);
+    // Integral sliding surface: S = c_0 z + sum c_i e^(i-1) + e^(n-1), z = int e dt,
+    // so S' gains c_0 e, which the equivalent part cancels (README, "Where the paper is loose").
+    out.s = SlidingSurface<N>::value(c_hat_, e) + p_.integral_gain * integral_;
     out.s_dot = s_dot_.update(out.s, dt);
     const Eigen::Vector2d psi(out.s, out.s_dot);
-    const double equivalent = -terms.f + reference(N) - SlidingSurface<N>::slope_term(c_hat_, e);
+    const double equivalent =
+        -terms.f + reference(N) - SlidingSurface<N>::slope_term(c_hat_, e) - p_.integral_gain * e(0);
     out = invert_affine(equivalent, theta_hat_.dot(psi), terms.g_positive, terms.g_negative, p_.common, out);
     if (out.status != ControlStatus::kOk || !(dt > 0.0)) return out;
+    if (p_.integral_gain > 0.0 && !out.saturated && std::isfinite(e(0))) {
+      // Anti-windup: z is held while the output saturates, and |c_0 z| <= integral_limit.
+      const double bound = p_.integral_limit / p_.integral_gain;
+      integral_ = std::clamp(integral_ + dt * e(0), -bound, bound);
+    }
     const bool outside_dead_zone = std::abs(out.s) > p_.dead_zone;
     if (!out.saturated) {
       if (outside_dead_zone) {
@@ -152,6 +163,8 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   [[nodiscard]] Slopes surface_slopes() const override { return c_hat_; }
   [[nodiscard]] Eigen::Vector2d adaptive_gains() const override { return theta_hat_; }
   [[nodiscard]] const Parameters& parameters() const { return p_; }
+  /// z = int e dt of the integral term (0 when it is off).
+  [[nodiscard]] double error_integral() const { return integral_; }
 
   /// One step of eqs. 17-18 with projection; public so that tests can drive
   /// the adaptation with adversarial inputs directly.
@@ -272,6 +285,21 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     require_non_negative("amsmc.omega_min_rad_s", p.omega_min_rad_s);
     require(!std::isnan(p.omega_max_rad_s) && p.omega_max_rad_s > p.omega_min_rad_s, "amsmc.omega_max_rad_s",
             "> amsmc.omega_min_rad_s = " + format_value(p.omega_min_rad_s), p.omega_max_rad_s);
+    require_non_negative("amsmc.integral_gain", p.integral_gain);
+    require_positive("amsmc.integral_limit", p.integral_limit);
+    if (p.integral_gain > 0.0) {
+      // With c_0 the surface polynomial is p^n + ... + c_1 p + c_0. For n = 2 it is
+      // Hurwitz for any c_0, c_1 > 0; for n = 3 iff c_0 < c_1 c_2, for every c_hat of
+      // the set: c_hat >= c_min componentwise, so c_0 < c_min_1 c_min_2 suffices.
+      require(N <= 3, "amsmc.integral_gain", "0 (the integral term is checked Hurwitz for n <= 3 only)",
+              p.integral_gain);
+      if constexpr (N == 3) {
+        require(p.integral_gain < p.c_min(0) * p.c_min(1), "amsmc.integral_gain",
+                "< amsmc.c_min[0] c_min[1] = " + format_value(p.c_min(0) * p.c_min(1)) +
+                    " (Hurwitz over the whole set)",
+                p.integral_gain);
+      }
+    }
     require_non_negative("amsmc.leakage_c", p.leakage_c);
     require_non_negative("amsmc.leakage_theta", p.leakage_theta);
     require_non_negative("amsmc.theta_normalisation", p.theta_normalisation);
@@ -290,6 +318,7 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   DampedSurfaceSet damped_;  // used with SurfaceSet::kDamped (n = 3) only
   Slopes c_hat_;
   Eigen::Vector2d theta_hat_;
+  double integral_ = 0.0;
 };
 
 }  // namespace amsmc
