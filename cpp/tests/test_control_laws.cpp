@@ -1,11 +1,13 @@
-// Each law's output equals its closed-form formula (eqs. 9, 16-18 and the
-// baselines) on hand-made inputs; the formulas are written out here
-// independently of the implementation.
+// Each law's output equals its closed-form formula (eqs. 9, 16-18, the
+// baselines, backstepping and the passivity-based law) on hand-made inputs;
+// the formulas are written out here independently of the implementation.
 #include <gtest/gtest.h>
 
 #include <cmath>
 
 #include "amsmc/core/adaptive_moving_smc.hpp"
+#include "amsmc/core/backstepping.hpp"
+#include "amsmc/core/passivity_based_control.hpp"
 #include "amsmc/core/sliding_mode_laws.hpp"
 
 namespace amsmc {
@@ -243,6 +245,193 @@ INSTANTIATE_TEST_SUITE_P(
                     [](auto& p) { p.s_dot_filter_tau_s = -0.001; }},
         InvalidCase{"amsmc.dead_zone must be >= 0, got nan", [](auto& p) { p.dead_zone = std::nan(""); }},
         InvalidCase{"amsmc.u_max must be > 0, got 0", [](auto& p) { p.common.u_max = 0.0; }}));
+
+// Backstepping, n = 3, by hand: the recursion z_1 = e, z_2 = e' + k_1 z_1,
+// z_3 = z_2' + z_1 + k_2 z_2, and the last step z_3' = -z_2 - k_3 z_3 - U_rob,
+// where z_3' = e^(3) + (k_1 + k_2) e'' + (1 + k_1 k_2) e' and e^(3) = f + g U - y_d^(3).
+BacksteppingParameters<3> hand_backstepping() {
+  BacksteppingParameters<3> p;
+  p.k << 30.0, 40.0, 50.0;
+  p.common.u_max = 1000.0;
+  return p;
+}
+
+TEST(Backstepping, MatchesTheRecursiveDesignOnHandMadeInputs) {
+  const HandErrors e = hand_errors();
+  const double k1 = 30.0, k2 = 40.0, k3 = 50.0;
+  const double z1 = e.e0;
+  const double z2 = e.e1 + k1 * z1;
+  const double z3 = e.e2 + k1 * e.e1 + z1 + k2 * z2;  // z_2' + z_1 + k_2 z_2
+  const double z3_dot_without_jerk = (k1 + k2) * e.e2 + (1.0 + k1 * k2) * e.e1;
+  for (double rho : {0.0, 7.0}) {
+    auto p = hand_backstepping();
+    p.rho = rho;
+    p.epsilon = 0.5;
+    Backstepping<3> law(p);
+    // g U = -f + y_d^(3) - z3_dot_without_jerk - z_2 - k_3 z_3 - rho tanh(z_3 / epsilon)
+    const double bracket = 35.0 + (-3.0) - z3_dot_without_jerk - z2 - k3 * z3 - rho * std::tanh(z3 / 0.5);
+    const ControlOutput out = law.compute(hand_terms(), hand_reference(), 1e-3);
+    EXPECT_EQ(out.status, ControlStatus::kOk);
+    EXPECT_NEAR(out.s, z3, 1e-12 * std::abs(z3)) << "S reports z_3";
+    EXPECT_NEAR(out.u, hand_u(bracket, hand_terms()), 1e-11 * std::abs(out.u)) << "rho " << rho;
+    EXPECT_EQ(out.g, bracket < 0 ? 90.0 : 110.0);
+  }
+}
+
+TEST(Backstepping, ItsClosedLoopPolynomialAndSurfaceAreTheHandOnes) {
+  Backstepping<3> law(hand_backstepping());
+  const double k1 = 30.0, k2 = 40.0, k3 = 50.0;
+  // e^(3) + a_2 e'' + a_1 e' + a_0 e = -U_rob (+ d)
+  EXPECT_NEAR(law.closed_loop_coefficients()(0), k1 + k3 + k1 * k2 * k3, kTight * 6e4);
+  EXPECT_NEAR(law.closed_loop_coefficients()(1), 2.0 + k1 * k2 + k1 * k3 + k2 * k3, kTight * 5e3);
+  EXPECT_NEAR(law.closed_loop_coefficients()(2), k1 + k2 + k3, kTight * 120);
+  EXPECT_NEAR(law.surface_slopes()(0), 1.0 + k1 * k2, kTight * 1201);
+  EXPECT_NEAR(law.surface_slopes()(1), k1 + k2, kTight * 70);
+}
+
+TEST(Backstepping, OnASecondOrderPlantIsTheTwoStepDesign) {
+  BacksteppingParameters<2> p;
+  p.k << 3.0, 4.0;
+  p.common.u_max = 1000.0;
+  Backstepping<2> law(p);
+  AffineTerms<2> t;
+  t.output << 0.3, -0.1;
+  t.f = 2.0;
+  t.g_positive = t.g_negative = 0.5;
+  const Reference<2> r(0.1, 0.2, -0.4);
+  const double e0 = 0.2, e1 = -0.3;
+  const double z2 = e1 + 3.0 * e0;
+  // z_2' = e'' + k_1 e' = -z_1 - k_2 z_2
+  const double bracket = -2.0 + (-0.4) - 3.0 * e1 - e0 - 4.0 * z2;
+  EXPECT_NEAR(law.compute(t, r, 1e-3).u, bracket / 0.5, 1e-12);
+}
+
+TEST(Backstepping, GoesThroughTheSameSaturationAndStatusPath) {
+  auto p = hand_backstepping();
+  p.common.u_max = 0.1;
+  p.common.g_min = 1e-3;
+  Backstepping<3> law(p);
+  ControlOutput out = law.compute(hand_terms(), hand_reference(), 1e-3);
+  EXPECT_TRUE(out.saturated);
+  EXPECT_EQ(std::abs(out.u), 0.1);
+  EXPECT_EQ(std::signbit(out.u), std::signbit(out.u_unsaturated));
+  AffineTerms<3> t = hand_terms();
+  t.g_positive = t.g_negative = 1e-6;
+  EXPECT_EQ(law.compute(t, hand_reference(), 1e-3).status, ControlStatus::kDegenerateGain);
+  t = hand_terms();
+  t.output(2) = std::nan("");
+  out = law.compute(t, hand_reference(), 1e-3);
+  EXPECT_EQ(out.status, ControlStatus::kNonFinite);
+  EXPECT_EQ(out.u, 0.0);
+}
+
+// Passivity-based, n = 3, by hand: s = e' + lambda e, the desired acceleration
+// a_d = y_d'' - lambda e' - k_s s, z = a - a_d, and U makes z' = -k_z z - gamma s,
+// with z' = f + g U - a_d', a_d' = y_d^(3) - lambda e'' - k_s s', s' = e'' + lambda e'.
+PassivityParameters hand_passivity() {
+  PassivityParameters p;
+  p.lambda = 20.0;
+  p.k_s = 30.0;
+  p.k_z = 40.0;
+  p.gamma = 500.0;
+  p.common.u_max = 1000.0;
+  return p;
+}
+
+TEST(PassivityBasedControl, MatchesTheCascadeDesignOnHandMadeInputs) {
+  PassivityBasedControl<3> law(hand_passivity());
+  const HandErrors e = hand_errors();
+  const AffineTerms<3> t = hand_terms();
+  const Reference<3> r = hand_reference();
+  const double lambda = 20.0, k_s = 30.0, k_z = 40.0, gamma = 500.0;
+  const double s = e.e1 + lambda * e.e0;
+  const double a_d = r(2) - lambda * e.e1 - k_s * s;
+  const double z = t.output(2) - a_d;
+  const double a_d_dot = r(3) - lambda * e.e2 - k_s * (e.e2 + lambda * e.e1);
+  const double bracket = -t.f + a_d_dot - k_z * z - gamma * s;
+  const ControlOutput out = law.compute(t, r, 1e-3);
+  EXPECT_EQ(out.status, ControlStatus::kOk);
+  EXPECT_NEAR(out.s, z, 1e-12 * std::abs(z)) << "S reports z";
+  EXPECT_NEAR(out.u, hand_u(bracket, t), 1e-11 * std::abs(out.u));
+  EXPECT_EQ(out.g, bracket < 0 ? 90.0 : 110.0);
+  EXPECT_NEAR(law.surface_slopes()(0), k_s * lambda, kTight * 600);
+  EXPECT_NEAR(law.surface_slopes()(1), lambda + k_s, kTight * 50);
+}
+
+TEST(PassivityBasedControl, OnASecondOrderPlantIsSlotineLiWithDampingInjection) {
+  PassivityBasedControl<2> law(hand_passivity());
+  AffineTerms<2> t;
+  t.output << 0.3, -0.1;
+  t.f = 2.0;
+  t.g_positive = t.g_negative = 0.5;
+  const Reference<2> r(0.1, 0.2, -0.4);
+  const double s = -0.3 + 20.0 * 0.2;
+  // s' = y'' - (y_d'' - lambda e') = -k_s s
+  const double bracket = -2.0 + (-0.4 - 20.0 * (-0.3)) - 30.0 * s;
+  const ControlOutput out = law.compute(t, r, 1e-3);
+  EXPECT_NEAR(out.s, s, 1e-15);
+  EXPECT_NEAR(out.u, bracket / 0.5, 1e-12);
+}
+
+TEST(PassivityBasedControl, PicksTheGBranchAndSaturatesLikeTheOthers) {
+  auto p = hand_passivity();
+  PassivityBasedControl<3> law(p);
+  AffineTerms<3> t = hand_terms();
+  t.f = -1.0e6;
+  EXPECT_EQ(law.compute(t, hand_reference(), 1e-3).g, t.g_positive);
+  t.f = +1.0e6;
+  EXPECT_EQ(law.compute(t, hand_reference(), 1e-3).g, t.g_negative);
+  p.common.u_max = 0.1;
+  PassivityBasedControl<3> saturating(p);
+  const ControlOutput out = saturating.compute(hand_terms(), hand_reference(), 1e-3);
+  EXPECT_TRUE(out.saturated);
+  EXPECT_EQ(std::abs(out.u), 0.1);
+  t = hand_terms();
+  t.f = std::nan("");
+  EXPECT_EQ(law.compute(t, hand_reference(), 1e-3).status, ControlStatus::kNonFinite);
+}
+
+TEST(NewLaws, RefuseInvalidGainsNamingTheParameterAndValue) {
+  auto expect_message = [](auto construct, const std::string& expected) {
+    try {
+      construct();
+      ADD_FAILURE() << "accepted: " << expected;
+    } catch (const std::invalid_argument& error) {
+      EXPECT_NE(std::string(error.what()).find(expected), std::string::npos) << error.what();
+    }
+  };
+  auto b = hand_backstepping();
+  b.k(2) = 0.0;
+  expect_message([&] { Backstepping<3> law(b); }, "backstepping.k[2] must be > 0, got 0");
+  b = hand_backstepping();
+  b.rho = -1.0;
+  expect_message([&] { Backstepping<3> law(b); }, "backstepping.rho must be >= 0, got -1");
+  b = hand_backstepping();
+  b.epsilon = std::nan("");
+  expect_message([&] { Backstepping<3> law(b); }, "backstepping.epsilon must be > 0, got nan");
+  b = hand_backstepping();
+  b.common.u_max = -1.0;
+  expect_message([&] { Backstepping<3> law(b); }, "backstepping.u_max must be > 0, got -1");
+  auto q = hand_passivity();
+  q.lambda = -2.0;
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.lambda must be > 0, got -2");
+  q = hand_passivity();
+  q.k_s = 0.0;
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.k_s must be > 0, got 0");
+  q = hand_passivity();
+  q.k_z = std::nan("");
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.k_z must be > 0, got nan");
+  q = hand_passivity();
+  q.gamma = 0.0;
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.gamma must be > 0, got 0");
+  q.gamma = 1.0;
+  q.common.g_min = 0.0;
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.g_min must be > 0, got 0");
+  // n = 2 has no acceleration error: k_z and gamma are not used, so not checked.
+  q = hand_passivity();
+  q.k_z = q.gamma = 0.0;
+  EXPECT_NO_THROW(PassivityBasedControl<2>{q});
+}
 
 TEST(ClassicSmc, RefusesANonHurwitzSurfaceAndANegativeGain) {
   ClassicSmcParameters<3> p;

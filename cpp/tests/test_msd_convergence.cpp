@@ -1,13 +1,18 @@
 // The laws on the simple plant (a mass-spring-damper, n = 2) with a known
 // matched disturbance |d| <= D, integrated here by RK4 at 1 kHz sampling:
-// the Lyapunov claims of eqs. 10-12 and 21-27, in discrete time.
+// the Lyapunov claims of eqs. 10-12 and 21-27, in discrete time, and the
+// closed-form residuals of backstepping and the passivity-based law.
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <complex>
+#include <functional>
 
 #include "amsmc/core/adaptive_moving_smc.hpp"
+#include "amsmc/core/backstepping.hpp"
 #include "amsmc/core/closed_loop_simulation.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
+#include "amsmc/core/passivity_based_control.hpp"
 #include "amsmc/core/sliding_mode_laws.hpp"
 
 namespace amsmc {
@@ -221,6 +226,133 @@ TEST(AmsmcOnMassSpringDamper, ADoubledDisturbanceStillConvergesWithLargerGains) 
   EXPECT_LT(rms_s(b, 19.0, 20.0), 0.2 * rms_s(b, 0.0, 1.0));
   EXPECT_NEAR(rms_s(b, 19.0, 20.0), predicted_rms_s(2.0 * kD, b.back().gains(0)), 0.1 * rms_s(b, 19.0, 20.0));
   EXPECT_GT(b.back().gains(0), 1.2 * a.back().gains(0));
+}
+
+// ---- Backstepping and the passivity-based law on the same plant -------------
+//
+// Both cancel f with the model and leave a linear error system driven by d:
+// P(p) e = d, with P from each law's design (written out here by hand). For
+// d = D (0.7 sin 7t + 0.3 cos 23t) the steady state is therefore known in closed
+// form, sample by sample, and the tests compare the run to it.
+using Polynomial = std::function<std::complex<double>(std::complex<double>)>;
+
+double predicted_error(const Polynomial& P, double bound, double t) {
+  const std::complex<double> j(0.0, 1.0);
+  return bound * (0.7 * std::imag(std::exp(j * 7.0 * t) / P(7.0 * j)) +
+                  0.3 * std::real(std::exp(j * 23.0 * t) / P(23.0 * j)));
+}
+
+double amplitude_bound(const Polynomial& P, double bound) {
+  const std::complex<double> j(0.0, 1.0);
+  return bound * (0.7 / std::abs(P(7.0 * j)) + 0.3 / std::abs(P(23.0 * j)));
+}
+
+// The largest |e - e_predicted| after `from` s, relative to the predicted amplitude.
+double worst_relative_deviation(const Records& r, const Polynomial& P, double bound, double from) {
+  double worst = 0.0;
+  for (const auto& rec : r) {
+    if (rec.t < from) continue;
+    const double e = rec.state(0) - rec.reference(0);
+    worst = std::max(worst, std::abs(e - predicted_error(P, bound, rec.t)));
+  }
+  return worst / amplitude_bound(P, bound);
+}
+
+BacksteppingParameters<2> backstepping_parameters() {
+  BacksteppingParameters<2> p;
+  p.k << 5.0, 5.0;
+  p.common.u_max = 1e3;
+  return p;
+}
+
+// z_1 = e, z_2 = e' + k_1 e, z_2' = -z_1 - k_2 z_2 + d:
+// e'' + (k_1 + k_2) e' + (1 + k_1 k_2) e = d.
+std::complex<double> backstepping_polynomial(std::complex<double> p) { return p * p + 10.0 * p + 26.0; }
+
+// Tolerance of the closed-form comparisons: U is held over each 1 ms sample
+// while d, f and y_d'' move. The delay of T/2 costs ~omega T / 2 of the
+// response (1.2 % at 23 rad/s, on its 6 % share of the amplitude), the held
+// feed-forward y_d'' adds ~|y_d^(3)| T / 2 / P(0) = 1.5e-5 m (0.1 % of the
+// 15-20 mm amplitudes); measured: 0.4 %. 2 % fails for any other P: a gain
+// wrong by 10 % moves the response by 5-10 %.
+constexpr double kHeldSampleTolerance = 0.02;
+
+TEST(BacksteppingOnMassSpringDamper, ConvergesToTheClosedFormResidualOfTheDisturbance) {
+  Backstepping<2> law(backstepping_parameters());
+  const Records r = run(law, 10.0, kD);
+  // The transient decays as e^(-5 t) (roots -5 +- 1j): e^-40 by 8 s.
+  EXPECT_LT(worst_relative_deviation(r, backstepping_polynomial, kD, 8.0), kHeldSampleTolerance);
+  EXPECT_GT(std::abs(r.front().state(0) - r.front().reference(0)), 5.0 * amplitude_bound(backstepping_polynomial, kD))
+      << "it started well away from the residual";
+}
+
+TEST(BacksteppingOnMassSpringDamper, ErrorsStayInTheLyapunovBallAndTheRobustTermShrinksIt) {
+  // V = |z|^2 / 2, V' <= -min k |z|^2 + |z_2| D: |z| is ultimately <= D / min k.
+  // With rho >= D, V' <= -min k |z|^2 + 0.2785 rho eps: |z|^2 <= 0.2785 rho eps / min k.
+  auto worst_z = [](const Records& r, double k1) {
+    double worst = 0.0;
+    for (const auto& rec : r) {
+      if (rec.t < 8.0) continue;
+      const double e = rec.state(0) - rec.reference(0), e_dot = rec.state(1) - rec.reference(1);
+      worst = std::max(worst, std::hypot(e, e_dot + k1 * e));
+    }
+    return worst;
+  };
+  Backstepping<2> plain(backstepping_parameters());
+  const double without = worst_z(run(plain, 10.0, kD), 5.0);
+  EXPECT_LE(without, kD / 5.0);
+  auto p = backstepping_parameters();
+  p.rho = 1.5 * kD;
+  p.epsilon = 0.05;
+  Backstepping<2> robust(p);
+  const double with = worst_z(run(robust, 10.0, kD), 5.0);
+  // 2 %: the sampled tanh term (rho / eps T = 0.06 per sample) is a slightly weaker feedback.
+  EXPECT_LE(with, 1.02 * std::sqrt(0.2785 * p.rho * p.epsilon / 5.0));
+  EXPECT_LT(with, 0.6 * without) << "the robust term must tighten the bound it claims";
+}
+
+PassivityParameters passivity_parameters() {
+  PassivityParameters p;
+  p.lambda = 5.0;
+  p.k_s = 8.0;
+  p.common.u_max = 1e3;
+  return p;
+}
+
+// s = e' + lambda e, s' = -k_s s + d:  (p + lambda)(p + k_s) e = d.
+std::complex<double> passivity_polynomial(std::complex<double> p) { return (p + 5.0) * (p + 8.0); }
+
+TEST(PassivityOnMassSpringDamper, ConvergesToTheClosedFormResidualOfTheDisturbance) {
+  PassivityBasedControl<2> law(passivity_parameters());
+  const Records r = run(law, 10.0, kD);
+  // Slowest root -5: e^-40 of the initial error by 8 s.
+  EXPECT_LT(worst_relative_deviation(r, passivity_polynomial, kD, 8.0), kHeldSampleTolerance);
+}
+
+TEST(PassivityOnMassSpringDamper, TheDissipationInequalityHoldsOverTheRun) {
+  // H = s^2 / 2 and H' = s d - k_s s^2: over the run, H(T) - H(0) equals the
+  // supplied energy int s d minus the dissipated int k_s s^2. Integrated here
+  // by the trapezoid rule on the samples (d is known at every sample), the two
+  // sides agree to the held-sample error: 1 % of the dissipated energy.
+  PassivityBasedControl<2> law(passivity_parameters());
+  const Records r = run(law, 4.0, kD);
+  double supplied = 0.0, dissipated = 0.0;
+  for (std::size_t k = 0; k + 1 < r.size(); ++k) {
+    const double s0 = r[k].output.s, s1 = r[k + 1].output.s;
+    supplied += 0.5 * kT * (s0 * disturbance(r[k].t, kD) + s1 * disturbance(r[k + 1].t, kD));
+    dissipated += 0.5 * kT * 8.0 * (s0 * s0 + s1 * s1);
+  }
+  const double stored = 0.5 * r.back().output.s * r.back().output.s - 0.5 * r.front().output.s * r.front().output.s;
+  EXPECT_NEAR(stored, supplied - dissipated, 0.01 * dissipated);
+  EXPECT_LT(stored, 0.0) << "it started with stored energy and dissipated it";
+  // Output strict passivity gives the L2 gain 1 / k_s from d to s on the late window.
+  double s2 = 0.0, d2 = 0.0;
+  for (const auto& rec : r) {
+    if (rec.t < 2.0) continue;
+    s2 += rec.output.s * rec.output.s;
+    d2 += disturbance(rec.t, kD) * disturbance(rec.t, kD);
+  }
+  EXPECT_LE(std::sqrt(s2 / d2), 1.0 / 8.0);
 }
 
 }  // namespace
