@@ -75,7 +75,13 @@ def test_the_pareto_front_is_the_non_dominated_set():
     assert len(front) == len({points[i] for i in reference})
 
 
-@pytest.mark.parametrize("law", LAWS)
+# Issue 14: the tuner's spaces for backstepping and passivity are the main
+# engineer's to add (pybench/campaign/tuning.py); until then such a law shows
+# here as an expected KeyError, and the mark goes away by itself once it has one.
+_NO_SPACE_YET = pytest.mark.xfail(raises=KeyError, strict=True, reason="no search space in tuning.SPACES yet")
+
+
+@pytest.mark.parametrize("law", [law if law in SPACES else pytest.param(law, marks=_NO_SPACE_YET) for law in LAWS])
 def test_every_point_of_a_space_gives_a_file_the_real_loop_accepts(law, repo_dir, build_dir):
     from pybench.campaign.inproc import load_bindings
 

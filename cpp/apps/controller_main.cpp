@@ -45,7 +45,8 @@ Runs the sliding-mode controller loop against a rig over LCM. Every option
 below also exists in the TOML config (key in brackets); the command line wins.
 
   --config FILE          controller TOML: model, gains, [loop], [limits], [lcm], [realtime]
-  --law NAME             smc | smc-boundary | super-twisting | amsmc   [controller.law]
+  --law NAME             smc | smc-boundary | super-twisting | amsmc | backstepping |
+                         passivity   [controller.law]
   --lcm-url URL          LCM provider URL, e.g. udpm://239.255.76.67:7667?ttl=0   [lcm.url]
   --channel-prefix P     prefix for AMSMC_SENSOR, AMSMC_COMMAND, ...   [lcm.channel_prefix]
   --clock MODE           sensor: one step per sensor_t, time from its utime (default);
@@ -100,7 +101,7 @@ ProcessConfig parse_command_line(int argc, char** argv) {
     } else if (a == "--law") {
       p.controller.law = value();
       if (std::find(law_names().begin(), law_names().end(), p.controller.law) == law_names().end()) {
-        kCli.fail("--law must be smc, smc-boundary, super-twisting or amsmc, got \"" + p.controller.law + "\"");
+        kCli.fail("--law must be " + law_list(" or ") + ", got \"" + p.controller.law + "\"");
       }
     } else if (a == "--lcm-url") {
       p.lcm.url = value();

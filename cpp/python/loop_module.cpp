@@ -244,7 +244,7 @@ ProcessConfig with_overrides(ProcessConfig config, const std::optional<std::stri
   if (law) {
     const auto& names = law_names();
     if (std::find(names.begin(), names.end(), *law) == names.end()) {
-      throw nb::value_error(("law must be smc, smc-boundary, super-twisting or amsmc, got \"" + *law + "\"").c_str());
+      throw nb::value_error(("law must be " + law_list(" or ") + ", got \"" + *law + "\"").c_str());
     }
     config.controller.law = *law;
   }

@@ -9,6 +9,7 @@ set(AMSMC_CORE_TESTS
   test_pneumatic_model.cpp
   test_differentiator.cpp
   test_msd_convergence.cpp
+  test_pneumatic_convergence.cpp
   test_config.cpp
   test_offline_closed_loop.cpp
   test_control_loop.cpp)

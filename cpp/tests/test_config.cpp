@@ -61,7 +61,17 @@ INSTANTIATE_TEST_SUITE_P(
     Table, ControllerConfigRefuses,
     ::testing::Values(
         BadFile{R"(law = "amsmc")", R"(law = "pid")",
-                R"(controller.law must be one of smc, smc-boundary, super-twisting, amsmc, got "pid")"},
+                R"(controller.law must be one of smc, smc-boundary, super-twisting, amsmc, backstepping, )"
+                R"(passivity, got "pid")"},
+        BadFile{R"((\[backstepping\]\n[^\[]*?)k = \[[^\]]*\])", "$1k = [40.0, -5.0, 40.0]",
+                "backstepping.k[1] must be > 0, got -5"},
+        BadFile{R"((\[backstepping\]\n[^\[]*?)k = \[[^\]]*\])", "$1k = [40.0, 40.0]",
+                "backstepping.k must be an array of 3 numbers"},
+        BadFile{R"(rho = [^\n]*)", "rho = -1.0", "backstepping.rho must be >= 0, got -1"},
+        BadFile{R"(epsilon = [^\n]*)", "epsilon = 0.0", "backstepping.epsilon must be > 0, got 0"},
+        BadFile{R"(gamma = [^\n]*)", "gamma = 0.0", "passivity.gamma must be > 0, got 0"},
+        BadFile{R"(k_s = [^\n]*)", "k_s = -2.0", "passivity.k_s must be > 0, got -2"},
+        BadFile{R"(k_z = [^\n]*)", "", "missing key passivity.k_z"},
         BadFile{R"(eta = 50\.0 )", "eta = -50.0 ", "smc.eta must be > 0, got -50"},
         BadFile{R"(gamma_c = \[[^\]]*\])", "gamma_c = [1.0, -3.0]", "amsmc.gamma_c[1] must be >= 0, got -3"},
         BadFile{R"((\[smc\]\n[^\[]*?)c = \[[^\]]*\])", "$1c = [1600.0, -80.0]", "smc.c must make h(p)"},

@@ -1,5 +1,6 @@
-// A control step allocates nothing: every law, the model, the reference and
-// the differentiator, with the global allocator instrumented.
+// A control step allocates nothing: every law of law_names() (backstepping and
+// passivity among them) and the generic ones on the n = 2 plant, the model, the
+// reference and the differentiator, with the global allocator instrumented.
 #include <gtest/gtest.h>
 
 #include <atomic>
@@ -82,6 +83,23 @@ TEST(NoAllocation, TheGenericLawOnTheSecondPlantAllocatesNothing) {
     (void)law.compute(plant.evaluate(MassSpringDamper::State(0.01 * k, 0.0)), Reference<2>(0.0, 0.0, 0.0), 1e-3);
   }
   EXPECT_EQ(counter.count(), 0);
+}
+
+TEST(NoAllocation, BacksteppingAndPassivityOnTheSecondPlantAllocateNothing) {
+  const MassSpringDamper plant({});
+  BacksteppingParameters<2> b;
+  b.k << 5.0, 5.0;
+  b.rho = 1.0;  // the tanh term too
+  Backstepping<2> backstepping(b);
+  PassivityBasedControl<2> passivity(PassivityParameters{});
+  CountAllocations counter;
+  double sum = 0.0;
+  for (int k = 0; k < 1000; ++k) {
+    const auto terms = plant.evaluate(MassSpringDamper::State(0.01 * k, 0.0));
+    sum += backstepping.compute(terms, Reference<2>(0.0, 0.0, 0.0), 1e-3).u;
+    sum += passivity.compute(terms, Reference<2>(0.0, 0.0, 0.0), 1e-3).u;
+  }
+  EXPECT_EQ(counter.count(), 0) << "(sum " << sum << ")";
 }
 
 }  // namespace

@@ -52,7 +52,7 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
   c.source = path;
   c.law = r.string_or("controller.law", "amsmc");
   if (std::find(law_names().begin(), law_names().end(), c.law) == law_names().end()) {
-    r.fail("controller.law must be one of smc, smc-boundary, super-twisting, amsmc, got \"" + c.law + "\"");
+    r.fail("controller.law must be one of " + law_list() + ", got \"" + c.law + "\"");
   }
   c.u_max_v = r.number_or("controller.u_max_v", 10.0);
   c.safe_command_v = r.number_or("controller.safe_command_v", 0.0);
@@ -85,6 +85,17 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
   c.super_twisting.lambda = r.number("super_twisting.lambda");
   c.super_twisting.alpha = r.number("super_twisting.alpha");
   c.super_twisting.common = common;
+
+  // The laws without a sliding surface of their own.
+  c.backstepping.k = r.vector<3>("backstepping.k");
+  c.backstepping.rho = r.number_or("backstepping.rho", 0.0);
+  c.backstepping.epsilon = r.number_or("backstepping.epsilon", 1.0);
+  c.backstepping.common = common;
+  c.passivity.lambda = r.number("passivity.lambda");
+  c.passivity.k_s = r.number("passivity.k_s");
+  c.passivity.k_z = r.number("passivity.k_z");
+  c.passivity.gamma = r.number("passivity.gamma");
+  c.passivity.common = common;
 
   AdaptiveMovingSmcParameters<3>& a = c.amsmc;
   a.c_initial = r.vector<2>("amsmc.c_initial");
@@ -209,7 +220,9 @@ std::unique_ptr<ControlLaw<3>> make_law(const ControllerConfig& c, const std::st
   if (law == "smc-boundary") return std::make_unique<BoundaryLayerSmc<3>>(c.smc_boundary);
   if (law == "super-twisting") return std::make_unique<SuperTwistingSmc<3>>(c.super_twisting);
   if (law == "amsmc") return std::make_unique<AdaptiveMovingSmc<3>>(c.amsmc);
-  throw ConfigError("unknown law \"" + law + "\": expected smc, smc-boundary, super-twisting or amsmc");
+  if (law == "backstepping") return std::make_unique<Backstepping<3>>(c.backstepping);
+  if (law == "passivity") return std::make_unique<PassivityBasedControl<3>>(c.passivity);
+  throw ConfigError("unknown law \"" + law + "\": expected " + law_list(" or "));
 }
 
 std::vector<TrajectoryKnot> load_trajectory_knots(const std::string& path) {

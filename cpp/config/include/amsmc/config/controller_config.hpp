@@ -12,6 +12,8 @@
 #include <vector>
 
 #include "amsmc/core/adaptive_moving_smc.hpp"
+#include "amsmc/core/backstepping.hpp"
+#include "amsmc/core/passivity_based_control.hpp"
 #include "amsmc/core/pneumatic_control_model.hpp"
 #include "amsmc/core/septic_hermite_trajectory.hpp"
 #include "amsmc/core/sliding_mode_laws.hpp"
@@ -25,8 +27,19 @@ class ConfigError : public std::runtime_error {
 
 /// The laws this build offers, by their configuration names.
 inline const std::vector<std::string>& law_names() {
-  static const std::vector<std::string> names = {"smc", "smc-boundary", "super-twisting", "amsmc"};
+  static const std::vector<std::string> names = {"smc",   "smc-boundary", "super-twisting",
+                                                   "amsmc", "backstepping", "passivity"};
   return names;
+}
+
+/// "smc, smc-boundary, ..., passivity": the names for messages.
+inline std::string law_list(const std::string& last_separator = ", ") {
+  std::string list;
+  const auto& names = law_names();
+  for (std::size_t i = 0; i < names.size(); ++i) {
+    list += (i == 0 ? "" : (i + 1 == names.size() ? last_separator : ", ")) + names[i];
+  }
+  return list;
 }
 
 struct VelocityEstimatorParameters {
@@ -47,13 +60,15 @@ struct ControllerConfig {
   BoundaryLayerSmcParameters<3> smc_boundary;
   SuperTwistingParameters<3> super_twisting;
   AdaptiveMovingSmcParameters<3> amsmc;
+  BacksteppingParameters<3> backstepping;
+  PassivityParameters passivity;
 };
 
 /// Reads and validates `path`; every law is constructed once so that a bad
 /// gain of any law, not only the selected one, is refused at load.
 ControllerConfig load_controller_config(const std::string& path);
 
-/// A fresh law instance by name ("smc", "smc-boundary", "super-twisting", "amsmc").
+/// A fresh law instance by name (one of law_names()).
 std::unique_ptr<ControlLaw<3>> make_law(const ControllerConfig& config, const std::string& law);
 
 /// Knots from a trajectory TOML file: `knots = [[t, y, v, a, j], ...]`.
