@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="directory for trials.jsonl, tuning.json, pareto.json and the files")
     p.add_argument("--law", action="append", choices=LAWS, help="only this law (repeatable)")
     p.add_argument("--trials", type=int, default=200, help="trials per law (default 200)")
-    p.add_argument("--set-size", type=int, default=16, help="draws of the robustness campaign besides the nominal run")
+    p.add_argument("--set-size", type=int, default=48, help="draws of the robustness campaign besides the nominal run")
     p.add_argument("--robustness", help="the campaign the set's draws come from (default campaigns/robustness.toml)")
     p.add_argument("--seed", type=int, default=2026, help="the TPE sampler's seed")
     p.add_argument("--workers", type=int, help="local Ray CPUs (default: every core)")

@@ -75,13 +75,7 @@ def test_the_pareto_front_is_the_non_dominated_set():
     assert len(front) == len({points[i] for i in reference})
 
 
-# Issue 14: the tuner's spaces for backstepping and passivity are the main
-# engineer's to add (pybench/campaign/tuning.py); until then such a law shows
-# here as an expected KeyError, and the mark goes away by itself once it has one.
-_NO_SPACE_YET = pytest.mark.xfail(raises=KeyError, strict=True, reason="no search space in tuning.SPACES yet")
-
-
-@pytest.mark.parametrize("law", [law if law in SPACES else pytest.param(law, marks=_NO_SPACE_YET) for law in LAWS])
+@pytest.mark.parametrize("law", LAWS)
 def test_every_point_of_a_space_gives_a_file_the_real_loop_accepts(law, repo_dir, build_dir):
     from pybench.campaign.inproc import load_bindings
 
@@ -105,12 +99,14 @@ def test_every_point_of_a_space_gives_a_file_the_real_loop_accepts(law, repo_dir
         bindings.ControlLoop.from_toml(text, "candidate", law=law)  # raises ConfigError naming the key
 
 
-@pytest.mark.parametrize("law", ["smc", "smc-boundary", "super-twisting"])
+@pytest.mark.parametrize("law", ["smc", "smc-boundary", "super-twisting", "backstepping", "passivity"])
 def test_the_warm_start_is_the_shipped_gain_set(law, repo_dir):
     import tomllib
 
+    from pybench.campaign.tuning import TABLES
+
     text = (repo_dir / "config" / "reference_controller.toml").read_text()
-    table = {"smc": "smc", "smc-boundary": "smc_boundary", "super-twisting": "super_twisting"}[law]
+    table = TABLES[law]
     shipped = tomllib.loads(text)[table]
     again = values_of(law, shipped_params(law, text))[table]
     for key, value in again.items():

@@ -3,10 +3,10 @@ our Table 1 beside the paper's.
 
 Each law runs the scenario end to end (:func:`pybench.hil.runner.run_scenario`).
 The table puts our simulated figures next to the paper's experimental ones:
-our ``smc`` (η = 50, as in the paper) against the paper's SMC, ``super-twisting``
-(a second-order sliding mode) against its high-order SMC, ``amsmc`` against
-AMSMC; boundary-layer SMC has no row in the paper, and the paper's
-backstepping and passivity controllers are not implemented here. Chattering is
+our ``smc`` against the paper's SMC, ``super-twisting`` (a second-order
+sliding mode, the one most used for pneumatics) against its high-order SMC,
+``amsmc`` against AMSMC, ``backstepping`` and ``passivity`` against the paper's
+[4] and [23]; boundary-layer SMC has no row in the paper. Chattering is
 a number here, where the paper gives a mark (++, +, −).
 
 It also checks the shape the paper reports, on both chattering measures:
@@ -47,7 +47,8 @@ from pybench.scenario import LAWS, Scenario
 __all__ = ["PAPER_ROW_OF", "PAPER_SMC", "compare", "matched_tracking", "shape_checks"]
 
 #: Which row of the paper's Table 1 each of our laws stands beside.
-PAPER_ROW_OF = {"smc": "SMC", "smc-boundary": None, "super-twisting": "High-order SMC", "amsmc": "AMSMC"}
+PAPER_ROW_OF = {"smc": "SMC", "smc-boundary": None, "super-twisting": "High-order SMC", "amsmc": "AMSMC",
+                "backstepping": "Backstepping", "passivity": "Passivity"}
 
 
 def shape_checks(metrics: dict[str, dict]) -> dict[str, dict]:
@@ -167,10 +168,13 @@ def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool =
               f"{_cell(m['mean_static_error_mm']):>10} {_cell(paper and paper.mean_static_error_mm, 2):>11} "
               f"{_cell(m['chatter_tv_v_per_s'], 1):>9} {_cell(m['chatter_hf_rms_v']):>7} "
               f"{(paper.chattering if paper else '-'):>8}")
-    for name in ("Backstepping", "Passivity"):
-        p = PAPER_TABLE_1[name]
-        print(f"{name.lower() + ' (paper only)':<26} {'-':>10} {p.max_dynamic_error_mm:>11.2f} {'-':>10} "
-              f"{p.mean_static_error_mm:>11.2f} {'-':>9} {'-':>7} {p.chattering:>8}")
+    for law, row in PAPER_ROW_OF.items():
+        if row is not None and law not in results:
+            p = PAPER_TABLE_1[row]
+            print(f"{row.lower() + ' (paper only)':<26} {'-':>10} {p.max_dynamic_error_mm:>11.2f} {'-':>10} "
+                  f"{p.mean_static_error_mm:>11.2f} {'-':>9} {'-':>7} {p.chattering:>8}")
+    print("super-twisting stands in for the paper's high-order SMC [24] (the second-order SMC most used for "
+          "pneumatics); boundary-layer SMC has no row in the paper")
 
     metrics = {law: r.metrics for law, r in results.items()}
     checks = shape_checks(metrics) if {"smc", "amsmc"} <= set(metrics) else {}

@@ -7,7 +7,7 @@ included. Every law's first trial is its currently shipped gain set (the same
 warm start for all), so the tuner's choice can only be better on the set.
 
 **The robustness set.** A trial is scored over the nominal scenario (the one
-given on the command line, at its own duration) plus ``--set-size`` (16) draws
+given on the command line, at its own duration) plus ``--set-size`` (48) draws
 of ``campaigns/robustness.toml`` (mass, Coulomb and Stribeck friction, spool
 lag, sensor delay 0-3 samples, valve-model error, supply, noise, trajectory),
 the draws ``SET_FIRST_DRAW`` (1000) on: the same distributions as the
@@ -17,7 +17,10 @@ in-process engine (:func:`pybench.campaign.campaigns.run_member`).
 
 **Disqualified:** a trial with any loss of loop (the campaign's outcome rule:
 a FAULT, a dynamic error above 10 mm, or more than 5 % of the steps saturated)
-or any run error in the set. TPE is still told: such a trial scores
+or any run error in the set. The set runs in its fixed order, ``CHUNK`` runs at
+a time, and a trial stops after the first chunk that lost the loop (the rest
+are ``skipped``): most losing trials cost a chunk, not the set, and the order
+is fixed, so the score does not depend on timing. TPE is still told: such a trial scores
 ``DISQUALIFIED + 10 · losses + median dynamic error (mm, capped at 100) / 10``,
 so the sampler learns where the loop is lost, and how badly.
 
@@ -26,14 +29,14 @@ so the sampler learns where the loop is lost, and how badly.
     J = p95(max dynamic error, mm) + 2 · p95(mean static error, mm) + 2 mm/V · p95(HF RMS of u, V)
 
 p95 and not the mean: a gain set is judged by the bad rigs it holds, not by the
-average one (with 17 runs, p95 sits between the worst and the second worst).
+average one (with 49 runs, p95 sits between the fourth and the third worst).
 The static error is weighted 2 because it is an order of magnitude smaller than
 the dynamic error; the HF chattering enters at 2 mm per volt so that a law
 cannot win by tracking with a buzzing valve (1 V of HF RMS is about what a
 classic SMC makes, and costs as much as 2 mm of error). The same cost for every
 law; it is the one of the grid tuning before, with p95 over the set in place of
-a single run, and the delay margin is now a part of the set (3 of its draws are
-3 samples late).
+a single run, and the delay margin is now a part of the set (about a quarter
+of its draws are 3 samples late).
 
 Outputs in ``DIR``: ``trials.jsonl`` (one line per trial as it finishes),
 ``tuning.json`` (every trial: its parameters, the controller values, the set's
@@ -63,14 +66,16 @@ __all__ = ["DISQUALIFIED", "SPACES", "RobustnessSet", "cost", "pareto_front", "s
 
 DISQUALIFIED = 1.0e3  # the score TPE gets for a trial that lost the loop somewhere in the set
 SET_FIRST_DRAW = 1000  # the set's draws: past the robustness campaign's own 1000
-TABLES = {"smc": "smc", "smc-boundary": "smc_boundary", "super-twisting": "super_twisting", "amsmc": "amsmc"}
+TABLES = {"smc": "smc", "smc-boundary": "smc_boundary", "super-twisting": "super_twisting", "amsmc": "amsmc",
+          "backstepping": "backstepping", "passivity": "passivity"}
 
 
 def set_values(text: str, table: str, values: dict) -> str:
     """``text`` (a controller TOML) with ``key = value`` lines of ``[table]`` set.
 
     Keys that the table lacks are appended to it; comments after values are kept.
-    Strings are written quoted, booleans as ``true``/``false``.
+    Strings are written quoted, booleans as ``true``/``false``, integers as integers,
+    other numbers (and the entries of arrays) as floats.
     """
     header = f"[{table}]\n"
     start = text.index(header)
@@ -91,6 +96,8 @@ def _render(value) -> str:
         return "true" if value else "false"
     if isinstance(value, str):
         return json.dumps(value)
+    if isinstance(value, int):
+        return str(value)
     if isinstance(value, (list, tuple)):
         return "[" + ", ".join(repr(float(v)) for v in value) + "]"
     return repr(float(value))
@@ -129,7 +136,13 @@ SPACES: dict[str, dict[str, tuple]] = {
         "theta_normalisation": (0.1, 1.0e3, True),   # units of Psi
         "c_normalisation": (1.0e-2, 1.0e2, True),    # units of (e', e'')
         "saturated_adaptation": ("choice", SATURATED),
+        "integral_ratio": (1.0e-3, 0.9, True),       # c_0 = this x c_min_1 c_min_2 (< 1: Hurwitz over the set)
+        "integral_limit": (1.0e-2, 10.0, True),      # bound on |c_0 int e|, m/s^2
     },
+    "backstepping": {"k1": (10.0, 300.0, True), "k2": (10.0, 300.0, True), "k3": (10.0, 300.0, True),
+                     "rho": (1.0, 1.0e3, True), "epsilon": (0.05, 20.0, True)},
+    "passivity": {"lambda": (10.0, 300.0, True), "k_s": (10.0, 300.0, True), "k_z": (10.0, 300.0, True),
+                  "gamma": (1.0, 1.0e4, True)},
 }
 
 
@@ -165,7 +178,13 @@ def values_of(law: str, p: Mapping[str, Any]) -> dict[str, dict]:
                           "surface_set": "damped", "zeta_min": p["zeta_min"], "omega_min_rad_s": lo,
                           "omega_max_rad_s": hi, "leakage_c": p["leakage_c"], "leakage_theta": p["leakage_theta"],
                           "theta_normalisation": p["theta_normalisation"], "c_normalisation": p["c_normalisation"],
-                          "saturated_adaptation": p["saturated_adaptation"]}}
+                          "saturated_adaptation": p["saturated_adaptation"],
+                          "integral_gain": p["integral_ratio"] * c_min[0] * c_min[1],
+                          "integral_limit": p["integral_limit"]}}
+    if law == "backstepping":
+        return {"backstepping": {"k": [p["k1"], p["k2"], p["k3"]], "rho": p["rho"], "epsilon": p["epsilon"]}}
+    if law == "passivity":
+        return {"passivity": {k: p[k] for k in ("lambda", "k_s", "k_z", "gamma")}}
     raise ValueError(f"no search space for law {law!r}")
 
 
@@ -190,9 +209,15 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
     t = config.get(TABLES[law])
     if t is None:
         return None
-    c = t.get("c", config.get("surface", {}).get("c")) if law != "amsmc" else t["c_initial"]
-    omega = math.sqrt(c[0])
-    p: dict[str, float] = {"omega": omega, "zeta": c[1] / (2.0 * omega)}
+    p: dict[str, Any] = {}
+    if law == "backstepping":
+        p.update({"k1": t["k"][0], "k2": t["k"][1], "k3": t["k"][2], "rho": t["rho"], "epsilon": t["epsilon"]})
+    elif law == "passivity":
+        p.update({k: t[k] for k in ("lambda", "k_s", "k_z", "gamma")})
+    else:
+        c = t.get("c", config.get("surface", {}).get("c")) if law != "amsmc" else t["c_initial"]
+        omega = math.sqrt(c[0])
+        p.update({"omega": omega, "zeta": c[1] / (2.0 * omega)})
     if law in ("smc", "smc-boundary"):
         p["eta"] = t["eta"]
     if law == "smc-boundary":
@@ -213,7 +238,9 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
                   # 0 (off) is the weakest normalisation: the space's largest m
                   "theta_normalisation": t.get("theta_normalisation", 0.0) or math.inf,
                   "c_normalisation": t.get("c_normalisation", 0.0) or math.inf,
-                  "saturated_adaptation": t.get("saturated_adaptation", "freeze")})
+                  "saturated_adaptation": t.get("saturated_adaptation", "freeze"),
+                  "integral_ratio": t.get("integral_gain", 0.0) / (t["c_min"][0] * t["c_min"][1]),
+                  "integral_limit": t.get("integral_limit", 1.0)})
     space = SPACES[law]
     return {k: v if space[k][0] == "choice" else float(min(max(v, space[k][0]), space[k][1])) for k, v in p.items()}
 
@@ -262,15 +289,17 @@ def cost(runs: list[Mapping]) -> dict[str, Any]:
         return [r[key] if r.get(key) is not None and math.isfinite(r[key]) else math.inf for r in runs]
 
     dyn, static, hf = (_p95(figures(k)) for k in ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v"))
-    out: dict[str, Any] = {"losses": losses, "errors": errors, "qualified": losses == 0 and errors == 0,
+    skipped = sum(r["outcome"] == "skipped" for r in runs)
+    out: dict[str, Any] = {"losses": losses, "errors": errors, "skipped": skipped,
+                           "qualified": losses == 0 and errors == 0 and skipped == 0,
                            "p95_dynamic_mm": dyn, "p95_static_mm": static, "p95_hf_v": hf}
     if out["qualified"]:
         out["cost"] = dyn + 2.0 * static + 2.0 * hf
     else:
-        # 10 per loss, and the median dynamic error (capped at 100 mm) / 10 so that TPE
-        # still sees which of two trials that lose everywhere is nearer holding the loop.
-        median = float(np.median(np.minimum(figures("max_dynamic_error_mm"), 100.0)))
-        out["cost"] = DISQUALIFIED + 10.0 * (losses + errors) + median / 10.0
+        # 10 per loss, and the median dynamic error (capped at 100 mm) of the runs made,
+        # / 10, so that TPE still sees which of two losing trials is nearer holding the loop.
+        made = [min(d, 100.0) for d, r in zip(figures("max_dynamic_error_mm"), runs) if r["outcome"] != "skipped"]
+        out["cost"] = DISQUALIFIED + 10.0 * (losses + errors) + (float(np.median(made)) / 10.0 if made else 10.0)
     return out
 
 
@@ -318,11 +347,27 @@ def _run_member_task(scenario: Scenario, outcome: Mapping[str, float], text: str
         return {"outcome": "error", "error": f"{type(error).__name__}: {error}"}
 
 
+CHUNK = 8  # runs of the set dispatched together; a trial stops after a chunk that lost the loop
+
+
+def _race(ray, task, scenarios: list, outcome: Mapping[str, float], text: str) -> list[dict]:
+    """The set's runs in its fixed order, a chunk at a time; after a chunk with a loss of
+    loop or an error the rest are ``skipped`` (the trial is disqualified already). The
+    order is fixed, so which runs a trial ran, and its score, do not depend on timing."""
+    runs: list[dict] = []
+    for i in range(0, len(scenarios), CHUNK):
+        runs += ray.get([task.remote(s, outcome, text) for s in scenarios[i:i + CHUNK]])
+        if any(r["outcome"] in ("loss_of_loop", "error") for r in runs):
+            runs += [{"outcome": "skipped"} for _ in scenarios[len(runs):]]
+            break
+    return runs
+
+
 KEPT = ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v", "chatter_tv_v_per_s", "faults",
         "saturated_fraction", "outcome", "reasons", "error")
 
 
-def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, set_size: int = 16,
+def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, set_size: int = 48,
          robustness: str | Path | None = None, seed: int = 2026, workers: int | None = None,
          address: str | None = None, progress: bool = True,
          on_trial: Callable[[dict], None] | None = None) -> dict:
@@ -361,7 +406,7 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
                 for table, v in values.items():
                     text = set_values(text, table, v)
                 start = time.perf_counter()
-                runs = ray.get([task.remote(s, outcome, text) for s in scenarios[law]])
+                runs = _race(ray, task, scenarios[law], outcome, text)
                 score = cost(runs)
                 study.tell(trial, score["cost"])
                 row = {"law": law, "trial": trial.number, "params": point, "values": values, **score,
