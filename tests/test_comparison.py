@@ -1,0 +1,78 @@
+"""The comparison at matched tracking (pybench.analysis.comparison): each baseline's
+front points really run, the pick is the lowest chattering among those that track
+at least as well as AMSMC, the fall-back when none does, and the fronts file refused
+before anything runs when it is malformed."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from pybench.analysis.comparison import PAPER_SMC_ROW, load_fronts, matched_tracking
+from pybench.campaign.campaigns import DEFAULT_OUTCOME, run_member
+from pybench.scenario import load_scenario
+
+FRONTS = {"super-twisting": [
+    {"trial": 1, "values": {"super_twisting": {"c": [10000.0, 200.0], "lambda": 60.0, "alpha": 4000.0}}},
+    {"trial": 2, "values": {"super_twisting": {"c": [1600.0, 80.0], "lambda": 10.0, "alpha": 100.0}}},
+    {"trial": 3, "values": {"super_twisting": {"c": [400.0, 40.0], "lambda": 3.0, "alpha": 30.0}}},
+]}
+
+
+@pytest.fixture(scope="module")
+def short(repo_dir):
+    return load_scenario(repo_dir / "scenarios" / "paper_like.toml", duration_s=4.0)
+
+
+@pytest.fixture(scope="module")
+def metrics(short, build_dir):
+    return {law: run_member(short.for_law(law), DEFAULT_OUTCOME) for law in ("amsmc", "super-twisting")}
+
+
+def test_the_pick_is_the_quietest_point_that_tracks_as_well_as_amsmc(short, metrics):
+    matched = matched_tracking(short, metrics, FRONTS)["super-twisting"]
+    points = matched["points"]
+    assert [p["trial"] for p in points] == ["shipped", 1, 2, 3], "the shipped gains and every front point ran"
+    assert points[0]["max_dynamic_error_mm"] == metrics["super-twisting"]["max_dynamic_error_mm"]
+    target = metrics["amsmc"]["max_dynamic_error_mm"]
+    reach = [p for p in points if p["max_dynamic_error_mm"] <= target]
+    if reach:
+        best = min(reach, key=lambda p: p["chatter_hf_rms_v"])
+        assert matched["reached_amsmc_error"] and matched["matched_at_mm"] == target
+    else:
+        best = min(points, key=lambda p: p["max_dynamic_error_mm"])
+        assert not matched["reached_amsmc_error"] and matched["matched_at_mm"] == best["max_dynamic_error_mm"]
+    assert matched["trial"] == best["trial"] and matched["chatter_hf_rms_v"] == best["chatter_hf_rms_v"]
+    assert matched["ratio_to_amsmc"] == pytest.approx(best["chatter_hf_rms_v"] / metrics["amsmc"]["chatter_hf_rms_v"])
+    # Each point is an independent run of its gains: run one again here.
+    from pybench.campaign.tuning import set_values
+
+    text = set_values(short.controller_path.read_text(), "super_twisting", FRONTS["super-twisting"][2]["values"]
+                      ["super_twisting"])
+    again = run_member(short.for_law("super-twisting"), DEFAULT_OUTCOME, text)
+    assert points[3]["chatter_hf_rms_v"] == again["chatter_hf_rms_v"]
+
+
+def test_a_front_that_never_reaches_amsmc_is_compared_at_its_best_tracking(short, metrics):
+    tight = {**metrics, "amsmc": {**metrics["amsmc"], "max_dynamic_error_mm": 1e-6}}
+    matched = matched_tracking(short, tight, FRONTS)
+    st = matched["super-twisting"]
+    assert not st["reached_amsmc_error"] and "never reaches" in st["note"]
+    assert st["matched_at_mm"] == min(p["max_dynamic_error_mm"] for p in st["points"])
+    paper = matched[PAPER_SMC_ROW]
+    assert "paper's eta = 50" in paper["note"] and paper["points"][0]["max_dynamic_error_mm"] > 0
+
+
+@pytest.mark.parametrize("body, message", [
+    ("not json", "not a tuner's pareto.json"),
+    (json.dumps({"axes": []}), "not a tuner's pareto.json"),
+    (json.dumps({"fronts": {"pid": []}}), "fronts.pid is not a law"),
+    (json.dumps({"fronts": {"smc": [{"trial": 1}]}}), "fronts.smc[0] has no 'values' table"),
+])
+def test_a_malformed_fronts_file_is_refused_naming_what_is_wrong(tmp_path, body, message):
+    path = tmp_path / "pareto.json"
+    path.write_text(body)
+    with pytest.raises(ValueError) as error:
+        load_fronts(path)
+    assert str(path) in str(error.value) and message in str(error.value)
