@@ -80,6 +80,7 @@ __all__ = [
     "default_working_range_pa",
     "extract_model_block",
     "fit_control_model",
+    "fit_weighted_polynomial",
     "identify_main",
     "identify_rig",
     "measure_static_characteristics",
@@ -253,6 +254,11 @@ def _fit_rows(x, weights, target, domain, degree) -> tuple[float, ...]:
     return tuple(float(c) for c in out)
 
 
+#: Least squares of ``target ~= weights * poly(x)`` in the fit's Chebyshev basis, power-basis result
+#: (what :func:`fit_control_model` uses; the commissioning fit uses it on scattered points).
+fit_weighted_polynomial = _fit_rows
+
+
 def check_psi_positive(model: IdentifiedValveModel, points: int = PSI_CHECK_POINTS) -> None:
     """Refuse a model whose psi is not positive over the whole working range.
 
@@ -383,11 +389,14 @@ def _toml_array(values: Sequence[float]) -> str:
     return "[" + ", ".join(_toml_float(v) for v in values) + "]"
 
 
-def render_model_block(rig: RigConfig, model: IdentifiedValveModel, measured: StaticCharacteristics) -> str:
+def render_model_block(rig: RigConfig, model: IdentifiedValveModel, measured: StaticCharacteristics,
+                       provenance: str | None = None) -> str:
     """The TOML text between the markers: ``[model]`` and ``[model.valve]``.
 
     The rig values are copied from ``rig``; floats are written as their
     shortest round-trip repr so the file reads back to the same doubles.
+    ``provenance`` (a comment line) replaces the line that says the
+    characteristics were measured on the simulated valve.
     """
     m, g = rig.mechanics, rig.gas
     e = model.errors
@@ -412,8 +421,8 @@ def render_model_block(rig: RigConfig, model: IdentifiedValveModel, measured: St
         "# Eq. 37: q_m(u, p) = phi(p) + psi(p, sgn u) u, kg/s, with p clamped into working_range_pa.",
         "# Polynomials in x = p / pressure_unit_pa, coefficients in ascending powers x^0..x^5;",
         "# phi in kg/s, psi in kg/(s V). Fitted by least squares to the static characteristics of",
-        f"# the simulated valve ({noise}; u from {measured.u_v.min():g} to {measured.u_v.max():g} V"
-        f" in {len(measured.u_v)} steps, {len(measured.p_pa)} pressures over the working range).",
+        provenance or (f"# the simulated valve ({noise}; u from {measured.u_v.min():g} to {measured.u_v.max():g} V"
+                       f" in {len(measured.u_v)} steps, {len(measured.p_pa)} pressures over the working range)."),
         "# Relative fit error = max over the working range of |fit - measured| / (max over p of",
         "# |measured flow| at the same u), i.e. relative to the full-scale flow of that opening:",
         f"# phi {e.phi:.4f}, psi_pos {e.psi_pos:.4f}, psi_neg {e.psi_neg:.4f}, overall {e.overall:.4f}"

@@ -1,0 +1,345 @@
+"""The commissioning file: what the user measured, the limits of the run, the programme.
+
+A commissioning run (``python -m pybench commission``) identifies a user's
+rig through the real chain. It needs only what a user can measure with a
+rule, a caliper and a scale, given in ``[geometry]``; everything else (the
+valve's flow characteristics, the friction) is identified. The file::
+
+    [geometry]                      # measured by the user
+    bore_m = 0.08                   # m: piston diameter
+    rod_m = 0.025                   # m: rod diameter, on chamber N's side
+    stroke_m = 0.5                  # m: end stop to end stop; y = 0 mid-stroke
+    dead_volume_p_m3 = 5.0e-5       # m^3: chamber P's volume with the carriage at the -y stop
+    dead_volume_n_m3 = 5.0e-5       # m^3: chamber N's volume with the carriage at the +y stop
+    moving_mass_kg = 17.0           # kg: carriage, rod, piston and payload
+    supply_pressure_pa = 7.0e5      # Pa abs
+    exhaust_pressure_pa = 1.0e5     # Pa abs (atmosphere)
+    valve_input_limit_v = 10.0      # V: the valve's input range is +-this
+    polytropic_k = 1.2              # assumed, not measured (1 isothermal .. 1.4 adiabatic)
+    temperature_k = 293.0           # K: supply air temperature
+    gas_constant_j_per_kg_k = 287.0
+
+    [limits]                        # enforced by the bench: any breach aborts the run
+    soft_stroke_m = [-0.23, 0.23]   # m: outside the flow step's end stops
+    max_speed_m_per_s = 0.6         # m/s: |velocity estimate| above this aborts
+    pressure_range_pa = [0.5e5, 7.3e5]   # Pa abs: a reading outside aborts
+    end_stop_tolerance_m = 0.004    # m: in the flow step the carriage must stay this close to its stop
+    holding_force_margin_n = 150.0  # N: a flow step ends before the force holding the carriage falls below this
+
+    [flow]                          # step (a): carriage held at an end stop
+    u_v = [0.25, 0.5, 1.0, 3.0, 10.0]   # V: step magnitudes, each applied with both signs at both stops
+    hold_v = 10.0                   # V: the command that presses the carriage into its stop
+    step_max_s = 2.0                # s: longest step
+    approach_speed_m_per_s = 0.03   # m/s: speed of the moves towards the stops
+
+    [friction]                      # step (b): constant-velocity moves, both directions
+    speeds_m_per_s = [0.01, 0.02, 0.05, 0.1, 0.2, 0.3]
+    travel_m = [-0.2, 0.2]          # m: the moves go from one end of this to the other
+    acceleration_m_per_s2 = 1.0     # m/s^2: of the trapezoidal velocity profile
+    cruise_max_s = 4.0              # s: longest constant-velocity stretch
+
+    [validation]                    # step (c): held back from the fit
+    kind = "chirp"                  # chirp | prbs: the position reference of the bench loop
+    amplitude_m = 0.08              # m: about the centre of travel_m
+    frequency_hz = [0.2, 2.0]       # Hz: chirp start and end (prbs: its switching rate is the second)
+    duration_s = 10.0               # s
+    seed = 1                        # prbs only
+
+Every value is checked once, at load (:func:`load_commissioning`), against
+itself and against the others (a rod wider than the bore, a soft stroke
+beyond the end stops, a friction speed above the speed limit, a step above
+the valve's range are refused), with the file, the key and the value in the
+message; nothing moves before that.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import MISSING, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "CommissioningConfig",
+    "CommissioningError",
+    "FlowProgramme",
+    "FrictionProgramme",
+    "Geometry",
+    "Limits",
+    "ValidationProgramme",
+    "load_commissioning",
+    "parse_commissioning",
+]
+
+
+class CommissioningError(ValueError):
+    """A refused commissioning file: the message names the file, the key and the value."""
+
+
+def _number(where: str, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise CommissioningError(f"{where}.{key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _numbers(where: str, key: str, value: Any, length: int | None = None) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or (length is not None and len(value) != length) or not value:
+        want = f"a list of {length} numbers" if length else "a non-empty list of numbers"
+        raise CommissioningError(f"{where}.{key} must be {want}, got {value!r}")
+    return tuple(_number(where, key, v) for v in value)
+
+
+def _table(cls, where: str, raw: Any):
+    """Build the dataclass ``cls`` from the TOML table ``raw``: every key known, every number finite."""
+    if not isinstance(raw, dict):
+        raise CommissioningError(f"[{where}] must be a table, got {raw!r}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(raw) - set(known))
+    if unknown:
+        raise CommissioningError(f"unknown key {where}.{unknown[0]} (known: {sorted(known)})")
+    values = {}
+    for name, f in known.items():
+        if name not in raw:
+            if f.default is not MISSING:
+                continue
+            raise CommissioningError(f"missing key {where}.{name}")
+        value = raw[name]
+        if f.type in ("float", float):
+            value = _number(where, name, value)
+        elif f.type in ("int", int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise CommissioningError(f"{where}.{name} must be an integer, got {value!r}")
+        elif f.type in ("str", str):
+            if not isinstance(value, str):
+                raise CommissioningError(f"{where}.{name} must be a string, got {value!r}")
+        elif "tuple[float, float]" in str(f.type):
+            value = _numbers(where, name, value, 2)
+        elif "tuple[float, ...]" in str(f.type):
+            value = _numbers(where, name, value)
+        values[name] = value
+    return cls(**values)
+
+
+def _require(condition: bool, where: str, key: str, rule: str, value: Any) -> None:
+    if not condition:
+        raise CommissioningError(f"{where}.{key} {rule}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """What the user measures on the rig (SI units, pressures absolute); see the module docstring."""
+
+    bore_m: float
+    rod_m: float
+    stroke_m: float
+    dead_volume_p_m3: float
+    dead_volume_n_m3: float
+    moving_mass_kg: float
+    supply_pressure_pa: float
+    exhaust_pressure_pa: float
+    valve_input_limit_v: float = 10.0
+    polytropic_k: float = 1.2
+    temperature_k: float = 293.0
+    gas_constant_j_per_kg_k: float = 287.0
+
+    def check(self, where: str = "geometry") -> None:
+        for key in ("bore_m", "rod_m", "stroke_m", "dead_volume_p_m3", "dead_volume_n_m3", "moving_mass_kg",
+                    "supply_pressure_pa", "exhaust_pressure_pa", "valve_input_limit_v", "temperature_k",
+                    "gas_constant_j_per_kg_k"):
+            _require(getattr(self, key) > 0, where, key, "must be > 0", getattr(self, key))
+        _require(self.rod_m < self.bore_m, where, "rod_m", f"must be < geometry.bore_m = {self.bore_m!r}", self.rod_m)
+        _require(self.supply_pressure_pa > self.exhaust_pressure_pa, where, "supply_pressure_pa",
+                 f"must be > geometry.exhaust_pressure_pa = {self.exhaust_pressure_pa!r}", self.supply_pressure_pa)
+        _require(1.0 <= self.polytropic_k <= 1.4, where, "polytropic_k", "must be in [1, 1.4]", self.polytropic_k)
+
+    @property
+    def area_p_m2(self) -> float:
+        """S_P: the full piston area, m^2."""
+        return math.pi * self.bore_m**2 / 4.0
+
+    @property
+    def area_n_m2(self) -> float:
+        """S_N: the piston area less the rod's, m^2."""
+        return math.pi * (self.bore_m**2 - self.rod_m**2) / 4.0
+
+    @property
+    def half_stroke_m(self) -> float:
+        return 0.5 * self.stroke_m
+
+    def volume_p_m3(self, y_m):
+        """V_P(y) = V_DP + S_P (l/2 + y), m^3 (paper eq. 35)."""
+        return self.dead_volume_p_m3 + self.area_p_m2 * (self.half_stroke_m + y_m)
+
+    def volume_n_m3(self, y_m):
+        """V_N(y) = V_DN + S_N (l/2 - y), m^3 (paper eq. 36)."""
+        return self.dead_volume_n_m3 + self.area_n_m2 * (self.half_stroke_m - y_m)
+
+    def pneumatic_force_n(self, p_p_pa, p_n_pa):
+        """S_P p_P - S_N p_N - (S_P - S_N) P_E: the net force of the air on the carriage, N (+ towards +y)."""
+        return (self.area_p_m2 * p_p_pa - self.area_n_m2 * p_n_pa
+                - (self.area_p_m2 - self.area_n_m2) * self.exhaust_pressure_pa)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The bench's limits (see the module docstring)."""
+
+    soft_stroke_m: tuple[float, float]
+    max_speed_m_per_s: float
+    pressure_range_pa: tuple[float, float]
+    end_stop_tolerance_m: float = 0.004
+    holding_force_margin_n: float = 150.0
+
+    def check(self, geometry: Geometry, where: str = "limits") -> None:
+        lo, hi = self.soft_stroke_m
+        half = geometry.half_stroke_m
+        _require(-half < lo < hi < half, where, "soft_stroke_m",
+                 f"must be [low, high] with -l/2 < low < high < l/2 = {half!r} m (inside the end stops)",
+                 list(self.soft_stroke_m))
+        _require(self.max_speed_m_per_s > 0, where, "max_speed_m_per_s", "must be > 0", self.max_speed_m_per_s)
+        plo, phi = self.pressure_range_pa
+        _require(0 <= plo < phi, where, "pressure_range_pa", "must be [low, high] with 0 <= low < high",
+                 list(self.pressure_range_pa))
+        _require(plo < geometry.exhaust_pressure_pa and phi > geometry.supply_pressure_pa, where,
+                 "pressure_range_pa",
+                 f"must contain [exhaust, supply] = [{geometry.exhaust_pressure_pa!r}, "
+                 f"{geometry.supply_pressure_pa!r}] Pa (the flow step drives each chamber to both)",
+                 list(self.pressure_range_pa))
+        _require(0 < self.end_stop_tolerance_m < 0.25 * geometry.stroke_m, where, "end_stop_tolerance_m",
+                 f"must be in (0, l/4 = {0.25 * geometry.stroke_m!r}) m", self.end_stop_tolerance_m)
+        _require(self.holding_force_margin_n > 0, where, "holding_force_margin_n", "must be > 0",
+                 self.holding_force_margin_n)
+
+
+@dataclass(frozen=True)
+class FlowProgramme:
+    """Step (a): flow characteristics with the carriage held at an end stop."""
+
+    u_v: tuple[float, ...]
+    hold_v: float = 10.0
+    step_max_s: float = 2.0
+    approach_speed_m_per_s: float = 0.03
+
+    def check(self, geometry: Geometry, limits: Limits, where: str = "flow") -> None:
+        lim = geometry.valve_input_limit_v
+        for u in self.u_v:
+            _require(0 < u <= lim, where, "u_v", f"must be magnitudes in (0, valve_input_limit_v = {lim!r}] V",
+                     list(self.u_v))
+        _require(0 < self.hold_v <= lim, where, "hold_v", f"must be in (0, {lim!r}] V", self.hold_v)
+        _require(self.step_max_s > 0, where, "step_max_s", "must be > 0", self.step_max_s)
+        _require(0 < self.approach_speed_m_per_s <= limits.max_speed_m_per_s, where, "approach_speed_m_per_s",
+                 f"must be in (0, limits.max_speed_m_per_s = {limits.max_speed_m_per_s!r}]",
+                 self.approach_speed_m_per_s)
+
+
+@dataclass(frozen=True)
+class FrictionProgramme:
+    """Step (b): constant-velocity moves in both directions at several speeds."""
+
+    speeds_m_per_s: tuple[float, ...]
+    travel_m: tuple[float, float]
+    acceleration_m_per_s2: float = 1.0
+    cruise_max_s: float = 4.0
+
+    def check(self, limits: Limits, where: str = "friction") -> None:
+        for v in self.speeds_m_per_s:
+            _require(0 < v < limits.max_speed_m_per_s, where, "speeds_m_per_s",
+                     f"must be in (0, limits.max_speed_m_per_s = {limits.max_speed_m_per_s!r})",
+                     list(self.speeds_m_per_s))
+        lo, hi = self.travel_m
+        slo, shi = limits.soft_stroke_m
+        _require(slo <= lo < hi <= shi, where, "travel_m",
+                 f"must be [low, high] inside limits.soft_stroke_m = {list(limits.soft_stroke_m)!r}",
+                 list(self.travel_m))
+        _require(self.acceleration_m_per_s2 > 0, where, "acceleration_m_per_s2", "must be > 0",
+                 self.acceleration_m_per_s2)
+        _require(self.cruise_max_s > 0, where, "cruise_max_s", "must be > 0", self.cruise_max_s)
+        for v in self.speeds_m_per_s:  # each move must reach its speed with room to cruise
+            ramp = v * v / self.acceleration_m_per_s2
+            _require(ramp < 0.5 * (hi - lo), where, "speeds_m_per_s",
+                     f"has {v!r} m/s, which needs {ramp:.3g} m to speed up and stop, more than half of "
+                     f"travel_m ({hi - lo:.3g} m)", list(self.speeds_m_per_s))
+
+
+@dataclass(frozen=True)
+class ValidationProgramme:
+    """Step (c): an excitation held back from the fit."""
+
+    kind: str
+    amplitude_m: float
+    frequency_hz: tuple[float, float]
+    duration_s: float
+    seed: int = 1
+
+    def check(self, limits: Limits, friction: FrictionProgramme, where: str = "validation") -> None:
+        _require(self.kind in ("chirp", "prbs"), where, "kind", "must be 'chirp' or 'prbs'", self.kind)
+        centre = 0.5 * sum(friction.travel_m)
+        lo, hi = limits.soft_stroke_m
+        _require(0 < self.amplitude_m and lo < centre - self.amplitude_m and centre + self.amplitude_m < hi,
+                 where, "amplitude_m",
+                 f"must be > 0 and keep {centre!r} +- amplitude inside limits.soft_stroke_m = {list(limits.soft_stroke_m)!r}",
+                 self.amplitude_m)
+        f0, f1 = self.frequency_hz
+        _require(0 < f0 < f1, where, "frequency_hz", "must be [start, end] with 0 < start < end", list(self.frequency_hz))
+        peak_speed = 2 * math.pi * f1 * self.amplitude_m if self.kind == "chirp" else 0.0
+        _require(peak_speed < limits.max_speed_m_per_s, where, "frequency_hz",
+                 f"gives a peak reference speed 2 pi f amplitude = {peak_speed:.3g} m/s, not below "
+                 f"limits.max_speed_m_per_s = {limits.max_speed_m_per_s!r}", list(self.frequency_hz))
+        _require(self.duration_s > 0, where, "duration_s", "must be > 0", self.duration_s)
+
+
+@dataclass(frozen=True)
+class CommissioningConfig:
+    """A validated commissioning file; :attr:`text` is the file as read (it goes into every log)."""
+
+    geometry: Geometry
+    limits: Limits
+    flow: FlowProgramme
+    friction: FrictionProgramme
+    validation: ValidationProgramme
+    text: str
+    source: str
+
+
+def parse_commissioning(text: str, source: str = "<commissioning>") -> CommissioningConfig:
+    """Parse and check a commissioning file's text.
+
+    Raises
+    ------
+    CommissioningError
+        Naming ``source``, the key and the value of the first problem found.
+    """
+    try:
+        raw = tomllib.loads(text)
+        unknown = sorted(set(raw) - {"geometry", "limits", "flow", "friction", "validation"})
+        if unknown:
+            raise CommissioningError(f"unknown table [{unknown[0]}]")
+        for name in ("geometry", "limits", "flow", "friction", "validation"):
+            if name not in raw:
+                raise CommissioningError(f"missing table [{name}]")
+        geometry = _table(Geometry, "geometry", raw["geometry"])
+        geometry.check()
+        limits = _table(Limits, "limits", raw["limits"])
+        limits.check(geometry)
+        flow = _table(FlowProgramme, "flow", raw["flow"])
+        flow.check(geometry, limits)
+        friction = _table(FrictionProgramme, "friction", raw["friction"])
+        friction.check(limits)
+        validation = _table(ValidationProgramme, "validation", raw["validation"])
+        validation.check(limits, friction)
+    except tomllib.TOMLDecodeError as error:
+        raise CommissioningError(f"{source}: not valid TOML: {error}") from None
+    except CommissioningError as error:
+        raise CommissioningError(f"{source}: {error}") from None
+    return CommissioningConfig(geometry, limits, flow, friction, validation, text, source)
+
+
+def load_commissioning(path: str | Path) -> CommissioningConfig:
+    """Read and check a commissioning file (see :func:`parse_commissioning`)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise CommissioningError(f"{path}: cannot read: {error}") from None
+    return parse_commissioning(text, str(path))
