@@ -27,9 +27,29 @@ def _cmd_plot_offline(args: argparse.Namespace) -> int:
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
+    if (args.rig is None) == (not args.from_log):
+        print("pybench identify: give either --rig (the simulated valve) or --from-log LOG... (a commissioning run)",
+              file=sys.stderr)
+        return 2
+    if args.from_log:
+        from pybench.commissioning.cli import identify_from_logs_command
+
+        return identify_from_logs_command(args)
     from pybench.rig.identify import identify_main
 
     return identify_main(args)
+
+
+def _cmd_commission(args: argparse.Namespace) -> int:
+    from pybench.commissioning.cli import commission_command
+
+    return commission_command(args)
+
+
+def _cmd_commission_demo(args: argparse.Namespace) -> int:
+    from pybench.commissioning.demo import demo_command
+
+    return demo_command(args)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -131,8 +151,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", help="directory written by amsmc-offline --out")
     p.set_defaults(func=_cmd_plot_offline)
 
-    p = sub.add_parser("identify", help="fit the control model's phi/psi polynomials on the simulated valve")
-    p.add_argument("--rig", required=True, help="rig TOML file, e.g. config/reference_rig.toml")
+    p = sub.add_parser("identify", help="fit the control model's phi/psi polynomials on the simulated valve, "
+                                        "or from the logs of a commissioning run (--from-log)")
+    p.add_argument("--rig", help="rig TOML file, e.g. config/reference_rig.toml (the simulated valve)")
+    p.add_argument("--from-log", nargs="+", metavar="LOG",
+                   help="the logs of `pybench commission` (flow, friction, and validation for --report)")
+    p.add_argument("--rig-out", metavar="RIG.toml", help="--from-log: also write a rig file for the simulator")
+    p.add_argument("--report", metavar="DIR", help="--from-log: report.json and figures (validation included)")
     p.add_argument("--out", required=True, help="controller TOML file to write the model into")
     p.add_argument("--working-range", nargs=2, type=float, metavar=("LO_PA", "HI_PA"),
                    help="fit range, Pa abs (default: [P_E + 5 kPa, P_S - 5 kPa])")
@@ -141,6 +166,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the measurement noise (default 0)")
     p.add_argument("--plot", metavar="FILE.png", help="also draw measured vs fitted flow into this PNG")
     p.set_defaults(func=_cmd_identify)
+
+    p = sub.add_parser("commission", help="identify a rig through the real chain: flow at the end stops, "
+                                          "friction, validation, one lcm-logger log per step")
+    from pybench.commissioning.cli import add_commission_arguments, add_demo_arguments
+
+    add_commission_arguments(p)
+    p.set_defaults(func=_cmd_commission)
+
+    p = sub.add_parser("commission-demo", help="virtual rig, driver and logger; commission, identify, build a "
+                                               "controller, track the paper-like trajectory (make commission-demo)")
+    add_demo_arguments(p)
+    p.set_defaults(func=_cmd_commission_demo)
 
     p = sub.add_parser("bench", help="run the Python benchmarks and print 'bench:' lines")
     p.add_argument("--rig", default=None,

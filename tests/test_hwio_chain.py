@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
+from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port, valve_count as _valve_count
 from pybench.hil.lcm_link import LockstepLink, free_udpm_url, import_lcmtypes
 from pybench.hil.logs import read_log
 from pybench.analysis.metrics import metrics_from_log, run_arrays_from_log
@@ -29,17 +29,6 @@ class HwioStatus:
         self.last = None
         types = import_lcmtypes()
         link.lc.subscribe("AMSMC_HWIO_STATUS", lambda c, d: setattr(self, "last", types.hwio_status_t.decode(d)))
-
-
-def _valve_count(port: int) -> int:
-    from pymodbus.client import ModbusTcpClient
-
-    client = ModbusTcpClient("127.0.0.1", port=port)
-    assert client.connect()
-    try:
-        return client.read_holding_registers(0, count=1).registers[0]
-    finally:
-        client.close()
 
 
 @pytest.fixture

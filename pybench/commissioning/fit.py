@@ -13,8 +13,10 @@ Flow characteristics (step a)
     are dropped. Each (flow step, chamber) gives q at its constant input (u for
     chamber P, -u for N) over the pressures it sweeps, averaged in 5 kPa bins,
     skipping the first 5 ms (transport and valve). Samples where the pressure
-    moves more than 8 kPa per sample are not resolved by the 1 kHz sampling
-    and are dropped (the dead-volume chamber at a large opening fills in a few
+    moves more than 8 kPa per sample, or where the slope changes by more
+    than 30 % over the window where it changes by more than 10 kPa (the end
+    of a fast transient), are not resolved
+    by the 1 kHz sampling and are dropped (the dead-volume chamber at a large opening fills in a few
     milliseconds; the other chamber, with the stroke's volume, gives those
     openings). The two valves share one control model (as in the paper), so
     the bins of both chambers and both stops are pooled, and phi, psi(+),
@@ -33,6 +35,10 @@ Flow characteristics (step a)
     than ``GAP_PA`` from any bin of that branch), the polynomial fit also gets
     points of the fitted ISO 6358 valve, whose three physical parameters
     extrapolate the measured shape; how many is reported (``gap_fill_points``).
+
+Segments during which the driver's command watchdog held the safe voltage
+(the bench was late: the valve did not get what the log says it was sent)
+are left out of both fits; ``hwio_status_t`` in the log gives those times.
 
 Friction (step b)
     On each cruise (constant reference velocity), after its first quarter
@@ -96,10 +102,13 @@ DERIVATIVE_WINDOW = 11  # samples (1 ms): the Savitzky-Golay window of dp/dt in 
 LONG_DERIVATIVE_WINDOW = 101  # samples: in the chamber with the stroke's volume
 MAX_PRESSURE_STEP_PA = 8.0e3  # Pa per sample: faster is not resolved at 1 kHz
 BIN_PA = 5.0e3  # Pa
+CURVATURE_FRACTION = 0.3  # the slope may change by this fraction over the derivative's window...
+FAST_CHANGE_PA = 10.0e3  # Pa: ...where the pressure changes by more than this over the window
 STRIBECK_SPEED_M_PER_S = 0.03  # m/s: without a cruise slower than this, no Stribeck terms
 CRUISE_SKIP_FRACTION = 0.25
 CRUISE_SKIP_MIN_S = 0.15
 GRID_DT_S = 1.0e-3
+WATCHDOG_LEAD_S = 0.019  # s: commands were missing for the 20 periods before the driver's watchdog tripped
 GAP_PA = 10.0e3  # Pa: a branch with no bin this close to a pressure is filled there by the ISO 6358 fit
 
 
@@ -121,6 +130,13 @@ class StepData:
     u_v: np.ndarray
     segments: tuple[Segment, ...]
     source: str = ""
+    #: (start, end) times, s, while the driver's command watchdog held the safe voltage: the
+    #: valve did not get the bench's command, so segments that overlap them are not used.
+    watchdog_intervals: tuple[tuple[float, float], ...] = ()
+
+    def usable(self, seg: Segment) -> bool:
+        """No watchdog interval overlaps ``seg`` (widened by the watchdog's 20 periods before it tripped)."""
+        return not any(a - WATCHDOG_LEAD_S < seg.last_t_s and seg.first_t_s <= b for a, b in self.watchdog_intervals)
 
     def indices(self, seg: Segment, skip_s: float = 0.0) -> np.ndarray:
         """Indices of the samples of ``seg`` after its first ``skip_s`` seconds."""
@@ -158,7 +174,7 @@ def load_step_logs(paths) -> dict[str, StepData]:
     types = import_lcmtypes()
     out: dict[str, StepData] = {}
     for path in paths:
-        setup, segments, rows, commands = None, [], [], []
+        setup, segments, rows, commands, watchdog = None, [], [], [], []
         log = lcm.EventLog(str(path), "r")
         for event in log:
             ch = event.channel
@@ -172,6 +188,12 @@ def load_step_logs(paths) -> dict[str, StepData]:
             elif ch.endswith("AMSMC_SENSOR"):
                 m = types.sensor_t.decode(event.data)
                 rows.append((m.utime * 1e-6, m.seq, m.position_m, m.pressure_p_pa, m.pressure_n_pa))
+            elif ch.endswith("AMSMC_HWIO_STATUS"):
+                try:
+                    m = types.hwio_status_t.decode(event.data)
+                except ValueError:
+                    continue
+                watchdog.append((m.utime * 1e-6, bool(m.watchdog_active)))
             elif ch.endswith("AMSMC_COMMAND"):
                 try:
                     m = types.command_t.decode(event.data)
@@ -186,9 +208,28 @@ def load_step_logs(paths) -> dict[str, StepData]:
         config = parse_commissioning(setup.commissioning_toml, f"{path} ({setup.source_path})")
         _, uniq = np.unique(np.array([r[1] for r in rows], dtype=np.int64), return_index=True)
         rows_arr = np.array(rows, dtype=float)[uniq] if rows else np.zeros((0, 5))
-        out[setup.step] = step_data_from_arrays(setup.step, config, rows_arr,
-                                                np.array(commands, dtype=float).reshape(-1, 2), segments, str(path))
+        data = step_data_from_arrays(setup.step, config, rows_arr, np.array(commands, dtype=float).reshape(-1, 2),
+                                     segments, str(path))
+        out[setup.step] = dataclasses.replace(data, watchdog_intervals=_watchdog_intervals(watchdog))
     return out
+
+
+def _watchdog_intervals(statuses: list[tuple[float, bool]]) -> tuple[tuple[float, float], ...]:
+    """From (driver time, watchdog active) of each hwio_status_t: the intervals it was active.
+
+    The driver publishes at once when the watchdog changes, so the edges are the change times
+    (its clock is the sensor_t clock).
+    """
+    intervals, start = [], None
+    for t, active in sorted(statuses):
+        if active and start is None:
+            start = t
+        elif not active and start is not None:
+            intervals.append((start, t))
+            start = None
+    if start is not None:
+        intervals.append((start, math.inf))
+    return tuple(intervals)
 
 
 # ---------------------------------------------------------------------------
@@ -226,7 +267,7 @@ def flow_points(data: StepData) -> FlowPoints:
     dead = max(g.dead_volume_p_m3, g.dead_volume_n_m3)
     cols: list[list] = [[], [], [], [], []]
     for seg in data.segments:
-        if seg.kind != "flow_step" or not math.isfinite(seg.u_v):
+        if seg.kind != "flow_step" or not math.isfinite(seg.u_v) or not data.usable(seg):
             continue
         idx = data.indices(seg, SKIP_AFTER_STEP_S)
         if idx.size < DERIVATIVE_WINDOW + 2:
@@ -250,6 +291,14 @@ def flow_points(data: StepData) -> FlowPoints:
             ok[half:-half] = True
             ok &= np.convolve(near, np.ones(window), "same") >= window - 0.5
             ok &= np.abs(dpdt) * GRID_DT_S <= MAX_PRESSURE_STEP_PA
+            # A quadratic over the window bends where a fast transient ends (the pressure
+            # flattens within milliseconds): keep the samples where the slope changes by less
+            # than CURVATURE_FRACTION over the window, or by less than its own noise.
+            d2 = savgol_filter(p, window, 2, deriv=2, delta=GRID_DT_S)
+            sigma_p = 1.4826 * np.median(np.abs(p - smooth)) + 1.0
+            slope_noise = sigma_p * math.sqrt(12.0 / (window * (window * window - 1.0))) / GRID_DT_S
+            fast = np.abs(dpdt) * window * GRID_DT_S > FAST_CHANGE_PA  # slow tails are followed well
+            ok &= ~fast | (np.abs(d2) * window * GRID_DT_S <= CURVATURE_FRACTION * np.abs(dpdt) + 3.0 * slope_noise)
             if not ok.any():
                 continue
             q = volume / krt * dpdt[ok]
@@ -421,7 +470,7 @@ def friction_points(data: StepData) -> FrictionPoints:
     g = data.config.geometry
     v_out, f_out, spread = [], [], []
     for seg in data.segments:
-        if seg.kind != "cruise":
+        if seg.kind != "cruise" or not data.usable(seg):
             continue
         duration = seg.last_t_s - seg.first_t_s
         idx = data.indices(seg, max(CRUISE_SKIP_MIN_S, CRUISE_SKIP_FRACTION * duration))

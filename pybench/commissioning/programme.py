@@ -347,7 +347,7 @@ def flow_step(prog: StepProgramme) -> Gen:
         s = yield from _hold_command(prog, s, stop, -stop * hold, "fill", step_max)
         s = yield from _hold_command(prog, s, stop, 0.0, "flow_step", step_max)
         s = yield from _hold_command(prog, s, stop, stop * hold, "hold", 1.5 * step_max)
-        s = yield from _leave_stop(prog, s, loop, stop * 0.5 * (cfg.limits.soft_stroke_m[1 if stop > 0 else 0]))
+        s = yield from _leave_stop(prog, s, loop, 0.5 * cfg.limits.soft_stroke_m[1 if stop > 0 else 0])
     return s
 
 

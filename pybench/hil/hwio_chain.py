@@ -12,7 +12,7 @@ from pathlib import Path
 from pybench.hil.lcm_link import build_dir
 from pybench.hil.processes import ManagedProcess
 
-__all__ = ["HwioProcess", "VirtualRigProcess", "free_tcp_port", "hwio_binary", "modbus_bench"]
+__all__ = ["HwioProcess", "VirtualRigProcess", "free_tcp_port", "hwio_binary", "modbus_bench", "valve_count"]
 
 REPO = Path(__file__).resolve().parents[2]
 HWIO_CONFIG = REPO / "config" / "hwio_virtual_rig.toml"
@@ -24,6 +24,19 @@ def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def valve_count(port: int, host: str = "127.0.0.1") -> int:
+    """The count in the valve's holding register of the Modbus server on ``port`` (32768 is 0 V)."""
+    from pymodbus.client import ModbusTcpClient
+
+    client = ModbusTcpClient(host, port=port)
+    if not client.connect():
+        raise ConnectionError(f"no Modbus server on {host}:{port}")
+    try:
+        return client.read_holding_registers(0, count=1).registers[0]
+    finally:
+        client.close()
 
 
 def hwio_binary() -> Path:

@@ -1,0 +1,90 @@
+"""Command-line entry points of commissioning: ``pybench commission``, ``pybench identify --from-log``
+and ``pybench commission-demo`` (the argument definitions live here so that :mod:`pybench.cli`
+only wires them)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["add_commission_arguments", "add_demo_arguments", "commission_command", "identify_from_logs_command"]
+
+
+def add_commission_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("commissioning", help="commissioning file: geometry, limits, programme "
+                                         "(e.g. config/commissioning/reference_rig.toml)")
+    p.add_argument("--out", required=True, help="directory for <step>.lcmlog and commission.json")
+    p.add_argument("--lcm-url", required=True, help="the driver's LCM URL (amsmc-hwio --lcm-url)")
+    p.add_argument("--channel-prefix", default="", help="the driver's channel prefix")
+    p.add_argument("--steps", nargs="+", default=["flow", "friction", "validation"],
+                   choices=["flow", "friction", "validation"], help="steps to run, in this order (default: all)")
+    p.add_argument("--logger", choices=["lcm-logger", "amsmc-logger"], default="amsmc-logger",
+                   help="the logger of each step: amsmc-logger (default; lcm-logger's format, a deep queue) or "
+                        "lcm-logger, which drops bursts on a loaded machine (README)")
+    p.add_argument("--link-timeout", type=float, default=0.2, metavar="S",
+                   help="abort when no sample comes for this long (default 0.2 s)")
+    p.add_argument("--safe-voltage", type=float, default=0.0, metavar="V",
+                   help="what the bench sends on an abort (default 0 V; the driver's own is in its config)")
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="SCHED_FIFO priority of the bench loop (0: none; on a rig, below the driver's)")
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rig", default="config/reference_rig.toml", help="the virtual rig's (true) rig file")
+    p.add_argument("--commissioning", default="config/commissioning/reference_rig.toml",
+                   help="the commissioning file (the geometry a user would measure on that rig)")
+    p.add_argument("--out", required=True, help="directory for the logs, the files and report.json")
+    p.add_argument("--tracking-runs", type=int, default=3,
+                   help="real-time paper-like runs per controller (alternating); medians are compared (default 3)")
+    p.add_argument("--logger", choices=["lcm-logger", "amsmc-logger"], default="amsmc-logger")
+
+
+def commission_command(args: argparse.Namespace) -> int:
+    """Exit 0 when every step finished, 1 on an abort (logs kept), 2 on a refused file (nothing moved)."""
+    from pybench.commissioning.chain import run_commissioning
+    from pybench.commissioning.config import CommissioningError, load_commissioning
+
+    try:
+        config = load_commissioning(args.commissioning)
+    except CommissioningError as error:
+        print(f"pybench commission: {error}", file=sys.stderr)
+        return 2
+    result = run_commissioning(config, args.out, args.lcm_url, args.channel_prefix, tuple(args.steps), args.logger,
+                               args.link_timeout, args.safe_voltage, rt_priority=args.rt_priority)
+    if result.aborted:
+        print(f"pybench commission: aborted: {result.abort_reason}; logs kept: {', '.join(result.logs)}",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def identify_from_logs_command(args: argparse.Namespace) -> int:
+    """``identify --from-log``: the model block and rig file, and with ``--report`` the validation report."""
+    from pybench.commissioning.fit import identify, identify_from_logs_main, load_step_logs
+    from pybench.commissioning.report import plot_identification, validate
+
+    if not args.out:
+        print("pybench identify: --out is required", file=sys.stderr)
+        return 2
+    code = identify_from_logs_main(args)
+    if code != 0 or not args.report:
+        return code
+    try:
+        steps = load_step_logs(args.from_log)
+        ident = identify(steps)
+        out = Path(args.report)
+        out.mkdir(parents=True, exist_ok=True)
+        report = dict(ident.summary())
+        if "validation" in steps:
+            report.update(validate(ident, steps["validation"], out))
+        plot_identification(ident, out)
+        (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+    except (ValueError, OSError) as error:
+        print(f"identify: error: {error}", file=sys.stderr)
+        return 1
+    print(f"identify: report in {out / 'report.json'}"
+          + (f": validation NRMSE position {report['validation_nrmse_position']:.2f} %, pressure "
+             f"{report['validation_nrmse_pressure']:.2f} %" if "validation_nrmse_position" in report else ""))
+    return 0
