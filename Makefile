@@ -1,7 +1,7 @@
 # amsmc front door. `make demo` and `make test` do all the set-up:
 # Debian packages (apt-get as root, else the line to run), .venv from PyPI,
 # and the out-of-source CMake build in build/.
-.PHONY: all deps venv build test demo bench spy clean
+.PHONY: all deps venv build test demo bench spy clean commission-demo
 
 PYTHON3   ?= python3
 VENV      := .venv
@@ -48,6 +48,14 @@ demo: build
 	    --trajectory config/trajectories/paper_like.toml --out out/offline --max-error-mm smc=1.0
 	$(PY) -m pybench plot-offline out/offline
 	$(PY) -m pybench compare scenarios/paper_like.toml --out out/demo
+
+# Commissioning end to end on the virtual rig (README, "Deploying on a rig"): the virtual rig,
+# the driver and the logger; commission, identify, build a controller, track the paper-like
+# trajectory through the real-time chain. COMMISSION_RIG=other for config/other_rig.toml.
+COMMISSION_RIG ?= reference
+commission-demo: build
+	$(PY) -m pybench commission-demo --rig config/$(COMMISSION_RIG)_rig.toml \
+	    --commissioning config/commissioning/$(COMMISSION_RIG)_rig.toml --out out/commission/$(COMMISSION_RIG)
 
 bench: build
 	$(BUILD)/cpp/amsmc-bench-core

@@ -152,8 +152,32 @@ def _assert_targets(found: dict) -> None:
 # ---------------------------------------------------------------------------
 # Through the real chain
 # ---------------------------------------------------------------------------
-# One rig's run logged by the real lcm-logger, the other's by amsmc-logger: the fit reads both.
-@pytest.mark.parametrize("name, logger", [("reference", "lcm-logger"), ("other", "amsmc-logger")])
+REPORT_KEYS = ("phi_error_vs_truth", "psi_pos_error_vs_truth", "psi_neg_error_vs_truth", "coulomb_friction_n",
+               "viscous_friction_n_s_per_m", "coulomb_friction_truth_n", "viscous_friction_truth_n_s_per_m",
+               "validation_nrmse_position", "validation_nrmse_pressure", "tracking_ratio_vs_truth_model")
+
+
+def test_the_commissioning_demo_meets_the_targets_on_the_other_rig(build_dir, tmp_path):
+    """`make commission-demo`'s code on the other rig (another bore, mass, valve, supply, friction),
+    the short programme, amsmc-logger; the tracking ratio from lockstep runs (deterministic)."""
+    from pybench.commissioning.demo import run_demo
+
+    report = run_demo(REPO / RIGS["other"][0], REPO / RIGS["other"][1], tmp_path, config=short_config("other"),
+                      chain_tracking=False)
+    print({k: report[k] for k in REPORT_KEYS})
+    assert json.loads((tmp_path / "report.json").read_text())["targets"] == report["targets"]
+    for key in REPORT_KEYS:
+        assert isinstance(report[key], float), key
+    _assert_targets(report)
+    assert report["tracking_ratio_vs_truth_model"] <= 1.2, report
+    assert report["validation_nrmse_position"] < 8.0 and report["validation_nrmse_pressure"] < 25.0, report
+    assert all(t["met"] for t in report["targets"].values()), report["targets"]
+    for figure in ("validation.png", "flow_fit.png", "friction_fit.png"):
+        assert (tmp_path / figure).stat().st_size > 0
+
+
+# The reference rig's run logged by the real lcm-logger (the other's by amsmc-logger): the fit reads both.
+@pytest.mark.parametrize("name, logger", [("reference", "lcm-logger")])
 def test_commissioning_through_the_chain_identifies_the_rig(name, logger, build_dir, tmp_path):
     from pybench.commissioning.demo import (commission_on_virtual_rig, controller_text, lockstep_dynamic_error_mm,
                                             truth_comparison)

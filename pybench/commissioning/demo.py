@@ -2,7 +2,9 @@
 
 1. The virtual rig (the true rig file) and ``amsmc-hwio`` on fresh ports;
    ``pybench commission``'s run (:func:`~pybench.commissioning.chain.run_commissioning`)
-   through them in real time, lcm-logger logging each step.
+   through them in real time, each step logged. A run aborted by a lost link (the
+   virtual rig, a Python process on a shared machine, answering late) is done again
+   from the start, at most 3 times; ``aborted_attempts`` in the report says so.
 2. ``identify --from-log``'s fit on those logs: the controller file
    ``DIR/commissioned_controller.toml`` (``config/reference_controller.toml``'s
    gains around the identified ``[model]`` block) and the rig file
@@ -48,6 +50,7 @@ CONTROLLER_TEMPLATE = REPO / "config" / "reference_controller.toml"
 STALL_S = 0.005  # s: a gap between samples this long is a stall of the chain (no sample reached the controller)
 AFTER_STALL_S = 0.05  # s: not judged after a stall (see tests/test_hwio_chain.py)
 VIRTUAL_RIG_RESPONSE_TIMEOUT_S = 0.1  # s: the driver's Modbus time-out against the virtual rig (see below)
+COMMISSION_ATTEMPTS = 3  # runs at most, when one is aborted by a lost link (the virtual rig late, see run_demo)
 
 #: issue 12's targets: key -> (bound, kind)
 TARGETS = {
@@ -214,9 +217,22 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
     config = config or load_commissioning(commissioning_file)
     truth = load_rig_config(rig_file)
     started = time.monotonic()
-    result = commission_on_virtual_rig(Path(rig_file), config, out, logger)
-    if result.aborted:
-        raise RuntimeError(f"the commissioning run aborted: {result.abort_reason}")
+    aborted_attempts = []
+    for attempt in range(1, COMMISSION_ATTEMPTS + 1):
+        result = commission_on_virtual_rig(Path(rig_file), config, out, logger)
+        if not result.aborted:
+            break
+        # A lost link on this shared machine is the virtual rig answering late, not the rig:
+        # the run is done again from the start (a fresh virtual rig), its logs kept aside.
+        kept = out / f"aborted_attempt{attempt}"
+        kept.mkdir(exist_ok=True)
+        for log in result.logs:
+            Path(log).rename(kept / Path(log).name)
+        aborted_attempts.append({"attempt": attempt, "reason": result.abort_reason, "logs": str(kept)})
+        print(f"commission-demo: attempt {attempt} aborted ({result.abort_reason}); logs kept in {kept}",
+              file=sys.stderr, flush=True)
+        if not result.abort_reason.startswith("lost link") or attempt == COMMISSION_ATTEMPTS:
+            raise RuntimeError(f"the commissioning run aborted: {result.abort_reason}")
     commission_s = time.monotonic() - started
     steps = load_step_logs(result.logs)
     ident = identify(steps)
@@ -233,7 +249,7 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
     truth_controller.write_text(controller_text(render_model_block(truth, truth_model, truth_measured)))
 
     report = {"rig_file": str(rig_file), "commissioning_file": str(commissioning_file), "commission_wall_s": commission_s,
-              "logs": list(result.logs),
+              "logs": list(result.logs), "aborted_attempts": aborted_attempts,
               "logs_complete": all(bool(s.log_complete) for s in result.steps)}
     report.update(ident.summary())
     report.update(truth_comparison(ident, truth))
