@@ -212,8 +212,10 @@ def test_commissioning_through_the_chain_identifies_the_rig(name, logger, build_
     print(found, report)
     _assert_targets(found)
     # The replay of the held-back chirp on the identified model: position within 8 % of its
-    # span and pressures within 25 % (a wrong valve or friction model gives several times
-    # that: the pressures are what the bench loop does not hold). Tracked in the README.
+    # span and pressures within 25 %. Through the chain the identified model gives 2-4 % and
+    # 8-12 %; on the same logs a valve 30 % too small gives 8.9 % in position and a doubled
+    # friction 30 % in the pressures, which these bounds refuse (a valve 30 % too big, 5.5 %
+    # and 15 %, they do not: the fit's own targets are the sharper check).
     assert report["validation_nrmse_position"] < 8.0, report
     assert report["validation_nrmse_pressure"] < 25.0, report
 

@@ -50,6 +50,7 @@ CONTROLLER_TEMPLATE = REPO / "config" / "reference_controller.toml"
 STALL_S = 0.005  # s: a gap between samples this long is a stall of the chain (no sample reached the controller)
 AFTER_STALL_S = 0.05  # s: not judged after a stall (see tests/test_hwio_chain.py)
 VIRTUAL_RIG_RESPONSE_TIMEOUT_S = 0.1  # s: the driver's Modbus time-out against the virtual rig (see below)
+LOSS_OF_LOOP_MM = 10.0  # mm: a dynamic error above this is a loss of loop (as in the campaigns)
 COMMISSION_ATTEMPTS = 3  # runs at most, when one is aborted by a lost link (the virtual rig late, see run_demo)
 
 #: issue 12's targets: key -> (bound, kind)
@@ -269,9 +270,19 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
                 print(f"commission-demo: paper-like through the chain, {label} model, run {k + 1}: "
                       f"{error:.3f} mm dynamic (stalls {metrics['stalls']}, faults {metrics['faults']})", flush=True)
         med_c, med_t = statistics.median(errors["commissioned"]), statistics.median(errors["truth"])
+        losses = {label: sum(e > LOSS_OF_LOOP_MM for e in errs) for label, errs in errors.items()}
         report.update({"chain_dynamic_errors_commissioned_mm": errors["commissioned"],
                        "chain_dynamic_errors_truth_mm": errors["truth"],
+                       "chain_losses_of_loop_commissioned": losses["commissioned"],
+                       "chain_losses_of_loop_truth": losses["truth"],
                        "tracking_ratio_vs_truth_model": med_c / med_t})
+        if any(losses.values()):
+            # The ratio of medians is then about the gains, not the model: say so.
+            print(f"commission-demo: WARNING: runs above {LOSS_OF_LOOP_MM:g} mm (a loss of loop, the campaigns' "
+                  f"rule): commissioned {losses['commissioned']}, truth {losses['truth']} of {tracking_runs}; the "
+                  "controller's gains, tuned on the reference rig, do not hold this rig through the real-time "
+                  "chain with either model, and tracking_ratio_vs_truth_model says little (see the lockstep ratio)",
+                  file=sys.stderr, flush=True)
     else:
         report["tracking_ratio_vs_truth_model"] = report["tracking_ratio_vs_truth_model_lockstep"]
         report["tracking_ratio_source"] = "lockstep"
