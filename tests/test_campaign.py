@@ -124,8 +124,10 @@ def test_a_worker_that_dies_is_retried_and_the_retries_are_reported(ray_session,
         import os
 
         from pybench.campaign.campaigns import run_one
-        if draw_id == 1 or (draw_id == 0 and law == "amsmc" and not marker.exists()):
+        if draw_id == 0 and law == "amsmc" and not marker.exists():
             marker.touch()
+            os._exit(3)
+        if draw_id == 1:
             os._exit(3)
         return run_one(campaign, draw_id, law)
 

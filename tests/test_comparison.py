@@ -76,3 +76,32 @@ def test_a_malformed_fronts_file_is_refused_naming_what_is_wrong(tmp_path, body,
     with pytest.raises(ValueError) as error:
         load_fronts(path)
     assert str(path) in str(error.value) and message in str(error.value)
+
+
+def test_the_pick_rule_on_known_figures(short, monkeypatch):
+    # Figures given per front point, so the expected pick is known in advance: trial 3
+    # tracks best and chatters least but lost the loop (it saturated), so it cannot
+    # stand for the law; of those that hold the loop and reach 1.0 mm, trial 2 is quietest.
+    import pybench.analysis.comparison as comparison
+
+    figures = {1: (0.9, 0.5, "ok"), 2: (0.95, 0.2, "ok"), 3: (0.5, 0.05, "loss_of_loop"), 4: (1.5, 0.01, "ok")}
+
+    def fake(scenario, law, text):
+        trial = next((t for t, f in FAKE_TEXTS.items() if f in text), None)
+        dyn, hf, outcome = figures[trial] if trial is not None else (16.7, 0.5, "loss_of_loop")  # the paper's SMC row
+        return {"max_dynamic_error_mm": dyn, "mean_static_error_mm": 0.1, "chatter_hf_rms_v": hf, "outcome": outcome}
+
+    FAKE_TEXTS = {t: f"alpha = {1000.0 + t}" for t in figures}
+    fronts = {"super-twisting": [{"trial": t, "values": {"super_twisting": {"alpha": 1000.0 + t}}} for t in figures]}
+    monkeypatch.setattr(comparison, "_nominal_point", fake)
+    metrics = {"amsmc": {"max_dynamic_error_mm": 1.0, "chatter_hf_rms_v": 0.1},
+               "super-twisting": {"max_dynamic_error_mm": 1.2, "chatter_hf_rms_v": 0.3, "faults": 0}}
+    matched = comparison.matched_tracking(short, metrics, fronts)
+    st = matched["super-twisting"]
+    assert st["trial"] == 2 and st["chatter_hf_rms_v"] == 0.2 and st["reached_amsmc_error"]
+    assert st["ratio_to_amsmc"] == pytest.approx(2.0) and st["matched_at_mm"] == 1.0
+    # Without trials 1 and 2 nothing that holds the loop reaches 1.0 mm; of those that hold it,
+    # the shipped gains (1.2 mm) track better than trial 4 (1.5 mm): they are the pick, at 1.2 mm.
+    fronts["super-twisting"] = [f for f in fronts["super-twisting"] if f["trial"] in (3, 4)]
+    st = comparison.matched_tracking(short, metrics, fronts)["super-twisting"]
+    assert st["trial"] == "shipped" and not st["reached_amsmc_error"] and st["matched_at_mm"] == 1.2

@@ -99,7 +99,7 @@ def test_every_point_of_a_space_gives_a_file_the_real_loop_accepts(law, repo_dir
         bindings.ControlLoop.from_toml(text, "candidate", law=law)  # raises ConfigError naming the key
 
 
-@pytest.mark.parametrize("law", ["smc", "smc-boundary", "super-twisting", "backstepping", "passivity"])
+@pytest.mark.parametrize("law", LAWS)
 def test_the_warm_start_is_the_shipped_gain_set(law, repo_dir):
     import tomllib
 
@@ -110,7 +110,12 @@ def test_the_warm_start_is_the_shipped_gain_set(law, repo_dir):
     shipped = tomllib.loads(text)[table]
     again = values_of(law, shipped_params(law, text))[table]
     for key, value in again.items():
-        assert np.allclose(value, shipped[key], rtol=1e-12), key
+        if isinstance(value, str):
+            assert value == shipped[key], key
+        elif key in ("theta_min",) or (law == "amsmc" and key in ("c_max", "c_bound", "theta_bound")):
+            continue  # AMSMC's box beyond the damped set is rebuilt by values_of, not read back
+        else:  # values_of starts c_hat(0) 1e-6 (relative) inside the damped set, the rest is exact
+            assert np.allclose(value, shipped[key], rtol=2e-6 if law == "amsmc" else 1e-12), key
 
 
 def test_set_values_keeps_comments_and_appends_missing_keys():
@@ -141,7 +146,10 @@ def test_a_smoke_study_scores_every_trial_over_the_set_and_writes_them(ray_sessi
     assert all(len(r["runs"]) == 3 for r in lines), "the nominal run and 2 draws"
     assert [r["member"] for r in lines[0]["runs"]] == ["nominal", "draw 1000", "draw 1001"]
     # Trial 0 is the shipped gain set, and its score is the cost of its own runs.
-    assert lines[0]["values"]["super_twisting"]["lambda"] == pytest.approx(60.0)
+    import tomllib
+
+    shipped = tomllib.loads(scenario.controller_path.read_text())["super_twisting"]
+    assert lines[0]["values"]["super_twisting"]["lambda"] == pytest.approx(shipped["lambda"], rel=1e-12)
     for r in lines:
         assert r["cost"] == pytest.approx(cost(r["runs"])["cost"])
     written = json.loads((tmp_path / "tuning.json").read_text())

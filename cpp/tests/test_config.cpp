@@ -12,15 +12,17 @@ namespace amsmc {
 namespace {
 
 const std::string kReference = std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml";
+// Stable lines and values for the refusal and option tests (the shipped gains move with each tuning).
+const std::string kFixture = std::string(AMSMC_SOURCE_DIR) + "/cpp/tests/data/controller_fixture.toml";
 
 std::string read(const std::string& path) {
   std::ifstream in(path);
   return std::string(std::istreambuf_iterator<char>(in), {});
 }
 
-// The reference file with one `key = value` line (in its table) replaced.
+// The fixture file with one `key = value` line (in its table) replaced.
 std::string with_line(const std::string& pattern, const std::string& replacement) {
-  const std::string text = read(kReference);
+  const std::string text = read(kFixture);
   const std::string out = std::regex_replace(text, std::regex(pattern), replacement,
                                              std::regex_constants::format_first_only);
   EXPECT_TRUE(out != text) << "pattern not found: " << pattern;
@@ -31,11 +33,15 @@ std::string with_line(const std::string& pattern, const std::string& replacement
 }
 
 TEST(ControllerConfig, TheCommittedReferenceFileLoads) {
-  const ControllerConfig c = load_controller_config(kReference);
-  EXPECT_EQ(c.model.mass_kg, 17.0);
-  EXPECT_EQ(c.smc.eta, 50.0);  // the paper's eta
-  EXPECT_NO_THROW(PneumaticControlModel{c.model});
-  for (const std::string& law : law_names()) EXPECT_STREQ(make_law(c, law)->name(), law.c_str());
+  for (const std::string& file : {kReference, kFixture}) {
+    const ControllerConfig c = load_controller_config(file);
+    EXPECT_EQ(c.model.mass_kg, 17.0) << file;
+    EXPECT_NO_THROW(PneumaticControlModel{c.model});
+    for (const std::string& law : law_names()) EXPECT_STREQ(make_law(c, law)->name(), law.c_str()) << file;
+  }
+  EXPECT_EQ(load_controller_config(kFixture).smc.eta, 50.0);  // the paper's eta, as the fixture keeps it
+  // The shipped AMSMC is the tuner's robust design (issue 11).
+  EXPECT_EQ(load_controller_config(kReference).amsmc.surface_set, SurfaceSet::kDamped);
 }
 
 struct BadFile {
@@ -94,7 +100,7 @@ INSTANTIATE_TEST_SUITE_P(
                 "amsmc.theta_normalisation must be a number, got 'big'"}));
 
 TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {
-  const ControllerConfig reference = load_controller_config(kReference);
+  const ControllerConfig reference = load_controller_config(kFixture);  // a file without them
   EXPECT_EQ(reference.amsmc.surface_set, SurfaceSet::kBox);
   EXPECT_EQ(reference.amsmc.leakage_c, 0.0);
   EXPECT_EQ(reference.amsmc.leakage_theta, 0.0);
@@ -119,7 +125,7 @@ TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {
 }
 
 TEST(ControllerConfig, AFixedSurfaceLawMayHaveItsOwnSlopesOrTheCommonOnes) {
-  const ControllerConfig reference = load_controller_config(kReference);
+  const ControllerConfig reference = load_controller_config(kFixture);
   std::string path = with_line(R"((\[smc\]\n[^\[]*?)c = \[[^\]]*\])", "$1c = [100.0, 20.0]");
   ControllerConfig c = load_controller_config(path);
   EXPECT_EQ(c.smc.c, Eigen::Vector2d(100.0, 20.0));
@@ -137,8 +143,8 @@ TEST(ControllerConfig, TheRobustCandidateLoadsWithItsOptionsOn) {
   EXPECT_GT(c.amsmc.leakage_theta, 0.0);
   EXPECT_GT(c.amsmc.theta_normalisation, 0.0);
   EXPECT_STREQ(make_law(c, "amsmc")->name(), "amsmc");
-  // Everything but [amsmc] is the reference file's.
-  const ControllerConfig reference = load_controller_config(kReference);
+  // Everything but [amsmc] is the file it was made from (the fixture: the reference before the tuner).
+  const ControllerConfig reference = load_controller_config(kFixture);
   EXPECT_EQ(c.model.mass_kg, reference.model.mass_kg);
   EXPECT_EQ(c.super_twisting.alpha, reference.super_twisting.alpha);
 }

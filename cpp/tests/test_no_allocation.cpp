@@ -43,7 +43,7 @@ TEST(NoAllocation, TheCounterSeesAnAllocationSoTheTestCanFail) {
 
 TEST(NoAllocation, AControlStepOfEveryLawAllocatesNothing) {
   const ControllerConfig config =
-      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/cpp/tests/data/controller_fixture.toml");
   const auto knots = load_trajectory_knots(std::string(AMSMC_SOURCE_DIR) + "/config/trajectories/paper_like.toml");
   const PneumaticControlModel model(config.model);
   for (const std::string& name : law_names()) {
@@ -71,7 +71,7 @@ TEST(NoAllocation, AControlStepOfEveryLawAllocatesNothing) {
 
 TEST(NoAllocation, AmsmcWithEveryRobustAdaptationOptionAllocatesNothing) {
   ControllerConfig config =
-      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/cpp/tests/data/controller_fixture.toml");
   const PneumaticControlModel model(config.model);
   for (auto mode : {SaturatedAdaptation::kLeak, SaturatedAdaptation::kConditional}) {
     AdaptiveMovingSmcParameters<3> p = config.amsmc;

@@ -452,7 +452,7 @@ struct PneumaticRun {
 
 PneumaticRun run_pneumatic(const AdaptiveMovingSmcParameters<3>& p, double duration) {
   const ControllerConfig config =
-      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/cpp/tests/data/controller_fixture.toml");
   const auto knots = load_trajectory_knots(std::string(AMSMC_SOURCE_DIR) + "/config/trajectories/paper_like.toml");
   SepticHermiteTrajectory trajectory;
   EXPECT_TRUE(trajectory.assign(knots.data(), static_cast<int>(knots.size())).ok());
@@ -506,7 +506,7 @@ PneumaticRun run_pneumatic(const AdaptiveMovingSmcParameters<3>& p, double durat
 
 TEST(AdaptiveMovingSmcOnThePneumaticModel, EstimatesStayInTheDampedSetUnderNoiseAndDisturbance) {
   const ControllerConfig config =
-      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+      load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/cpp/tests/data/controller_fixture.toml");
   AdaptiveMovingSmcParameters<3> box = config.amsmc;
   box.c_min << 400.0, 10.0;  // the wide box: zeta down to 0.036
   box.gamma_theta << 100.0, 0.01;

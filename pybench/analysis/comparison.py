@@ -64,7 +64,7 @@ def shape_checks(metrics: dict[str, dict]) -> dict[str, dict]:
 
 
 #: Classic SMC as the paper ran it: eta = 50 m/s^3; the paper gives no surface, so this is
-#: the one the grid tuning (issue 5) found best at eta = 50 (a double root at -12.5 rad/s).
+#: the one the grid tuning (issue 5) found best at eta = 50 (omega = 12.5 rad/s, zeta = 0.7).
 PAPER_SMC = {"eta": 50.0, "c": [156.25, 17.5]}
 PAPER_SMC_ROW = "smc (paper's eta = 50)"
 
@@ -95,6 +95,15 @@ def load_fronts(path: str | Path) -> dict[str, list]:
     return fronts
 
 
+def _outcome_of(metrics: dict) -> str:
+    """A run's outcome by the campaigns' loss-of-loop rule; a run without a
+    saturated fraction (an lcm-engine run) is judged on the rest."""
+    from pybench.campaign.campaigns import DEFAULT_OUTCOME, evaluate_outcome
+
+    bounds = {k: v for k, v in DEFAULT_OUTCOME.items() if k != "saturated_fraction" or k in metrics}
+    return evaluate_outcome(metrics, bounds)[0]
+
+
 def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[str, list]) -> dict[str, dict]:
     """Each baseline's lowest HF chattering at AMSMC's dynamic error (module docstring)."""
     from pybench.campaign.tuning import set_values
@@ -106,16 +115,16 @@ def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[
     for law, front in fronts.items():
         if law == "amsmc" or law not in metrics:
             continue
-        points = [{"trial": "shipped", **{k: metrics[law].get(k) for k in
-                                          ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")},
-                   "outcome": "ok" if not metrics[law].get("faults") else "loss_of_loop"}]
+        shipped = {k: metrics[law].get(k) for k in ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")}
+        points = [{"trial": "shipped", **shipped, "outcome": _outcome_of(metrics[law])}]
         for f in front:
             text = base
             for table, values in f["values"].items():
                 text = set_values(text, table, values)
             points.append({"trial": f["trial"], **_nominal_point(scenario, law, text)})
-        usable = [p for p in points if p["max_dynamic_error_mm"] is not None and math.isfinite(p["max_dynamic_error_mm"])
-                  and p["chatter_hf_rms_v"] is not None]
+        # Only gain sets that held the loop here (the campaigns' rule) can stand for the law.
+        usable = [p for p in points if p["outcome"] == "ok" and p["max_dynamic_error_mm"] is not None
+                  and math.isfinite(p["max_dynamic_error_mm"]) and p["chatter_hf_rms_v"] is not None]
         reach = [p for p in usable if p["max_dynamic_error_mm"] <= target]
         chosen = min(reach, key=lambda p: p["chatter_hf_rms_v"]) if reach else \
             min(usable, key=lambda p: p["max_dynamic_error_mm"])

@@ -21,7 +21,8 @@ or any run error in the set. The set runs in its fixed order, ``CHUNK`` runs at
 a time, and a trial stops after the first chunk that lost the loop (the rest
 are ``skipped``): most losing trials cost a chunk, not the set, and the order
 is fixed, so the score does not depend on timing. TPE is still told: such a trial scores
-``DISQUALIFIED + 10 · losses + median dynamic error (mm, capped at 100) / 10``,
+``DISQUALIFIED + 10 · (losses + errors) + median dynamic error (mm, capped at 100)
+of the runs made / 10``,
 so the sampler learns where the loop is lost, and how badly.
 
 **The cost** of a qualified trial, over the runs of the set:
@@ -228,7 +229,8 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
         kp0 = max(t["theta_initial"][0], 1e-9)
         low, high = math.sqrt(t["c_min"][0]) / omega, math.sqrt(t["c_max"][0]) / omega
         r = math.sqrt(low * high)
-        zeta_min = SPACES["amsmc"]["zeta_min"][0]
+        # A damped file keeps its zeta_min; a box file gets the space's floor (the loosest damped set).
+        zeta_min = t["zeta_min"] if t.get("surface_set") == "damped" else SPACES["amsmc"]["zeta_min"][0]
         p.update({"zeta_min": zeta_min, "zeta_margin": p.pop("zeta") / (zeta_min * 0.5 * (r + 1.0 / r)) - 1.0,
                   "box_low": low, "box_high": high,
                   "gamma_c1": t["gamma_c"][0], "gamma_c2": t["gamma_c"][1], "kp0": kp0,
@@ -239,7 +241,8 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
                   "theta_normalisation": t.get("theta_normalisation", 0.0) or math.inf,
                   "c_normalisation": t.get("c_normalisation", 0.0) or math.inf,
                   "saturated_adaptation": t.get("saturated_adaptation", "freeze"),
-                  "integral_ratio": t.get("integral_gain", 0.0) / (t["c_min"][0] * t["c_min"][1]),
+                  # values_of builds c_min = [lo^2, zeta_min lo] with lo = omega x box_low
+                  "integral_ratio": t.get("integral_gain", 0.0) / ((low * omega) ** 2 * zeta_min * low * omega),
                   "integral_limit": t.get("integral_limit", 1.0)})
     space = SPACES[law]
     return {k: v if space[k][0] == "choice" else float(min(max(v, space[k][0]), space[k][1])) for k, v in p.items()}
@@ -312,7 +315,9 @@ def _p95(values) -> float:
 
 def front_basis(rows: list[dict]) -> tuple[list[dict], str]:
     """The trials a law's front is drawn from: the qualified ones, or, when none qualified,
-    those with the fewest losses of loop (said so)."""
+    those with the fewest losses of loop (said so) among the trials with finite p95s.
+    A raced trial that stopped early has skipped runs, hence infinite p95s, so the
+    fall-back only ever holds trials that lost in their last chunk."""
     qualified = [r for r in rows if r["qualified"]]
     if qualified:
         return qualified, "qualified trials"
@@ -354,9 +359,17 @@ def _race(ray, task, scenarios: list, outcome: Mapping[str, float], text: str) -
     """The set's runs in its fixed order, a chunk at a time; after a chunk with a loss of
     loop or an error the rest are ``skipped`` (the trial is disqualified already). The
     order is fixed, so which runs a trial ran, and its score, do not depend on timing."""
+    from ray.exceptions import RayError
+
+    def result(ref) -> dict:
+        try:
+            return ray.get(ref)
+        except RayError as error:  # its worker died on every retry: an error run, not the end of the study
+            return {"outcome": "error", "error": f"{type(error).__name__}: {str(error).strip()[:200]}"}
+
     runs: list[dict] = []
     for i in range(0, len(scenarios), CHUNK):
-        runs += ray.get([task.remote(s, outcome, text) for s in scenarios[i:i + CHUNK]])
+        runs += [result(ref) for ref in [task.remote(s, outcome, text) for s in scenarios[i:i + CHUNK]]]
         if any(r["outcome"] in ("loss_of_loop", "error") for r in runs):
             runs += [{"outcome": "skipped"} for _ in scenarios[len(runs):]]
             break
