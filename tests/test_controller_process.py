@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import random
+import re
 import signal
 import subprocess
 
@@ -228,7 +229,7 @@ def test_the_command_line_overrides_the_config(controller_config, rig):
 @pytest.mark.parametrize(
     "edit, expected",
     [
-        (('eta = 50.0 ', 'eta = -50.0 '), "smc.eta must be > 0, got -50"),
+        ((r'(\[smc\]\neta = )[^ #\n]*', r'\g<1>-50.0'), "smc.eta must be > 0, got -50"),
         (('clock = "sensor"', 'clock = "wall"'), 'loop.clock must be "sensor" or "internal", got "wall"'),
         (("watchdog_timeout_s = 0.05", "watchdog_timeout_s = 0.0001"), "loop.watchdog_timeout_s must be >"),
         (("priority = 80", "priority = 120"), "realtime.priority must be in [0, 99], got 120"),
@@ -236,9 +237,14 @@ def test_the_command_line_overrides_the_config(controller_config, rig):
 )
 def test_an_invalid_config_exits_nonzero_naming_the_key_and_starts_nothing(tmp_path, controller_config, edit, expected):
     text = controller_config.read_text()
-    assert edit[0] in text
+    if edit[0].startswith("("):  # a pattern: the line's value is the tuner's and moves
+        changed, n = re.subn(edit[0], edit[1], text, count=1)
+        assert n == 1, edit[0]
+    else:
+        assert edit[0] in text
+        changed = text.replace(edit[0], edit[1], 1)
     bad = tmp_path / "bad.toml"
-    bad.write_text(text.replace(edit[0], edit[1], 1))
+    bad.write_text(changed)
     out = subprocess.run([controller_binary(), "--config", bad], capture_output=True, text=True, timeout=10)
     assert out.returncode == 2
     assert expected in out.stderr and str(bad) in out.stderr, out.stderr

@@ -8,6 +8,8 @@ field equals the one the real amsmc-controller publishes over LCM.
 
 from __future__ import annotations
 
+import re
+
 import math
 
 import numpy as np
@@ -49,16 +51,21 @@ def _running(amsmc_loop, controller_file, samples: int = 5):
 
 
 @pytest.mark.parametrize("old, new, key, value", [
-    ("gamma_c = [2.0e4, 50.0]", "gamma_c = [2.0e4, -3.0]", "amsmc.gamma_c[1]", "-3"),
+    (r"(\ngamma_c = )\[[^\]]*\]", r"\g<1>[2.0e4, -3.0]", "amsmc.gamma_c[1]", "-3"),  # [amsmc] alone has it
     ("watchdog_timeout_s = 0.05 ", "watchdog_timeout_s = 0.0001 ", "loop.watchdog_timeout_s", "0.0001"),
     ('clock = "sensor"', 'clock = "wall"', "loop.clock", "wall"),
 ])
 def test_a_bad_controller_file_raises_config_error_naming_the_file_the_key_and_the_value(
         amsmc_loop, controller_file, tmp_path, old, new, key, value):
     text = controller_file.read_text()
-    assert old in text
+    if old.startswith("("):  # a pattern: the line's value is the tuner's and moves
+        changed, n = re.subn(old, new, text, count=1)
+        assert n == 1, old
+    else:
+        assert old in text
+        changed = text.replace(old, new)
     path = tmp_path / "bad.toml"
-    path.write_text(text.replace(old, new))
+    path.write_text(changed)
     with pytest.raises(amsmc_loop.ConfigError) as error:
         amsmc_loop.ControlLoop.from_file(str(path))
     message = str(error.value)
