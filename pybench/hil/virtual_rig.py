@@ -394,6 +394,10 @@ class VirtualRig:
         self.port = port
         self.period_s = rig.sampling.period_s
         self._sim = RigSimulator(rig, seed=seed)
+        # Compile the plant step now, on a throwaway copy: on a cold kernel cache the
+        # first advance() takes tens of seconds, which inside the real-time loop would
+        # starve the driver's reads (it reports its link down) right after "listening".
+        RigSimulator(rig, seed=seed).advance(0.0, self.period_s)
         self._lock = threading.Lock()
         m = register_map
         self._input_channels = tuple(m.channel(n) for n in INPUT_CHANNELS)
