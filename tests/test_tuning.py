@@ -12,8 +12,8 @@ import random
 import numpy as np
 import pytest
 
-from pybench.campaign.tuning import (DISQUALIFIED, SPACES, cost, front_basis, pareto_front, set_values, shipped_params, tune,
-                                     values_of)
+from pybench.campaign.tuning import (DISQUALIFIED, SPACES, apply_values, cost, front_basis, pareto_front,
+                                     set_values, shipped_params, tune, values_of)
 from pybench.scenario import LAWS, load_scenario
 
 GOOD = {"outcome": "ok", "max_dynamic_error_mm": 0.7, "mean_static_error_mm": 0.2, "chatter_hf_rms_v": 0.1}
@@ -93,9 +93,7 @@ def test_every_point_of_a_space_gives_a_file_the_real_loop_accepts(law, repo_dir
                 **{k: options[int(rng.integers(len(options)))] for k, options in choices.items()}}
                for _ in range(40)]
     for point in corners + randoms:
-        text = base
-        for table, values in values_of(law, point).items():
-            text = set_values(text, table, values)
+        text = apply_values(base, values_of(law, point))
         bindings.ControlLoop.from_toml(text, "candidate", law=law)  # raises ConfigError naming the key
 
 

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <random>
 
@@ -294,16 +295,22 @@ AdaptiveMovingSmcParameters<2> msd_law(double leakage) {
   return p;
 }
 
-std::vector<ClosedLoopRecord<2, 2>> run_msd(AdaptiveMovingSmc<2>& law, double duration, double noise) {
+// The mass-spring-damper with a disturbance d(t) added to its acceleration, both
+// states measured, 10 sub-steps a sample.
+ClosedLoopSimulation<2, 2> msd_simulation(double duration, std::function<double(double)> d) {
   static const MassSpringDamper plant({});
   ClosedLoopOptions options;
   options.duration_s = duration;
   options.measure_velocity = true;
   options.substeps = 10;
-  ClosedLoopSimulation<2, 2> sim(
-      plant, [](double t, const MassSpringDamper::State& x, double u) {
-        return plant.state_derivative(x, u, disturbance(t));
+  return ClosedLoopSimulation<2, 2>(
+      plant, [d = std::move(d)](double t, const MassSpringDamper::State& x, double u) {
+        return plant.state_derivative(x, u, d(t));
       }, options);
+}
+
+std::vector<ClosedLoopRecord<2, 2>> run_msd(AdaptiveMovingSmc<2>& law, double duration, double noise) {
+  ClosedLoopSimulation<2, 2> sim = msd_simulation(duration, disturbance);
   std::mt19937 rng(5);
   std::normal_distribution<double> gauss(0.0, 1.0);
   sim.set_measurement([noise, rng, gauss](double, const MassSpringDamper::State& x) mutable {
@@ -528,24 +535,11 @@ TEST(AdaptiveMovingSmcOnThePneumaticModel, EstimatesStayInTheDampedSetUnderNoise
   EXPECT_LT(b.least_damping, 0.5 * kZetaMin) << "on the box eq. 17 takes the damping down";
 }
 
-}  // namespace
-}  // namespace amsmc
-
-namespace amsmc {
-namespace {
-
 // A held reference with a constant disturbance d0: without the integral term the
 // PD part holds S at d0 / k_p, so e settles at d0 / (k_p c_1); with it, S' = 0 at
 // rest forces e = 0 and z carries the disturbance (c_0 z = d0 / k_p at rest).
 std::vector<ClosedLoopRecord<2, 2>> run_held(AdaptiveMovingSmc<2>& law, double d0, double duration) {
-  static const MassSpringDamper plant({});
-  ClosedLoopOptions options;
-  options.duration_s = duration;
-  options.measure_velocity = true;
-  options.substeps = 10;
-  ClosedLoopSimulation<2, 2> sim(
-      plant, [d0](double, const MassSpringDamper::State& x, double u) { return plant.state_derivative(x, u, d0); },
-      options);
+  ClosedLoopSimulation<2, 2> sim = msd_simulation(duration, [d0](double) { return d0; });
   std::vector<TrajectoryKnot> knots{{0.0, 0.1, 0.0, 0.0, 0.0}, {duration + 1.0, 0.1, 0.0, 0.0, 0.0}};
   SepticHermiteTrajectory held;
   EXPECT_TRUE(held.assign(knots.data(), static_cast<int>(knots.size())).ok());

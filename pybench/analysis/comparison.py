@@ -106,7 +106,7 @@ def _outcome_of(metrics: dict) -> str:
 
 def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[str, list]) -> dict[str, dict]:
     """Each baseline's lowest HF chattering at AMSMC's dynamic error (module docstring)."""
-    from pybench.campaign.tuning import set_values
+    from pybench.campaign.tuning import apply_values, set_values
 
     target = metrics["amsmc"]["max_dynamic_error_mm"]
     amsmc_hf = metrics["amsmc"]["chatter_hf_rms_v"]
@@ -118,10 +118,7 @@ def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[
         shipped = {k: metrics[law].get(k) for k in ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")}
         points = [{"trial": "shipped", **shipped, "outcome": _outcome_of(metrics[law])}]
         for f in front:
-            text = base
-            for table, values in f["values"].items():
-                text = set_values(text, table, values)
-            points.append({"trial": f["trial"], **_nominal_point(scenario, law, text)})
+            points.append({"trial": f["trial"], **_nominal_point(scenario, law, apply_values(base, f["values"]))})
         # Only gain sets that held the loop here (the campaigns' rule) can stand for the law.
         usable = [p for p in points if p["outcome"] == "ok" and p["max_dynamic_error_mm"] is not None
                   and math.isfinite(p["max_dynamic_error_mm"]) and p["chatter_hf_rms_v"] is not None]

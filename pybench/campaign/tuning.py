@@ -62,7 +62,7 @@ import numpy as np
 
 from pybench.scenario import LAWS, Scenario
 
-__all__ = ["DISQUALIFIED", "SPACES", "RobustnessSet", "cost", "pareto_front", "set_values", "shipped_params",
+__all__ = ["DISQUALIFIED", "apply_values", "SPACES", "RobustnessSet", "cost", "pareto_front", "set_values", "shipped_params",
            "suggest", "tune", "values_of"]
 
 DISQUALIFIED = 1.0e3  # the score TPE gets for a trial that lost the loop somewhere in the set
@@ -90,6 +90,13 @@ def set_values(text: str, table: str, values: dict) -> str:
         if n == 0:
             block = block.rstrip("\n") + f"\n{key} = {rendered}\n"
     return text[:start] + block + text[end:]
+
+
+def apply_values(text: str, values: Mapping[str, Mapping]) -> str:
+    """``text`` with every ``{table: {key: value}}`` of ``values`` set (:func:`set_values`)."""
+    for table, table_values in values.items():
+        text = set_values(text, table, dict(table_values))
+    return text
 
 
 def _render(value) -> str:
@@ -415,9 +422,7 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
                 trial = study.ask()
                 point = suggest(trial, law)
                 values = values_of(law, point)
-                text = base
-                for table, v in values.items():
-                    text = set_values(text, table, v)
+                text = apply_values(base, values)
                 start = time.perf_counter()
                 runs = _race(ray, task, scenarios[law], outcome, text)
                 score = cost(runs)
@@ -441,17 +446,16 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
     best: dict[str, dict] = {}
     fronts: dict[str, list] = {}
     bases: dict[str, str] = {}
+    bases_rows: dict[str, list] = {}
     tuned = base
     for law, rows in results.items():
         qualified = [r for r in rows if r["qualified"]]
         if qualified:
             best[law] = min(qualified, key=lambda r: r["cost"])
-            text = base
-            for table, v in best[law]["values"].items():
-                text = set_values(text, table, v)
-                tuned = set_values(tuned, table, v)
-            (out / f"{law}.toml").write_text(text)
+            (out / f"{law}.toml").write_text(apply_values(base, best[law]["values"]))
+            tuned = apply_values(tuned, best[law]["values"])
         basis, how = front_basis(rows)
+        bases_rows[law] = basis
         points = [(r["p95_dynamic_mm"], r["p95_hf_v"]) for r in basis]
         fronts[law] = [{"trial": basis[i]["trial"], "p95_dynamic_mm": points[i][0], "p95_hf_v": points[i][1],
                         "cost": basis[i]["cost"], "losses": basis[i]["losses"], "values": basis[i]["values"]}
@@ -474,7 +478,7 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
                                                 indent=1, default=float) + "\n")
     from pybench.analysis.figures import plot_pareto
 
-    plot_pareto({law: front_basis(rows)[0] for law, rows in results.items()}, fronts, out / "pareto.png")
+    plot_pareto(bases_rows, fronts, out / "pareto.png")
     print("\nchosen (lowest J among the qualified trials):")
     for law in results:
         r = best.get(law)
