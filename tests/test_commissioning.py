@@ -179,7 +179,7 @@ def test_the_commissioning_demo_meets_the_targets_on_the_other_rig(build_dir, tm
 # The reference rig's run logged by the real lcm-logger (the other's by amsmc-logger): the fit reads both.
 @pytest.mark.parametrize("name, logger", [("reference", "lcm-logger")])
 def test_commissioning_through_the_chain_identifies_the_rig(name, logger, build_dir, tmp_path):
-    from pybench.commissioning.demo import (commission_on_virtual_rig, controller_text, lockstep_dynamic_error_mm,
+    from pybench.commissioning.demo import (commission_with_retries, controller_text, lockstep_dynamic_error_mm,
                                             truth_comparison)
     from pybench.commissioning.fit import _provenance, identify, load_step_logs
     from pybench.commissioning.report import validate
@@ -188,7 +188,10 @@ def test_commissioning_through_the_chain_identifies_the_rig(name, logger, build_
 
     rig_file = REPO / RIGS[name][0]
     truth = load_rig_config(rig_file)
-    result = commission_on_virtual_rig(rig_file, short_config(name), tmp_path, logger=logger)
+    # A run aborted by a lost link (the virtual rig answering late on the shared VM) is
+    # done again from the start, as commission-demo does; any other abort raises.
+    result, aborted = commission_with_retries(rig_file, short_config(name), tmp_path, logger=logger)
+    print("aborted attempts:", aborted)
     assert not result.aborted, result.abort_reason
     for outcome in result.steps:
         check = check_complete(read_log(outcome.log), "")

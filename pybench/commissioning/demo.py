@@ -42,8 +42,8 @@ from pybench.rig.identify import (default_input_grid_v, default_pressure_grid_pa
 from pybench.rig.rig_config import RigConfig, load_rig_config
 from pybench.rig.valve import ServoValve
 
-__all__ = ["TARGETS", "chain_dynamic_error_mm", "commission_on_virtual_rig", "controller_text", "demo_command",
-           "lockstep_dynamic_error_mm", "run_demo", "truth_comparison"]
+__all__ = ["TARGETS", "chain_dynamic_error_mm", "commission_on_virtual_rig", "commission_with_retries",
+           "controller_text", "demo_command", "lockstep_dynamic_error_mm", "run_demo", "truth_comparison"]
 
 REPO = Path(__file__).resolve().parents[2]
 CONTROLLER_TEMPLATE = REPO / "config" / "reference_controller.toml"
@@ -51,7 +51,7 @@ STALL_S = 0.005  # s: a gap between samples this long is a stall of the chain (n
 AFTER_STALL_S = 0.05  # s: not judged after a stall (see tests/test_hwio_chain.py)
 VIRTUAL_RIG_RESPONSE_TIMEOUT_S = 0.1  # s: the driver's Modbus time-out against the virtual rig (see below)
 LOSS_OF_LOOP_MM = 10.0  # mm: a dynamic error above this is a loss of loop (as in the campaigns)
-COMMISSION_ATTEMPTS = 3  # runs at most, when one is aborted by a lost link (the virtual rig late, see run_demo)
+COMMISSION_ATTEMPTS = 3  # runs at most, when one is aborted by a lost link (the virtual rig late, see commission_with_retries)
 
 #: issue 12's targets: key -> (bound, kind)
 TARGETS = {
@@ -206,6 +206,32 @@ def lockstep_dynamic_error_mm(controller_file: Path, rig_file: Path, out_dir: Pa
     return float(result.metrics["max_dynamic_error_mm"])
 
 
+
+def commission_with_retries(rig_file: Path, config: CommissioningConfig, out: Path, logger: str = "amsmc-logger",
+                            attempts: int = COMMISSION_ATTEMPTS):
+    """:func:`commission_on_virtual_rig`, done again from the start when a run is aborted
+    by a lost link (at most ``attempts`` runs); returns (the run, the aborted attempts).
+
+    A lost link on this shared machine is the virtual rig answering late, not the rig:
+    each aborted run's logs are kept aside in ``out/aborted_attempt<k>``. Any other abort,
+    or a lost link on the last attempt, raises RuntimeError naming the reason.
+    """
+    aborted_attempts = []
+    for attempt in range(1, attempts + 1):
+        result = commission_on_virtual_rig(rig_file, config, out, logger)
+        if not result.aborted:
+            return result, aborted_attempts
+        kept = out / f"aborted_attempt{attempt}"
+        kept.mkdir(exist_ok=True)
+        for log in result.logs:
+            Path(log).rename(kept / Path(log).name)
+        aborted_attempts.append({"attempt": attempt, "reason": result.abort_reason, "logs": str(kept)})
+        print(f"commission-demo: attempt {attempt} aborted ({result.abort_reason}); logs kept in {kept}",
+              file=sys.stderr, flush=True)
+        if not result.abort_reason.startswith("lost link"):
+            break
+    raise RuntimeError(f"the commissioning run aborted: {result.abort_reason}")
+
 def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_runs: int = 3,
              logger: str = "amsmc-logger", config: CommissioningConfig | None = None,
              chain_tracking: bool = True) -> dict:
@@ -218,22 +244,7 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
     config = config or load_commissioning(commissioning_file)
     truth = load_rig_config(rig_file)
     started = time.monotonic()
-    aborted_attempts = []
-    for attempt in range(1, COMMISSION_ATTEMPTS + 1):
-        result = commission_on_virtual_rig(Path(rig_file), config, out, logger)
-        if not result.aborted:
-            break
-        # A lost link on this shared machine is the virtual rig answering late, not the rig:
-        # the run is done again from the start (a fresh virtual rig), its logs kept aside.
-        kept = out / f"aborted_attempt{attempt}"
-        kept.mkdir(exist_ok=True)
-        for log in result.logs:
-            Path(log).rename(kept / Path(log).name)
-        aborted_attempts.append({"attempt": attempt, "reason": result.abort_reason, "logs": str(kept)})
-        print(f"commission-demo: attempt {attempt} aborted ({result.abort_reason}); logs kept in {kept}",
-              file=sys.stderr, flush=True)
-        if not result.abort_reason.startswith("lost link") or attempt == COMMISSION_ATTEMPTS:
-            raise RuntimeError(f"the commissioning run aborted: {result.abort_reason}")
+    result, aborted_attempts = commission_with_retries(Path(rig_file), config, out, logger)
     commission_s = time.monotonic() - started
     steps = load_step_logs(result.logs)
     ident = identify(steps)
