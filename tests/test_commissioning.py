@@ -189,10 +189,10 @@ def test_commissioning_through_the_chain_identifies_the_rig(name, logger, build_
     rig_file = REPO / RIGS[name][0]
     truth = load_rig_config(rig_file)
     # A run aborted by a lost link (the virtual rig answering late on the shared VM) is
-    # done again from the start, as commission-demo does; any other abort raises.
+    # done again from the start, as commission-demo does; any other abort, or a lost
+    # link on every attempt, raises RuntimeError with its reason and fails the test.
     result, aborted = commission_with_retries(rig_file, short_config(name), tmp_path, logger=logger)
     print("aborted attempts:", aborted)
-    assert not result.aborted, result.abort_reason
     for outcome in result.steps:
         check = check_complete(read_log(outcome.log), "")
         print(outcome.step, check.sensor.describe(), check.command.describe())

@@ -51,7 +51,7 @@ STALL_S = 0.005  # s: a gap between samples this long is a stall of the chain (n
 AFTER_STALL_S = 0.05  # s: not judged after a stall (see tests/test_hwio_chain.py)
 VIRTUAL_RIG_RESPONSE_TIMEOUT_S = 0.1  # s: the driver's Modbus time-out against the virtual rig (see below)
 LOSS_OF_LOOP_MM = 10.0  # mm: a dynamic error above this is a loss of loop (as in the campaigns)
-COMMISSION_ATTEMPTS = 3  # runs at most, when one is aborted by a lost link (the virtual rig late, see commission_with_retries)
+COMMISSION_ATTEMPTS = 3  # runs at most, when one is aborted by a lost link (see commission_with_retries)
 
 #: issue 12's targets: key -> (bound, kind)
 TARGETS = {
@@ -206,7 +206,6 @@ def lockstep_dynamic_error_mm(controller_file: Path, rig_file: Path, out_dir: Pa
     return float(result.metrics["max_dynamic_error_mm"])
 
 
-
 def commission_with_retries(rig_file: Path, config: CommissioningConfig, out: Path, logger: str = "amsmc-logger",
                             attempts: int = COMMISSION_ATTEMPTS):
     """:func:`commission_on_virtual_rig`, done again from the start when a run is aborted
@@ -231,6 +230,7 @@ def commission_with_retries(rig_file: Path, config: CommissioningConfig, out: Pa
         if not result.abort_reason.startswith("lost link"):
             break
     raise RuntimeError(f"the commissioning run aborted: {result.abort_reason}")
+
 
 def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_runs: int = 3,
              logger: str = "amsmc-logger", config: CommissioningConfig | None = None,
