@@ -37,14 +37,8 @@ PneumaticParameters read_model(const TomlReader& r) {
 // The robust-adaptation options of [amsmc]; each absent key keeps the
 // core's default, which is the paper's law (README, "Where the paper is loose").
 void read_robust_adaptation(const TomlReader& r, AdaptiveMovingSmcParameters<3>& a) {
-  const std::string set = r.string_or("amsmc.surface_set", "box");
-  if (set == "box") {
-    a.surface_set = SurfaceSet::kBox;
-  } else if (set == "damped") {
-    a.surface_set = SurfaceSet::kDamped;
-  } else {
-    r.fail("amsmc.surface_set must be \"box\" or \"damped\", got \"" + set + "\"");
-  }
+  a.surface_set = r.choice_or("amsmc.surface_set", "box",
+                               {std::pair{"box", SurfaceSet::kBox}, std::pair{"damped", SurfaceSet::kDamped}});
   a.zeta_min = r.number_or("amsmc.zeta_min", a.zeta_min);
   a.omega_min_rad_s = r.number_or("amsmc.omega_min_rad_s", a.omega_min_rad_s);
   a.omega_max_rad_s = r.number_or("amsmc.omega_max_rad_s", a.omega_max_rad_s);
@@ -54,16 +48,10 @@ void read_robust_adaptation(const TomlReader& r, AdaptiveMovingSmcParameters<3>&
   a.c_normalisation = r.number_or("amsmc.c_normalisation", a.c_normalisation);
   a.integral_gain = r.number_or("amsmc.integral_gain", a.integral_gain);
   a.integral_limit = r.number_or("amsmc.integral_limit", a.integral_limit);
-  const std::string saturated = r.string_or("amsmc.saturated_adaptation", "freeze");
-  if (saturated == "freeze") {
-    a.saturated_adaptation = SaturatedAdaptation::kFreeze;
-  } else if (saturated == "leak") {
-    a.saturated_adaptation = SaturatedAdaptation::kLeak;
-  } else if (saturated == "conditional") {
-    a.saturated_adaptation = SaturatedAdaptation::kConditional;
-  } else {
-    r.fail("amsmc.saturated_adaptation must be \"freeze\", \"leak\" or \"conditional\", got \"" + saturated + "\"");
-  }
+  a.saturated_adaptation = r.choice_or(
+      "amsmc.saturated_adaptation", "freeze",
+      {std::pair{"freeze", SaturatedAdaptation::kFreeze}, std::pair{"leak", SaturatedAdaptation::kLeak},
+       std::pair{"conditional", SaturatedAdaptation::kConditional}});
 }
 
 template <typename Build>
@@ -197,14 +185,8 @@ ProcessConfig read_process_config(const toml::table& root, const std::string& pa
   ProcessConfig p;
   p.controller = read_controller(r, path);
   LoopSettings& l = p.loop;
-  const std::string clock = r.string_or("loop.clock", "sensor");
-  if (clock == "sensor") {
-    l.clock = ClockMode::kSensor;
-  } else if (clock == "internal") {
-    l.clock = ClockMode::kInternal;
-  } else {
-    r.fail("loop.clock must be \"sensor\" or \"internal\", got \"" + clock + "\"");
-  }
+  l.clock = r.choice_or("loop.clock", "sensor",
+                         {std::pair{"sensor", ClockMode::kSensor}, std::pair{"internal", ClockMode::kInternal}});
   l.period_s = r.number_or("loop.period_s", l.period_s);
   l.watchdog_timeout_s = r.number_or("loop.watchdog_timeout_s", l.watchdog_timeout_s);
   l.overrun_fault_streak = r.integer_or("loop.overrun_fault_streak", l.overrun_fault_streak);

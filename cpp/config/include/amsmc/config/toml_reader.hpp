@@ -3,8 +3,10 @@
 // value in every error (ConfigError: "<file>: <key> must be ..., got ...").
 // Shared by the controller's and the I/O driver's configuration loaders.
 
+#include <initializer_list>
 #include <sstream>
 #include <string>
+#include <utility>
 
 #include <Eigen/Core>
 #include <toml++/toml.h>
@@ -75,6 +77,22 @@ class TomlReader {
     if (n == nullptr) return fallback;
     if (auto v = n->value_exact<std::string>()) return *v;
     fail(key + " must be a string, got " + describe(*n));
+  }
+
+  /// The value of the string at `key` (`fallback` when absent) among `choices`;
+  /// any other string fails naming them: `key must be "a", "b" or "c", got "x"`.
+  template <typename E>
+  E choice_or(const std::string& key, const std::string& fallback,
+              std::initializer_list<std::pair<const char*, E>> choices) const {
+    const std::string value = string_or(key, fallback);
+    std::string names;
+    std::size_t i = 0;
+    for (const auto& [name, choice] : choices) {
+      if (value == name) return choice;
+      names += (i == 0 ? "" : (i + 1 == choices.size() ? " or " : ", ")) + ("\"" + std::string(name) + "\"");
+      ++i;
+    }
+    fail(key + " must be " + names + ", got \"" + value + "\"");
   }
 
   template <int M>
