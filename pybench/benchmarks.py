@@ -142,7 +142,42 @@ def bench_main(args: argparse.Namespace) -> int:
 
         modbus_bench()
         modbus_transaction_bench()
+        chain_bench()
     return 0
+
+
+def chain_bench(runs: int = 3) -> dict[str, float]:
+    """The paper-like scenario through the hardware chain (controller, LCM, amsmc-hwio,
+    Modbus/TCP, the virtual rig, lcm-logger), on the wall clock and in lockstep, run
+    alternately: the median dynamic error of each, the wall clock's stalls, and
+    lockstep's speed. ``tests/test_hwio_chain.py`` asserts the lockstep chain only:
+    on a shared VM the wall-clock chain's error depends on the machine's load."""
+    import tempfile
+
+    from pybench.commissioning.demo import track_on_chain
+    from pybench.hil.hwio_chain import RIG_CONFIG
+
+    controller = Path(__file__).resolve().parents[1] / "config" / "reference_controller.toml"
+    results: dict[str, list[tuple[float, dict]]] = {"wall": [], "lockstep": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(runs):
+            for mode in results:
+                error, m = track_on_chain(controller, RIG_CONFIG, Path(tmp) / f"{mode}{i}.lcmlog", seed=i + 1,
+                                          lockstep=mode == "lockstep")
+                results[mode].append((error, m))
+                print(f"chain run {i + 1}/{runs} ({mode}): {error:.2f} mm dynamic, "
+                      f"{m['mean_static_error_mm']:.2f} mm static, {m['stalls']} stalls, {m['wall_s']:.1f} s wall",
+                      file=sys.stderr, flush=True)
+    figures = {}
+    for mode, rows in results.items():
+        figures[f"chain_{mode}_dynamic_error_mm"] = statistics.median(e for e, _ in rows)
+        print(f"bench: chain_{mode}_dynamic_error_median {figures[f'chain_{mode}_dynamic_error_mm']:.2f} mm "
+              f"(worst {max(e for e, _ in rows):.2f} mm, stalls {[m['stalls'] for _, m in rows]})")
+    simulated_s = statistics.median(m["simulated_s"] for _, m in results["lockstep"])
+    figures["chain_lockstep_realtime_factor"] = simulated_s / statistics.median(m["wall_s"] for _, m in
+                                                                                results["lockstep"])
+    print(f"bench: chain_lockstep_realtime_factor {figures['chain_lockstep_realtime_factor']:.2f} x")
+    return figures
 
 
 def inproc_bench(repeats: int = 5) -> dict[str, float]:

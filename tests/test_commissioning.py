@@ -1,6 +1,7 @@
 """Commissioning a rig (issue 12): the commissioning file, the programme, the run through the
-real chain (bench -> LCM -> amsmc-hwio -> Modbus/TCP -> the virtual rig, in real time,
-lcm-logger logging each step), the fit from the logs, the validation, and the aborts.
+real chain (bench -> LCM -> amsmc-hwio -> Modbus/TCP -> the virtual rig, in lockstep on
+simulation time, lcm-logger logging each step), the fit from the logs, the validation, and
+the aborts.
 
 The chain tests judge on what was logged, against the virtual rig's truth; nothing asserts a
 timing. Each uses its own udpm port (ttl=0) and TCP port. The short programme below keeps a
@@ -163,7 +164,7 @@ def test_the_commissioning_demo_meets_the_targets_on_the_other_rig(build_dir, tm
     from pybench.commissioning.demo import run_demo
 
     report = run_demo(REPO / RIGS["other"][0], REPO / RIGS["other"][1], tmp_path, config=short_config("other"),
-                      chain_tracking=False)
+                      chain_tracking=False, lockstep=True)
     print({k: report[k] for k in REPORT_KEYS})
     assert json.loads((tmp_path / "report.json").read_text())["targets"] == report["targets"]
     for key in REPORT_KEYS:
@@ -188,10 +189,11 @@ def test_commissioning_through_the_chain_identifies_the_rig(name, logger, build_
 
     rig_file = REPO / RIGS[name][0]
     truth = load_rig_config(rig_file)
-    # A run aborted by a lost link (the virtual rig answering late on the shared VM) is
-    # done again from the start, as commission-demo does; any other abort, or a lost
-    # link on every attempt, raises RuntimeError with its reason and fails the test.
-    result, aborted = commission_with_retries(rig_file, short_config(name), tmp_path, logger=logger)
+    # In lockstep (the chain on simulation time: a loaded machine slows it down but
+    # cannot delay the bench's commands). A run aborted by a lost link is done again
+    # from the start, as commission-demo does; any other abort, or a lost link on
+    # every attempt, raises RuntimeError with its reason and fails the test.
+    result, aborted = commission_with_retries(rig_file, short_config(name), tmp_path, logger=logger, lockstep=True)
     print("aborted attempts:", aborted)
     for outcome in result.steps:
         check = check_complete(read_log(outcome.log), "")
@@ -258,8 +260,8 @@ def driver(build_dir, tmp_path):
 
     port, url = free_tcp_port(), free_udpm_url()
     io = hwio_config_for_virtual_rig(tmp_path / "hwio.toml")
-    with VirtualRigProcess(port, rig=REPO / RIGS["reference"][0]):
-        with HwioProcess(port, url, rt_priority=70, config=io):
+    with VirtualRigProcess(port, rig=REPO / RIGS["reference"][0], lockstep=True):
+        with HwioProcess(port, url, rt_priority=70, config=io, lockstep=True):
             yield url, port
 
 

@@ -127,6 +127,10 @@ def test_random_bytes_on_every_channel_are_counted_and_nothing_crashes(session, 
         for _ in range(20):
             link.lc.publish(channel, bytes(rng.randrange(256) for _ in range(rng.randrange(1, 400))))
             sent += 1
+            # One sample after each: its command shows the controller has read the junk before
+            # it (one socket, in order), so a burst cannot overflow the socket's buffer while
+            # a loaded machine keeps the controller off the CPU (55 of 60 counted, once).
+            plant.step()
     plant.run(5)  # still answering
     assert last_status(plant).decode_failures == sent
     assert proc.proc.poll() is None

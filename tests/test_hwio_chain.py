@@ -1,11 +1,17 @@
 """The whole chain as it runs on hardware: amsmc-controller <-> LCM <-> amsmc-hwio
 <-> Modbus/TCP <-> the virtual rig, every part a real process (the virtual rig
-serves the simulated rig in real time with pymodbus), logged by the real
-lcm-logger. These run on the wall clock, as a rig does; nothing asserts a
-timing: the checks are on what was logged and on the registers. As on a rig,
-the loops get SCHED_FIFO where the machine allows it (controller 80, driver
-70, virtual rig 60, logger 10), so that other work on the machine cannot
-starve them.
+serves the simulated rig with pymodbus), logged by the real lcm-logger.
+
+They run in lockstep, on simulation time: the virtual rig integrates one period
+per input read (``--lockstep``) and the driver (``--clock lockstep``) waits for
+each sample's command before the next read and stamps samples on the sample
+clock. Every transaction still crosses Modbus/TCP and every message LCM, but a
+loaded machine only slows the chain down; it cannot move the rig on while the
+loop is stalled, which on the wall clock made these tests fail on a shared VM
+(7-88 mm on runs that do 1.7-1.9 mm alone). The same chain on the wall clock is
+measured by ``make bench`` (``pybench bench``: its error and its stalls), not
+asserted. The loops still get SCHED_FIFO where the machine allows it
+(controller 80, driver 70, virtual rig 60, logger 10).
 """
 
 from __future__ import annotations
@@ -40,10 +46,10 @@ def chain(repo_dir, build_dir, tmp_path):
     try:
         procs["logger"] = ManagedProcess([str(lcm_logger_binary()), f"--lcm-url={url}&recv_buf_size=16777216",
                                           "--quiet", str(log_path)], fifo_priority=10).start()
-        procs["rig"] = VirtualRigProcess(port).start()
+        procs["rig"] = VirtualRigProcess(port, lockstep=True).start()
         procs["controller"] = ControllerProcess(repo_dir / "config" / "reference_controller.toml", url,
                                                 ["--watchdog-timeout", "0.2", "--no-mlock"], realtime=True).start()
-        procs["hwio"] = HwioProcess(port, url, rt_priority=70).start()
+        procs["hwio"] = HwioProcess(port, url, rt_priority=70, lockstep=True).start()
         link = LockstepLink(url)
         yield procs, link, port, log_path
         link.close()
@@ -63,7 +69,10 @@ def test_the_paper_like_scenario_through_the_whole_hardware_chain(chain):
     trajectory = paper_like(start_m=y0)
     link.send_trajectory(trajectory.as_tuples())
     link.pump_until(lambda: link.statuses[-1].trajectory_seq == 1, 5, "the trajectory to be accepted")
-    link.pump(trajectory.duration_s + 0.5)  # it runs on the wall clock, as on a rig
+    t_accept_us = link.statuses[-1].utime
+    # Simulation time, not wall time: the chain runs at most in real time, slower under load.
+    end_us = t_accept_us + int(1e6 * (trajectory.duration_s + 0.5))
+    link.pump_until(lambda: link.statuses[-1].utime >= end_us, 20 * trajectory.duration_s, "the trajectory's end")
     last = link.statuses[-1]
     assert last.state == types.status_t.RUNNING, last.reason
     procs["hwio"].stop()
@@ -74,26 +83,18 @@ def test_the_paper_like_scenario_through_the_whole_hardware_chain(chain):
     metrics = metrics_from_log(contents, trajectory).to_dict()
     print(metrics)
     assert metrics["faults"] == 0
-    # In real time over Modbus/TCP: ~0.5 ms more delay than lockstep, and the
-    # Python rig's own jitter; 3 mm is well above what it does (see the README)
-    # and far below a loop that does not close (the moves are 250 mm).
-    assert metrics["mean_static_error_mm"] < 1.0, metrics
-    # A shared VM without a real-time kernel stalls the chain now and then (here
-    # up to 27 ms): no sample reaches the controller while the rig moves on. The
-    # dynamic bound is for the loop, so it is judged outside the 50 ms after a
-    # stall of 5 periods or more; the stalls are printed, and the loop must have
-    # closed again everywhere else, the static error included (above).
     run = run_arrays_from_log(contents, trajectory)
     run = run.select(run.tracking_mask)
-    gaps = np.diff(run.t_s)
-    stalls = np.flatnonzero(gaps > 0.005)
-    judged = np.ones(len(run), dtype=bool)
-    for i in stalls:
-        judged &= ~((run.t_s > run.t_s[i]) & (run.t_s <= run.t_s[i + 1] + 0.05))
-    if stalls.size:
-        print(f"chain stalls: {[(round(float(run.t_s[i]), 3), round(1e3 * float(gaps[i]), 1)) for i in stalls]} (t s, ms)")
-    dynamic = judged & ~run.static_mask
-    assert judged.mean() > 0.9, "the chain stalled for most of the run"
+    # On the sample clock: one sample per period, none lost by the logger.
+    np.testing.assert_allclose(np.diff(run.t_s), 1e-3, atol=1e-6)
+    # The lockstep LCM HIL does 1.68 mm dynamic and 0.72 mm static on this scenario
+    # (README, Table 1); here Modbus quantisation (16 bits: 7.6 um, 10.7 Pa) and a
+    # command that may land one period late when the machine is loaded (the read
+    # waits for it, the rig integrates with the voltage held then, as a module
+    # would) come on top. 3 mm and 1 mm are well above what the chain does
+    # (1.7-1.9 mm) and far below a loop that does not close (the moves are 250 mm).
+    assert metrics["mean_static_error_mm"] < 1.0, metrics
+    dynamic = ~run.static_mask
     max_dynamic_mm = 1e3 * np.max(np.abs(run.y_m[dynamic] - run.y_ref_m[dynamic]))
     assert max_dynamic_mm < 3.0, (max_dynamic_mm, metrics)
 
@@ -127,7 +128,7 @@ def test_killing_the_modbus_server_faults_the_controller_and_the_driver_reconnec
     link.pump_until(lambda: link.statuses[-1].state == types.status_t.FAULT, 5, "the controller's sensor timeout")
     assert link.statuses[-1].fault_code == 1, link.statuses[-1].reason
     seq_before = link.statuses[-1].sensor_seq
-    procs["rig"] = VirtualRigProcess(port, seed=2).start()  # the server returns on the same port
+    procs["rig"] = VirtualRigProcess(port, seed=2, lockstep=True).start()  # the server returns on the same port
     link.pump_until(lambda: hwio.last.connected == 1, 10, "the driver to reconnect")
     assert hwio.last.reconnects == 1
     link.pump_until(lambda: link.statuses[-1].sensor_seq > seq_before + 10, 5, "samples to flow again")

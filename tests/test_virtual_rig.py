@@ -245,6 +245,31 @@ def test_input_registers_decode_to_the_simulators_readings_as_one_triple():
     assert served[-1] > served[0] + 20, "the reads followed the running rig"
 
 
+def test_in_lockstep_each_read_is_the_next_period_with_the_voltage_written_before_it():
+    # An independent simulator stepped once per read with the voltage written just
+    # before that read gives the served readings to one count; the rig integrates
+    # nothing between reads, however long the client waits.
+    reference = RigSimulator(RIG, seed=SEED)
+    voltages = [0.0, 2.0, 2.0, -1.5, 4.0, 0.0, -3.0]
+    with VirtualRig(RIG, MAP, port=free_port(), seed=SEED, lockstep=True) as vr, client_for(vr) as client:
+        assert vr.threads() == (vr._server_thread,), "no loop thread in lockstep"
+        for k, u in enumerate(voltages * 5, start=1):
+            reply = client.write_register(MAP.valve.register, MAP.to_count(u, "valve"), device_id=UNIT)
+            assert not reply.isError(), reply
+            if k % 7 == 0:
+                time.sleep(0.02)  # 20 periods of wall time: no period may pass
+            counts = read_inputs(client)
+            reference.advance(MAP.from_count(MAP.to_count(u, "valve"), "valve"), RIG.sampling.period_s)
+            s = reference.sample
+            decoded = [MAP.from_count(c, n) for c, n in zip(counts, INPUT_CHANNELS)]
+            assert_allclose(decoded, [s.position_m, s.pressure_p_pa, s.pressure_n_pa], rtol=0,
+                            atol=MAP.pressure_p.scale)
+            stats = vr.stats()
+            assert (stats.periods, stats.last_read_period, stats.late_periods) == (k, k, 0)
+        assert abs(decoded[0] - RigSimulator(RIG, seed=SEED).sample.position_m) > 10 * MAP.position.scale, \
+            "the voltages moved the carriage"
+
+
 def test_valve_register_holds_zero_volts_before_any_write():
     with VirtualRig(RIG, MAP, port=free_port(), seed=SEED) as vr, client_for(vr) as client:
         wait_for_period(vr, 5)
@@ -360,7 +385,7 @@ def test_start_on_a_busy_port_raises_and_leaves_nothing_behind():
 # ---------------------------------------------------------------------------
 def test_cli_function_serves_for_a_duration_and_reports(capsys):
     port = free_port()
-    args = Namespace(rig=str(RIG_FILE), io=str(IO_FILE), host=None, port=port, seed=SEED, duration=0.2)
+    args = Namespace(rig=str(RIG_FILE), io=str(IO_FILE), host=None, port=port, seed=SEED, lockstep=False, duration=0.2)
     assert virtual_rig_main(args) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0] == f"virtual-rig: listening on 127.0.0.1:{port}"
@@ -371,7 +396,7 @@ def test_cli_function_serves_for_a_duration_and_reports(capsys):
 def test_cli_function_refuses_a_bad_map(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(IO_FILE.read_text().replace("unit_id = 1", "unit_id = 999"))
-    args = Namespace(rig=str(RIG_FILE), io=str(bad), host=None, port=0, seed=SEED, duration=0.2)
+    args = Namespace(rig=str(RIG_FILE), io=str(bad), host=None, port=0, seed=SEED, lockstep=False, duration=0.2)
     assert virtual_rig_main(args) == 2
     assert "modbus.unit_id must be an integer in 0..255, got 999" in capsys.readouterr().err
 

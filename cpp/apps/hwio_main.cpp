@@ -2,7 +2,8 @@
 // controller over LCM. Wiring only: HwioLoop has the logic, ModbusTcpBackend
 // the I/O. One thread: it sleeps to each absolute sample deadline in ppoll()
 // on the LCM socket, so a command_t is written to the valve on receipt, and at
-// each deadline it reads the inputs once and publishes sensor_t.
+// each deadline it reads the inputs once and publishes sensor_t (in lockstep,
+// once the last sample's command is written too: see HwioLoop, item 7).
 
 #include <poll.h>
 #include <signal.h>
@@ -38,6 +39,8 @@ Every option also exists in the TOML config (key in brackets).
   --lcm-url URL           LCM provider URL   [lcm.url]
   --channel-prefix P      prefix for AMSMC_SENSOR, AMSMC_COMMAND, ...   [lcm.channel_prefix]
   --period S              sample period in seconds   [sampling.period_s]
+  --clock C               wall: read at each deadline of the monotonic clock; lockstep: for a module
+                          that samples per read, wait for each sample's command too   [sampling.clock]
   --rt-priority N         SCHED_FIFO priority, 0 = do not change   [realtime.priority]
   --cpu K                 pin to CPU K, -1 = none   [realtime.cpu]
   --no-mlock              do not mlockall   [realtime.mlock = false]
@@ -163,6 +166,11 @@ int main(int argc, char** argv) {
     else if (a == "--lcm-url") config.lcm.url = value();
     else if (a == "--channel-prefix") config.lcm.channel_prefix = value();
     else if (a == "--period") config.period_s = kCli.number(a, value());
+    else if (a == "--clock") {
+      const std::string c = value();
+      if (c != "wall" && c != "lockstep") kCli.fail("--clock must be wall or lockstep, got " + c);
+      config.clock = c == "lockstep" ? SampleClock::Lockstep : SampleClock::Wall;
+    }
     else if (a == "--rt-priority") config.realtime.priority = kCli.integer(a, value());
     else if (a == "--cpu") config.realtime.cpu = kCli.integer(a, value());
     else if (a == "--no-mlock") config.realtime.mlock = false;
@@ -191,7 +199,7 @@ int main(int argc, char** argv) {
     HwioLoop* loop;
     command_t msg;
     void on(const lcm::ReceiveBuffer* rbuf, const std::string&) {
-      if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) loop->on_command(msg.u_v, msg.instance_id);
+      if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) loop->on_command(msg.u_v, msg.instance_id, msg.sensor_seq);
     }
   } handler{&loop, {}};
   lcm.subscribe(channels.command, &CommandHandler::on, &handler);
@@ -205,8 +213,9 @@ int main(int argc, char** argv) {
     std::cerr << "amsmc-hwio: --require-rt: real-time set-up failed, not starting\n";
     return 3;
   }
-  std::printf("amsmc-hwio: modbus %s:%d unit %d, %.0f Hz, command watchdog %d periods (safe %.3f V), lcm %s, rt: %s\n",
-              config.host.c_str(), config.port, config.unit_id, 1.0 / config.period_s, config.command_timeout_periods,
+  std::printf("amsmc-hwio: modbus %s:%d unit %d, %.0f Hz on the %s clock, command watchdog %d periods (safe %.3f V), lcm %s, rt: %s\n",
+              config.host.c_str(), config.port, config.unit_id, 1.0 / config.period_s,
+              config.clock == SampleClock::Lockstep ? "lockstep" : "wall", config.command_timeout_periods,
               config.safe_voltage_v, config.lcm.url.c_str(), rt.summary().c_str());
   std::printf("amsmc-hwio: ready\n");
   std::fflush(stdout);
@@ -241,21 +250,35 @@ int main(int argc, char** argv) {
   const int fd = lcm.getFileno();
   int64_t next = now_ns() + period_ns;
   bool was_connected = false;
+  const bool lockstep = config.clock == SampleClock::Lockstep;
+  const int64_t answer_timeout_ns = config.command_timeout_periods * period_ns;
+  int64_t published_ns = 0;
   for (int64_t tick = 0; !stop.load(); ++tick) {
-    // Until the deadline: write every command as it comes.
-    for (int64_t left = next - now_ns(); left > 0 && !stop.load(); left = next - now_ns()) {
+    // Until the deadline (and in lockstep until the last sample's answer, or the
+    // watchdog's time): write every command as it comes.
+    while (!stop.load()) {
+      const int64_t t = now_ns();
+      const bool awaiting = loop.awaits_answer();
+      if (awaiting && t >= published_ns + answer_timeout_ns) {
+        loop.on_answer_timeout();
+        continue;
+      }
+      if (!awaiting && t >= next) break;
+      const int64_t left = (awaiting ? std::max(next, published_ns + answer_timeout_ns) : next) - t;
       pollfd p{fd, POLLIN, 0};
       const timespec wait{static_cast<time_t>(left / 1000000000), static_cast<long>(left % 1000000000)};
       if (ppoll(&p, 1, &wait, nullptr) > 0 && (p.revents & POLLIN)) lcm.handle();
     }
     const int64_t now = now_ns();
     const int64_t late = now - next;
-    const int64_t missed = late > period_ns ? late / period_ns : 0;
-    next += (missed + 1) * period_ns;
+    // In lockstep a late read is no lost sample (the module samples per read): no catch-up.
+    const int64_t missed = !lockstep && late > period_ns ? late / period_ns : 0;
+    next = lockstep ? std::max(next, now) + period_ns : next + (missed + 1) * period_ns;
     SensorSample s;
     if (loop.on_tick(now / 1000, missed, s)) {
       to_lcm(s, sensor_msg);
       lcm.publish(channels.sensor, &sensor_msg);
+      published_ns = now_ns();
     }
     if (loop.connected() != was_connected) {
       was_connected = loop.connected();

@@ -57,7 +57,12 @@ class FakeBackend final : public IoBackend {
 
 class HwioLoopTest : public ::testing::Test {
  protected:
-  HwioLoopTest() : config_(load_hwio_config(kConfig)), loop_(config_, fake_) {}
+  explicit HwioLoopTest(SampleClock clock = SampleClock::Wall) : config_(with_clock(clock)), loop_(config_, fake_) {}
+  static HwioConfig with_clock(SampleClock clock) {
+    HwioConfig c = load_hwio_config(kConfig);
+    c.clock = clock;
+    return c;
+  }
   // Tick k at its nominal time.
   bool tick(int64_t k, SensorSample& s) { return loop_.on_tick(1000 * k, 0, s); }
 
@@ -125,6 +130,63 @@ TEST_F(HwioLoopTest, TheCommandWatchdogWritesTheSafeVoltageOnceAndACommandEndsIt
   loop_.on_command(1.0, kSource);
   EXPECT_FALSE(loop_.watchdog_active());
   EXPECT_EQ(fake_.writes.back(), 1.0);
+}
+
+TEST_F(HwioLoopTest, OnTheWallClockNothingIsAwaitedAndSamplesCarryTheDriversTime) {
+  SensorSample s;
+  tick(1, s);
+  loop_.on_command(3.0, kSource, 1);
+  ASSERT_TRUE(loop_.on_tick(7777, 0, s));
+  EXPECT_EQ(s.utime_us, 7777);
+  EXPECT_FALSE(loop_.awaits_answer()) << "wall: the read never waits for a command";
+}
+
+class HwioLockstepTest : public HwioLoopTest {
+ protected:
+  HwioLockstepTest() : HwioLoopTest(SampleClock::Lockstep) {}
+};
+
+TEST_F(HwioLockstepTest, SamplesAreStampedOnTheSampleClockWhateverTheReadTime) {
+  SensorSample s;
+  const int64_t read_times_us[] = {5000, 5900, 9000, 9100, 30000};  // jittered, late, stalled reads
+  for (int k = 0; k < 5; ++k) {
+    ASSERT_TRUE(loop_.on_tick(read_times_us[k], 0, s));
+    EXPECT_EQ(s.seq, k + 1);
+    EXPECT_EQ(s.utime_us, 5000 + 1000 * k) << "first utime + (seq - 1) * period_s";
+  }
+}
+
+TEST_F(HwioLockstepTest, TheNextReadAwaitsTheLatchedSourcesAnswerToTheLastSample) {
+  SensorSample s;
+  tick(1, s);
+  EXPECT_FALSE(loop_.awaits_answer()) << "no source latched yet: nobody to wait for";
+  loop_.on_command(1.0, kSource, 1);
+  EXPECT_FALSE(loop_.awaits_answer()) << "sample 1 is answered";
+  tick(2, s);
+  EXPECT_TRUE(loop_.awaits_answer());
+  loop_.on_command(1.5, kSource, 1);
+  EXPECT_TRUE(loop_.awaits_answer()) << "a late answer to sample 1 does not answer sample 2";
+  loop_.on_command(7.0, kIntruder, 2);
+  EXPECT_FALSE(loop_.awaits_answer()) << "a second source is a fault: the valve is held safe, nothing awaited";
+  EXPECT_EQ(fake_.writes.back(), 0.0);
+}
+
+TEST_F(HwioLockstepTest, NoAnswerWithinTheWatchdogsTimeTripsItAndStopsTheWait) {
+  SensorSample s;
+  tick(1, s);
+  loop_.on_command(2.0, kSource, 1);
+  tick(2, s);
+  ASSERT_TRUE(loop_.awaits_answer());
+  loop_.on_answer_timeout();
+  EXPECT_TRUE(loop_.watchdog_active());
+  EXPECT_EQ(loop_.counters().watchdog_trips, 1);
+  EXPECT_EQ(fake_.writes.back(), 0.0) << "the safe voltage, as the watchdog writes it";
+  EXPECT_FALSE(loop_.awaits_answer()) << "tripped: samples flow on the deadlines alone";
+  tick(3, s);
+  loop_.on_command(0.5, kSource, 3);  // the source is back: latched again, the watchdog ends
+  EXPECT_FALSE(loop_.watchdog_active());
+  tick(4, s);
+  EXPECT_TRUE(loop_.awaits_answer()) << "and the lockstep resumes";
 }
 
 TEST_F(HwioLoopTest, ALostLinkStopsSamplesAndReconnectsAtTheConfiguredInterval) {
@@ -237,7 +299,9 @@ INSTANTIATE_TEST_SUITE_P(
                               "watchdog.safe_voltage_v must be within the valve's range"},
                       BadHwio{"command_timeout_periods = 20", "command_timeout_periods = 0",
                               "watchdog.command_timeout_periods must be >= 1, got 0"},
-                      BadHwio{"period_s = 0.001", "period_s = 0.0", "sampling.period_s must be in [1e-4, 1] s"}));
+                      BadHwio{"period_s = 0.001", "period_s = 0.0", "sampling.period_s must be in [1e-4, 1] s"},
+                      BadHwio{"clock = \"wall\"", "clock = \"sometimes\"",
+                              "sampling.clock must be \"wall\" or \"lockstep\", got \"sometimes\""}));
 
 }  // namespace
 }  // namespace amsmc

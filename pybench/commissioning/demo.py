@@ -48,7 +48,7 @@ __all__ = ["TARGETS", "chain_dynamic_error_mm", "commission_on_virtual_rig", "co
 REPO = Path(__file__).resolve().parents[2]
 CONTROLLER_TEMPLATE = REPO / "config" / "reference_controller.toml"
 STALL_S = 0.005  # s: a gap between samples this long is a stall of the chain (no sample reached the controller)
-AFTER_STALL_S = 0.05  # s: not judged after a stall (see tests/test_hwio_chain.py)
+AFTER_STALL_S = 0.05  # s: not judged after a stall (see chain_dynamic_error_mm)
 VIRTUAL_RIG_RESPONSE_TIMEOUT_S = 0.1  # s: the driver's Modbus time-out against the virtual rig (see below)
 LOSS_OF_LOOP_MM = 10.0  # mm: a dynamic error above this is a loss of loop (as in the campaigns)
 COMMISSION_ATTEMPTS = 3  # runs at most, when one is aborted by a lost link (see commission_with_retries)
@@ -92,8 +92,13 @@ def controller_text(block: str) -> str:
 
 
 def commission_on_virtual_rig(rig_file: Path, config: CommissioningConfig, out_dir: Path, logger: str = "amsmc-logger",
-                              seed: int = 1, steps=("flow", "friction", "validation")):
-    """The virtual rig and the driver on fresh ports, the commissioning run through them, all stopped after."""
+                              seed: int = 1, steps=("flow", "friction", "validation"), lockstep: bool = False):
+    """The virtual rig and the driver on fresh ports, the commissioning run through them, all stopped after.
+
+    On the wall clock by default, as on a rig; with ``lockstep`` the rig integrates a
+    period per read and the driver waits for each sample's command (the tests: a
+    loaded machine then slows the run down instead of delaying the bench's commands).
+    """
     from pybench.commissioning.chain import run_commissioning
     from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
     from pybench.hil.lcm_link import free_udpm_url
@@ -101,8 +106,8 @@ def commission_on_virtual_rig(rig_file: Path, config: CommissioningConfig, out_d
     port, url = free_tcp_port(), free_udpm_url()
     out_dir.mkdir(parents=True, exist_ok=True)
     io = hwio_config_for_virtual_rig(out_dir / "hwio.toml")
-    with VirtualRigProcess(port, seed=seed, rig=rig_file):
-        with HwioProcess(port, url, rt_priority=70, config=io):
+    with VirtualRigProcess(port, seed=seed, rig=rig_file, lockstep=lockstep):
+        with HwioProcess(port, url, rt_priority=70, config=io, lockstep=lockstep):
             return run_commissioning(config, out_dir, url, steps=tuple(steps), logger=logger, rt_priority=65)
 
 
@@ -128,8 +133,9 @@ def hwio_config_for_virtual_rig(path: Path, response_timeout_s: float = VIRTUAL_
 def chain_dynamic_error_mm(contents, trajectory) -> tuple[float, dict]:
     """Max |e| of the dynamic stage from a real-time log, outside the 50 ms after each stall of the chain.
 
-    The same judgement as ``tests/test_hwio_chain.py`` (a shared VM without a
-    real-time kernel stalls the chain now and then; the bound is for the loop).
+    A shared VM without a real-time kernel stalls the chain now and then; the
+    bound is for the loop. (``tests/test_hwio_chain.py`` runs the chain in
+    lockstep instead, where no stall can happen.)
     Returns the error and the run's metrics.
     """
     from pybench.analysis.metrics import metrics_from_log, run_arrays_from_log
@@ -148,8 +154,16 @@ def chain_dynamic_error_mm(contents, trajectory) -> tuple[float, dict]:
     return error, metrics
 
 
-def track_on_chain(controller_file: Path, rig_file: Path, log_path: Path, seed: int = 1) -> tuple[float, dict]:
-    """The paper-like trajectory through the real-time chain with ``controller_file``; see :func:`chain_dynamic_error_mm`."""
+def track_on_chain(controller_file: Path, rig_file: Path, log_path: Path, seed: int = 1,
+                   lockstep: bool = False) -> tuple[float, dict]:
+    """The paper-like trajectory through the chain with ``controller_file``; see :func:`chain_dynamic_error_mm`.
+
+    On the wall clock by default (the real-time chain, as on a rig); with ``lockstep``
+    on simulation time (the virtual rig's ``--lockstep``, the driver's ``--clock
+    lockstep``), where it runs until the trajectory's end in simulated time. The
+    metrics get ``wall_s``, the wall time from the trajectory's acceptance to its end,
+    and ``simulated_s``, the rig's time over the same span (nominally, on the wall clock).
+    """
     from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
     from pybench.hil.lcm_link import LockstepLink, free_udpm_url
     from pybench.hil.logs import read_log
@@ -164,11 +178,11 @@ def track_on_chain(controller_file: Path, rig_file: Path, log_path: Path, seed: 
         logger = ManagedProcess([str(lcm_logger_binary()), f"--lcm-url={url}&recv_buf_size={RECV_BUF}", "--quiet",
                                  str(log_path)], fifo_priority=10).start()
         procs.append(logger)
-        procs.append(VirtualRigProcess(port, seed=seed, rig=rig_file).start())
+        procs.append(VirtualRigProcess(port, seed=seed, rig=rig_file, lockstep=lockstep).start())
         controller = ControllerProcess(controller_file, url, ["--watchdog-timeout", "0.2", "--no-mlock"],
                                        realtime=True).start()
         procs.append(controller)
-        hwio = HwioProcess(port, url, rt_priority=70).start()
+        hwio = HwioProcess(port, url, rt_priority=70, lockstep=lockstep).start()
         procs.append(hwio)
         link = LockstepLink(url)
         try:
@@ -179,7 +193,14 @@ def track_on_chain(controller_file: Path, rig_file: Path, log_path: Path, seed: 
             trajectory = paper_like(start_m=link.statuses[-1].reference[0])
             link.send_trajectory(trajectory.as_tuples())
             link.pump_until(lambda: link.statuses[-1].trajectory_seq == 1, 5, "the trajectory to be accepted")
-            link.pump(trajectory.duration_s + 0.5)
+            started = time.monotonic()
+            if lockstep:
+                end_us = link.statuses[-1].utime + int(1e6 * (trajectory.duration_s + 0.5))
+                link.pump_until(lambda: link.statuses[-1].utime >= end_us, 20 * trajectory.duration_s,
+                                "the trajectory's end in simulated time")
+            else:
+                link.pump(trajectory.duration_s + 0.5)
+            wall_s = time.monotonic() - started
         finally:
             link.close()
         hwio.stop()
@@ -188,7 +209,10 @@ def track_on_chain(controller_file: Path, rig_file: Path, log_path: Path, seed: 
     finally:
         for proc in reversed(procs):
             proc.stop()
-    return chain_dynamic_error_mm(read_log(log_path), trajectory)
+    error, metrics = chain_dynamic_error_mm(read_log(log_path), trajectory)
+    metrics["wall_s"] = wall_s
+    metrics["simulated_s"] = trajectory.duration_s + 0.5
+    return error, metrics
 
 
 def lockstep_dynamic_error_mm(controller_file: Path, rig_file: Path, out_dir: Path) -> float:
@@ -207,7 +231,7 @@ def lockstep_dynamic_error_mm(controller_file: Path, rig_file: Path, out_dir: Pa
 
 
 def commission_with_retries(rig_file: Path, config: CommissioningConfig, out: Path, logger: str = "amsmc-logger",
-                            attempts: int = COMMISSION_ATTEMPTS):
+                            attempts: int = COMMISSION_ATTEMPTS, lockstep: bool = False):
     """:func:`commission_on_virtual_rig`, done again from the start when a run is aborted
     by a lost link (at most ``attempts`` runs); returns (the run, the aborted attempts).
 
@@ -217,7 +241,7 @@ def commission_with_retries(rig_file: Path, config: CommissioningConfig, out: Pa
     """
     aborted_attempts = []
     for attempt in range(1, attempts + 1):
-        result = commission_on_virtual_rig(rig_file, config, out, logger)
+        result = commission_on_virtual_rig(rig_file, config, out, logger, lockstep=lockstep)
         if not result.aborted:
             return result, aborted_attempts
         kept = out / f"aborted_attempt{attempt}"
@@ -234,8 +258,12 @@ def commission_with_retries(rig_file: Path, config: CommissioningConfig, out: Pa
 
 def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_runs: int = 3,
              logger: str = "amsmc-logger", config: CommissioningConfig | None = None,
-             chain_tracking: bool = True) -> dict:
-    """Steps 1-4 of the module docstring; returns (and writes) ``DIR/report.json``."""
+             chain_tracking: bool = True, lockstep: bool = False) -> dict:
+    """Steps 1-4 of the module docstring; returns (and writes) ``DIR/report.json``.
+
+    ``lockstep`` runs the commissioning through the chain in lockstep (see
+    :func:`commission_on_virtual_rig`); the tracking through the chain stays real time.
+    """
     from pybench.commissioning.fit import identify, load_step_logs, rig_toml
     from pybench.commissioning.report import plot_identification, validate
 
@@ -244,7 +272,7 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
     config = config or load_commissioning(commissioning_file)
     truth = load_rig_config(rig_file)
     started = time.monotonic()
-    result, aborted_attempts = commission_with_retries(Path(rig_file), config, out, logger)
+    result, aborted_attempts = commission_with_retries(Path(rig_file), config, out, logger, lockstep=lockstep)
     commission_s = time.monotonic() - started
     steps = load_step_logs(result.logs)
     ident = identify(steps)

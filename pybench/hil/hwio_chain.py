@@ -50,13 +50,16 @@ class VirtualRigProcess(ManagedProcess):
     """``python -m pybench virtual-rig`` on ``port``; started when it listens.
 
     It runs the rig on the wall clock, so it asks for SCHED_FIFO (``fifo_priority``,
-    below the driver's and the controller's) where the machine allows it.
+    below the driver's and the controller's) where the machine allows it. With
+    ``lockstep`` it integrates one period per input read instead (pair it with
+    ``HwioProcess(..., lockstep=True)``): the chain then runs on simulation time.
     """
 
     def __init__(self, port: int, seed: int = 1, rig: Path = RIG_CONFIG, io: Path = HWIO_CONFIG,
-                 fifo_priority: int = 60) -> None:
+                 fifo_priority: int = 60, lockstep: bool = False) -> None:
         super().__init__([sys.executable, "-m", "pybench", "virtual-rig", "--rig", str(rig), "--io", str(io),
-                          "--port", str(port), "--seed", str(seed)], fifo_priority=fifo_priority)
+                          "--port", str(port), "--seed", str(seed)] + (["--lockstep"] if lockstep else []),
+                         fifo_priority=fifo_priority)
 
     def start(self) -> "VirtualRigProcess":
         super().start()
@@ -68,13 +71,15 @@ class HwioProcess(ManagedProcess):
     """``amsmc-hwio`` against the virtual rig on ``port``, publishing on ``url``.
 
     With ``rt_priority`` > 0 it asks for SCHED_FIFO, as on a rig (a warning, not
-    an error, where the machine refuses).
+    an error, where the machine refuses). With ``lockstep`` it runs
+    ``--clock lockstep``, against a ``VirtualRigProcess(..., lockstep=True)``.
     """
 
     def __init__(self, port: int, url: str, extra_args: list[str] | None = None, config: Path = HWIO_CONFIG,
-                 rt_priority: int = 0) -> None:
+                 rt_priority: int = 0, lockstep: bool = False) -> None:
         super().__init__([str(hwio_binary()), "--config", str(config), "--port", str(port), "--lcm-url", url,
-                          "--rt-priority", str(rt_priority), "--no-mlock"] + list(extra_args or []))
+                          "--rt-priority", str(rt_priority), "--no-mlock"]
+                         + (["--clock", "lockstep"] if lockstep else []) + list(extra_args or []))
 
     def start(self) -> "HwioProcess":
         super().start()

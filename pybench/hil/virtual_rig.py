@@ -35,7 +35,13 @@ Timing assumptions of the loop (:class:`VirtualRig`):
    behind (a stall: the process was stopped, the machine swapped), it drops
    the missed deadlines instead, counts them as *skipped*, and simulated time
    falls behind wall time by that much.
-4. Simulated time pauses while the virtual rig is stopped; :meth:`~VirtualRig.start`
+4. With ``lockstep=True`` (``--lockstep``) there is no loop thread and no wall
+   clock: each input read integrates one period with the valve voltage held
+   then and serves the readings at its end, like a module that samples on
+   request. The driver's ``sampling.clock = "lockstep"`` pairs with it, so that
+   the whole chain runs on simulation time whatever the machine's load (no
+   period is ever late or skipped).
+5. Simulated time pauses while the virtual rig is stopped; :meth:`~VirtualRig.start`
    continues from the state it stopped in (an I/O module restart, not a new
    rig). Counters are cumulative over the object's life.
 
@@ -370,6 +376,9 @@ class VirtualRig:
         later starts reuse it).
     seed : int, optional
         Sensor noise seed; default the rig's ``[simulator] noise_seed``.
+    lockstep : bool
+        Integrate one period per input read instead of on the wall clock
+        (timing assumption 4 of the module docstring).
 
     Raises
     ------
@@ -385,7 +394,7 @@ class VirtualRig:
     """
 
     def __init__(self, rig: RigConfig, register_map: RegisterMap, host: str = "127.0.0.1", port: int = 0,
-                 seed: int | None = None) -> None:
+                 seed: int | None = None, lockstep: bool = False) -> None:
         if not (_is_int(port) and 0 <= port <= COUNT_MAX):
             raise ValueError(f"port must be an integer in 0..65535, got {port!r}")
         self.rig = rig
@@ -393,6 +402,7 @@ class VirtualRig:
         self.host = host
         self.port = port
         self.period_s = rig.sampling.period_s
+        self.lockstep = bool(lockstep)
         self._sim = RigSimulator(rig, seed=seed)
         # Compile the plant step now, on a throwaway copy: on a cold kernel cache the
         # first advance() takes tens of seconds, which inside the real-time loop would
@@ -467,6 +477,8 @@ class VirtualRig:
             self._stop_server()
             raise error
         self.loop_error = None
+        if self.lockstep:
+            return
         self._loop_stop.clear()
         self._loop_thread = threading.Thread(target=self._loop_main, name="virtual-rig-loop", daemon=True)
         self._loop_thread.start()
@@ -572,11 +584,24 @@ class VirtualRig:
         except BaseException as error:  # noqa: BLE001 - reported through loop_error / serve_forever
             self.loop_error = error
 
+    def _advance_one_period(self) -> None:
+        """Lockstep: integrate one period with the held voltage and publish its readings (a read's sample)."""
+        with self._lock:
+            u = self._u_v
+        _, sample = self._sim.advance(u, self.period_s)
+        counts = self._encode(sample)
+        with self._lock:
+            self._input_counts = counts
+            self._published_t_s = sample.t_s
+            self._periods += 1
+
     # -- the Modbus server (its own thread and asyncio loop) ------------------------
     async def _on_access(self, function_code: int, start_address: int, address: int, count: int,
                          registers: list[int], set_values: list[int] | list[bool] | None) -> None:
         """pymodbus's access hook, called in the server's loop right before a request is served."""
         if function_code == _FC_READ_INPUT:
+            if self.lockstep:
+                self._advance_one_period()
             with self._lock:
                 counts = self._input_counts
                 self._reads += 1
@@ -688,6 +713,9 @@ def add_virtual_rig_arguments(p: argparse.ArgumentParser) -> None:
                    help="TCP port (default: [modbus] port of --io; 0: any free port, printed)")
     p.add_argument("--seed", type=int, default=None,
                    help="sensor noise seed (default: the rig's [simulator] noise_seed)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="integrate one period per input read instead of on the wall clock (pair it with the "
+                        "driver's sampling.clock = \"lockstep\")")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S s of wall time (default: until SIGINT/SIGTERM)")
 
@@ -712,7 +740,7 @@ def virtual_rig_main(args: argparse.Namespace) -> int:
         port = default_port if args.port is None else args.port
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise ValueError(f"--duration must be > 0, got {args.duration!r}")
-        vr = VirtualRig(rig, register_map, host=host, port=port, seed=args.seed)
+        vr = VirtualRig(rig, register_map, host=host, port=port, seed=args.seed, lockstep=args.lockstep)
     except (OSError, ValueError) as error:
         print(f"virtual-rig: {error}", file=sys.stderr, flush=True)
         return 2
@@ -728,7 +756,8 @@ def virtual_rig_main(args: argparse.Namespace) -> int:
         except OSError as error:
             print(f"virtual-rig: {error}", file=sys.stderr, flush=True)
             return 2
-        print(f"virtual-rig: listening on {vr.host}:{vr.port}", flush=True)
+        mode = " (lockstep: one period per input read)" if vr.lockstep else ""
+        print(f"virtual-rig: listening on {vr.host}:{vr.port}{mode}", flush=True)
         try:
             vr.serve_forever(args.duration)
         except Exception as error:  # noqa: BLE001 - the loop's failure, reported as the exit status

@@ -70,6 +70,8 @@ HwioConfig load_hwio_config(const std::string& path) {
   if (!(c.period_s >= 1e-4 && c.period_s <= 1.0)) {
     r.fail("sampling.period_s must be in [1e-4, 1] s, got " + format_value(c.period_s));
   }
+  c.clock = r.choice_or("sampling.clock", "wall",
+                        {std::pair{"wall", SampleClock::Wall}, std::pair{"lockstep", SampleClock::Lockstep}});
   c.command_timeout_periods = r.integer_or("watchdog.command_timeout_periods", c.command_timeout_periods);
   if (c.command_timeout_periods < 1) {
     r.fail("watchdog.command_timeout_periods must be >= 1, got " + std::to_string(c.command_timeout_periods));

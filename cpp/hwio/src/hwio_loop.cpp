@@ -1,5 +1,6 @@
 #include "amsmc/hwio/hwio_loop.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -40,18 +41,12 @@ bool HwioLoop::on_tick(int64_t now_us, int64_t missed, SensorSample& out) {
     state_changed_ = true;
     return false;
   }
-  if (++periods_without_command_ >= config_.command_timeout_periods && !watchdog_active_) {
-    watchdog_active_ = true;
-    ++counters_.watchdog_trips;
-    state_changed_ = true;
-    write(config_.safe_voltage_v);
-    // The latched source is gone: the next command's source is latched.
-    latched_ = false;
-    latched_source_ = 0;
-    foreign_fault_ = false;
-  }
-  out.utime_us = now_us;
+  if (++periods_without_command_ >= config_.command_timeout_periods && !watchdog_active_) trip_watchdog();
+  if (seq_ == 0) first_utime_us_ = now_us;
   out.seq = ++seq_;
+  out.utime_us = config_.clock == SampleClock::Lockstep
+                     ? first_utime_us_ + std::llround(1e6 * config_.period_s * static_cast<double>(seq_ - 1))
+                     : now_us;
   out.position_m = in.position_m;
   out.velocity_m_s = std::numeric_limits<double>::quiet_NaN();  // no velocity channel on this rig
   out.pressure_p_pa = in.pressure_p_pa;
@@ -60,7 +55,27 @@ bool HwioLoop::on_tick(int64_t now_us, int64_t missed, SensorSample& out) {
   return true;
 }
 
-void HwioLoop::on_command(double u_v, int64_t source_id) {
+void HwioLoop::trip_watchdog() {
+  watchdog_active_ = true;
+  ++counters_.watchdog_trips;
+  state_changed_ = true;
+  write(config_.safe_voltage_v);
+  // The latched source is gone: the next command's source is latched.
+  latched_ = false;
+  latched_source_ = 0;
+  foreign_fault_ = false;
+}
+
+bool HwioLoop::awaits_answer() const {
+  return config_.clock == SampleClock::Lockstep && backend_.connected() && latched_ && !watchdog_active_ &&
+         !foreign_fault_ && seq_ > 0 && answered_seq_ < seq_;
+}
+
+void HwioLoop::on_answer_timeout() {
+  if (!watchdog_active_) trip_watchdog();
+}
+
+void HwioLoop::on_command(double u_v, int64_t source_id, int64_t sensor_seq) {
   if (!latched_) {
     latched_ = true;
     latched_source_ = source_id;
@@ -83,7 +98,10 @@ void HwioLoop::on_command(double u_v, int64_t source_id) {
     watchdog_active_ = false;
     state_changed_ = true;
   }
-  if (write(u_v)) ++counters_.commands_written;
+  if (write(u_v)) {
+    ++counters_.commands_written;
+    answered_seq_ = std::max(answered_seq_, sensor_seq);
+  }
 }
 
 void HwioLoop::shutdown() { write(config_.safe_voltage_v); }

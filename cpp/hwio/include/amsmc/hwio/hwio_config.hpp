@@ -21,6 +21,17 @@ struct ChannelScaling {
   [[nodiscard]] uint16_t to_count(double value) const;
 };
 
+/// What paces the driver's samples (`sampling.clock`).
+///  - Wall: a read at every period deadline of the monotonic clock, stamped
+///    with that clock, as on a rig whose I/O module samples on its own.
+///  - Lockstep: for an I/O module that takes a sample per read (the virtual
+///    rig with --lockstep): the next read waits for the command answering the
+///    last sample as well as for the deadline (at most the command watchdog's
+///    time, which then trips it), and samples are stamped on the sample clock,
+///    first utime + (seq - 1) * period_s. The chain then runs on simulation
+///    time, whatever the machine's load.
+enum class SampleClock { Wall, Lockstep };
+
 struct HwioConfig {
   std::string source;
   std::string host = "127.0.0.1";
@@ -31,6 +42,7 @@ struct HwioConfig {
   int first_input_register = 0;
   ChannelScaling position, pressure_p, pressure_n, valve;
   double period_s = 1.0e-3;
+  SampleClock clock = SampleClock::Wall;
   int command_timeout_periods = 20;
   double safe_voltage_v = 0.0;
   LcmSettings lcm;

@@ -3,7 +3,8 @@
 // time in and publishes what comes out), so tests drive it with a fake backend.
 //
 //  1. Every sample period, on_tick() reads the inputs once and returns a
-//     sensor sample (utime = the driver's monotonic time, seq + 1 per sample).
+//     sensor sample (seq + 1 per sample; utime = the driver's monotonic time,
+//     or on the sample clock with sampling.clock = "lockstep", see 7).
 //  2. on_command() writes the valve voltage at once, on receipt.
 //  3. Command watchdog: after watchdog.command_timeout_periods periods with no
 //     command, the safe voltage is written (once) and reported; the next
@@ -19,6 +20,13 @@
 //     of the chain: the safe voltage is written and held, whatever the latched
 //     source sends, until the latched source is gone (the command watchdog
 //     trips), which unlatches; the next command's source is latched then.
+//  7. sampling.clock = "lockstep" (an I/O module that samples per read):
+//     samples are stamped first utime + (seq - 1) * period_s, and while
+//     awaits_answer() the app holds the next read back until the latched
+//     source's command answering the last sample (its sensor_seq) has been
+//     written. If none comes within the command watchdog's time, the app
+//     calls on_answer_timeout(), which trips the watchdog as 3 does; with the
+//     watchdog tripped, or no source latched, nothing is awaited.
 
 #include <cstdint>
 
@@ -47,8 +55,13 @@ class HwioLoop {
   /// One sample period at monotonic time now_us; `missed` whole periods were
   /// skipped before it. True when `out` holds a new sample to publish.
   bool on_tick(int64_t now_us, int64_t missed, SensorSample& out);
-  /// A command_t from controller `source_id` arrived: write it (see 6 for other sources).
-  void on_command(double u_v, int64_t source_id);
+  /// A command_t from controller `source_id` arrived, answering sample
+  /// `sensor_seq` (-1: not known): write it (see 6 for other sources).
+  void on_command(double u_v, int64_t source_id, int64_t sensor_seq = -1);
+  /// Lockstep (7): whether the next read must wait for the answer to the last sample.
+  [[nodiscard]] bool awaits_answer() const;
+  /// Lockstep (7): no answer came within the command watchdog's time: trip it.
+  void on_answer_timeout();
   /// Write the safe voltage (exit, signal).
   void shutdown();
 
@@ -65,6 +78,7 @@ class HwioLoop {
 
  private:
   bool write(double u_v);
+  void trip_watchdog();
 
   HwioConfig config_;
   IoBackend& backend_;
@@ -79,6 +93,8 @@ class HwioLoop {
   bool state_changed_ = true;
   int64_t next_connect_us_ = 0;
   int64_t seq_ = 0;
+  int64_t first_utime_us_ = 0;
+  int64_t answered_seq_ = 0;
   double last_written_v_;
 };
 
