@@ -97,7 +97,18 @@ INSTANTIATE_TEST_SUITE_P(
         BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsurface_set = \"damped\"\nzeta_min = 1.2 ",
                 "amsmc.c_initial must lie in the damped set"},
         BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\ntheta_normalisation = \"big\" ",
-                "amsmc.theta_normalisation must be a number, got 'big'"}));
+                "amsmc.theta_normalisation must be a number, got 'big'"},
+        BadFile{R"(\[estimator\])", "[estimator]\ninertia_ratio_max = 0.5",
+                "estimator.inertia_ratio_max must be >= 1, got 0.5"},
+        BadFile{R"(\[estimator\])", "[estimator]\ninertia_filter_hz = -15.0",
+                "estimator.inertia_filter_hz must be > 0, got -15"}));
+
+TEST(ControllerConfig, TheInertiaEstimatorIsOffByDefaultAndOnInTheShippedController) {
+  EXPECT_FALSE(load_controller_config(kFixture).inertia.enabled);
+  const ControllerConfig shipped = load_controller_config(kReference);
+  EXPECT_TRUE(shipped.inertia.enabled);
+  EXPECT_EQ(shipped.inertia.ratio_max, 1.0) << "never heavier than the model";
+}
 
 TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {
   const ControllerConfig reference = load_controller_config(kFixture);  // a file without them

@@ -60,6 +60,7 @@ void to_lcm(const StatusReport& s, status_t& m) {
   std::copy(s.theta_hat.begin(), s.theta_hat.end(), m.theta_hat);
   m.f = s.f;
   m.g = s.g;
+  m.inertia_ratio = s.inertia_ratio;
   m.u_v = s.u_v;
   m.u_unsaturated_v = s.u_unsaturated_v;
   m.compute_time_us = s.compute_time_us;

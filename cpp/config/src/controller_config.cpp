@@ -88,6 +88,19 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
   c.velocity.tau_s = r.number_or("estimator.velocity_filter_tau_s", 0.002);
   c.velocity.order = r.integer_or("estimator.velocity_filter_order", 2);
   c.velocity.pressure_filter_tau_s = r.number_or("estimator.pressure_filter_tau_s", 0.0);
+  InertiaEstimatorParameters& in = c.inertia;
+  in.enabled = r.boolean_or("estimator.inertia", in.enabled);
+  using P = InertiaEstimatorParameters;
+  for (const auto& [key, field] :
+       {std::pair{"filter_hz", &P::filter_hz}, std::pair{"memory_s", &P::memory_s},
+        std::pair{"min_acceleration_m_s2", &P::min_acceleration_m_s2}, std::pair{"min_speed_m_s", &P::min_speed_m_s},
+        std::pair{"ratio_min", &P::ratio_min}, std::pair{"ratio_max", &P::ratio_max},
+        std::pair{"ratio_initial", &P::ratio_initial}, std::pair{"ratio_time_constant_s", &P::ratio_time_constant_s},
+        std::pair{"ratio_rise_time_constant_s", &P::ratio_rise_time_constant_s},
+        std::pair{"max_relative_std", &P::max_relative_std}}) {
+    in.*field = r.number_or(std::string("estimator.inertia_") + key, in.*field);
+  }
+  in.min_updates = r.integer_or("estimator.inertia_min_updates", in.min_updates);
 
   // Each fixed-surface law may have its own c; [surface].c is the default.
   const Eigen::Vector2d surface = r.vector<2>("surface.c");
@@ -138,6 +151,7 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
   check(r, [&] { PneumaticControlModel model(c.model); });
   check(r, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
   check(r, [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "estimator.pressure_filter"); });
+  check(r, [&] { c.inertia.validate(); });
   for (const std::string& law : law_names()) check(r, [&] { (void)make_law(c, law); });
   return c;
 }

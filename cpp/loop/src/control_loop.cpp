@@ -40,8 +40,13 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       law_(make_law(config, config.law)),
       velocity_(config.velocity.tau_s, config.velocity.order, "estimator.velocity_filter"),
       pressure_p_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
-      pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter") {
+      pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
+      inertia_(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m) {
   validate_loop_settings(settings, config.source);
+  if (config_.inertia.enabled) {
+    model_.set_mass_kg(config_.model.mass_kg * inertia_.ratio());
+    status_.inertia_ratio = inertia_.ratio();
+  }
   status_.law = law_->name();
   status_.instance_id = instance_id;
   command_.instance_id = instance_id;
@@ -219,6 +224,13 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   const double v = std::isnan(s.velocity_m_s) ? v_estimate : s.velocity_m_s;
   const double pp = pressure_p_.update(s.pressure_p_pa, filter_dt);
   const double pn = pressure_n_.update(s.pressure_n_pa, filter_dt);
+  if (config_.inertia.enabled && have_sample_) {
+    // Every state: by the time the loop is enabled the estimate has what the rig did.
+    const double ratio = inertia_.update(model_.piston_force(s.pressure_p_pa, s.pressure_n_pa), s.position_m, v,
+                                         filter_dt);
+    model_.set_mass_kg(config_.model.mass_kg * ratio);
+    status_.inertia_ratio = ratio;
+  }
   have_sample_ = true;
   last_utime_us_ = s.utime_us;
   last_receipt_us_ = now_us;

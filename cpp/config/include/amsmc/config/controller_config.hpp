@@ -13,6 +13,7 @@
 
 #include "amsmc/core/adaptive_moving_smc.hpp"
 #include "amsmc/core/backstepping.hpp"
+#include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/passivity_based_control.hpp"
 #include "amsmc/core/pneumatic_control_model.hpp"
 #include "amsmc/core/septic_hermite_trajectory.hpp"
@@ -56,6 +57,7 @@ struct ControllerConfig {
   double safe_command_v = 0.0;
   PneumaticParameters model;
   VelocityEstimatorParameters velocity;
+  InertiaEstimatorParameters inertia;  ///< [estimator] inertia_*: the model's mass online
   ClassicSmcParameters<3> smc;
   BoundaryLayerSmcParameters<3> smc_boundary;
   SuperTwistingParameters<3> super_twisting;

@@ -67,6 +67,16 @@ class PneumaticControlModel final : public ControlAffineModel<3, 4> {
   [[nodiscard]] double volume_n(double y) const;
 
   [[nodiscard]] const PneumaticParameters& parameters() const { return parameters_; }
+  /// eq. 31's piston force from the pressures, S_P p_P - S_N p_N - (S_P - S_N) P_E (N).
+  [[nodiscard]] double piston_force(double pressure_p_pa, double pressure_n_pa) const {
+    return parameters_.piston_area_p_m2 * pressure_p_pa - parameters_.piston_area_n_m2 * pressure_n_pa -
+           external_force_n_;
+  }
+  /// The moving mass from here on (an inertia estimate); > 0, else std::invalid_argument.
+  void set_mass_kg(double mass_kg) {
+    require_positive("model.mass_kg", mass_kg);
+    parameters_.mass_kg = mass_kg;
+  }
 
  private:
   [[nodiscard]] double clamp_pressure(double p) const;

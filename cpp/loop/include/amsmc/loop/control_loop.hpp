@@ -87,6 +87,7 @@ class ControlLoop {
   std::unique_ptr<ControlLaw<3>> law_;
   FilteredDifferentiator velocity_;
   FirstOrderLowPass pressure_p_, pressure_n_;
+  InertiaEstimator inertia_;
 
   LoopState state_ = LoopState::kIdle;
   Command command_;

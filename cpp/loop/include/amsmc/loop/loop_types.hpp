@@ -90,6 +90,7 @@ struct StatusReport {
   std::array<double, 2> theta_hat{};
   double f = 0.0;
   double g = 0.0;
+  double inertia_ratio = 1.0;
   double u_v = 0.0;
   double u_unsaturated_v = 0.0;
   double compute_time_us = 0.0;
