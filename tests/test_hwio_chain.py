@@ -85,8 +85,11 @@ def test_the_paper_like_scenario_through_the_whole_hardware_chain(chain):
     assert metrics["faults"] == 0
     run = run_arrays_from_log(contents, trajectory)
     run = run.select(run.tracking_mask)
-    # On the sample clock: one sample per period, none lost by the logger.
-    np.testing.assert_allclose(np.diff(run.t_s), 1e-3, atol=1e-6)
+    # On the sample clock: every logged sample is stamped first utime + (seq - 1) periods
+    # (lcm-logger itself may drop a message under load; the stamps must not care).
+    sensor = contents.of_kind("sensor")
+    seq, utime = np.asarray(sensor["seq"]), np.asarray(sensor["utime"])
+    np.testing.assert_array_equal(utime - utime[0], 1000 * (seq - seq[0]))
     # The lockstep LCM HIL does 1.68 mm dynamic and 0.72 mm static on this scenario
     # (README, Table 1); here Modbus quantisation (16 bits: 7.6 um, 10.7 Pa) and a
     # command that may land one period late when the machine is loaded (the read

@@ -251,7 +251,11 @@ int main(int argc, char** argv) {
   int64_t next = now_ns() + period_ns;
   bool was_connected = false;
   const bool lockstep = config.clock == SampleClock::Lockstep;
-  const int64_t answer_timeout_ns = config.command_timeout_periods * period_ns;
+  // In lockstep the wait for an answer is wall time on a machine that may keep a live
+  // source off the CPU for tens of ms: at least kLockstepMinAnswerWaitS, or a spurious
+  // trip writes the safe voltage into the simulated rig (26 mm once, with 7 trips).
+  const int64_t answer_timeout_ns =
+      std::max<int64_t>(config.command_timeout_periods * period_ns, std::llround(kLockstepMinAnswerWaitS * 1e9));
   int64_t published_ns = 0;
   for (int64_t tick = 0; !stop.load(); ++tick) {
     // Until the deadline (and in lockstep until the last sample's answer, or the
@@ -260,6 +264,13 @@ int main(int argc, char** argv) {
       const int64_t t = now_ns();
       const bool awaiting = loop.awaits_answer();
       if (awaiting && t >= published_ns + answer_timeout_ns) {
+        // Late, or was this thread kept off the CPU while the answer sat in the socket?
+        // Read what is there before calling the source silent.
+        pollfd p{fd, POLLIN, 0};
+        if (poll(&p, 1, 0) > 0 && (p.revents & POLLIN)) {
+          lcm.handle();
+          continue;
+        }
         loop.on_answer_timeout();
         continue;
       }

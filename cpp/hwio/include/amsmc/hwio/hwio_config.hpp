@@ -27,10 +27,15 @@ struct ChannelScaling {
 ///  - Lockstep: for an I/O module that takes a sample per read (the virtual
 ///    rig with --lockstep): the next read waits for the command answering the
 ///    last sample as well as for the deadline (at most the command watchdog's
-///    time, which then trips it), and samples are stamped on the sample clock,
+///    time or kLockstepMinAnswerWaitS of wall time, whichever is longer, which
+///    then trips it), and samples are stamped on the sample clock,
 ///    first utime + (seq - 1) * period_s. The chain then runs on simulation
 ///    time, whatever the machine's load.
 enum class SampleClock { Wall, Lockstep };
+/// s: the shortest wait for an answer in lockstep (a loaded machine delays a live source);
+/// below the 0.2 s sensor time-outs of the controller and the commissioning bench, so
+/// that a wait for one source never looks like a lost link to the others.
+constexpr double kLockstepMinAnswerWaitS = 0.1;
 
 struct HwioConfig {
   std::string source;

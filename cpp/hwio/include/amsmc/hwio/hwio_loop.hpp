@@ -24,8 +24,9 @@
 //     samples are stamped first utime + (seq - 1) * period_s, and while
 //     awaits_answer() the app holds the next read back until the latched
 //     source's command answering the last sample (its sensor_seq) has been
-//     written. If none comes within the command watchdog's time, the app
-//     calls on_answer_timeout(), which trips the watchdog as 3 does; with the
+//     written. If none comes within the command watchdog's time (at least
+//     kLockstepMinAnswerWaitS of wall time), the app calls on_answer_timeout(),
+//     which trips the watchdog as 3 does; with the
 //     watchdog tripped, or no source latched, nothing is awaited.
 
 #include <cstdint>
