@@ -199,7 +199,9 @@ int main(int argc, char** argv) {
     HwioLoop* loop;
     command_t msg;
     void on(const lcm::ReceiveBuffer* rbuf, const std::string&) {
-      if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) loop->on_command(msg.u_v, msg.instance_id, msg.sensor_seq);
+      if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) {
+        loop->on_command(msg.u_v, msg.instance_id, msg.sensor_seq);
+      }
     }
   } handler{&loop, {}};
   lcm.subscribe(channels.command, &CommandHandler::on, &handler);
@@ -213,7 +215,8 @@ int main(int argc, char** argv) {
     std::cerr << "amsmc-hwio: --require-rt: real-time set-up failed, not starting\n";
     return 3;
   }
-  std::printf("amsmc-hwio: modbus %s:%d unit %d, %.0f Hz on the %s clock, command watchdog %d periods (safe %.3f V), lcm %s, rt: %s\n",
+  std::printf("amsmc-hwio: modbus %s:%d unit %d, %.0f Hz on the %s clock, command watchdog %d periods "
+              "(safe %.3f V), lcm %s, rt: %s\n",
               config.host.c_str(), config.port, config.unit_id, 1.0 / config.period_s,
               config.clock == SampleClock::Lockstep ? "lockstep" : "wall", config.command_timeout_periods,
               config.safe_voltage_v, config.lcm.url.c_str(), rt.summary().c_str());
