@@ -14,6 +14,7 @@ file                      content                                      paper
 ``adaptive_gains.png``    k_p (1/s) and k_d (no unit), θ̂               12
 ``surface_slopes.png``    ĉ1 (1/s^2) and ĉ2 (1/s)                       13
 ``sliding_surface.png``   S (m/s^2)                                     14
+``inertia.png``           the model's mass ratio λ (inertia estimator)  -
 ``overview.png``          all of the above on one page
 ========================  ===========================================  ============
 
@@ -41,7 +42,7 @@ __all__ = ["CAMPAIGN_FIGURES", "COMPARISON_FIGURES", "RUN_FIGURES", "plot_campai
 
 #: The files :func:`plot_run` writes, without ``.png``.
 RUN_FIGURES = ("position", "error", "control", "pressures", "adaptive_gains", "surface_slopes", "sliding_surface",
-               "overview")
+               "inertia", "overview")
 #: The files :func:`plot_comparison` writes, without ``.png``.
 COMPARISON_FIGURES = ("comparison_signals", "comparison_table1")
 
@@ -95,6 +96,13 @@ def _draw(ax, run: RunArrays, quantity: str, *, second=None) -> None:
         ax.set_ylabel("sliding surface $S$ (m/s$^2$)")
         if not np.any(np.isfinite(run.s)):
             _no_data(ax, "no S logged")
+    elif quantity == "inertia":
+        ax.set_ylabel(r"$\lambda = M / M_{model}$")
+        if np.any(np.isfinite(run.inertia_ratio)):
+            ax.plot(t, run.inertia_ratio, "C9", lw=0.9)
+            ax.set_ylim(0.0, max(1.1, float(np.nanmax(run.inertia_ratio)) * 1.05))
+        else:
+            _no_data(ax, "no inertia ratio logged")
     elif quantity in ("pressures", "adaptive_gains", "surface_slopes"):
         if quantity == "pressures":
             pairs = [(run.p_p_pa / 1e5, "$p_P$ (bar abs.)", "C0"), (run.p_n_pa / 1e5, "$p_N$ (bar abs.)", "C1")]
@@ -125,6 +133,7 @@ _SINGLE = {
     "error": ("error", "position error (paper Figs. 3, 8)"),
     "control": ("control", "control input (paper Figs. 4, 9)"),
     "sliding_surface": ("s", "sliding surface S (paper Fig. 14)"),
+    "inertia": ("inertia", "the control model's mass over model.mass_kg (inertia estimator; 1 without it)"),
 }
 _PAIRS = {
     "pressures": ("pressures", "chamber pressures (paper Figs. 5-6, 10-11)"),

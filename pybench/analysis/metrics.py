@@ -147,6 +147,9 @@ class RunArrays:
         samples metrics use); None means all.
     state : int array, shape (n,), optional
         ``status_t.state`` per sample.
+    inertia_ratio : array, shape (n,), optional
+        ``status_t.inertia_ratio``: the control model's mass over its configured
+        mass (the inertia estimator; 1 without it); NaN when not given.
     name : str
         A label (law or run name) for figures.
     """
@@ -163,6 +166,7 @@ class RunArrays:
     static_mask: np.ndarray | None = None
     tracking_mask: np.ndarray | None = None
     state: np.ndarray | None = None
+    inertia_ratio: np.ndarray | None = None
     name: str = ""
 
     def __post_init__(self) -> None:
@@ -172,7 +176,7 @@ class RunArrays:
         set_("t_s", t)
         for key in ("y_m", "y_ref_m", "u_v"):
             set_(key, _vector(key, getattr(self, key), n))
-        for key in ("p_p_pa", "p_n_pa", "s"):
+        for key in ("p_p_pa", "p_n_pa", "s", "inertia_ratio"):
             value = getattr(self, key)
             set_(key, np.full(n, np.nan) if value is None else _vector(key, value, n))
         for key in ("c_hat", "theta_hat"):
@@ -498,6 +502,7 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
         c_hat=st["c_hat"][:, :2],
         theta_hat=st["theta_hat"],
         s=st["sliding_surface"],
+        inertia_ratio=st["inertia_ratio"] if "inertia_ratio" in (st.dtype.names or ()) else None,
         static_mask=static_mask,
         tracking_mask=tracking,
         state=st["state"],
