@@ -92,7 +92,7 @@ class InertiaEstimator {
     reset();
   }
 
-  /// Back to the prior (the model's mass and friction, ratio 1).
+  /// Back to the prior (the model's mass and friction, ratio_initial).
   void reset() {
     theta_ << model_mass_kg_, model_viscous_, 0.0, 0.0;
     cov_ = p0_;
