@@ -556,7 +556,7 @@ class VirtualRig:
         return pos.to_count(sample.position_m), pp.to_count(sample.pressure_p_pa), pn.to_count(sample.pressure_n_pa)
 
     def _loop_main(self) -> None:
-        period, sim, lock, stop = self.period_s, self._sim, self._lock, self._loop_stop
+        period, stop = self.period_s, self._loop_stop
         perf, sleep = time.perf_counter, time.sleep
         deadline = perf() + period
         try:
@@ -564,36 +564,36 @@ class VirtualRig:
                 left = deadline - perf()
                 if left > 0:
                     sleep(left)
-                with lock:
-                    u = self._u_v
-                _, sample = sim.advance(u, period)
-                counts = self._encode(sample)
                 deadline += period
-                now = perf()
-                late = now > deadline
-                behind = int((now - deadline) / period) if late else 0
-                if behind > MAX_CATCH_UP_PERIODS:
-                    deadline += behind * period
-                with lock:
-                    self._input_counts = counts
-                    self._published_t_s = sample.t_s
-                    self._periods += 1
-                    self._late += late
-                    if behind > MAX_CATCH_UP_PERIODS:
-                        self._skipped += behind
+                deadline += self._advance_one_period(deadline) * period
         except BaseException as error:  # noqa: BLE001 - reported through loop_error / serve_forever
             self.loop_error = error
 
-    def _advance_one_period(self) -> None:
-        """Lockstep: integrate one period with the held voltage and publish its readings (a read's sample)."""
+    def _advance_one_period(self, deadline: float | None = None) -> int:
+        """Integrate one period with the held voltage and publish its readings.
+
+        The real-time loop passes the next ``deadline`` (``time.perf_counter``):
+        the period counts as late when its readings come after it, and when more
+        than ``MAX_CATCH_UP_PERIODS`` behind the missed deadlines are skipped.
+        Returns the periods skipped (0 in lockstep, which passes no deadline).
+        """
         with self._lock:
             u = self._u_v
         _, sample = self._sim.advance(u, self.period_s)
         counts = self._encode(sample)
+        late, skipped = False, 0
+        if deadline is not None:
+            now = time.perf_counter()
+            late = now > deadline
+            behind = int((now - deadline) / self.period_s) if late else 0
+            skipped = behind if behind > MAX_CATCH_UP_PERIODS else 0
         with self._lock:
             self._input_counts = counts
             self._published_t_s = sample.t_s
             self._periods += 1
+            self._late += late
+            self._skipped += skipped
+        return skipped
 
     # -- the Modbus server (its own thread and asyncio loop) ------------------------
     async def _on_access(self, function_code: int, start_address: int, address: int, count: int,
