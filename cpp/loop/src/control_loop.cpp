@@ -43,15 +43,17 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
       inertia_(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m) {
   validate_loop_settings(settings, config.source);
-  if (config_.inertia.enabled) {
-    model_.set_mass_kg(config_.model.mass_kg * inertia_.ratio());
-    status_.inertia_ratio = inertia_.ratio();
-  }
+  if (config_.inertia.enabled) apply_inertia_ratio(inertia_.ratio());
   status_.law = law_->name();
   status_.instance_id = instance_id;
   command_.instance_id = instance_id;
   command_.u_v = config_.safe_command_v;
   clear_control_status();
+}
+
+void ControlLoop::apply_inertia_ratio(double ratio) {
+  model_.set_mass_kg(config_.model.mass_kg * ratio);
+  status_.inertia_ratio = ratio;
 }
 
 void ControlLoop::set_reason(const char* format, ...) {
@@ -226,10 +228,8 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   const double pn = pressure_n_.update(s.pressure_n_pa, filter_dt);
   if (config_.inertia.enabled && have_sample_) {
     // Every state: by the time the loop is enabled the estimate has what the rig did.
-    const double ratio = inertia_.update(model_.piston_force(s.pressure_p_pa, s.pressure_n_pa), s.position_m, v,
-                                         filter_dt);
-    model_.set_mass_kg(config_.model.mass_kg * ratio);
-    status_.inertia_ratio = ratio;
+    apply_inertia_ratio(
+        inertia_.update(model_.piston_force(s.pressure_p_pa, s.pressure_n_pa), s.position_m, v, filter_dt));
   }
   have_sample_ = true;
   last_utime_us_ = s.utime_us;

@@ -80,6 +80,8 @@ class ControlLoop {
   void set_reason(const char* format, ...) __attribute__((format(printf, 2, 3)));
   void answer(const SensorSample& s, double u);
   void clear_control_status();
+  /// The model's mass from here on: model.mass_kg times the inertia estimator's ratio.
+  void apply_inertia_ratio(double ratio);
 
   ControllerConfig config_;
   LoopSettings settings_;
