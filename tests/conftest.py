@@ -34,6 +34,53 @@ def repo_dir() -> Path:
     return REPO
 
 
+@pytest.fixture(scope="session")
+def robustness_campaign():
+    """campaigns/robustness.toml, loaded: its draws are what the estimator tests run."""
+    from pybench.campaign.campaigns import load_campaign
+
+    return load_campaign(REPO / "campaigns" / "robustness.toml")
+
+
+@pytest.fixture(scope="session")
+def shipped_controller() -> str:
+    """The text of config/reference_controller.toml."""
+    return (REPO / "config" / "reference_controller.toml").read_text()
+
+
+def amsmc_status(campaign, draw: int, text: str):
+    """status_t of AMSMC on one campaign draw, in process, with the controller ``text``
+    (scaled as the campaign scales it)."""
+    from pybench.campaign.inproc import run_inproc
+    from pybench.scenario import scaled_controller_text
+
+    scenario = campaign.scenario(draw, "amsmc")
+    text = scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale, scenario.psi_scale,
+                                  text=text)
+    return run_inproc(scenario, text, str(scenario.controller_path)).contents.of_kind("status")
+
+
+def assert_lost_without_and_held_with(campaign, draw: int, without: str, with_: str) -> None:
+    """AMSMC loses the loop on ``draw`` with the controller text ``without`` and holds it with ``with_``."""
+    from pybench.campaign.campaigns import run_one
+
+    off = run_one(campaign, draw, "amsmc", without)
+    on = run_one(campaign, draw, "amsmc", with_)
+    print({k: (off.get(k), on.get(k)) for k in ("outcome", "max_dynamic_error_mm", "saturated_fraction")})
+    assert off["error"] == "" and on["error"] == ""
+    assert off["outcome"] == "loss_of_loop", off["reasons"]
+    assert on["outcome"] == "ok", on["reasons"]
+
+
+def switched_off(text: str, key: str) -> str:
+    """``text`` with its one ``key = true`` line set to false (an estimator of the shipped controller)."""
+    import re
+
+    edited, n = re.subn(rf"(?m)^{re.escape(key)} = true", f"{key} = false", text)
+    assert n == 1, f"the shipped controller enables {key} in one line"
+    return edited
+
+
 # A short valid scenario (2 s, a 20 mm move) for tests of the scenario file and the runner.
 SHORT_SCENARIO = """
 name = "t"

@@ -101,13 +101,28 @@ INSTANTIATE_TEST_SUITE_P(
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_ratio_max = 0.5",
                 "estimator.inertia_ratio_max must be >= 1, got 0.5"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_filter_hz = -15.0",
-                "estimator.inertia_filter_hz must be > 0, got -15"}));
+                "estimator.inertia_filter_hz must be > 0, got -15"},
+        BadFile{R"(\[estimator\])", "[estimator]\ndead_time_bandwidth_product = 0.0",
+                "estimator.dead_time_bandwidth_product must be > 0, got 0"},
+        BadFile{R"(\[estimator\])", "[estimator]\ndead_time_min_updates = 1.5",
+                "estimator.dead_time_min_updates"},
+        BadFile{R"(\[estimator\])", "[estimator]\ndead_time = \"yes\"", "estimator.dead_time"}));
 
 TEST(ControllerConfig, TheInertiaEstimatorIsOffByDefaultAndOnInTheShippedController) {
   EXPECT_FALSE(load_controller_config(kFixture).inertia.enabled);
   const ControllerConfig shipped = load_controller_config(kReference);
   EXPECT_TRUE(shipped.inertia.enabled);
   EXPECT_EQ(shipped.inertia.ratio_max, 1.0) << "never heavier than the model";
+}
+
+TEST(ControllerConfig, TheDeadTimeEstimatorIsOffByDefaultAndOnInTheShippedController) {
+  const ControllerConfig fixture = load_controller_config(kFixture);
+  EXPECT_FALSE(fixture.dead_time.enabled);
+  const ControllerConfig shipped = load_controller_config(kReference);
+  EXPECT_TRUE(shipped.dead_time.enabled);
+  EXPECT_EQ(shipped.dead_time.bandwidth_product, 1.45);
+  EXPECT_EQ(shipped.dead_time.min_updates, 200);
+  EXPECT_EQ(shipped.dead_time.initial_s, 0.0) << "no cap until the rig has shown its dead time";
 }
 
 TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {

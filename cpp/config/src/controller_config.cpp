@@ -101,6 +101,18 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
     in.*field = r.number_or(std::string("estimator.inertia_") + key, in.*field);
   }
   in.min_updates = r.integer_or("estimator.inertia_min_updates", in.min_updates);
+  DeadTimeEstimatorParameters& dt = c.dead_time;
+  dt.enabled = r.boolean_or("estimator.dead_time", dt.enabled);
+  using D = DeadTimeEstimatorParameters;
+  for (const auto& [key, field] :
+       {std::pair{"memory_s", &D::memory_s}, std::pair{"min_excitation", &D::min_excitation},
+        std::pair{"min_gain", &D::min_gain}, std::pair{"max_std_s", &D::max_std_s}, std::pair{"initial_s", &D::initial_s},
+        std::pair{"rise_time_constant_s", &D::rise_time_constant_s},
+        std::pair{"fall_time_constant_s", &D::fall_time_constant_s},
+        std::pair{"bandwidth_product", &D::bandwidth_product}}) {
+    dt.*field = r.number_or(std::string("estimator.dead_time_") + key, dt.*field);
+  }
+  dt.min_updates = r.integer_or("estimator.dead_time_min_updates", dt.min_updates);
 
   // Each fixed-surface law may have its own c; [surface].c is the default.
   const Eigen::Vector2d surface = r.vector<2>("surface.c");
@@ -152,6 +164,7 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
   check(r, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
   check(r, [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "estimator.pressure_filter"); });
   check(r, [&] { c.inertia.validate(); });
+  check(r, [&] { c.dead_time.validate(); });
   for (const std::string& law : law_names()) check(r, [&] { (void)make_law(c, law); });
   return c;
 }

@@ -41,9 +41,11 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       velocity_(config.velocity.tau_s, config.velocity.order, "estimator.velocity_filter"),
       pressure_p_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
       pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
-      inertia_(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m) {
+      inertia_(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m),
+      dead_time_(config.dead_time) {
   validate_loop_settings(settings, config.source);
   if (config_.inertia.enabled) apply_inertia_ratio(inertia_.ratio());
+  if (config_.dead_time.enabled) apply_dead_time(dead_time_.dead_time_s());
   status_.law = law_->name();
   status_.instance_id = instance_id;
   command_.instance_id = instance_id;
@@ -54,6 +56,11 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
 void ControlLoop::apply_inertia_ratio(double ratio) {
   model_.set_mass_kg(config_.model.mass_kg * ratio);
   status_.inertia_ratio = ratio;
+}
+
+void ControlLoop::apply_dead_time(double dead_time_s) {
+  status_.dead_time_s = dead_time_s;
+  law_->set_force_loop_bandwidth(dead_time_.force_loop_bandwidth());
 }
 
 void ControlLoop::set_reason(const char* format, ...) {
@@ -244,6 +251,8 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   }
   if (state_ != LoopState::kRunning) {
     clear_control_status();
+    dead_time_.restart();  // the command history is the running loop's
+    previous_acceleration_ = kNaN;
     answer(s, config_.safe_command_v);
     return;
   }
@@ -272,6 +281,12 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   status_.g = out.g;
   status_.u_unsaturated_v = out.u_unsaturated;
 
+  if (config_.dead_time.enabled && out.status == ControlStatus::kOk) {
+    // z: the jerk the rig made over the last step, the model's f taken out; w: the one this command makes.
+    const double z = (terms.output(2) - previous_acceleration_) / dt - terms.f;
+    apply_dead_time(dead_time_.update(z, out.g * out.u, dt));
+    previous_acceleration_ = terms.output(2);
+  }
   if (out.status != ControlStatus::kOk) {
     fault(FaultCode::kControlInvalid);
     set_reason("control invalid at seq %lld: %s (f = %.6g, g = %.6g)", static_cast<long long>(s.seq),

@@ -13,6 +13,7 @@
 
 #include "amsmc/core/adaptive_moving_smc.hpp"
 #include "amsmc/core/backstepping.hpp"
+#include "amsmc/core/dead_time_estimator.hpp"
 #include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/passivity_based_control.hpp"
 #include "amsmc/core/pneumatic_control_model.hpp"
@@ -58,6 +59,7 @@ struct ControllerConfig {
   PneumaticParameters model;
   VelocityEstimatorParameters velocity;
   InertiaEstimatorParameters inertia;  ///< [estimator] inertia_*: the model's mass online
+  DeadTimeEstimatorParameters dead_time;  ///< [estimator] dead_time_*: the loop's dead time online
   ClassicSmcParameters<3> smc;
   BoundaryLayerSmcParameters<3> smc_boundary;
   SuperTwistingParameters<3> super_twisting;

@@ -128,8 +128,11 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     const Eigen::Vector2d psi(out.s, out.s_dot);
     const double equivalent =
         -terms.f + reference(N) - SlidingSurface<N>::slope_term(c_hat_, e) - p_.integral_gain * e(0);
-    out = invert_affine(equivalent, theta_hat_.dot(psi), terms.g_positive, terms.g_negative, p_.common, out);
+    const double kp_cap = force_loop_cap();
+    out = invert_affine(equivalent, applied_gains(kp_cap).dot(psi), terms.g_positive, terms.g_negative, p_.common,
+                        out);
     if (out.status != ControlStatus::kOk || !(dt > 0.0)) return out;
+    const double kp_before = theta_hat_(0);
     if (p_.integral_gain > 0.0 && !out.saturated && std::isfinite(e(0))) {
       // Anti-windup: z is held while the output saturates, and |c_0 z| <= integral_limit.
       const double bound = p_.integral_limit / p_.integral_gain;
@@ -147,6 +150,8 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     } else if (p_.saturated_adaptation != SaturatedAdaptation::kFreeze && leaks()) {
       adapt(out.s, e, psi, dt, Gates::none());
     }
+    // Above the cap k_hat_p does not grow: the loop does not see it (no windup).
+    if (theta_hat_(0) > kp_cap && theta_hat_(0) > kp_before) theta_hat_(0) = std::max(kp_before, kp_cap);
     return out;
   }
 
@@ -161,7 +166,21 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
 
   [[nodiscard]] const char* name() const override { return "amsmc"; }
   [[nodiscard]] Slopes surface_slopes() const override { return c_hat_; }
-  [[nodiscard]] Eigen::Vector2d adaptive_gains() const override { return theta_hat_; }
+  /// The gains U uses: [min(k_hat_p, cap), k_hat_d] (set_force_loop_bandwidth).
+  [[nodiscard]] Eigen::Vector2d adaptive_gains() const override { return applied_gains(force_loop_cap()); }
+  /// The estimate behind them, uncapped.
+  [[nodiscard]] const Eigen::Vector2d& theta_hat() const { return theta_hat_; }
+  /// The inner force loop e^(n) = -(c_hat_{n-1} + k_p) e^(n-1) + ... has the gain
+  /// w_F = c_hat_{n-1} + k_p; a dead time T costs it w_F T of phase at crossover.
+  /// From the next step on, U uses min(k_hat_p, per_s - c_hat_{n-1}), and never less
+  /// than theta_min; k_hat_p itself is kept, and does not grow while above the cap,
+  /// so lifting the cap restores the adapted gain (README, "Where the paper is
+  /// loose"). +inf (the default): no cap. It is the loop's, not the law's, so
+  /// reset() keeps it.
+  void set_force_loop_bandwidth(double per_s) override {
+    force_loop_bandwidth_ = std::isnan(per_s) ? std::numeric_limits<double>::infinity() : per_s;
+  }
+  [[nodiscard]] double force_loop_bandwidth() const { return force_loop_bandwidth_; }
   [[nodiscard]] const Parameters& parameters() const { return p_; }
   /// z = int e dt of the integral term (0 when it is off).
   [[nodiscard]] double error_integral() const { return integral_; }
@@ -317,7 +336,15 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   FilteredDifferentiator s_dot_;
   DampedSurfaceSet damped_;  // used with SurfaceSet::kDamped (n = 3) only
   Slopes c_hat_;
+  [[nodiscard]] double force_loop_cap() const {
+    return std::max(p_.theta_min(0), force_loop_bandwidth_ - c_hat_(N - 2));
+  }
+  [[nodiscard]] Eigen::Vector2d applied_gains(double kp_cap) const {
+    return {std::min(theta_hat_(0), kp_cap), theta_hat_(1)};
+  }
+
   Eigen::Vector2d theta_hat_;
+  double force_loop_bandwidth_ = std::numeric_limits<double>::infinity();
   double integral_ = 0.0;
 };
 

@@ -73,6 +73,10 @@ class ControlLaw {
   [[nodiscard]] virtual Eigen::Vector2d adaptive_gains() const {
     return Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
   }
+  /// The largest gain (1/s) the inner force loop may have with the loop's dead
+  /// time (DeadTimeEstimator::force_loop_bandwidth; +inf: no cap). A law that
+  /// can keep to it does; the default ignores it.
+  virtual void set_force_loop_bandwidth(double /*per_s*/) {}
 
   /// e^(i) = y^(i) - y_d^(i), i = 0..N-1 (eq. 2).
   [[nodiscard]] static Errors tracking_errors(const AffineTerms<N>& terms, const Reference<N>& reference) {

@@ -30,6 +30,7 @@
 //    channels (on_foreign_source): counted, and a FAULT whatever the state: two
 //    controllers answering one valve is never safe.
 
+#include <limits>
 #include <memory>
 
 #include "amsmc/config/process_config.hpp"
@@ -82,6 +83,8 @@ class ControlLoop {
   void clear_control_status();
   /// The model's mass from here on: model.mass_kg times the inertia estimator's ratio.
   void apply_inertia_ratio(double ratio);
+  /// The loop's dead time from here on: into the status, and the law's force-loop cap.
+  void apply_dead_time(double dead_time_s);
 
   ControllerConfig config_;
   LoopSettings settings_;
@@ -90,6 +93,8 @@ class ControlLoop {
   FilteredDifferentiator velocity_;
   FirstOrderLowPass pressure_p_, pressure_n_;
   InertiaEstimator inertia_;
+  DeadTimeEstimator dead_time_;
+  double previous_acceleration_ = std::numeric_limits<double>::quiet_NaN();  // the model's e'' + y_d'' of the last running step (NaN: none)
 
   LoopState state_ = LoopState::kIdle;
   Command command_;
