@@ -15,6 +15,7 @@ file                      content                                      paper
 ``surface_slopes.png``    ĉ1 (1/s^2) and ĉ2 (1/s)                       13
 ``sliding_surface.png``   S (m/s^2)                                     14
 ``inertia.png``           the model's mass ratio λ (inertia estimator)  -
+``dead_time.png``         the loop's dead time T (dead-time estimator)  -
 ``overview.png``          all of the above on one page
 ========================  ===========================================  ============
 
@@ -42,7 +43,7 @@ __all__ = ["CAMPAIGN_FIGURES", "COMPARISON_FIGURES", "RUN_FIGURES", "plot_campai
 
 #: The files :func:`plot_run` writes, without ``.png``.
 RUN_FIGURES = ("position", "error", "control", "pressures", "adaptive_gains", "surface_slopes", "sliding_surface",
-               "inertia", "overview")
+               "inertia", "dead_time", "overview")
 #: The files :func:`plot_comparison` writes, without ``.png``.
 COMPARISON_FIGURES = ("comparison_signals", "comparison_table1")
 
@@ -103,6 +104,13 @@ def _draw(ax, run: RunArrays, quantity: str, *, second=None) -> None:
             ax.set_ylim(0.0, max(1.1, float(np.nanmax(run.inertia_ratio)) * 1.05))
         else:
             _no_data(ax, "no inertia ratio logged")
+    elif quantity == "dead_time":
+        ax.set_ylabel("dead time $T$ (ms)")
+        if np.any(np.isfinite(run.dead_time_s)):
+            ax.plot(t, 1e3 * run.dead_time_s, "C9", lw=0.9)
+            ax.set_ylim(bottom=0.0)
+        else:
+            _no_data(ax, "no dead time logged")
     elif quantity in ("pressures", "adaptive_gains", "surface_slopes"):
         if quantity == "pressures":
             pairs = [(run.p_p_pa / 1e5, "$p_P$ (bar abs.)", "C0"), (run.p_n_pa / 1e5, "$p_N$ (bar abs.)", "C1")]
@@ -134,6 +142,8 @@ _SINGLE = {
     "control": ("control", "control input (paper Figs. 4, 9)"),
     "sliding_surface": ("s", "sliding surface S (paper Fig. 14)"),
     "inertia": ("inertia", "the control model's mass over model.mass_kg (inertia estimator; 1 without it)"),
+    "dead_time": ("dead_time", "the loop's dead time the force-loop gain is capped with (dead-time estimator; "
+                               "0: no cap)"),
 }
 _PAIRS = {
     "pressures": ("pressures", "chamber pressures (paper Figs. 5-6, 10-11)"),
