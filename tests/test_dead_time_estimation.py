@@ -82,7 +82,7 @@ def test_the_status_reports_the_rigs_dead_time(
     c2 = np.asarray(status["c_hat"])[1:, 1]
     previous = dead[:-1]
     running = np.isfinite(kp) & (previous > 0.0)
-    cap = 1.45 / previous[running] - c2[running]  # bandwidth_product of config/reference_controller.toml
+    cap = 1.3 / previous[running] - c2[running]  # bandwidth_product of config/reference_controller.toml
     assert running.sum() > 10_000, "the cap is in force for most of the run"
     assert np.all(kp[running] <= np.maximum(cap, 0.0) + 1e-9)
     assert kp[-1] < 0.9 * 109.6, "the cap is active on this rig"
@@ -109,7 +109,7 @@ def test_on_the_paper_rig_the_estimate_is_the_hold_and_the_low_pass(repo_dir, sh
 
 def test_on_the_paper_rig_the_cap_never_bites(repo_dir, shipped_controller, build_dir):
     # With the shipped settings the run is the run without the estimator, step for step
-    # (and were the estimate used, 1.45 / 3.5 ms = 414 1/s is far above c_2 + k_p ~ 184).
+    # (and were the estimate used, 1.3 / 3.5 ms = 371 1/s is far above c_2 + k_p ~ 184).
     on = paper_run(repo_dir, shipped_controller)
     off = paper_run(repo_dir, without_estimator(shipped_controller))
     np.testing.assert_array_equal(np.asarray(on["u_v"]), np.asarray(off["u_v"]))

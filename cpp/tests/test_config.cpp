@@ -120,7 +120,7 @@ TEST(ControllerConfig, TheDeadTimeEstimatorIsOffByDefaultAndOnInTheShippedContro
   EXPECT_FALSE(fixture.dead_time.enabled);
   const ControllerConfig shipped = load_controller_config(kReference);
   EXPECT_TRUE(shipped.dead_time.enabled);
-  EXPECT_EQ(shipped.dead_time.bandwidth_product, 1.45);
+  EXPECT_EQ(shipped.dead_time.bandwidth_product, 1.3);
   EXPECT_EQ(shipped.dead_time.min_updates, 200);
   EXPECT_EQ(shipped.dead_time.initial_s, 0.0) << "no cap until the rig has shown its dead time";
 }
