@@ -1,6 +1,9 @@
 // make bench: one control step per law on the pneumatic model (n = 3), i.e.
 // what the loop does per sample besides I/O: velocity estimate, reference
-// evaluation, f and g from the model, and the law with its adaptation.
+// evaluation, f and g from the model, and the law with its adaptation. The two
+// estimators the shipped controller adds per sample (inertia, dead time) are
+// measured on their own beside them, so that their share of a step is a ratio
+// of medians of one run.
 //
 // Besides Google Benchmark's table it prints one line per law,
 //   bench: <law>_step_median <value> us
@@ -8,11 +11,14 @@
 
 #include <benchmark/benchmark.h>
 
+#include <cmath>
 #include <cstdio>
 #include <string>
 #include <vector>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/core/dead_time_estimator.hpp"
+#include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
 
 #ifndef AMSMC_SOURCE_DIR
@@ -79,6 +85,29 @@ void msd_amsmc_step(benchmark::State& state) {
   }
 }
 
+// One update each, on signals that keep them fitting (excited, no gate closed).
+void dead_time_update(benchmark::State& state) {
+  amsmc::DeadTimeEstimator est(reference_config().dead_time);
+  double t = 0.0, w_late = 0.0;
+  for (auto _ : state) {
+    t += 1.0e-3;
+    const double w = 300.0 * std::sin(2.0 * M_PI * 3.0 * t) + 150.0 * std::sin(2.0 * M_PI * 17.0 * t);
+    benchmark::DoNotOptimize(est.update(w_late, w, 1.0e-3));
+    w_late = w;
+  }
+}
+
+void inertia_update(benchmark::State& state) {
+  const amsmc::ControllerConfig& config = reference_config();
+  amsmc::InertiaEstimator est(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m);
+  double t = 0.0;
+  for (auto _ : state) {
+    t += 1.0e-3;
+    const double y = 0.1 * std::sin(2.0 * M_PI * 0.8 * t), v = 0.1 * 2.0 * M_PI * 0.8 * std::cos(2.0 * M_PI * 0.8 * t);
+    benchmark::DoNotOptimize(est.update(-17.0 * 25.3 * y + 100.0 * v, y, v, 1.0e-3));
+  }
+}
+
 class BenchLineReporter : public benchmark::ConsoleReporter {
  public:
   BenchLineReporter() : ConsoleReporter(OO_Tabular) {}
@@ -111,6 +140,8 @@ int main(int argc, char** argv) {
     benchmark::RegisterBenchmark(law.c_str(), pneumatic_step, law)->Repetitions(15)->ReportAggregatesOnly(true);
   }
   benchmark::RegisterBenchmark("amsmc_msd", msd_amsmc_step)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("dead_time_estimator", dead_time_update)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("inertia_estimator", inertia_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::Initialize(&argc, argv);
   BenchLineReporter reporter;
   benchmark::RunSpecifiedBenchmarks(&reporter);
