@@ -91,10 +91,12 @@ void dead_time_update(benchmark::State& state) {
   double t = 0.0, w_late = 0.0;
   for (auto _ : state) {
     t += 1.0e-3;
-    const double w = 300.0 * std::sin(2.0 * M_PI * 3.0 * t) + 150.0 * std::sin(2.0 * M_PI * 17.0 * t);
+    // The 170 Hz part keeps the command's steps above min_excitation, so every update fits.
+    const double w = 300.0 * std::sin(2.0 * M_PI * 3.0 * t) + 100.0 * std::sin(2.0 * M_PI * 170.0 * t);
     benchmark::DoNotOptimize(est.update(w_late, w, 1.0e-3));
     w_late = w;
   }
+  state.counters["fits_per_update"] = static_cast<double>(est.updates()) / static_cast<double>(state.iterations());
 }
 
 void inertia_update(benchmark::State& state) {
