@@ -107,8 +107,12 @@ def _draw(ax, run: RunArrays, quantity: str, *, second=None) -> None:
     elif quantity == "dead_time":
         ax.set_ylabel("dead time $T$ (ms)")
         if np.any(np.isfinite(run.dead_time_s)):
-            ax.plot(t, 1e3 * run.dead_time_s, "C9", lw=0.9)
-            ax.set_ylim(bottom=0.0)
+            ms = 1e3 * run.dead_time_s
+            ax.plot(t, ms, "C9", lw=0.9)
+            # 0 (no cap) must not hide under the axis: room below it and at least 15 ms above.
+            ax.set_ylim(-0.5, max(15.0, 1.1 * float(np.nanmax(ms))))
+            if not np.any(ms > 0.0):
+                _no_data(ax, "estimate never trusted in this run: no cap")
         else:
             _no_data(ax, "no dead time logged")
     elif quantity in ("pressures", "adaptive_gains", "surface_slopes"):
