@@ -49,9 +49,12 @@
 // up (`rise_time_constant_s`: a longer dead time is the unstable case) and slow
 // down (`fall_time_constant_s`), and starts at `initial_s`.
 //
-// The bandwidth. force_loop_bandwidth() = (pi/2 - phase margin) / T, +inf
-// before the estimate is trusted. A law caps its own inner-loop gain with it
-// (AMSMC: k_p <= bandwidth - c_2, ControlLaw::set_force_loop_bandwidth).
+// The bandwidth. force_loop_bandwidth() = bandwidth_product / T, +inf while the
+// applied T is 0. A law caps its own inner-loop gain with it (AMSMC: k_p <=
+// bandwidth - c_2, ControlLaw::set_force_loop_bandwidth). The ideal integrator
+// above would give bandwidth_product = pi/2 - margin; the real loop is not only
+// w_F / s and the centroid is not the phase a lag costs at crossover
+// (w tau > atan(w tau)), so it is set from campaigns (README; 1.3 as shipped).
 //
 // No clock, no allocation: the caller passes dt.
 
@@ -69,7 +72,7 @@ struct DeadTimeEstimatorParameters {
   bool enabled = false;
   double memory_s = 10.0;                ///< RLS forgetting time constant
   double min_excitation = 20.0;          ///< m/s^3: RMS of w's steps over the J lags below this: no update
-  double min_gain = 0.3;                 ///< sum h+ below this: the estimate is not trusted
+  double min_gain = 0.3;                 ///< sum h below this: the estimate is not trusted
   int min_updates = 1000;                ///< excited samples before the estimate is trusted
   double max_std_s = 5.0e-4;             ///< s: and only while the centroid's std is at most this
   double initial_s = 0.0;                ///< the applied dead time until then (0: no cap)
@@ -129,7 +132,7 @@ class DeadTimeEstimator {
       restart();  // a hole in the history: the regressor would be wrong for J samples
       return applied_s_;
     }
-    // history_(j - 1) = w_{k-j}: the commands before this one.
+    // history_(j - 1) = w_{k-j} - w_{k-j-1}: the steps of the commands before this one.
     // Both sides differenced (the same LTI filter on both keeps h): what the model
     // gets wrong slowly (phi off by 15 %, friction, a load) is gone from the fit.
     const bool have_previous = filled_ > 0;
