@@ -63,6 +63,7 @@
 #include <cmath>
 #include <limits>
 
+#include "amsmc/core/recursive_least_squares.hpp"
 #include "amsmc/core/require.hpp"
 
 namespace amsmc {
@@ -108,8 +109,6 @@ class DeadTimeEstimator {
   void reset() {
     h_.setZero();
     cov_ = Matrix::Identity() * kPriorVariance;
-    history_.setZero();
-    filled_ = 0;
     updates_ = 0;
     residual_var_ = 0.0;
     std_s_ = std::numeric_limits<double>::infinity();
@@ -141,14 +140,19 @@ class DeadTimeEstimator {
     previous_w_ = w;
     // Excited: the command steps in the window have an RMS of min_excitation or more
     // (a test on the regressor only, so it cannot bias the fit).
-    if (filled_ > kLags && history_.norm() >= p_.min_excitation * std::sqrt(double(kLags))) fit(dz, dt);
+    // The centroid changes only with the fit: it is recomputed after one, not every sample.
+    if (filled_ > kLags && history_.norm() >= p_.min_excitation * std::sqrt(double(kLags))) {
+      rls_update<kLags>(h_, cov_, history_, dz, std::exp(-dt / p_.memory_s), Vector::Constant(kPriorVariance),
+                        residual_var_);
+      ++updates_;
+      centroid(dt);
+    }
     if (have_previous) {
       for (int j = kLags - 1; j > 0; --j) history_(j) = history_(j - 1);
       history_(0) = dw;
     }
     filled_ = std::min(filled_ + 1, kLags + 1);
 
-    centroid(dt);
     if (trusted()) {
       const double tau = estimate_s_ > applied_s_ ? p_.rise_time_constant_s : p_.fall_time_constant_s;
       applied_s_ += (1.0 - std::exp(-dt / tau)) * (estimate_s_ - applied_s_);
@@ -158,7 +162,7 @@ class DeadTimeEstimator {
 
   /// The dead time the loop uses (s): initial_s until the estimate is trusted.
   [[nodiscard]] double dead_time_s() const { return applied_s_; }
-  /// The newest centroid of h (s); NaN before the first sample.
+  /// The centroid of h after the newest fit (s); NaN before the first.
   [[nodiscard]] double estimate_s() const { return estimate_s_; }
   /// m_0 = sum_j h_j: the valve's gain against the model's.
   [[nodiscard]] double gain() const { return h_.sum(); }
@@ -178,23 +182,6 @@ class DeadTimeEstimator {
   }
 
  private:
-  void fit(double z, double dt) {
-    const double forget = std::exp(-dt / p_.memory_s);
-    const Vector pw = cov_ * history_;
-    const Vector k = pw / (forget + history_.dot(pw));
-    const double residual = z - history_.dot(h_);
-    h_ += k * residual;
-    // The residuals' variance over the same memory: it scales P into h's covariance.
-    residual_var_ += (1.0 - forget) * (residual * residual - residual_var_);
-    cov_ = (cov_ - k * pw.transpose()) / forget;
-    cov_ = 0.5 * (cov_ + cov_.transpose());
-    // Bounded covariance: scaled back whenever an axis would exceed the prior,
-    // so that a long spell of one-sided excitation cannot wind it up.
-    const double excess = cov_.diagonal().maxCoeff() / kPriorVariance;
-    if (excess > 1.0) cov_ /= excess;
-    ++updates_;
-  }
-
   /// estimate_s_ and std_s_ from h and its covariance.
   void centroid(double dt) {
     const Vector lags = Vector::LinSpaced(kLags, 1.0, kLags);

@@ -42,6 +42,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "amsmc/core/recursive_least_squares.hpp"
 #include "amsmc/core/require.hpp"
 
 namespace amsmc {
@@ -137,17 +138,7 @@ class InertiaEstimator {
 
     if (std::abs(a) >= p_.min_acceleration_m_s2 && std::abs(v) >= p_.min_speed_m_s) {
       const Vector4 phi(a, v, gs_(1), 1.0);
-      const double forget = std::exp(-dt / p_.memory_s);
-      const Vector4 k = cov_ * phi / (forget + phi.dot(cov_ * phi));
-      const double residual = gf_(1) - phi.dot(theta_);
-      theta_ += k * residual;
-      // The residual's variance, over the same memory: it scales P into the estimate's covariance.
-      residual_var_ += (1.0 - forget) * (residual * residual - residual_var_);
-      cov_ = (cov_ - k * phi.transpose() * cov_) / forget;
-      cov_ = 0.5 * (cov_ + cov_.transpose());
-      // Bounded covariance: scaled back whenever an axis would exceed the prior.
-      const double excess = (cov_.diagonal().array() / p0_.diagonal().array()).maxCoeff();
-      if (excess > 1.0) cov_ /= excess;
+      rls_update<4>(theta_, cov_, phi, gf_(1), std::exp(-dt / p_.memory_s), p0_.diagonal(), residual_var_);
       ++updates_;
     }
     if (updates_ >= p_.min_updates && mass_std_kg() <= p_.max_relative_std * model_mass_kg_) {
