@@ -99,11 +99,16 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"pybench tune: --trials must be >= 1 and --set-size >= 0, got {args.trials} and {args.set_size}",
               file=sys.stderr)
         return 2
+    if args.finalists < 0 or args.validation_draws < 1:
+        print(f"pybench tune: --finalists must be >= 0 and --validation-draws >= 1, got {args.finalists} and "
+              f"{args.validation_draws}", file=sys.stderr)
+        return 2
     try:
         scenario = load_scenario(args.scenario)
         tune(scenario, args.out, laws=tuple(args.law or LAWS), trials=args.trials, set_size=args.set_size,
              robustness=args.robustness, seed=args.seed, workers=args.workers, address=args.address,
-             progress=not args.no_progress)
+             progress=not args.no_progress, finalists_k=args.finalists, validation_draws=args.validation_draws,
+             resume=args.resume)
     except (ScenarioError, CampaignError) as error:
         print(f"pybench tune: {error}", file=sys.stderr)
         return 2
@@ -214,6 +219,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set-size", type=int, default=48, help="draws of the robustness campaign besides the nominal run")
     p.add_argument("--robustness", help="the campaign the set's draws come from (default campaigns/robustness.toml)")
     p.add_argument("--seed", type=int, default=2026, help="the TPE sampler's seed")
+    p.add_argument("--finalists", type=int, default=5,
+                   help="each law's best qualified trials that run the validation draws (default 5; 0 = no validation)")
+    p.add_argument("--validation-draws", type=int, default=1000,
+                   help="draws of the robustness campaign, from 2000 on, each finalist must hold (default 1000)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the trials already in DIR/trials.jsonl and validation.jsonl, run only the rest")
     p.add_argument("--workers", type=int, help="local Ray CPUs (default: every core)")
     p.add_argument("--address", help="an existing Ray cluster")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

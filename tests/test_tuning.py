@@ -1,7 +1,8 @@
 """The tuner (pybench.campaign.tuning): its cost on hand-made runs, the Pareto front
 against a brute-force reference, search spaces that only ever give controller files
-the real loop accepts, the warm start at the shipped gains, and a smoke-sized study
-on Ray that writes every trial."""
+the real loop accepts, the warm start at the shipped gains, the finalists' validation
+rule, and a smoke-sized study on Ray that writes every trial, validates its finalists
+on runs checked one by one against the engine, and resumes exactly."""
 
 from __future__ import annotations
 
@@ -12,8 +13,9 @@ import random
 import numpy as np
 import pytest
 
-from pybench.campaign.tuning import (DISQUALIFIED, SPACES, apply_values, cost, front_basis, pareto_front,
-                                     set_values, shipped_params, tune, values_of)
+from pybench.campaign.tuning import (DISQUALIFIED, SPACES, VALIDATION_FIRST_DRAW, apply_values, choose, cost,
+                                     finalists, front_basis, pareto_front, set_values, shipped_params, tune,
+                                     values_of)
 from pybench.scenario import LAWS, load_scenario
 
 GOOD = {"outcome": "ok", "max_dynamic_error_mm": 0.7, "mean_static_error_mm": 0.2, "chatter_hf_rms_v": 0.1}
@@ -59,6 +61,35 @@ def test_a_law_without_a_qualified_trial_draws_its_front_from_the_least_losing_o
     rows.append(trial(4, 0, 3.0))
     basis, how = front_basis(rows)
     assert [r["trial"] for r in basis] == [4] and how == "qualified trials"
+
+
+def _row(n, set_cost, qualified=True, validation=None):
+    row = {"trial": n, "cost": set_cost, "qualified": qualified}
+    if validation is not None:
+        losses, v_cost = validation
+        row["validation"] = {"qualified": losses == 0, "losses": losses, "errors": 0, "cost": v_cost}
+    return row
+
+
+def test_finalists_are_the_best_qualified_trials_by_the_set_cost():
+    rows = [_row(0, 9.0), _row(1, 5.0, qualified=False), _row(2, 7.0), _row(3, 6.0), _row(4, 7.0)]
+    assert [r["trial"] for r in finalists(rows, 3)] == [3, 2, 4]  # a tie goes to the earlier trial
+    assert [r["trial"] for r in finalists(rows, 10)] == [3, 2, 4, 0] and finalists(rows, 0) == []
+
+
+def test_the_choice_is_the_held_finalist_with_the_lowest_validation_cost():
+    # Without validation: the lowest set J among the qualified trials.
+    assert choose([_row(0, 9.0), _row(1, 5.0, qualified=False), _row(2, 7.0)]) == (_row(2, 7.0), None)
+    assert choose([_row(0, 1e3, qualified=False)]) == (None, None)
+    # The set's best lost a validation draw: out, although its validation J is the lowest.
+    rows = [_row(0, 6.0, validation=(1, 5.0)), _row(1, 6.5, validation=(0, 7.5)), _row(2, 7.0, validation=(0, 7.2)),
+            _row(3, 8.0)]
+    chosen, validated = choose(rows)
+    assert chosen["trial"] == 2 and validated is True
+    # No finalist held: the fewest validation losses, then the lowest set J, flagged.
+    rows = [_row(0, 6.0, validation=(3, 1e3)), _row(1, 6.5, validation=(1, 1e3)), _row(2, 6.2, validation=(1, 1e3))]
+    chosen, validated = choose(rows)
+    assert chosen["trial"] == 2 and validated is False
 
 
 def test_the_pareto_front_is_the_non_dominated_set():
@@ -137,8 +168,9 @@ def ray_session(build_dir):
 def test_a_smoke_study_scores_every_trial_over_the_set_and_writes_them(ray_session, repo_dir, tmp_path):
     scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml", duration_s=3.0)
     seen = []
-    summary = tune(scenario, tmp_path, laws=("super-twisting",), trials=3, set_size=2,
-                   robustness=repo_dir / "campaigns" / "smoke.toml", progress=False, on_trial=seen.append)
+    smoke = repo_dir / "campaigns" / "smoke.toml"
+    summary = tune(scenario, tmp_path, laws=("super-twisting",), trials=3, set_size=2, robustness=smoke,
+                   progress=False, on_trial=seen.append, finalists_k=2, validation_draws=3)
     lines = [json.loads(line) for line in (tmp_path / "trials.jsonl").read_text().splitlines()]
     assert [r["trial"] for r in lines] == [0, 1, 2] == [r["trial"] for r in seen]
     assert all(len(r["runs"]) == 3 for r in lines), "the nominal run and 2 draws"
@@ -153,9 +185,74 @@ def test_a_smoke_study_scores_every_trial_over_the_set_and_writes_them(ray_sessi
     written = json.loads((tmp_path / "tuning.json").read_text())
     assert len(written["all"]["super-twisting"]) == 3 and len(written["set"]) == 3
     assert (tmp_path / "pareto.json").exists() and (tmp_path / "pareto.png").exists()
+    # The finalists: the 2 best qualified trials, each over the 3 validation draws; every
+    # validation run is the engine's own run of that draw with that trial's file.
+    validations = [json.loads(line) for line in (tmp_path / "validation.jsonl").read_text().splitlines()]
+    assert [v["trial"] for v in validations] == [r["trial"] for r in finalists(lines, 2)]
+    from pybench.campaign.campaigns import load_campaign, run_member
+
+    campaign = load_campaign(smoke)
+    for v in validations:
+        runs = v["validation"]["runs"]
+        assert [r["member"] for r in runs] == [f"draw {VALIDATION_FIRST_DRAW + i}" for i in range(3)]
+        text = apply_values(scenario.controller_path.read_text(), lines[v["trial"]]["values"])
+        for i, r in enumerate(runs):
+            if r["outcome"] == "skipped":
+                continue
+            own = run_member(campaign.scenario(VALIDATION_FIRST_DRAW + i, "super-twisting"), campaign.outcome, text)
+            assert r["outcome"] == own["outcome"]
+            assert r["max_dynamic_error_mm"] == pytest.approx(own["max_dynamic_error_mm"], rel=1e-9)
+        assert v["validation"]["cost"] == pytest.approx(cost(runs)["cost"])
     if summary["best"]:
         best = summary["best"]["super-twisting"]
-        assert best["cost"] == min(r["cost"] for r in lines if r["qualified"])
+        by_trial = {v["trial"]: v["validation"] for v in validations}
+        chosen, validated = choose([{**r, **({"validation": by_trial[r["trial"]]} if r["trial"] in by_trial else {})}
+                                    for r in lines])
+        assert best["trial"] == chosen["trial"] and best["validated"] is validated
         assert (tmp_path / "super-twisting.toml").exists()
         front = json.loads((tmp_path / "pareto.json").read_text())["fronts"]["super-twisting"]
         assert front and all(math.isfinite(f["p95_dynamic_mm"]) for f in front)
+
+    # --resume: the 3 recorded trials are replayed, not run; the study goes on to a 4th
+    # exactly as one that never stopped would (checked against a fresh 4-trial study).
+    before = (tmp_path / "trials.jsonl").read_text()
+    tune(scenario, tmp_path, laws=("super-twisting",), trials=4, set_size=2, robustness=smoke, progress=False,
+         finalists_k=2, validation_draws=3, resume=True)
+    after = (tmp_path / "trials.jsonl").read_text()
+    assert after.startswith(before) and len(after.splitlines()) == 4
+    fresh = tmp_path / "fresh"
+    tune(scenario, fresh, laws=("super-twisting",), trials=4, set_size=2, robustness=smoke, progress=False,
+         finalists_k=2, validation_draws=3)
+    resumed, straight = (json.loads((d / "tuning.json").read_text()) for d in (tmp_path, fresh))
+    assert [r["params"] for r in resumed["all"]["super-twisting"]] == \
+        [r["params"] for r in straight["all"]["super-twisting"]]
+    for best in (resumed["best"], straight["best"]):  # the one figure that is a wall time
+        best["super-twisting"].get("validation", {}).pop("wall_s", None)
+    assert resumed["best"] == straight["best"]
+
+
+def test_a_resumed_study_that_diverges_from_its_record_is_refused(ray_session, repo_dir, tmp_path):
+    from pybench.campaign.campaigns import CampaignError
+
+    scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml", duration_s=1.0)
+    smoke = repo_dir / "campaigns" / "smoke.toml"
+    tune(scenario, tmp_path, laws=("smc",), trials=1, set_size=0, robustness=smoke, progress=False, finalists_k=0)
+    row = json.loads((tmp_path / "trials.jsonl").read_text())
+    row["params"]["eta"] = row["params"]["eta"] * 2.0
+    (tmp_path / "trials.jsonl").write_text(json.dumps(row) + "\n")
+    with pytest.raises(CampaignError, match=r"smc trial 0 was recorded with .*cannot be resumed"):
+        tune(scenario, tmp_path, laws=("smc",), trials=2, set_size=0, robustness=smoke, progress=False,
+             finalists_k=0, resume=True)
+
+
+@pytest.mark.parametrize("flags, named", [(["--finalists", "-1"], "--finalists must be >= 0"),
+                                          (["--validation-draws", "0"], "--validation-draws >= 1, got 5 and 0"),
+                                          (["--set-size", "1001"], "--set-size 1001 would reach the validation draws")])
+def test_the_command_refuses_a_bad_validation_before_it_starts(flags, named, repo_dir, tmp_path, capsys):
+    from pybench.cli import main
+
+    out = tmp_path / "out"
+    assert main(["tune", str(repo_dir / "scenarios" / "paper_like.toml"), "--out", str(out), "--no-progress",
+                 *flags]) == 2
+    assert named in capsys.readouterr().err
+    assert not (out / "trials.jsonl").exists(), "refused before anything ran"

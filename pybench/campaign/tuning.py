@@ -39,6 +39,21 @@ law; it is the one of the grid tuning before, with p95 over the set in place of
 a single run, and the delay margin is now a part of the set (about a quarter
 of its draws are 3 samples late).
 
+**The finalists' validation.** Forty-nine runs cannot see a loss rate of 1-2 %,
+and that is the rate a campaign of 1000 draws counts (the first retune with
+both estimators chose a trial that held its 49 runs and lost 17 of 1000). So
+after a law's study, its ``--finalists`` (5) best qualified trials by J each run
+``--validation-draws`` (1000) further draws of the same campaign, the draws
+``VALIDATION_FIRST_DRAW`` (2000) on: neither the set's nor the campaign's own
+0-999, so a campaign afterwards is still a held-out check. A finalist with any
+loss of loop or error there is out (it stops at the first losing chunk of
+``VALIDATION_CHUNK`` runs). The chosen trial is the held finalist with the
+lowest J over its validation runs: the same J, on a thousand runs instead of 49.
+If no finalist holds, the law keeps the one with the fewest validation losses
+(then the lowest set J), and ``tuning.json`` and the printout say it is not
+validated. ``--finalists 0`` switches the stage off (the choice is then the
+lowest set J, as before).
+
 Outputs in ``DIR``: ``trials.jsonl`` (one line per trial as it finishes),
 ``tuning.json`` (every trial: its parameters, the controller values, the set's
 figures, qualified or not, the cost; the best per law), ``pareto.json`` and
@@ -62,11 +77,13 @@ import numpy as np
 
 from pybench.scenario import LAWS, Scenario
 
-__all__ = ["DISQUALIFIED", "apply_values", "SPACES", "RobustnessSet", "cost", "pareto_front", "set_values", "shipped_params",
+__all__ = ["DISQUALIFIED", "apply_values", "SPACES", "RobustnessSet", "choose", "cost", "finalists", "pareto_front", "set_values", "shipped_params",
            "suggest", "tune", "values_of"]
 
 DISQUALIFIED = 1.0e3  # the score TPE gets for a trial that lost the loop somewhere in the set
 SET_FIRST_DRAW = 1000  # the set's draws: past the robustness campaign's own 1000
+VALIDATION_FIRST_DRAW = 2000  # the finalists' validation draws: past the set's
+VALIDATION_CHUNK = 40  # validation runs dispatched together (a finalist stops after a losing chunk)
 TABLES = {"smc": "smc", "smc-boundary": "smc_boundary", "super-twisting": "super_twisting", "amsmc": "amsmc",
           "backstepping": "backstepping", "passivity": "passivity"}
 
@@ -362,7 +379,8 @@ def _run_member_task(scenario: Scenario, outcome: Mapping[str, float], text: str
 CHUNK = 8  # runs of the set dispatched together; a trial stops after a chunk that lost the loop
 
 
-def _race(ray, task, scenarios: list, outcome: Mapping[str, float], text: str) -> list[dict]:
+def _race(ray, task, scenarios: list, outcome: Mapping[str, float], text: str, chunk: int = CHUNK,
+          on_chunk: Callable[[int], None] | None = None) -> list[dict]:
     """The set's runs in its fixed order, a chunk at a time; after a chunk with a loss of
     loop or an error the rest are ``skipped`` (the trial is disqualified already). The
     order is fixed, so which runs a trial ran, and its score, do not depend on timing."""
@@ -375,8 +393,10 @@ def _race(ray, task, scenarios: list, outcome: Mapping[str, float], text: str) -
             return {"outcome": "error", "error": f"{type(error).__name__}: {str(error).strip()[:200]}"}
 
     runs: list[dict] = []
-    for i in range(0, len(scenarios), CHUNK):
-        runs += [result(ref) for ref in [task.remote(s, outcome, text) for s in scenarios[i:i + CHUNK]]]
+    for i in range(0, len(scenarios), chunk):
+        runs += [result(ref) for ref in [task.remote(s, outcome, text) for s in scenarios[i:i + chunk]]]
+        if on_chunk is not None:
+            on_chunk(len(scenarios[i:i + chunk]))
         if any(r["outcome"] in ("loss_of_loop", "error") for r in runs):
             runs += [{"outcome": "skipped"} for _ in scenarios[len(runs):]]
             break
@@ -387,11 +407,58 @@ KEPT = ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v", "cha
         "saturated_fraction", "outcome", "reasons", "error")
 
 
+def finalists(rows: list[dict], k: int) -> list[dict]:
+    """A law's ``k`` best qualified trials by the set's J (ties by trial number)."""
+    return sorted((r for r in rows if r["qualified"]), key=lambda r: (r["cost"], r["trial"]))[:max(k, 0)]
+
+
+def choose(rows: list[dict]) -> tuple[dict | None, bool | None]:
+    """A law's chosen trial and whether it is validated.
+
+    Without a validation stage (no row has ``validation``): the lowest set J among
+    the qualified trials, and ``None``. With it: the held finalist with the lowest
+    validation J (``True``); when no finalist held, the one with the fewest
+    validation losses and errors, then the lowest set J (``False``)."""
+    validated = [r for r in rows if "validation" in r]
+    if not validated:
+        qualified = [r for r in rows if r["qualified"]]
+        return (min(qualified, key=lambda r: (r["cost"], r["trial"])) if qualified else None), None
+    held = [r for r in validated if r["validation"]["qualified"]]
+    if held:
+        return min(held, key=lambda r: (r["validation"]["cost"], r["trial"])), True
+    return min(validated, key=lambda r: (r["validation"]["losses"] + r["validation"]["errors"], r["cost"],
+                                         r["trial"])), False
+
+
+def _replayed(path: Path) -> dict[str, dict[int, dict]]:
+    """``--resume``: the finished trials of ``trials.jsonl`` and ``validation.jsonl``, by law and trial."""
+    done: dict[str, dict[int, dict]] = {}
+    if (path / "trials.jsonl").exists():
+        for line in (path / "trials.jsonl").read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                done.setdefault(row["law"], {})[row["trial"]] = row
+    if (path / "validation.jsonl").exists():
+        for line in (path / "validation.jsonl").read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                if row["trial"] in done.get(row["law"], {}):
+                    done[row["law"]][row["trial"]]["validation"] = row["validation"]
+    return done
+
+
 def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, set_size: int = 48,
          robustness: str | Path | None = None, seed: int = 2026, workers: int | None = None,
          address: str | None = None, progress: bool = True,
-         on_trial: Callable[[dict], None] | None = None) -> dict:
-    """Tune every law of ``laws`` over the robustness set; returns the best per law (also written to DIR)."""
+         on_trial: Callable[[dict], None] | None = None, finalists_k: int = 5, validation_draws: int = 1000,
+         resume: bool = False) -> dict:
+    """Tune every law of ``laws`` over the robustness set, validate each law's finalists, and
+    return the choice per law (also written to DIR).
+
+    ``resume``: the trials already in ``DIR/trials.jsonl`` (and finalists in
+    ``validation.jsonl``) are not run again; the sampler is asked for them in the same
+    order and told their recorded cost, so the study goes on exactly as if it had not
+    stopped (a recorded trial whose parameters differ from the sampler's is an error)."""
     import optuna
     from tqdm import tqdm
 
@@ -403,12 +470,20 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
     campaign = load_campaign(robustness)
     if campaign.sampling == "grid":
         raise CampaignError(f"{campaign.path}: the robustness set needs random draws, not a grid")
+    if finalists_k > 0 and set_size > VALIDATION_FIRST_DRAW - SET_FIRST_DRAW:
+        raise CampaignError(f"--set-size {set_size} would reach the validation draws "
+                            f"(from {VALIDATION_FIRST_DRAW}): at most {VALIDATION_FIRST_DRAW - SET_FIRST_DRAW}")
+    if finalists_k > 0 and validation_draws < 1:
+        raise CampaignError(f"--validation-draws must be >= 1 with finalists, got {validation_draws}")
     rset = RobustnessSet(scenario, campaign, int(set_size))
     base = scenario.controller_path.read_text()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     outcome = dict(rset.campaign.outcome)
+    done = _replayed(out) if resume else {}
     results: dict[str, list] = {law: [] for law in laws}
-    with ray_session(workers, address) as ray, (out / "trials.jsonl").open("w") as log:
+    mode = "a" if resume else "w"
+    with ray_session(workers, address) as ray, (out / "trials.jsonl").open(mode) as log, \
+            (out / "validation.jsonl").open(mode) as vlog:
         task = ray.remote(max_retries=3)(_run_member_task)
         scenarios = {law: [ray.put(rset.scenario(m, law)) for m in rset.members] for law in laws}
         for law in laws:
@@ -421,37 +496,80 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
             for _ in range(trials):
                 trial = study.ask()
                 point = suggest(trial, law)
-                values = values_of(law, point)
-                text = apply_values(base, values)
-                start = time.perf_counter()
-                runs = _race(ray, task, scenarios[law], outcome, text)
-                score = cost(runs)
-                study.tell(trial, score["cost"])
-                row = {"law": law, "trial": trial.number, "params": point, "values": values, **score,
-                       "wall_s": time.perf_counter() - start,
-                       "runs": [{"member": m.label, **{k: r.get(k) for k in KEPT}} for m, r in zip(rset.members, runs)]}
-                results[law].append(row)
-                log.write(json.dumps(row, default=float) + "\n")
-                log.flush()  # a killed study keeps every finished trial
+                recorded = done.get(law, {}).get(trial.number)
+                if recorded is not None:
+                    if json.dumps(recorded["params"], default=float) != json.dumps(point, default=float):
+                        raise CampaignError(f"{out / 'trials.jsonl'}: {law} trial {trial.number} was recorded with "
+                                            f"{recorded['params']}, but the sampler now asks {point}: the study "
+                                            f"cannot be resumed (another seed, code or base file?)")
+                    study.tell(trial, recorded["cost"])
+                    results[law].append(recorded)
+                else:
+                    values = values_of(law, point)
+                    text = apply_values(base, values)
+                    start = time.perf_counter()
+                    runs = _race(ray, task, scenarios[law], outcome, text)
+                    score = cost(runs)
+                    study.tell(trial, score["cost"])
+                    row = {"law": law, "trial": trial.number, "params": point, "values": values, **score,
+                           "wall_s": time.perf_counter() - start,
+                           "runs": [{"member": m.label, **{k: r.get(k) for k in KEPT}}
+                                    for m, r in zip(rset.members, runs)]}
+                    results[law].append(row)
+                    log.write(json.dumps(row, default=float) + "\n")
+                    log.flush()  # a killed study keeps every finished trial
                 if on_trial is not None:
-                    on_trial(row)
+                    on_trial(results[law][-1])
                 bar.update(1)
                 bar.set_postfix(best=f"{study.best_value:.3f}", qualified=sum(r["qualified"] for r in results[law]))
             bar.close()
-    return write_results(out, base, rset, results, seed, trials)
+            _validate(ray, task, law, finalists(results[law], finalists_k), rset, validation_draws, outcome, base,
+                      vlog, progress)
+    return write_results(out, base, rset, results, seed, trials,
+                         validation={"finalists": finalists_k, "draws": validation_draws,
+                                     "first_draw": VALIDATION_FIRST_DRAW} if finalists_k > 0 else None)
 
 
-def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, list], seed: int, trials: int) -> dict:
-    """tuning.json, pareto.json and its figure, each law's best controller file, and the tuned file."""
+def _validate(ray, task, law: str, rows: list[dict], rset: RobustnessSet, draws: int, outcome: Mapping[str, float],
+              base: str, vlog, progress: bool) -> None:
+    """Each finalist's ``validation`` (the cost of its runs over the validation draws), in place."""
+    from tqdm import tqdm
+
+    todo = [r for r in rows if "validation" not in r]
+    if not todo:
+        return
+    ids = list(range(VALIDATION_FIRST_DRAW, VALIDATION_FIRST_DRAW + draws))
+    scenarios = [ray.put(rset.campaign.scenario(d, law)) for d in ids]
+    bar = tqdm(total=len(todo) * draws, desc=f"validate {law}", unit="run", disable=not progress, file=sys.stderr)
+    for row in todo:
+        start = time.perf_counter()
+        runs = _race(ray, task, scenarios, outcome, apply_values(base, row["values"]), chunk=VALIDATION_CHUNK,
+                     on_chunk=bar.update)
+        bar.update(sum(r["outcome"] == "skipped" for r in runs))
+        score = cost(runs)
+        row["validation"] = {**score, "first_draw": ids[0], "draws": draws, "wall_s": time.perf_counter() - start,
+                             "runs": [{"member": f"draw {d}", **{k: r.get(k) for k in KEPT if k in r}}
+                                      for d, r in zip(ids, runs)]}
+        vlog.write(json.dumps({"law": law, "trial": row["trial"], "validation": row["validation"]}, default=float)
+                   + "\n")
+        vlog.flush()
+        bar.set_postfix(trial=row["trial"], held=score["qualified"], losses=score["losses"])
+    bar.close()
+
+
+def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, list], seed: int, trials: int,
+                  validation: Mapping[str, int] | None = None) -> dict:
+    """tuning.json, pareto.json and its figure, each law's chosen controller file, and the tuned file."""
     best: dict[str, dict] = {}
+    validated: dict[str, bool | None] = {}
     fronts: dict[str, list] = {}
     bases: dict[str, str] = {}
     bases_rows: dict[str, list] = {}
     tuned = base
     for law, rows in results.items():
-        qualified = [r for r in rows if r["qualified"]]
-        if qualified:
-            best[law] = min(qualified, key=lambda r: r["cost"])
+        chosen, validated[law] = choose(rows)
+        if chosen is not None:
+            best[law] = chosen
             (out / f"{law}.toml").write_text(apply_values(base, best[law]["values"]))
             tuned = apply_values(tuned, best[law]["values"])
         basis, how = front_basis(rows)
@@ -467,8 +585,14 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
                 f"(scored {DISQUALIFIED:g} + 10 per loss + median dyn mm / 10)",
         "sampler": f"optuna TPE (multivariate), seed {seed}, {trials} trials per law, trial 0 = the shipped gains",
         "set": rset.describe(), "outcome": dict(rset.campaign.outcome),
-        "best": {law: {k: r[k] for k in ("trial", "cost", "p95_dynamic_mm", "p95_static_mm", "p95_hf_v", "params",
-                                         "values")} for law, r in best.items()},
+        "validation": None if validation is None else {
+            **validation, "rule": "each law's finalists (best qualified set J) run the validation draws; the "
+                                  "chosen trial is the held finalist with the lowest validation J"},
+        "best": {law: {**{k: r[k] for k in ("trial", "cost", "p95_dynamic_mm", "p95_static_mm", "p95_hf_v", "params",
+                                            "values")},
+                       "validated": validated[law],
+                       **({"validation": {k: v for k, v in r["validation"].items() if k != "runs"}}
+                          if "validation" in r else {})} for law, r in best.items()},
         "qualified": {law: sum(r["qualified"] for r in rows) for law, rows in results.items()},
         "all": results,
     }
@@ -479,7 +603,9 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
     from pybench.analysis.figures import plot_pareto
 
     plot_pareto(bases_rows, fronts, out / "pareto.png")
-    print("\nchosen (lowest J among the qualified trials):")
+    print("\nchosen (" + ("lowest J among the qualified trials" if validation is None else
+                         f"lowest validation J among the {validation['finalists']} finalists that held "
+                         f"{validation['draws']} validation draws") + "):")
     for law in results:
         r = best.get(law)
         if r is None:
@@ -488,4 +614,12 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
         print(f"  {law:<15} trial {r['trial']:3d}  J={r['cost']:.3f}  p95 dyn {r['p95_dynamic_mm']:.3f} mm  "
               f"p95 static {r['p95_static_mm']:.3f} mm  p95 HF {r['p95_hf_v']:.3f} V  "
               f"({summary['qualified'][law]} of {len(results[law])} qualified)")
+        if "validation" in r:
+            v = r["validation"]
+            held = [x for x in results[law] if "validation" in x]
+            print(f"  {'':<15} validation: J={v['cost']:.3f}  p95 dyn {v['p95_dynamic_mm']:.3f} mm  "
+                  f"p95 static {v['p95_static_mm']:.3f} mm  p95 HF {v['p95_hf_v']:.3f} V  "
+                  f"{v['losses']} losses in {v['draws']} draws; "
+                  f"{sum(x['validation']['qualified'] for x in held)} of {len(held)} finalists held"
+                  + ("" if validated[law] else "  ** NOT VALIDATED: no finalist held the loop on every draw **"))
     return summary
