@@ -14,6 +14,7 @@
 
 #include "amsmc/core/adaptive_moving_smc.hpp"
 #include "amsmc/core/dead_time_estimator.hpp"
+#include "fixed_amsmc.hpp"
 
 namespace amsmc {
 namespace {
@@ -243,20 +244,7 @@ TEST(DeadTimeEstimator, BadParametersAreRefusedByName) {
 
 // --- the cap in AMSMC ---------------------------------------------------------------
 
-AdaptiveMovingSmcParameters<3> amsmc_parameters() {
-  AdaptiveMovingSmcParameters<3> p;
-  p.c_initial = {1600.0, 80.0};
-  p.gamma_c = {0.0, 0.0};
-  p.c_min = {100.0, 10.0};
-  p.c_max = {1.0e5, 1000.0};
-  p.c_bound = {2.0e5, 2000.0};
-  p.theta_initial = {110.0, 0.0};
-  p.gamma_theta = {0.0, 0.0};
-  p.theta_min = {5.0, 0.0};
-  p.theta_max = {1000.0, 1.0};
-  p.theta_bound = 2000.0;
-  return p;
-}
+AdaptiveMovingSmcParameters<3> amsmc_parameters() { return testing::fixed_amsmc_parameters(); }
 
 /// k_p after one step at e = `error_m` (S = c_1 e; 1e-4 m: U = 0.18 V, unsaturated).
 double kp_after_step(AdaptiveMovingSmc<3>& law, double error_m = 1e-4) {

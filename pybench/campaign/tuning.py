@@ -163,6 +163,8 @@ SPACES: dict[str, dict[str, tuple]] = {
         "saturated_adaptation": ("choice", SATURATED),
         "integral_ratio": (1.0e-3, 0.9, True),       # c_0 = this x c_min_1 c_min_2 (< 1: Hurwitz over the set)
         "integral_limit": (1.0e-2, 10.0, True),      # bound on |c_0 int e|, m/s^2
+        "observer_rad_s": (5.0, 300.0, True),        # the disturbance observer's bandwidth
+        "observer_limit": (0.3, 20.0, True),         # its bound on |d_hat|, m/s^2
     },
     "backstepping": {"k1": (10.0, 300.0, True), "k2": (10.0, 300.0, True), "k3": (10.0, 300.0, True),
                      "rho": (1.0, 1.0e3, True), "epsilon": (0.05, 20.0, True)},
@@ -205,7 +207,9 @@ def values_of(law: str, p: Mapping[str, Any]) -> dict[str, dict]:
                           "theta_normalisation": p["theta_normalisation"], "c_normalisation": p["c_normalisation"],
                           "saturated_adaptation": p["saturated_adaptation"],
                           "integral_gain": p["integral_ratio"] * c_min[0] * c_min[1],
-                          "integral_limit": p["integral_limit"]}}
+                          "integral_limit": p["integral_limit"],
+                          "disturbance_observer_rad_s": p["observer_rad_s"],
+                          "disturbance_observer_limit": p["observer_limit"]}}
     if law == "backstepping":
         return {"backstepping": {"k": [p["k1"], p["k2"], p["k3"]], "rho": p["rho"], "epsilon": p["epsilon"]}}
     if law == "passivity":
@@ -267,7 +271,10 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
                   "saturated_adaptation": t.get("saturated_adaptation", "freeze"),
                   # values_of builds c_min = [lo^2, zeta_min lo] with lo = omega x box_low
                   "integral_ratio": t.get("integral_gain", 0.0) / ((low * omega) ** 2 * zeta_min * low * omega),
-                  "integral_limit": t.get("integral_limit", 1.0)})
+                  "integral_limit": t.get("integral_limit", 1.0),
+                  # 0 (off) is the weakest observer: the space's floor
+                  "observer_rad_s": t.get("disturbance_observer_rad_s", 0.0),
+                  "observer_limit": t.get("disturbance_observer_limit", 20.0)})
     space = SPACES[law]
     return {k: v if space[k][0] == "choice" else float(min(max(v, space[k][0]), space[k][1])) for k, v in p.items()}
 

@@ -48,6 +48,8 @@ void read_robust_adaptation(const TomlReader& r, AdaptiveMovingSmcParameters<3>&
   a.c_normalisation = r.number_or("amsmc.c_normalisation", a.c_normalisation);
   a.integral_gain = r.number_or("amsmc.integral_gain", a.integral_gain);
   a.integral_limit = r.number_or("amsmc.integral_limit", a.integral_limit);
+  a.disturbance_observer_rad_s = r.number_or("amsmc.disturbance_observer_rad_s", a.disturbance_observer_rad_s);
+  a.disturbance_observer_limit = r.number_or("amsmc.disturbance_observer_limit", a.disturbance_observer_limit);
   a.saturated_adaptation = r.choice_or(
       "amsmc.saturated_adaptation", "freeze",
       {std::pair{"freeze", SaturatedAdaptation::kFreeze}, std::pair{"leak", SaturatedAdaptation::kLeak},

@@ -39,7 +39,12 @@
 // - saturated_adaptation: while |U| > u_max, kFreeze stops everything (the
 //   default), kLeak lets only the leakage act, kConditional also keeps each
 //   gradient component whose first-order effect on U points away from the
-//   saturated bound (dU/dp_j rate_j of the sign opposite to U's).
+//   saturated bound (dU/dp_j rate_j of the sign opposite to U's);
+// - disturbance_observer_rad_s > 0 (n = 3 only): e'' is taken from
+//   a_m + d_hat instead of the model's a_m alone, d_hat the acceleration the
+//   model does not explain, from a DisturbanceObserver on the position. With
+//   a_m from the pressures, S then holds the force friction leaves (the static
+//   error the surface would otherwise balance against c_1 e).
 //
 // Throws std::invalid_argument at construction naming the parameter and value.
 
@@ -48,6 +53,7 @@
 
 #include "amsmc/core/control_law.hpp"
 #include "amsmc/core/damped_surface_set.hpp"
+#include "amsmc/core/disturbance_observer.hpp"
 #include "amsmc/core/filtered_differentiator.hpp"
 #include "amsmc/core/projection.hpp"
 
@@ -83,6 +89,8 @@ struct AdaptiveMovingSmcParameters {
   SaturatedAdaptation saturated_adaptation = SaturatedAdaptation::kFreeze;
   double integral_gain = 0.0;                 ///< c_0 (1/s^n) of the integral term c_0 int e dt in S, >= 0 (0 = off)
   double integral_limit = 1.0;                ///< bound on |c_0 int e dt|, units of S, > 0
+  double disturbance_observer_rad_s = 0.0;    ///< w of the observer of a_m's error (n = 3), 0 = off
+  double disturbance_observer_limit = 20.0;   ///< bound on |d_hat|, units of e^(n-1) (m/s^2), > 0
   CommonLawParameters common;
 };
 
@@ -95,6 +103,10 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   explicit AdaptiveMovingSmc(const Parameters& p)
       : p_(validated(p)), s_dot_(p.s_dot_filter_tau_s, p.s_dot_filter_order, "amsmc.s_dot_filter") {
     if constexpr (N == 3) {
+      if (p_.disturbance_observer_rad_s > 0.0) {
+        observer_ = DisturbanceObserver(p_.disturbance_observer_rad_s, p_.disturbance_observer_limit,
+                                        "amsmc.disturbance_observer");
+      }
       if (p_.surface_set == SurfaceSet::kDamped) {
         damped_ = DampedSurfaceSet(p_.zeta_min, p_.omega_min_rad_s, p_.omega_max_rad_s, p_.c_min,
                                    p_.c_max.cwiseMin(p_.c_bound), p_.gamma_c, "amsmc");
@@ -115,10 +127,17 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     theta_hat_ = p_.theta_initial;
     integral_ = 0.0;
     s_dot_.reset();
+    observer_.reset();
   }
 
-  [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
+  [[nodiscard]] ControlOutput compute(const AffineTerms<N>& measured, const Reference<N>& reference,
                                       double dt) override {
+    AffineTerms<N> terms = measured;
+    if constexpr (N == 3) {
+      if (p_.disturbance_observer_rad_s > 0.0) {
+        terms.output(2) += observer_.update(measured.output(0), measured.output(1), measured.output(2), dt);
+      }
+    }
     const auto e = ControlLaw<N>::tracking_errors(terms, reference);
     ControlOutput out;
     // Integral sliding surface: S = c_0 z + sum c_i e^(i-1) + e^(n-1), z = int e dt,
@@ -184,6 +203,8 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   [[nodiscard]] const Parameters& parameters() const { return p_; }
   /// z = int e dt of the integral term (0 when it is off).
   [[nodiscard]] double error_integral() const { return integral_; }
+  /// d_hat, the acceleration the model does not explain (0 when the observer is off).
+  [[nodiscard]] double disturbance_estimate() const { return observer_.estimate(); }
 
   /// One step of eqs. 17-18 with projection; public so that tests can drive
   /// the adaptation with adversarial inputs directly.
@@ -319,6 +340,13 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
                 p.integral_gain);
       }
     }
+    require_non_negative("amsmc.disturbance_observer_rad_s", p.disturbance_observer_rad_s);
+    if (p.disturbance_observer_rad_s > 0.0 && N != 3) {
+      throw std::invalid_argument(
+          "amsmc.disturbance_observer_rad_s must be 0 for n = " + std::to_string(N) +
+          " (the observer corrects the acceleration e'' of an n = 3 model), got " +
+          format_value(p.disturbance_observer_rad_s));
+    }
     require_non_negative("amsmc.leakage_c", p.leakage_c);
     require_non_negative("amsmc.leakage_theta", p.leakage_theta);
     require_non_negative("amsmc.theta_normalisation", p.theta_normalisation);
@@ -346,6 +374,7 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   Eigen::Vector2d theta_hat_;
   double force_loop_bandwidth_ = std::numeric_limits<double>::infinity();
   double integral_ = 0.0;
+  DisturbanceObserver observer_;  // with disturbance_observer_rad_s > 0 (n = 3) only
 };
 
 }  // namespace amsmc
