@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import tomllib
 
+import numpy as np
 import pytest
 
 from pybench.campaign.campaigns import run_member, run_one
@@ -72,3 +73,31 @@ def test_on_a_high_friction_draw_the_observer_removes_most_of_the_static_error(r
     assert 0.5 * band < off["mean_static_error_mm"] <= 1.05 * band
     assert on["mean_static_error_mm"] < 0.25 * band
     assert on["outcome"] == "ok"
+
+
+def test_the_status_reports_the_friction_the_rig_has(repo_dir, shipped_controller, build_dir):
+    # The reference rig's model is right but for friction: the same mass, areas and
+    # viscous term, and a_m comes from the measured pressures. So while the carriage
+    # moves, the acceleration the model does not explain is the Coulomb friction's,
+    # d = -F_c sgn(v) / M = -40 / 17 = -2.35 m/s^2 (the rig file's numbers). The
+    # observer must report that through status_t.disturbance_m_s2 (median over the
+    # cruise samples, |v_d| > 0.1 m/s: the Stribeck and tanh smoothing are over by
+    # 0.01 m/s). Tolerance 3 % (0.4 % measured): the pressures' 3 ms low-pass lags
+    # a_m behind the force while it changes, and |d_hat| <= 4 m/s^2 does not bind.
+    from pybench.campaign.inproc import run_inproc
+    from pybench.scenario import scaled_controller_text
+
+    scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml").for_law("amsmc")
+    rig = tomllib.loads(scenario.rig_path.read_text())["mechanics"]
+    text = scaled_controller_text(scenario.controller_path, "amsmc", 1.0, 1.0, text=shipped_controller)
+    status = run_inproc(scenario, text, str(scenario.controller_path)).contents.of_kind("status")
+    d_hat = np.asarray(status["disturbance_m_s2"])
+    v_ref = np.asarray(status["reference"])[:, 1]
+    moving = np.isfinite(d_hat) & (np.abs(v_ref) > 0.1)
+    assert moving.sum() > 1000
+    measured = float(np.median(d_hat[moving] * np.sign(v_ref[moving])))
+    truth = -rig["coulomb_friction_n"] / tomllib.loads(shipped_controller)["model"]["mass_kg"]
+    print(f"d_hat sgn(v) median {measured:.3f} m/s^2, friction -F_c/M {truth:.3f}")
+    assert measured == pytest.approx(truth, rel=0.03)
+    # Idle (before the loop runs) there is no estimate: NaN, not a stale number.
+    assert np.isnan(d_hat[0])

@@ -167,7 +167,7 @@ TEST(AdaptiveMovingSmcObserver, AtRestAgainstAnUnknownForceSSeesNoAcceleration) 
   EXPECT_NEAR(a.s, 1600.0 * 1e-3 + 2.35, 1e-9);
   EXPECT_NEAR(b.s, 1600.0 * 1e-3, 1e-6);
   EXPECT_NEAR(observed.disturbance_estimate(), -2.35, 1e-6);
-  EXPECT_EQ(plain.disturbance_estimate(), 0.0);
+  EXPECT_TRUE(std::isnan(plain.disturbance_estimate())) << "off: no estimate";
   observed.reset();
   EXPECT_EQ(observed.disturbance_estimate(), 0.0);
 }

@@ -16,7 +16,8 @@ file                      content                                      paper
 ``sliding_surface.png``   S (m/s^2)                                     14
 ``inertia.png``           the model's mass ratio λ (inertia estimator)  -
 ``dead_time.png``         the loop's dead time T (dead-time estimator)  -
-``overview.png``          all of the above on one page
+``disturbance.png``       d̂ (m/s^2), AMSMC's disturbance observer       -
+``overview.png``          the paper's figures on one page
 ========================  ===========================================  ============
 
 Static stages (rests) are shaded grey when the run knows them. Quantities a
@@ -43,7 +44,7 @@ __all__ = ["CAMPAIGN_FIGURES", "COMPARISON_FIGURES", "RUN_FIGURES", "plot_campai
 
 #: The files :func:`plot_run` writes, without ``.png``.
 RUN_FIGURES = ("position", "error", "control", "pressures", "adaptive_gains", "surface_slopes", "sliding_surface",
-               "inertia", "dead_time", "overview")
+               "inertia", "dead_time", "disturbance", "overview")
 #: The files :func:`plot_comparison` writes, without ``.png``.
 COMPARISON_FIGURES = ("comparison_signals", "comparison_table1")
 
@@ -115,6 +116,13 @@ def _draw(ax, run: RunArrays, quantity: str, *, second=None) -> None:
                 _no_data(ax, "estimate never trusted in this run: no cap")
         else:
             _no_data(ax, "no dead time logged")
+    elif quantity == "disturbance":
+        ax.set_ylabel(r"$\hat d$ (m/s$^2$)")
+        if np.any(np.isfinite(run.disturbance_m_s2)):
+            ax.plot(t, run.disturbance_m_s2, "C9", lw=0.7)
+            ax.axhline(0.0, color="k", lw=0.5)
+        else:
+            _no_data(ax, f"{run.name or 'this law'}: no disturbance observer")
     elif quantity in ("pressures", "adaptive_gains", "surface_slopes"):
         if quantity == "pressures":
             pairs = [(run.p_p_pa / 1e5, "$p_P$ (bar abs.)", "C0"), (run.p_n_pa / 1e5, "$p_N$ (bar abs.)", "C1")]
@@ -148,6 +156,8 @@ _SINGLE = {
     "inertia": ("inertia", "the control model's mass over model.mass_kg (inertia estimator; 1 without it)"),
     "dead_time": ("dead_time", "the loop's dead time the force-loop gain is capped with (dead-time estimator; "
                                "0: no cap)"),
+    "disturbance": ("disturbance", "the acceleration the control model does not explain, d_hat (AMSMC's "
+                                   "disturbance observer; S adds it to the model's)"),
 }
 _PAIRS = {
     "pressures": ("pressures", "chamber pressures (paper Figs. 5-6, 10-11)"),

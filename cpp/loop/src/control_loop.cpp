@@ -86,6 +86,7 @@ void ControlLoop::clear_control_status() {
   status_.sliding_surface = status_.sliding_surface_dot = kNaN;
   status_.f = status_.g = kNaN;
   status_.u_unsaturated_v = kNaN;
+  status_.disturbance_m_s2 = kNaN;
 }
 
 ControlLoop::SampleCheck ControlLoop::check_sample(const SensorSample& s) {
@@ -280,6 +281,7 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   status_.f = terms.f;
   status_.g = out.g;
   status_.u_unsaturated_v = out.u_unsaturated;
+  status_.disturbance_m_s2 = law_->disturbance_estimate();
 
   if (config_.dead_time.enabled && out.status == ControlStatus::kOk) {
     // z: the jerk the rig made over the last step, the model's f taken out; w: the one this command makes.

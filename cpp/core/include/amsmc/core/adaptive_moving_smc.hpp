@@ -203,8 +203,10 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   [[nodiscard]] const Parameters& parameters() const { return p_; }
   /// z = int e dt of the integral term (0 when it is off).
   [[nodiscard]] double error_integral() const { return integral_; }
-  /// d_hat, the acceleration the model does not explain (0 when the observer is off).
-  [[nodiscard]] double disturbance_estimate() const { return observer_.estimate(); }
+  /// d_hat, the acceleration the model does not explain (NaN when the observer is off).
+  [[nodiscard]] double disturbance_estimate() const override {
+    return p_.disturbance_observer_rad_s > 0.0 ? observer_.estimate() : std::numeric_limits<double>::quiet_NaN();
+  }
 
   /// One step of eqs. 17-18 with projection; public so that tests can drive
   /// the adaptation with adversarial inputs directly.

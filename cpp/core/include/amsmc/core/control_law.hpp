@@ -77,6 +77,9 @@ class ControlLaw {
   /// time (DeadTimeEstimator::force_loop_bandwidth; +inf: no cap). A law that
   /// can keep to it does; the default ignores it.
   virtual void set_force_loop_bandwidth(double /*per_s*/) {}
+  /// The acceleration the law adds to the model's (a disturbance observer's
+  /// d_hat, units of y^(n-1)); NaN for a law that has none.
+  [[nodiscard]] virtual double disturbance_estimate() const { return std::numeric_limits<double>::quiet_NaN(); }
 
   /// e^(i) = y^(i) - y_d^(i), i = 0..N-1 (eq. 2).
   [[nodiscard]] static Errors tracking_errors(const AffineTerms<N>& terms, const Reference<N>& reference) {
