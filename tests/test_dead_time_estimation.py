@@ -75,7 +75,7 @@ def test_the_status_reports_the_rigs_dead_time(
     #
     # AMSMC's disturbance observer makes the command answer the carriage's stick-slip,
     # which the pressures' jerk z shows too: that correlation biases the fit long (on
-    # this draw 10.7 ms with it, 9.85 ms the truth). Long is the safe side (a lower
+    # this draw 10.4 ms with it, 9.85 ms the truth). Long is the safe side (a lower
     # cap), so the shipped loop is held to: not short by more than half a sample, and
     # not long by more than 15 %. The estimator's own accuracy, half a sample, is
     # checked in the loop without the observer.

@@ -119,7 +119,21 @@ TEST(DisturbanceObserver, StaysWithinItsLimitAndIgnoresBadInput) {
   EXPECT_EQ(observer.update(0.0, 0.0, 0.0, 0.0), 4.0);
   observer.reset();
   EXPECT_EQ(observer.estimate(), 0.0);
-  EXPECT_EQ(observer.update(0.3, 0.0, 0.0, kDt), 0.0) << "the first sample after a reset only starts it";
+  EXPECT_EQ(observer.update(0.3, 0.5, 1.0, kDt), 0.0) << "moving, the first sample after a reset starts at 0";
+}
+
+TEST(DisturbanceObserver, StartsAtRestFromTheForceTheModelSees) {
+  // At rest the rig's acceleration is 0, so d = -a_m from the first sample on, within
+  // the limit; and it stays there (r = 0 with x_hat = y, v_hat = 0: a fixed point).
+  DisturbanceObserver observer(80.0, 4.0, "test");
+  EXPECT_EQ(observer.update(0.1, 0.0, 2.35, kDt), -2.35);
+  for (int k = 0; k < 100; ++k) ASSERT_NEAR(observer.update(0.1, 0.0, 2.35, kDt), -2.35, 1e-12);
+  observer.reset();
+  EXPECT_EQ(observer.update(0.1, 0.002, 2.35, kDt), -2.35) << "a velocity estimate's noise is still rest";
+  observer.reset();
+  EXPECT_EQ(observer.update(0.1, 0.0, 9.0, kDt), -4.0) << "clamped to the limit";
+  observer.reset();
+  EXPECT_EQ(observer.update(0.1, 0.02, 2.35, kDt), 0.0) << "0.02 m/s is not at rest";
 }
 
 TEST(DisturbanceObserver, RefusesABadBandwidthOrLimitByName) {
@@ -151,7 +165,8 @@ AdaptiveMovingSmcParameters<3> fixed_amsmc(double observer_rad_s) {
 TEST(AdaptiveMovingSmcObserver, AtRestAgainstAnUnknownForceSSeesNoAcceleration) {
   // The carriage held 1 mm from its reference while the pressures say a = 2.35 m/s^2
   // (40 N of friction on 17 kg): without the observer S = c_1 e + a_m; with it,
-  // a_m + d_hat -> 0 and S -> c_1 e, so U acts on the error the friction holds.
+  // a_m + d_hat = 0 from the first step (the observer starts at rest from d = -a_m)
+  // and S = c_1 e, so U acts on the error the friction holds.
   AdaptiveMovingSmc<3> plain(fixed_amsmc(0.0)), observed(fixed_amsmc(60.0));
   AffineTerms<3> terms;
   terms.output << 0.101, 0.0, 2.35;
@@ -160,6 +175,7 @@ TEST(AdaptiveMovingSmcObserver, AtRestAgainstAnUnknownForceSSeesNoAcceleration) 
   Reference<3> reference;
   reference << 0.1, 0.0, 0.0, 0.0;
   ControlOutput a, b;
+  EXPECT_NEAR(observed.compute(terms, reference, kDt).s, 1600.0 * 1e-3, 1e-12) << "from the first step";
   for (int k = 0; k < 2000; ++k) {
     a = plain.compute(terms, reference, kDt);
     b = observed.compute(terms, reference, kDt);

@@ -13,6 +13,13 @@
 // friction the rig's acceleration is 0 while a_m is F / M, so d_hat -> -a_m,
 // and a law that uses a_m + d_hat for e'' sees the error the friction holds.
 //
+// The first sample starts the state at y and v. At rest (|v| <= kRestSpeed) the
+// rig's acceleration is 0, so d = -a_m there: d_hat starts at that (within the
+// limit) instead of at 0, so a loop enabled against friction does not spend the
+// observer's settling time (~6 / w) pushing on it (a start-up transient of up to
+// 2 mm on the hardware chain, which enables at no fixed time before a move).
+// Moving, it starts at 0.
+//
 // Forward Euler over the measured dt (stable for w dt < 2; the configuration
 // keeps w <= 500 rad/s, w dt <= 0.5 at 1 kHz); |d_hat| <= limit. A non-finite
 // input or a bad dt leaves the state as it is. Control core: no clock, no
@@ -29,6 +36,7 @@ namespace amsmc {
 class DisturbanceObserver {
  public:
   static constexpr double kMaxBandwidthRadS = 500.0;
+  static constexpr double kRestSpeed = 0.01;  ///< m/s: at or below, the first sample takes the rig as at rest
 
   DisturbanceObserver() = default;
   DisturbanceObserver(double bandwidth_rad_s, double limit, const std::string& name)
@@ -45,7 +53,7 @@ class DisturbanceObserver {
     if (!started_) {
       x_hat_ = y;
       v_hat_ = std::isfinite(v) ? v : 0.0;
-      d_hat_ = 0.0;
+      d_hat_ = std::isfinite(v) && std::abs(v) <= kRestSpeed ? std::clamp(-a_model, -limit_, limit_) : 0.0;
       started_ = true;
       return d_hat_;
     }
