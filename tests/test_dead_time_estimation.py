@@ -74,11 +74,9 @@ def test_the_status_reports_the_rigs_dead_time(
     # the cap bandwidth_product / T - c_2 wherever that is below the adapted k_p.
     #
     # AMSMC's disturbance observer makes the command answer the carriage's stick-slip,
-    # which the pressures' jerk z shows too: that correlation biases the fit long (on
-    # this draw 10.4 ms with it, 9.85 ms the truth). Long is the safe side (a lower
-    # cap), so the shipped loop is held to: not short by more than half a sample, and
-    # not long by more than 15 %. The estimator's own accuracy, half a sample, is
-    # checked in the loop without the observer.
+    # which the pressures' jerk z shows too, and that correlation can bias the fit (at
+    # 80 rad/s, before the observer started at rest, 10.7 ms here and 5.0 ms on the
+    # paper rig's 3.5). As shipped both runs, with and without it, must find the truth.
     draw = 376
     params = robustness_campaign.draw(draw)
     truth = loop_dead_time_s(params["rig.valve.spool_lag_s"], params["sensors.delay_samples"])
@@ -89,7 +87,7 @@ def test_the_status_reports_the_rigs_dead_time(
     assert plain[-1] == pytest.approx(truth, abs=DEAD_TIME_TOLERANCE_S)
     assert dead[0] == 0.0, "no cap until the rig has shown its dead time"
     assert np.all(dead >= 0.0)
-    assert truth - DEAD_TIME_TOLERANCE_S <= dead[-1] <= 1.15 * truth
+    assert dead[-1] == pytest.approx(truth, abs=DEAD_TIME_TOLERANCE_S)
     # A step's k_p was capped with the dead time of the step before (the estimate is
     # updated after the command): compare step k's gain with step k-1's cap.
     kp = np.asarray(status["theta_hat"])[1:, 0]
@@ -113,15 +111,14 @@ def test_on_the_paper_rig_the_estimate_is_the_hold_and_the_low_pass(repo_dir, sh
     # pressure low-pass, 3.5 ms over the window. Its noise is low and its moves smooth,
     # so the command's steps stay below the shipped min_excitation (20 m/s^3) and the
     # estimate is never used there (next test); with the threshold at 2 m/s^3 it is
-    # learnt, and must be that. Without AMSMC's disturbance observer: with it the
-    # command answers the stick-slip that z shows too, and on this smooth run the
-    # fit reads 5.0 ms (long, the safe side; README, "The disturbance observer").
-    text, n = re.subn(r"(?m)^dead_time_min_excitation = .*$", "dead_time_min_excitation = 2.0",
-                      without_observer(shipped_controller))
-    assert n == 1
-    dead = np.asarray(paper_run(repo_dir, text)["dead_time_s"])
-    print("dead time at the end", dead[-1], "truth", loop_dead_time_s(0.0, 0))
-    assert dead[-1] == pytest.approx(loop_dead_time_s(0.0, 0), abs=DEAD_TIME_TOLERANCE_S)
+    # learnt, and must be that, with AMSMC's disturbance observer (as shipped) and
+    # without it.
+    for text in (shipped_controller, without_observer(shipped_controller)):
+        text, n = re.subn(r"(?m)^dead_time_min_excitation = .*$", "dead_time_min_excitation = 2.0", text)
+        assert n == 1
+        dead = np.asarray(paper_run(repo_dir, text)["dead_time_s"])
+        print("dead time at the end", dead[-1], "truth", loop_dead_time_s(0.0, 0))
+        assert dead[-1] == pytest.approx(loop_dead_time_s(0.0, 0), abs=DEAD_TIME_TOLERANCE_S)
 
 
 def test_on_the_paper_rig_the_cap_never_bites(repo_dir, shipped_controller, build_dir):
