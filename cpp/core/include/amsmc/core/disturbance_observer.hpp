@@ -16,9 +16,7 @@
 // The first sample starts the state at y and v. At rest (|v| <= kRestSpeed) the
 // rig's acceleration is 0, so d = -a_m there: d_hat starts at that (within the
 // limit) instead of at 0, so a loop enabled against friction does not spend the
-// observer's settling time (~6 / w) pushing on it (a start-up transient of up to
-// 2 mm on the hardware chain, which enables at no fixed time before a move).
-// Moving, it starts at 0.
+// observer's settling time (~6 / w) pushing on it. Moving, it starts at 0.
 //
 // Forward Euler over the measured dt (stable for w dt < 2; the configuration
 // keeps w <= 500 rad/s, w dt <= 0.5 at 1 kHz); |d_hat| <= limit. A non-finite
