@@ -102,6 +102,8 @@ INSTANTIATE_TEST_SUITE_P(
                 "amsmc.disturbance_observer_rad_s must be in (0, 500] rad/s, got 600"},
         BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\ndisturbance_observer_rad_s = 60.0\n"
                 "disturbance_observer_limit = -1.0 ", "amsmc.disturbance_observer_limit must be > 0"},
+        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\ndisturbance_observer_limit = 0.0 ",
+                "amsmc.disturbance_observer_limit must be > 0, got 0"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_ratio_max = 0.5",
                 "estimator.inertia_ratio_max must be >= 1, got 0.5"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_filter_hz = -15.0",

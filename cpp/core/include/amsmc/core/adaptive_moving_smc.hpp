@@ -343,6 +343,7 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
       }
     }
     require_non_negative("amsmc.disturbance_observer_rad_s", p.disturbance_observer_rad_s);
+    require_positive("amsmc.disturbance_observer_limit", p.disturbance_observer_limit);  // also while off
     if (p.disturbance_observer_rad_s > 0.0 && N != 3) {
       throw std::invalid_argument(
           "amsmc.disturbance_observer_rad_s must be 0 for n = " + std::to_string(N) +
