@@ -428,8 +428,8 @@ def choose(rows: list[dict]) -> tuple[dict | None, bool | None]:
     validation losses and errors, then the lowest set J (``False``)."""
     validated = [r for r in rows if "validation" in r]
     if not validated:
-        qualified = [r for r in rows if r["qualified"]]
-        return (min(qualified, key=lambda r: (r["cost"], r["trial"])) if qualified else None), None
+        best = finalists(rows, 1)
+        return (best[0] if best else None), None
     held = [r for r in validated if r["validation"]["qualified"]]
     if held:
         return min(held, key=lambda r: (r["validation"]["cost"], r["trial"])), True
@@ -437,20 +437,19 @@ def choose(rows: list[dict]) -> tuple[dict | None, bool | None]:
                                          r["trial"])), False
 
 
+def _jsonl(path: Path) -> list[dict]:
+    """The rows of a JSON-lines file (none when it does not exist)."""
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
 def _replayed(path: Path) -> dict[str, dict[int, dict]]:
     """``--resume``: the finished trials of ``trials.jsonl`` and ``validation.jsonl``, by law and trial."""
     done: dict[str, dict[int, dict]] = {}
-    if (path / "trials.jsonl").exists():
-        for line in (path / "trials.jsonl").read_text().splitlines():
-            if line.strip():
-                row = json.loads(line)
-                done.setdefault(row["law"], {})[row["trial"]] = row
-    if (path / "validation.jsonl").exists():
-        for line in (path / "validation.jsonl").read_text().splitlines():
-            if line.strip():
-                row = json.loads(line)
-                if row["trial"] in done.get(row["law"], {}):
-                    done[row["law"]][row["trial"]]["validation"] = row["validation"]
+    for row in _jsonl(path / "trials.jsonl"):
+        done.setdefault(row["law"], {})[row["trial"]] = row
+    for row in _jsonl(path / "validation.jsonl"):
+        if row["trial"] in done.get(row["law"], {}):
+            done[row["law"]][row["trial"]]["validation"] = row["validation"]
     return done
 
 
