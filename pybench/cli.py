@@ -103,12 +103,15 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"pybench tune: --finalists must be >= 0 and --validation-draws >= 1, got {args.finalists} and "
               f"{args.validation_draws}", file=sys.stderr)
         return 2
+    if args.finalist_rounds < 1:
+        print(f"pybench tune: --finalist-rounds must be >= 1, got {args.finalist_rounds}", file=sys.stderr)
+        return 2
     try:
         scenario = load_scenario(args.scenario)
         tune(scenario, args.out, laws=tuple(args.law or LAWS), trials=args.trials, set_size=args.set_size,
              robustness=args.robustness, seed=args.seed, workers=args.workers, address=args.address,
              progress=not args.no_progress, finalists_k=args.finalists, validation_draws=args.validation_draws,
-             resume=args.resume)
+             resume=args.resume, rounds=args.finalist_rounds)
     except (ScenarioError, CampaignError) as error:
         print(f"pybench tune: {error}", file=sys.stderr)
         return 2
@@ -223,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="each law's best qualified trials that run the validation draws (default 5; 0 = no validation)")
     p.add_argument("--validation-draws", type=int, default=1000,
                    help="draws of the robustness campaign, from 2000 on, each finalist must hold (default 1000)")
+    p.add_argument("--finalist-rounds", type=int, default=8,
+                   help="when no finalist of a round holds, validate the next --finalists by set J, up to this "
+                        "many rounds (default 8)")
     p.add_argument("--resume", action="store_true",
                    help="keep the trials already in DIR/trials.jsonl and validation.jsonl, run only the rest")
     p.add_argument("--workers", type=int, help="local Ray CPUs (default: every core)")

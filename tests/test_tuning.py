@@ -15,7 +15,7 @@ import pytest
 
 from pybench.campaign.tuning import (DISQUALIFIED, SPACES, VALIDATION_FIRST_DRAW, apply_values, choose, cost,
                                      finalists, front_basis, pareto_front, set_values, shipped_params, tune,
-                                     values_of)
+                                     validation_rounds, values_of)
 from pybench.scenario import LAWS, load_scenario
 
 GOOD = {"outcome": "ok", "max_dynamic_error_mm": 0.7, "mean_static_error_mm": 0.2, "chatter_hf_rms_v": 0.1}
@@ -90,6 +90,45 @@ def test_the_choice_is_the_held_finalist_with_the_lowest_validation_cost():
     rows = [_row(0, 6.0, validation=(3, 1e3)), _row(1, 6.5, validation=(1, 1e3)), _row(2, 6.2, validation=(1, 1e3))]
     chosen, validated = choose(rows)
     assert chosen["trial"] == 2 and validated is False
+
+
+def test_validation_goes_down_the_ranking_a_round_at_a_time_until_a_finalist_holds():
+    # Trials 0-9 by set J 1.0 ... 10.0 (9 is not qualified); the ones in `holds` hold the draws.
+    def study(holds):
+        rows = [_row(n, 1.0 + n, qualified=n != 9) for n in range(10)]
+        batches = []
+
+        def validate(batch):
+            batches.append([r["trial"] for r in batch])
+            for r in batch:
+                r.setdefault("validation", {"qualified": r["trial"] in holds, "losses": int(r["trial"] not in holds),
+                                            "errors": 0, "cost": 20.0 - r["trial"]})
+        return rows, batches, validate
+
+    rows, batches, validate = study(holds={1, 4})
+    assert validation_rounds(rows, 3, 8, validate) == 1 and batches == [[0, 1, 2]]  # trial 0 ranks first already
+    assert choose(rows) == (rows[1], True)
+    rows, batches, validate = study(holds={4, 5, 7})
+    assert validation_rounds(rows, 3, 8, validate) == 2 and batches == [[0, 1, 2], [3, 4, 5]]
+    assert choose(rows)[0]["trial"] == 5, "the held finalist with the lowest validation J, not set J"
+    # The cap: no round beyond `rounds`, and the choice is then flagged.
+    rows, batches, validate = study(holds={7})
+    assert validation_rounds(rows, 3, 2, validate) == 2 and batches == [[0, 1, 2], [3, 4, 5]]
+    assert choose(rows)[1] is False
+    # The qualified trials run out: the last round is short, and nothing more is asked.
+    rows, batches, validate = study(holds=set())
+    assert validation_rounds(rows, 4, 8, validate) == 3 and batches == [[0, 1, 2, 3], [4, 5, 6, 7], [8]]
+    assert validation_rounds(rows, 0, 8, validate) == 0 and len(batches) == 3
+    # The incumbent (the shipped gains, trial 0 by default) runs in the first round wherever it
+    # ranks, and holding does not end the rounds: only a trial there on its set J does.
+    rows, batches, validate = study(holds={7, 8})
+    assert validation_rounds(rows, 3, 8, validate, incumbent=8) == 3
+    assert batches == [[0, 1, 2, 8], [3, 4, 5], [6, 7, 8]]  # validate() keeps 8's first validation
+    assert choose(rows)[0]["trial"] == 8, "validation J 12 against the challenger 7's 13"
+    rows, batches, validate = study(holds={8})
+    assert validation_rounds(rows, 3, 2, validate, incumbent=8) == 2 and choose(rows) == (rows[8], True)
+    rows, batches, validate = study(holds={9})
+    assert validation_rounds(rows, 3, 1, validate, incumbent=9) == 1 and batches == [[0, 1, 2]], "9 did not qualify"
 
 
 def test_the_pareto_front_is_the_non_dominated_set():
@@ -185,10 +224,21 @@ def test_a_smoke_study_scores_every_trial_over_the_set_and_writes_them(ray_sessi
     written = json.loads((tmp_path / "tuning.json").read_text())
     assert len(written["all"]["super-twisting"]) == 3 and len(written["set"]) == 3
     assert (tmp_path / "pareto.json").exists() and (tmp_path / "pareto.png").exists()
-    # The finalists: the 2 best qualified trials, each over the 3 validation draws; every
-    # validation run is the engine's own run of that draw with that trial's file.
+    # The finalists: the 2 best qualified trials and trial 0, then 2 more a round until one
+    # held, each over the 3 validation draws (replayed here through the rule with the
+    # recorded outcomes); every validation run is the engine's own run of that draw with
+    # that trial's file.
     validations = [json.loads(line) for line in (tmp_path / "validation.jsonl").read_text().splitlines()]
-    assert [v["trial"] for v in validations] == [r["trial"] for r in finalists(lines, 2)]
+    recorded, asked = {v["trial"]: v["validation"] for v in validations}, []
+
+    def replay(batch):
+        for r in batch:
+            if "validation" not in r:
+                asked.append(r["trial"])
+                r["validation"] = recorded[r["trial"]]
+
+    validation_rounds([dict(r) for r in lines], 2, 8, replay)
+    assert [v["trial"] for v in validations] == asked and set(asked) >= {r["trial"] for r in finalists(lines, 2)}
     from pybench.campaign.campaigns import load_campaign, run_member
 
     campaign = load_campaign(smoke)
@@ -247,7 +297,8 @@ def test_a_resumed_study_that_diverges_from_its_record_is_refused(ray_session, r
 
 @pytest.mark.parametrize("flags, named", [(["--finalists", "-1"], "--finalists must be >= 0"),
                                           (["--validation-draws", "0"], "--validation-draws >= 1, got 5 and 0"),
-                                          (["--set-size", "1001"], "--set-size 1001 would reach the validation draws")])
+                                          (["--set-size", "1001"], "--set-size 1001 would reach the validation draws"),
+                                          (["--finalist-rounds", "0"], "--finalist-rounds must be >= 1, got 0")])
 def test_the_command_refuses_a_bad_validation_before_it_starts(flags, named, repo_dir, tmp_path, capsys):
     from pybench.cli import main
 

@@ -49,10 +49,17 @@ after a law's study, its ``--finalists`` (5) best qualified trials by J each run
 loss of loop or error there is out (it stops at the first losing chunk of
 ``VALIDATION_CHUNK`` runs). The chosen trial is the held finalist with the
 lowest J over its validation runs: the same J, on a thousand runs instead of 49.
-If no finalist holds, the law keeps the one with the fewest validation losses
-(then the lowest set J), and ``tuning.json`` and the printout say it is not
-validated. ``--finalists 0`` switches the stage off (the choice is then the
-lowest set J, as before).
+When none of a round's finalists holds, the next ``--finalists`` by set J run,
+up to ``--finalist-rounds`` (8) rounds, so a losing finalist costs only the
+draws up to its first loss. Trial 0 (the shipped gains) also runs in the first
+round, wherever it ranks on the set: a retune replaces the shipped gains only
+with a trial that holds the same draws at a lower validation J. (AMSMC's retune
+with the disturbance observer: its 40 best trials by set J all lost 1-3 of the
+validation draws, on light rigs 2-3 samples late; the shipped gains held all
+1000.) If no finalist of any round holds, the law keeps the one with the
+fewest validation losses (then the lowest set J), and ``tuning.json`` and the
+printout say it is not validated. ``--finalists 0`` switches the stage
+off (the choice is then the lowest set J, as before).
 
 Outputs in ``DIR``: ``trials.jsonl`` (one line per trial as it finishes),
 ``tuning.json`` (every trial: its parameters, the controller values, the set's
@@ -78,7 +85,7 @@ import numpy as np
 from pybench.scenario import LAWS, Scenario
 
 __all__ = ["DISQUALIFIED", "apply_values", "SPACES", "RobustnessSet", "choose", "cost", "finalists", "pareto_front", "set_values", "shipped_params",
-           "suggest", "tune", "values_of"]
+           "suggest", "tune", "validation_rounds", "values_of"]
 
 DISQUALIFIED = 1.0e3  # the score TPE gets for a trial that lost the loop somewhere in the set
 SET_FIRST_DRAW = 1000  # the set's draws: past the robustness campaign's own 1000
@@ -457,7 +464,7 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
          robustness: str | Path | None = None, seed: int = 2026, workers: int | None = None,
          address: str | None = None, progress: bool = True,
          on_trial: Callable[[dict], None] | None = None, finalists_k: int = 5, validation_draws: int = 1000,
-         resume: bool = False) -> dict:
+         resume: bool = False, rounds: int = 8) -> dict:
     """Tune every law of ``laws`` over the robustness set, validate each law's finalists, and
     return the choice per law (also written to DIR).
 
@@ -481,6 +488,8 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
                             f"(from {VALIDATION_FIRST_DRAW}): at most {VALIDATION_FIRST_DRAW - SET_FIRST_DRAW}")
     if finalists_k > 0 and validation_draws < 1:
         raise CampaignError(f"--validation-draws must be >= 1 with finalists, got {validation_draws}")
+    if finalists_k > 0 and rounds < 1:
+        raise CampaignError(f"--finalist-rounds must be >= 1 with finalists, got {rounds}")
     rset = RobustnessSet(scenario, campaign, int(set_size))
     base = scenario.controller_path.read_text()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -529,11 +538,36 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
                 bar.update(1)
                 bar.set_postfix(best=f"{study.best_value:.3f}", qualified=sum(r["qualified"] for r in results[law]))
             bar.close()
-            _validate(ray, task, law, finalists(results[law], finalists_k), rset, validation_draws, outcome, base,
-                      vlog, progress)
+            validation_rounds(results[law], finalists_k, rounds,
+                              lambda batch: _validate(ray, task, law, batch, rset, validation_draws, outcome, base,
+                                                      vlog, progress))
     return write_results(out, base, rset, results, seed, trials,
-                         validation={"finalists": finalists_k, "draws": validation_draws,
+                         validation={"finalists": finalists_k, "rounds": rounds, "draws": validation_draws,
                                      "first_draw": VALIDATION_FIRST_DRAW} if finalists_k > 0 else None)
+
+
+def validation_rounds(rows: list[dict], k: int, rounds: int, validate: Callable[[list[dict]], None],
+                      incumbent: int | None = 0) -> int:
+    """Validate a law's finalists ``k`` at a time, in the order of the set's J, until a
+    round has a finalist that held or ``rounds`` rounds are done; returns the rounds run.
+
+    The ``incumbent`` trial (trial 0, the shipped gains), when qualified, also runs in the
+    first round wherever it ranks: a retune can only replace the shipped gains with a
+    trial that holds the same draws. Being there outside the ranking, it does not end
+    the rounds when it holds. ``validate`` gives each row of its batch a ``validation``
+    (rows that have one already, replayed by ``--resume``, are kept as they are)."""
+    if k <= 0:
+        return 0
+    ranked = finalists(rows, len(rows))
+    extra = [r for r in ranked if r["trial"] == incumbent and r not in ranked[:k]]
+    for n in range(rounds):
+        batch = ranked[k * n:k * (n + 1)]
+        if not batch:
+            return n
+        validate(batch + (extra if n == 0 else []))
+        if any(r["validation"]["qualified"] for r in batch):
+            return n + 1
+    return rounds
 
 
 def _validate(ray, task, law: str, rows: list[dict], rset: RobustnessSet, draws: int, outcome: Mapping[str, float],
@@ -592,8 +626,10 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
         "sampler": f"optuna TPE (multivariate), seed {seed}, {trials} trials per law, trial 0 = the shipped gains",
         "set": rset.describe(), "outcome": dict(rset.campaign.outcome),
         "validation": None if validation is None else {
-            **validation, "rule": "each law's finalists (best qualified set J) run the validation draws; the "
-                                  "chosen trial is the held finalist with the lowest validation J"},
+            **validation, "rule": "each law's finalists (best qualified set J) run the validation draws, "
+                                  "`finalists` at a time, until a round has one that held (at most `rounds` "
+                                  "rounds), trial 0 (the shipped gains) in the first round; the chosen trial is "
+                                  "the held finalist with the lowest validation J"},
         "best": {law: {**{k: r[k] for k in ("trial", "cost", "p95_dynamic_mm", "p95_static_mm", "p95_hf_v", "params",
                                             "values")},
                        "validated": validated[law],
@@ -610,8 +646,8 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
 
     plot_pareto(bases_rows, fronts, out / "pareto.png")
     print("\nchosen (" + ("lowest J among the qualified trials" if validation is None else
-                         f"lowest validation J among the {validation['finalists']} finalists that held "
-                         f"{validation['draws']} validation draws") + "):")
+                         f"lowest validation J among the finalists that held {validation['draws']} validation "
+                         f"draws; {validation['finalists']} a round, at most {validation['rounds']} rounds") + "):")
     for law in results:
         r = best.get(law)
         if r is None:
