@@ -286,5 +286,81 @@ TEST(AmsmcForceLoopCap, AboveTheCapKpDoesNotWindUp) {
   EXPECT_DOUBLE_EQ(capped.theta_hat()(0), 110.0);    // above the cap it is held
 }
 
+
+// --- the surface's cap in AMSMC (surface_bandwidth_ratio) ---------------------------
+
+/// S after one step at e = 1e-4 m, e' = 2e-3 m/s, e'' = 0.05 m/s^2 (unsaturated).
+double s_after_step(AdaptiveMovingSmc<3>& law) {
+  AffineTerms<3> terms;
+  terms.output << 1e-4, 2e-3, 0.05;
+  terms.f = 0.0;
+  terms.g_positive = terms.g_negative = 100.0;
+  return law.compute(terms, Reference<3>::Zero(), kDt).s;
+}
+
+TEST(AmsmcSurfaceCap, ScalesTheSurfaceDownInFrequencyAndKeepsItsDamping) {
+  auto p = amsmc_parameters();  // c_hat = [1600, 80]: w_S = 40 rad/s, zeta = 1
+  p.surface_bandwidth_ratio = 0.2;
+  AdaptiveMovingSmc<3> law(p);
+  EXPECT_EQ(law.surface_slopes(), p.c_initial);  // no bandwidth from the loop: no cap
+  law.set_force_loop_bandwidth(500.0);           // 0.2 * 500 = 100 >= 40: no cap
+  EXPECT_DOUBLE_EQ(s_after_step(law), 1600.0 * 1e-4 + 80.0 * 2e-3 + 0.05);
+  law.set_force_loop_bandwidth(150.0);           // w_S <= 30: s = 0.75
+  const Eigen::Vector2d c = law.surface_slopes();
+  EXPECT_DOUBLE_EQ(c(0), 900.0);
+  EXPECT_DOUBLE_EQ(c(1), 60.0);
+  EXPECT_DOUBLE_EQ(c(1) / (2.0 * std::sqrt(c(0))), 1.0);  // the damping is kept
+  EXPECT_DOUBLE_EQ(s_after_step(law), 900.0 * 1e-4 + 60.0 * 2e-3 + 0.05);
+  // The force loop's cap then sees the scaled c_2: k_p <= 150 - 60.
+  EXPECT_DOUBLE_EQ(law.adaptive_gains()(0), 90.0);
+  EXPECT_EQ(law.c_hat(), p.c_initial);           // the estimate is kept
+  law.set_force_loop_bandwidth(std::numeric_limits<double>::infinity());
+  EXPECT_EQ(law.surface_slopes(), p.c_initial);  // lifting the cap restores it
+}
+
+TEST(AmsmcSurfaceCap, NeverGoesBelowTheBox) {
+  auto p = amsmc_parameters();  // c_min = [100, 10]: w_S >= 10 rad/s
+  p.surface_bandwidth_ratio = 0.2;
+  AdaptiveMovingSmc<3> law(p);
+  law.set_force_loop_bandwidth(10.0);  // asks w_S <= 2 rad/s
+  const Eigen::Vector2d c = law.surface_slopes();
+  EXPECT_DOUBLE_EQ(c(0), 100.0);       // s = 1/4 from c_1's floor
+  EXPECT_DOUBLE_EQ(c(1), 20.0);
+  EXPECT_TRUE((c.array() >= p.c_min.array()).all());
+}
+
+TEST(AmsmcSurfaceCap, OffByDefaultAndCappedCHatDoesNotWindUp) {
+  auto p = amsmc_parameters();
+  p.gamma_c = {1.0e6, 0.0};  // S > 0 with e > 0 and e > dead zone: c_hat_1 would grow
+  AdaptiveMovingSmc<3> off(p);
+  off.set_force_loop_bandwidth(150.0);
+  p.surface_bandwidth_ratio = 0.2;
+  AdaptiveMovingSmc<3> capped(p);
+  capped.set_force_loop_bandwidth(150.0);
+  for (int k = 0; k < 100; ++k) {
+    (void)s_after_step(off);
+    (void)s_after_step(capped);
+  }
+  EXPECT_GT(off.c_hat()(0), 1600.0);        // without the option it adapts as before
+  EXPECT_EQ(off.surface_slopes(), off.c_hat());
+  EXPECT_DOUBLE_EQ(capped.c_hat()(0), 1600.0);  // capped, its w_S is held
+  EXPECT_DOUBLE_EQ(capped.surface_slopes()(0), 900.0);
+  capped.reset();                           // the bandwidth is the loop's: reset keeps it
+  EXPECT_DOUBLE_EQ(capped.surface_slopes()(0), 900.0);
+}
+
+TEST(AmsmcSurfaceCap, ABadRatioIsRefusedByName) {
+  for (double bad : {-0.1, std::numeric_limits<double>::quiet_NaN()}) {
+    auto p = amsmc_parameters();
+    p.surface_bandwidth_ratio = bad;
+    try {
+      AdaptiveMovingSmc<3> law(p);
+      ADD_FAILURE() << "accepted " << bad;
+    } catch (const std::invalid_argument& error) {
+      EXPECT_NE(std::string(error.what()).find("amsmc.surface_bandwidth_ratio"), std::string::npos) << error.what();
+    }
+  }
+}
+
 }  // namespace
 }  // namespace amsmc

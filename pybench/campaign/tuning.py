@@ -172,6 +172,7 @@ SPACES: dict[str, dict[str, tuple]] = {
         "integral_limit": (1.0e-2, 10.0, True),      # bound on |c_0 int e|, m/s^2
         "observer_rad_s": (5.0, 300.0, True),        # the disturbance observer's bandwidth
         "observer_limit": (0.3, 20.0, True),         # its bound on |d_hat|, m/s^2
+        "surface_ratio": (0.1, 1.5, True),           # sqrt(c_1) <= this x the force loop's bandwidth
     },
     "backstepping": {"k1": (10.0, 300.0, True), "k2": (10.0, 300.0, True), "k3": (10.0, 300.0, True),
                      "rho": (1.0, 1.0e3, True), "epsilon": (0.05, 20.0, True)},
@@ -216,7 +217,8 @@ def values_of(law: str, p: Mapping[str, Any]) -> dict[str, dict]:
                           "integral_gain": p["integral_ratio"] * c_min[0] * c_min[1],
                           "integral_limit": p["integral_limit"],
                           "disturbance_observer_rad_s": p["observer_rad_s"],
-                          "disturbance_observer_limit": p["observer_limit"]}}
+                          "disturbance_observer_limit": p["observer_limit"],
+                          "surface_bandwidth_ratio": p["surface_ratio"]}}
     if law == "backstepping":
         return {"backstepping": {"k": [p["k1"], p["k2"], p["k3"]], "rho": p["rho"], "epsilon": p["epsilon"]}}
     if law == "passivity":
@@ -281,7 +283,10 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
                   "integral_limit": t.get("integral_limit", 1.0),
                   # 0 (off) is the weakest observer: the space's floor
                   "observer_rad_s": t.get("disturbance_observer_rad_s", 0.0),
-                  "observer_limit": t.get("disturbance_observer_limit", 20.0)})
+                  "observer_limit": t.get("disturbance_observer_limit", 20.0),
+                  # 0 (off) is the loosest cap: the space's top, 1.5 B, which the dead-time
+                  # estimator's window (T <= 24 ms: B >= 54 1/s, 81 rad/s) never brings down to omega
+                  "surface_ratio": t.get("surface_bandwidth_ratio", 0.0) or math.inf})
     space = SPACES[law]
     return {k: v if space[k][0] == "choice" else float(min(max(v, space[k][0]), space[k][1])) for k, v in p.items()}
 

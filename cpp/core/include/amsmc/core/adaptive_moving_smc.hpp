@@ -45,9 +45,17 @@
 //   model does not explain, from a DisturbanceObserver on the position. With
 //   a_m from the pressures, S then holds the force friction leaves (the static
 //   error the surface would otherwise balance against c_1 e).
+// - surface_bandwidth_ratio > 0: with a force-loop bandwidth B from the loop
+//   (set_force_loop_bandwidth, the dead-time estimator's bandwidth_product / T),
+//   S and U use c_hat scaled in frequency to w_S = c_hat_0^(1/(n-1)) <= ratio B:
+//   c_i s^(n-1-i), s = min(1, ratio B / w_S), so the surface's roots shrink
+//   towards 0 along rays and keep their damping; never below the box
+//   (c_i s^(n-1-i) >= c_min_i). The outer loop has a delay margin as the inner
+//   one does. c_hat itself is kept, and does not grow its w_S while capped.
 //
 // Throws std::invalid_argument at construction naming the parameter and value.
 
+#include <cmath>
 #include <limits>
 #include <string>
 
@@ -91,6 +99,7 @@ struct AdaptiveMovingSmcParameters {
   double integral_limit = 1.0;                ///< bound on |c_0 int e dt|, units of S, > 0
   double disturbance_observer_rad_s = 0.0;    ///< w of the observer of a_m's error (n = 3), 0 = off
   double disturbance_observer_limit = 20.0;   ///< bound on |d_hat|, units of e^(n-1) (m/s^2), > 0
+  double surface_bandwidth_ratio = 0.0;       ///< w_S <= ratio * force-loop bandwidth, >= 0 (0 = off)
   CommonLawParameters common;
 };
 
@@ -140,18 +149,21 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     }
     const auto e = ControlLaw<N>::tracking_errors(terms, reference);
     ControlOutput out;
+    const double scale = surface_scale();
+    const Slopes c = scaled(scale);
     // Integral sliding surface: S = c_0 z + sum c_i e^(i-1) + e^(n-1), z = int e dt,
     // so S' gains c_0 e, which the equivalent part cancels (README, "Where the paper is loose").
-    out.s = SlidingSurface<N>::value(c_hat_, e) + p_.integral_gain * integral_;
+    out.s = SlidingSurface<N>::value(c, e) + p_.integral_gain * integral_;
     out.s_dot = s_dot_.update(out.s, dt);
     const Eigen::Vector2d psi(out.s, out.s_dot);
     const double equivalent =
-        -terms.f + reference(N) - SlidingSurface<N>::slope_term(c_hat_, e) - p_.integral_gain * e(0);
-    const double kp_cap = force_loop_cap();
+        -terms.f + reference(N) - SlidingSurface<N>::slope_term(c, e) - p_.integral_gain * e(0);
+    const double kp_cap = force_loop_cap(c);
     out = invert_affine(equivalent, applied_gains(kp_cap).dot(psi), terms.g_positive, terms.g_negative, p_.common,
                         out);
     if (out.status != ControlStatus::kOk || !(dt > 0.0)) return out;
     const double kp_before = theta_hat_(0);
+    const Slopes c_before = c_hat_;
     if (p_.integral_gain > 0.0 && !out.saturated && std::isfinite(e(0))) {
       // Anti-windup: z is held while the output saturates, and |c_0 z| <= integral_limit.
       const double bound = p_.integral_limit / p_.integral_gain;
@@ -171,6 +183,8 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     }
     // Above the cap k_hat_p does not grow: the loop does not see it (no windup).
     if (theta_hat_(0) > kp_cap && theta_hat_(0) > kp_before) theta_hat_(0) = std::max(kp_before, kp_cap);
+    // Nor does c_hat's w_S while the surface is capped (c_before was in the set).
+    if (scale < 1.0 && c_hat_(0) > c_before(0)) c_hat_ = c_before;
     return out;
   }
 
@@ -184,9 +198,15 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   };
 
   [[nodiscard]] const char* name() const override { return "amsmc"; }
-  [[nodiscard]] Slopes surface_slopes() const override { return c_hat_; }
+  /// The slopes S and U use: c_hat, scaled down in frequency while the surface is
+  /// capped (surface_bandwidth_ratio).
+  [[nodiscard]] Slopes surface_slopes() const override { return scaled(surface_scale()); }
+  /// The estimate behind them, uncapped.
+  [[nodiscard]] const Slopes& c_hat() const { return c_hat_; }
   /// The gains U uses: [min(k_hat_p, cap), k_hat_d] (set_force_loop_bandwidth).
-  [[nodiscard]] Eigen::Vector2d adaptive_gains() const override { return applied_gains(force_loop_cap()); }
+  [[nodiscard]] Eigen::Vector2d adaptive_gains() const override {
+    return applied_gains(force_loop_cap(surface_slopes()));
+  }
   /// The estimate behind them, uncapped.
   [[nodiscard]] const Eigen::Vector2d& theta_hat() const { return theta_hat_; }
   /// The inner force loop e^(n) = -(c_hat_{n-1} + k_p) e^(n-1) + ... has the gain
@@ -350,6 +370,7 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
           " (the observer corrects the acceleration e'' of an n = 3 model), got " +
           format_value(p.disturbance_observer_rad_s));
     }
+    require_non_negative("amsmc.surface_bandwidth_ratio", p.surface_bandwidth_ratio);
     require_non_negative("amsmc.leakage_c", p.leakage_c);
     require_non_negative("amsmc.leakage_theta", p.leakage_theta);
     require_non_negative("amsmc.theta_normalisation", p.theta_normalisation);
@@ -367,8 +388,23 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   FilteredDifferentiator s_dot_;
   DampedSurfaceSet damped_;  // used with SurfaceSet::kDamped (n = 3) only
   Slopes c_hat_;
-  [[nodiscard]] double force_loop_cap() const {
-    return std::max(p_.theta_min(0), force_loop_bandwidth_ - c_hat_(N - 2));
+  [[nodiscard]] double force_loop_cap(const Slopes& c) const {
+    return std::max(p_.theta_min(0), force_loop_bandwidth_ - c(N - 2));
+  }
+  /// s of surface_bandwidth_ratio: 1 when off or uncapped, else min(1, ratio B / w_S),
+  /// raised so that no scaled slope falls below c_min.
+  [[nodiscard]] double surface_scale() const {
+    if (!(p_.surface_bandwidth_ratio > 0.0) || !std::isfinite(force_loop_bandwidth_)) return 1.0;
+    const double w = std::pow(c_hat_(0), 1.0 / (N - 1));
+    double s = std::min(1.0, p_.surface_bandwidth_ratio * force_loop_bandwidth_ / w);
+    for (int i = 0; i < N - 1; ++i) s = std::max(s, std::pow(p_.c_min(i) / c_hat_(i), 1.0 / (N - 1 - i)));
+    return std::min(1.0, s);
+  }
+  [[nodiscard]] Slopes scaled(double s) const {
+    if (s == 1.0) return c_hat_;
+    Slopes c = c_hat_;
+    for (int i = 0; i < N - 1; ++i) c(i) *= std::pow(s, N - 1 - i);
+    return c;
   }
   [[nodiscard]] Eigen::Vector2d applied_gains(double kp_cap) const {
     return {std::min(theta_hat_(0), kp_cap), theta_hat_(1)};
