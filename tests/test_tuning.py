@@ -184,8 +184,8 @@ def test_the_warm_start_is_the_shipped_gain_set(law, repo_dir):
             assert value == SPACES["amsmc"]["surface_ratio"][1], "off is read back as the loosest cap"
         elif key in ("theta_min",) or (law == "amsmc" and key in ("c_max", "c_bound", "theta_bound")):
             continue  # AMSMC's box beyond the damped set is rebuilt by values_of, not read back
-        else:  # values_of starts c_hat(0) 1e-6 (relative) inside the damped set, the rest is exact
-            assert np.allclose(value, shipped[key], rtol=2e-6 if law == "amsmc" else 1e-12), key
+        else:  # exact: a study's trial 0 is the file (not 1e-6 more damped, as it once was)
+            assert np.allclose(value, shipped[key], rtol=1e-12), key
 
 
 def test_set_values_keeps_comments_and_appends_missing_keys():

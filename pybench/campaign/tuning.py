@@ -181,6 +181,9 @@ SPACES: dict[str, dict[str, tuple]] = {
 }
 
 
+INSIDE = 1.0 + 1e-6  # AMSMC's c_hat(0) starts this factor of damping inside the damped set
+
+
 def _surface(omega: float, zeta: float) -> list[float]:
     return [omega * omega, 2.0 * zeta * omega]
 
@@ -200,7 +203,7 @@ def values_of(law: str, p: Mapping[str, Any]) -> dict[str, dict]:
         # The damped set's tangent sits at sqrt(lo hi) = r w; at omega = w it asks
         # zeta >= zeta_min (r + 1/r) / 2, so c_hat(0) starts that far inside, times 1 + margin.
         r = math.sqrt(p["box_low"] * p["box_high"])
-        zeta0 = p["zeta_min"] * 0.5 * (r + 1.0 / r) * (1.0 + p["zeta_margin"]) * (1.0 + 1e-6)
+        zeta0 = p["zeta_min"] * 0.5 * (r + 1.0 / r) * (1.0 + p["zeta_margin"]) * INSIDE
         c_initial = _surface(w, zeta0)
         c_min = [lo * lo, p["zeta_min"] * lo]  # the tangent is the real floor of c_2
         c_max = [hi * hi, 4.0 * zeta0 * hi]
@@ -268,7 +271,9 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
         r = math.sqrt(low * high)
         # A damped file keeps its zeta_min; a box file gets the space's floor (the loosest damped set).
         zeta_min = t["zeta_min"] if t.get("surface_set") == "damped" else SPACES["amsmc"]["zeta_min"][0]
-        p.update({"zeta_min": zeta_min, "zeta_margin": p.pop("zeta") / (zeta_min * 0.5 * (r + 1.0 / r)) - 1.0,
+        # values_of's INSIDE taken back out, so that trial 0 is the file, not 1e-6 more damped each study
+        p.update({"zeta_min": zeta_min,
+                  "zeta_margin": p.pop("zeta") / (zeta_min * 0.5 * (r + 1.0 / r) * INSIDE) - 1.0,
                   "box_low": low, "box_high": high,
                   "gamma_c1": t["gamma_c"][0], "gamma_c2": t["gamma_c"][1], "kp0": kp0,
                   "kp_max_ratio": t["theta_max"][0] / kp0, "gamma_kp": t["gamma_theta"][0],
