@@ -3,7 +3,8 @@
 // evaluation, f and g from the model, and the law with its adaptation. The two
 // estimators the shipped controller adds per sample (inertia, dead time) are
 // measured on their own beside them, so that their share of a step is a ratio
-// of medians of one run.
+// of medians of one run; amsmc_dead_time_capped is AMSMC's step with the
+// dead-time estimate's bandwidth set, so that its caps are computed.
 //
 // Besides Google Benchmark's table it prints one line per law,
 //   bench: <law>_step_median <value> us
@@ -13,6 +14,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -44,10 +46,11 @@ const amsmc::SepticHermiteTrajectory& paper_trajectory() {
   return trajectory;
 }
 
-void pneumatic_step(benchmark::State& state, const std::string& law_name) {
+void pneumatic_step(benchmark::State& state, const std::string& law_name, double force_loop_bandwidth) {
   const amsmc::ControllerConfig& config = reference_config();
   const amsmc::PneumaticControlModel model(config.model);
   auto law = amsmc::make_law(config, law_name);
+  law->set_force_loop_bandwidth(force_loop_bandwidth);
   amsmc::FilteredDifferentiator velocity(config.velocity.tau_s, config.velocity.order);
   const amsmc::SepticHermiteTrajectory& trajectory = paper_trajectory();
   const double dt = 1.0e-3;
@@ -139,8 +142,15 @@ class BenchLineReporter : public benchmark::ConsoleReporter {
 
 int main(int argc, char** argv) {
   for (const std::string& law : amsmc::law_names()) {
-    benchmark::RegisterBenchmark(law.c_str(), pneumatic_step, law)->Repetitions(15)->ReportAggregatesOnly(true);
+    benchmark::RegisterBenchmark(law.c_str(), pneumatic_step, law, std::numeric_limits<double>::infinity())
+        ->Repetitions(15)
+        ->ReportAggregatesOnly(true);
   }
+  // AMSMC once the dead-time estimate is in (1.3 / 3.5 ms, the paper's rig): the force
+  // loop's and the surface's caps are computed every step (neither binds there).
+  benchmark::RegisterBenchmark("amsmc_dead_time_capped", pneumatic_step, std::string("amsmc"), 1.3 / 3.5e-3)
+      ->Repetitions(15)
+      ->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("amsmc_msd", msd_amsmc_step)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("dead_time_estimator", dead_time_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("inertia_estimator", inertia_update)->Repetitions(15)->ReportAggregatesOnly(true);
