@@ -246,14 +246,18 @@ TEST(DeadTimeEstimator, BadParametersAreRefusedByName) {
 
 AdaptiveMovingSmcParameters<3> amsmc_parameters() { return testing::fixed_amsmc_parameters(); }
 
-/// k_p after one step at e = `error_m` (S = c_1 e; 1e-4 m: U = 0.18 V, unsaturated).
-double kp_after_step(AdaptiveMovingSmc<3>& law, double error_m = 1e-4) {
+/// One step at rest on the reference 0 with the errors (e, e', e''), f = 0 and g = 100.
+ControlOutput step_at(AdaptiveMovingSmc<3>& law, double e, double e_dot, double e_ddot) {
   AffineTerms<3> terms;
-  terms.output << error_m, 0.0, 0.0;
+  terms.output << e, e_dot, e_ddot;
   terms.f = 0.0;
   terms.g_positive = terms.g_negative = 100.0;
-  Reference<3> r = Reference<3>::Zero();
-  (void)law.compute(terms, r, kDt);
+  return law.compute(terms, Reference<3>::Zero(), kDt);
+}
+
+/// k_p after one step at e = `error_m` (S = c_1 e; 1e-4 m: U = 0.18 V, unsaturated).
+double kp_after_step(AdaptiveMovingSmc<3>& law, double error_m = 1e-4) {
+  (void)step_at(law, error_m, 0.0, 0.0);
   return law.adaptive_gains()(0);
 }
 
@@ -290,13 +294,7 @@ TEST(AmsmcForceLoopCap, AboveTheCapKpDoesNotWindUp) {
 // --- the surface's cap in AMSMC (surface_bandwidth_ratio) ---------------------------
 
 /// S after one step at e = 1e-4 m, e' = 2e-3 m/s, e'' = 0.05 m/s^2 (unsaturated).
-double s_after_step(AdaptiveMovingSmc<3>& law) {
-  AffineTerms<3> terms;
-  terms.output << 1e-4, 2e-3, 0.05;
-  terms.f = 0.0;
-  terms.g_positive = terms.g_negative = 100.0;
-  return law.compute(terms, Reference<3>::Zero(), kDt).s;
-}
+double s_after_step(AdaptiveMovingSmc<3>& law) { return step_at(law, 1e-4, 2e-3, 0.05).s; }
 
 TEST(AmsmcSurfaceCap, ScalesTheSurfaceDownInFrequencyAndKeepsItsDamping) {
   auto p = amsmc_parameters();  // c_hat = [1600, 80]: w_S = 40 rad/s, zeta = 1
