@@ -569,7 +569,7 @@ def validation_rounds(rows: list[dict], k: int, rounds: int, validate: Callable[
     if k <= 0:
         return 0
     ranked = finalists(rows, len(rows))
-    extra = [r for r in ranked if r["trial"] == incumbent and r not in ranked[:k]]
+    extra = [r for r in ranked[k:] if r["trial"] == incumbent]  # ranked[:k] has it already otherwise
     for n in range(rounds):
         batch = ranked[k * n:k * (n + 1)]
         if not batch:
