@@ -95,9 +95,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from pybench.campaign.tuning import tune
     from pybench.scenario import ScenarioError, load_scenario
 
-    if args.trials < 1 or args.set_size < 0:
-        print(f"pybench tune: --trials must be >= 1 and --set-size >= 0, got {args.trials} and {args.set_size}",
-              file=sys.stderr)
+    if args.trials < 1 or args.set_size < 0 or args.hard_draws < 0:
+        print(f"pybench tune: --trials must be >= 1, --set-size and --hard-draws >= 0, got {args.trials}, "
+              f"{args.set_size} and {args.hard_draws}", file=sys.stderr)
         return 2
     if args.finalists < 0 or args.validation_draws < 1:
         print(f"pybench tune: --finalists must be >= 0 and --validation-draws >= 1, got {args.finalists} and "
@@ -111,7 +111,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         tune(scenario, args.out, laws=tuple(args.law or LAWS), trials=args.trials, set_size=args.set_size,
              robustness=args.robustness, seed=args.seed, workers=args.workers, address=args.address,
              progress=not args.no_progress, finalists_k=args.finalists, validation_draws=args.validation_draws,
-             resume=args.resume, rounds=args.finalist_rounds)
+             resume=args.resume, rounds=args.finalist_rounds, hard_draws=args.hard_draws)
     except (ScenarioError, CampaignError) as error:
         print(f"pybench tune: {error}", file=sys.stderr)
         return 2
@@ -220,6 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--law", action="append", choices=LAWS, help="only this law (repeatable)")
     p.add_argument("--trials", type=int, default=200, help="trials per law (default 200)")
     p.add_argument("--set-size", type=int, default=48, help="draws of the robustness campaign besides the nominal run")
+    p.add_argument("--hard-draws", type=int, default=0,
+                   help="also the K draws of 1500-1999 hardest on the delay margin: the largest dead time x "
+                        "model mass / rig mass (default 0)")
     p.add_argument("--robustness", help="the campaign the set's draws come from (default campaigns/robustness.toml)")
     p.add_argument("--seed", type=int, default=2026, help="the TPE sampler's seed")
     p.add_argument("--finalists", type=int, default=5,

@@ -13,9 +13,9 @@ import random
 import numpy as np
 import pytest
 
-from pybench.campaign.tuning import (DISQUALIFIED, SPACES, VALIDATION_FIRST_DRAW, apply_values, choose, cost,
-                                     finalists, front_basis, pareto_front, set_values, shipped_params, tune,
-                                     validation_rounds, values_of)
+from pybench.campaign.tuning import (DISQUALIFIED, HARD_POOL, SPACES, VALIDATION_FIRST_DRAW, apply_values, choose,
+                                     cost, delay_load_s, finalists, front_basis, hardest_draws, pareto_front,
+                                     set_values, shipped_params, tune, validation_rounds, values_of)
 from pybench.scenario import LAWS, load_scenario
 
 GOOD = {"outcome": "ok", "max_dynamic_error_mm": 0.7, "mean_static_error_mm": 0.2, "chatter_hf_rms_v": 0.1}
@@ -188,6 +188,46 @@ def test_the_warm_start_is_the_shipped_gain_set(law, repo_dir):
             assert np.allclose(value, shipped[key], rtol=1e-12), key
 
 
+def test_the_delay_load_is_the_dead_time_times_the_model_over_the_rig_mass(repo_dir):
+    import tomllib
+
+    from pybench.campaign.campaigns import scenario_for
+
+    base = repo_dir / "scenarios" / "paper_like.toml"
+    reference = load_scenario(base)
+    assert delay_load_s(reference) == 0.0, "the reference rig: no delay, no spool lag"
+    model_kg = tomllib.loads(reference.controller_path.read_text())["model"]["mass_kg"]
+    light_late = scenario_for(base, {"rig.mechanics.mass_kg": model_kg / 2, "rig.valve.spool_lag_enabled": True,
+                                     "rig.valve.spool_lag_s": 0.003, "sensors.delay_samples": 2}, "amsmc", 1, None)
+    # 2 samples of 1 ms and 3 ms of spool lag, on a rig half the model's mass: 5 ms x 2.
+    assert delay_load_s(light_late) == pytest.approx(0.010, rel=1e-12)
+    # A lag that is switched off is not counted.
+    off = scenario_for(base, {"rig.valve.spool_lag_enabled": False, "rig.valve.spool_lag_s": 0.004,
+                              "sensors.delay_samples": 1}, "amsmc", 1, None)
+    assert delay_load_s(off) == pytest.approx(0.001, rel=1e-12)
+
+
+def test_the_hard_draws_are_the_pools_largest_delay_loads(repo_dir):
+    from pybench.campaign.campaigns import load_campaign
+
+    campaign = load_campaign(repo_dir / "campaigns" / "robustness.toml")
+    pool = range(HARD_POOL.start, HARD_POOL.start + 40)
+    # Independently of the scenario code: the load from the draw's own parameters
+    # (the campaign draws every sensor's delay together, and enables the spool lag).
+    by_draw = {}
+    for d in pool:
+        p = campaign.draw(d)
+        by_draw[d] = (p["sensors.delay_samples"] * 1e-3 + p["rig.valve.spool_lag_s"]) * 17.0 / p["rig.mechanics.mass_kg"]
+    hard = hardest_draws(campaign, 5, pool=pool)
+    assert hard == sorted(hard) and len(set(hard)) == 5 and set(hard) <= set(pool)
+    assert min(by_draw[d] for d in hard) >= max(by_draw[d] for d in pool if d not in hard)
+    assert hardest_draws(campaign, 0, pool=pool) == []
+    with pytest.raises(ValueError, match="--hard-draws 41: the pool 1500-1539 has only 40 draws"):
+        hardest_draws(campaign, 41, pool=pool)
+    # The pool lies between the set's draws and the validation's.
+    assert 1048 <= HARD_POOL.start and HARD_POOL.stop <= VALIDATION_FIRST_DRAW
+
+
 def test_set_values_keeps_comments_and_appends_missing_keys():
     text = "[a]\nx = 1.0   # note\n\n[b]\ny = 2.0\n"
     out = set_values(text, "a", {"x": 3.0, "z": [1, 2], "mode": "damped", "on": True})
@@ -297,10 +337,35 @@ def test_a_resumed_study_that_diverges_from_its_record_is_refused(ray_session, r
              finalists_k=0, resume=True)
 
 
+def test_the_hard_draws_join_the_set_and_a_resume_over_another_set_is_refused(ray_session, repo_dir, tmp_path):
+    from pybench.campaign.campaigns import CampaignError, load_campaign
+
+    scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml", duration_s=1.0)
+    smoke = repo_dir / "campaigns" / "smoke.toml"
+    tune(scenario, tmp_path, laws=("smc",), trials=1, set_size=1, robustness=smoke, progress=False, finalists_k=0,
+         hard_draws=2)
+    row = json.loads((tmp_path / "trials.jsonl").read_text())
+    hard = hardest_draws(load_campaign(smoke), 2)
+    assert [r["member"] for r in row["runs"]] == ["nominal", "draw 1000"] + [f"hard draw {d}" for d in hard]
+    written = json.loads((tmp_path / "tuning.json").read_text())["set"]
+    assert [m["label"] for m in written] == [r["member"] for r in row["runs"]]
+    # tuning.json gives each member's load; the smoke rig has no spool lag, so it is the
+    # sensor delay alone, times the 17 kg model over the drawn mass.
+    for m in written[1:]:
+        assert m["delay_load_ms"] == pytest.approx(m["sensors.delay_samples"] * 17.0 / m["rig.mechanics.mass_kg"],
+                                                   rel=1e-12)
+    with pytest.raises(CampaignError, match=r"smc trial 0 was run over 4 members, not this set's 2"):
+        tune(scenario, tmp_path, laws=("smc",), trials=2, set_size=1, robustness=smoke, progress=False,
+             finalists_k=0, resume=True)
+
+
 @pytest.mark.parametrize("flags, named", [(["--finalists", "-1"], "--finalists must be >= 0"),
                                           (["--validation-draws", "0"], "--validation-draws >= 1, got 5 and 0"),
                                           (["--set-size", "1001"], "--set-size 1001 would reach the validation draws"),
-                                          (["--finalist-rounds", "0"], "--finalist-rounds must be >= 1, got 0")])
+                                          (["--finalist-rounds", "0"], "--finalist-rounds must be >= 1, got 0"),
+                                          (["--hard-draws", "-1"], "--set-size and --hard-draws >= 0, got 200, 48 and -1"),
+                                          (["--set-size", "600", "--hard-draws", "4"],
+                                           "--set-size 600 would reach the hard draws' pool (from 1500)")])
 def test_the_command_refuses_a_bad_validation_before_it_starts(flags, named, repo_dir, tmp_path, capsys):
     from pybench.cli import main
 

@@ -15,6 +15,16 @@ campaign's 1000 draws, but not the same draws, so a campaign run afterwards
 checks the choice on runs the tuner never saw. Every run is a Ray task of the
 in-process engine (:func:`pybench.campaign.campaigns.run_member`).
 
+**The hard draws** (``--hard-draws K``, 0 by default): K more members, the draws
+of ``HARD_POOL`` (1500-1999) with the largest delay load (:func:`delay_load_s`:
+the rig's dead time, sensor delay plus spool lag, times the model's mass over
+the rig's). A random set of 48 holds one or two rigs from the top few percent of
+that load, and they are where validated finalists lose the loop: of the 18
+validation draws that AMSMC's challengers lost in two studies, 13 are in the
+top 5 % of the 1000 by that load (6.3-13 ms, against a median of 2.0 ms) and 16
+in the top 7 %. The load is computed from the rig and the model alone, so the
+hard draws are the same for every law.
+
 **Disqualified:** a trial with any loss of loop (the campaign's outcome rule:
 a FAULT, a dynamic error above 10 mm, or more than 5 % of the steps saturated)
 or any run error in the set. The set runs in its fixed order, ``CHUNK`` runs at
@@ -84,12 +94,14 @@ import numpy as np
 
 from pybench.scenario import LAWS, Scenario
 
-__all__ = ["DISQUALIFIED", "apply_values", "SPACES", "RobustnessSet", "choose", "cost", "finalists", "pareto_front", "set_values", "shipped_params",
-           "suggest", "tune", "validation_rounds", "values_of"]
+__all__ = ["DISQUALIFIED", "apply_values", "SPACES", "RobustnessSet", "choose", "cost", "delay_load_s", "finalists",
+           "hardest_draws", "pareto_front", "set_values", "shipped_params", "suggest", "tune", "validation_rounds",
+           "values_of"]
 
 DISQUALIFIED = 1.0e3  # the score TPE gets for a trial that lost the loop somewhere in the set
 SET_FIRST_DRAW = 1000  # the set's draws: past the robustness campaign's own 1000
 VALIDATION_FIRST_DRAW = 2000  # the finalists' validation draws: past the set's
+HARD_POOL = range(1500, 2000)  # the draws the set's --hard-draws are picked from: past the set, before validation
 VALIDATION_CHUNK = 40  # validation runs dispatched together (a finalist stops after a losing chunk)
 TABLES = {"smc": "smc", "smc-boundary": "smc_boundary", "super-twisting": "super_twisting", "amsmc": "amsmc",
           "backstepping": "backstepping", "passivity": "passivity"}
@@ -306,25 +318,60 @@ class Member:
     draw_id: int | None  # None: the nominal scenario
 
 
+def delay_load_s(scenario: Scenario) -> float:
+    """How hard a rig is on a loop's delay margin, in seconds: its dead time, the sensor
+    delay (the later of position and pressure, in sample periods) plus the spool lag,
+    times ``m_model / m``, how much lighter the rig is than the controller's model.
+
+    A loop designed on the model crosses over at a frequency that scales with
+    ``m_model / m`` on the rig (the valve's force makes that much more acceleration),
+    and a dead time T costs ``w T`` of phase at crossover: the product is the phase
+    the rig takes, up to the design's own crossover. The reference rig scores 0."""
+    import tomllib
+
+    rig = scenario.rig
+    delay = max(rig.sensors.position.delay_samples, rig.sensors.pressure.delay_samples)
+    lag = rig.valve.spool_lag_s if rig.valve.spool_lag_enabled else 0.0
+    model_mass = tomllib.loads(scenario.controller_path.read_text())["model"]["mass_kg"]
+    return (delay * rig.sampling.period_s + lag) * model_mass / rig.mechanics.mass_kg
+
+
+def hardest_draws(campaign, k: int, law: str = "amsmc", pool: range = HARD_POOL) -> list[int]:
+    """The ``k`` draws of ``pool`` with the largest :func:`delay_load_s` (ties by draw id).
+
+    The score is a rig's, not a law's (``law`` only names the controller file's law;
+    the rig and the model are the same for every law), so every law gets the same
+    hard draws."""
+    if k <= 0:
+        return []
+    if k > len(pool):
+        raise ValueError(f"--hard-draws {k}: the pool {pool.start}-{pool.stop - 1} has only {len(pool)} draws")
+    scored = sorted(((-delay_load_s(campaign.scenario(d, law)), d) for d in pool))
+    return sorted(d for _, d in scored[:k])
+
+
 @dataclass(frozen=True)
 class RobustnessSet:
-    """The nominal scenario plus ``size`` draws of a campaign, from ``SET_FIRST_DRAW`` on."""
+    """The nominal scenario, ``size`` draws of a campaign from ``SET_FIRST_DRAW`` on, and
+    the ``hard`` draws (:func:`hardest_draws` of ``HARD_POOL``, given as their ids)."""
 
     nominal: Scenario
     campaign: Any  # pybench.campaign.campaigns.Campaign
     size: int
+    hard: tuple[int, ...] = ()
 
     @property
     def members(self) -> list[Member]:
         return [Member("nominal", None)] + [Member(f"draw {d}", d)
-                                            for d in range(SET_FIRST_DRAW, SET_FIRST_DRAW + self.size)]
+                                            for d in range(SET_FIRST_DRAW, SET_FIRST_DRAW + self.size)] + \
+            [Member(f"hard draw {d}", d) for d in self.hard]
 
     def scenario(self, member: Member, law: str) -> Scenario:
         return self.nominal.for_law(law) if member.draw_id is None else self.campaign.scenario(member.draw_id, law)
 
     def describe(self) -> list[dict]:
-        return [{"label": m.label, **({} if m.draw_id is None else self.campaign.draw(m.draw_id))}
-                for m in self.members]
+        return [{"label": m.label, **({} if m.draw_id is None else self.campaign.draw(m.draw_id)),
+                 "delay_load_ms": 1e3 * delay_load_s(self.scenario(m, "amsmc"))} for m in self.members]
 
 
 def cost(runs: list[Mapping]) -> dict[str, Any]:
@@ -474,14 +521,17 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
          robustness: str | Path | None = None, seed: int = 2026, workers: int | None = None,
          address: str | None = None, progress: bool = True,
          on_trial: Callable[[dict], None] | None = None, finalists_k: int = 5, validation_draws: int = 1000,
-         resume: bool = False, rounds: int = 8) -> dict:
+         resume: bool = False, rounds: int = 8, hard_draws: int = 0) -> dict:
     """Tune every law of ``laws`` over the robustness set, validate each law's finalists, and
     return the choice per law (also written to DIR).
 
     ``resume``: the trials already in ``DIR/trials.jsonl`` (and finalists in
     ``validation.jsonl``) are not run again; the sampler is asked for them in the same
     order and told their recorded cost, so the study goes on exactly as if it had not
-    stopped (a recorded trial whose parameters differ from the sampler's is an error)."""
+    stopped (a recorded trial whose parameters or set differ from the sampler's is an error).
+
+    ``hard_draws``: that many more members, the draws of ``HARD_POOL`` hardest on the
+    delay margin (:func:`hardest_draws`), the same for every law."""
     import optuna
     from tqdm import tqdm
 
@@ -500,7 +550,14 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
         raise CampaignError(f"--validation-draws must be >= 1 with finalists, got {validation_draws}")
     if finalists_k > 0 and rounds < 1:
         raise CampaignError(f"--finalist-rounds must be >= 1 with finalists, got {rounds}")
-    rset = RobustnessSet(scenario, campaign, int(set_size))
+    if hard_draws > 0 and SET_FIRST_DRAW + set_size > HARD_POOL.start:
+        raise CampaignError(f"--set-size {set_size} would reach the hard draws' pool (from {HARD_POOL.start}): "
+                            f"at most {HARD_POOL.start - SET_FIRST_DRAW} with --hard-draws")
+    try:
+        hard = tuple(hardest_draws(campaign, int(hard_draws)))
+    except ValueError as error:
+        raise CampaignError(str(error)) from error
+    rset = RobustnessSet(scenario, campaign, int(set_size), hard)
     base = scenario.controller_path.read_text()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     outcome = dict(rset.campaign.outcome)
@@ -523,6 +580,11 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
                 point = suggest(trial, law)
                 recorded = done.get(law, {}).get(trial.number)
                 if recorded is not None:
+                    labels = [m.label for m in rset.members]
+                    if [r["member"] for r in recorded["runs"]] != labels:
+                        raise CampaignError(f"{out / 'trials.jsonl'}: {law} trial {trial.number} was run over "
+                                            f"{len(recorded['runs'])} members, not this set's {len(labels)} "
+                                            f"(another --set-size or --hard-draws?): the study cannot be resumed")
                     if json.dumps(recorded["params"], default=float) != json.dumps(point, default=float):
                         raise CampaignError(f"{out / 'trials.jsonl'}: {law} trial {trial.number} was recorded with "
                                             f"{recorded['params']}, but the sampler now asks {point}: the study "
