@@ -182,6 +182,8 @@ def test_the_warm_start_is_the_shipped_gain_set(law, repo_dir):
             assert value == shipped[key], key
         elif law == "amsmc" and key == "surface_bandwidth_ratio" and not shipped.get(key):
             assert value == SPACES["amsmc"]["surface_ratio"][1], "off is read back as the loosest cap"
+        elif law == "amsmc" and key == "observer_bandwidth_ratio" and not shipped.get(key):
+            assert value == SPACES["amsmc"]["observer_ratio"][1], "off is read back as the loosest cap"
         elif key in ("theta_min",) or (law == "amsmc" and key in ("c_max", "c_bound", "theta_bound")):
             continue  # AMSMC's box beyond the damped set is rebuilt by values_of, not read back
         else:  # exact: a study's trial 0 is the file (not 1e-6 more damped, as it once was)

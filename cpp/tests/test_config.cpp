@@ -106,6 +106,8 @@ INSTANTIATE_TEST_SUITE_P(
                 "amsmc.disturbance_observer_limit must be > 0, got 0"},
         BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsurface_bandwidth_ratio = -0.5 ",
                 "amsmc.surface_bandwidth_ratio must be >= 0, got -0.5"},
+        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nobserver_bandwidth_ratio = -0.5 ",
+                "amsmc.observer_bandwidth_ratio must be >= 0, got -0.5"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_ratio_max = 0.5",
                 "estimator.inertia_ratio_max must be >= 1, got 0.5"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_filter_hz = -15.0",
@@ -143,14 +145,16 @@ TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {
   EXPECT_EQ(reference.amsmc.saturated_adaptation, SaturatedAdaptation::kFreeze);
   EXPECT_EQ(reference.amsmc.disturbance_observer_rad_s, 0.0);
   EXPECT_EQ(reference.amsmc.surface_bandwidth_ratio, 0.0);
+  EXPECT_EQ(reference.amsmc.observer_bandwidth_ratio, 0.0);
   const std::string path = with_line(
       R"(dead_zone = 0\.1 )",
       "dead_zone = 0.1\nsurface_set = \"damped\"\nzeta_min = 0.8\nomega_min_rad_s = 50.0\nomega_max_rad_s = 100.0\n"
       "leakage_c = 1.5\nleakage_theta = 2.5\ntheta_normalisation = 10.0\nc_normalisation = 0.5\n"
       "saturated_adaptation = \"conditional\"\ndisturbance_observer_rad_s = 45.0\ndisturbance_observer_limit = 3.0\n"
-      "surface_bandwidth_ratio = 0.4 ");
+      "surface_bandwidth_ratio = 0.4\nobserver_bandwidth_ratio = 0.6 ");
   const ControllerConfig c = load_controller_config(path);
   EXPECT_EQ(c.amsmc.surface_bandwidth_ratio, 0.4);
+  EXPECT_EQ(c.amsmc.observer_bandwidth_ratio, 0.6);
   EXPECT_EQ(c.amsmc.disturbance_observer_rad_s, 45.0);
   EXPECT_EQ(c.amsmc.disturbance_observer_limit, 3.0);
   EXPECT_EQ(c.amsmc.surface_set, SurfaceSet::kDamped);

@@ -185,6 +185,7 @@ SPACES: dict[str, dict[str, tuple]] = {
         "observer_rad_s": (5.0, 300.0, True),        # the disturbance observer's bandwidth
         "observer_limit": (0.3, 20.0, True),         # its bound on |d_hat|, m/s^2
         "surface_ratio": (0.1, 1.5, True),           # sqrt(c_1) <= this x the force loop's bandwidth
+        "observer_ratio": (0.1, 6.0, True),          # the observer's w <= this x the force loop's bandwidth
     },
     "backstepping": {"k1": (10.0, 300.0, True), "k2": (10.0, 300.0, True), "k3": (10.0, 300.0, True),
                      "rho": (1.0, 1.0e3, True), "epsilon": (0.05, 20.0, True)},
@@ -233,7 +234,8 @@ def values_of(law: str, p: Mapping[str, Any]) -> dict[str, dict]:
                           "integral_limit": p["integral_limit"],
                           "disturbance_observer_rad_s": p["observer_rad_s"],
                           "disturbance_observer_limit": p["observer_limit"],
-                          "surface_bandwidth_ratio": p["surface_ratio"]}}
+                          "surface_bandwidth_ratio": p["surface_ratio"],
+                          "observer_bandwidth_ratio": p["observer_ratio"]}}
     if law == "backstepping":
         return {"backstepping": {"k": [p["k1"], p["k2"], p["k3"]], "rho": p["rho"], "epsilon": p["epsilon"]}}
     if law == "passivity":
@@ -303,7 +305,9 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
                   "observer_limit": t.get("disturbance_observer_limit", 20.0),
                   # 0 (off) is the loosest cap: the space's top, 1.5 B, which the dead-time
                   # estimator's window (T <= 24 ms: B >= 54 1/s, 81 rad/s) never brings down to omega
-                  "surface_ratio": t.get("surface_bandwidth_ratio", 0.0) or math.inf})
+                  "surface_ratio": t.get("surface_bandwidth_ratio", 0.0) or math.inf,
+                  # 0 (off) likewise: 6 B >= 324 rad/s, above the space's fastest observer
+                  "observer_ratio": t.get("observer_bandwidth_ratio", 0.0) or math.inf})
     space = SPACES[law]
     return {k: v if space[k][0] == "choice" else float(min(max(v, space[k][0]), space[k][1])) for k, v in p.items()}
 

@@ -51,6 +51,7 @@ void read_robust_adaptation(const TomlReader& r, AdaptiveMovingSmcParameters<3>&
   a.disturbance_observer_rad_s = r.number_or("amsmc.disturbance_observer_rad_s", a.disturbance_observer_rad_s);
   a.disturbance_observer_limit = r.number_or("amsmc.disturbance_observer_limit", a.disturbance_observer_limit);
   a.surface_bandwidth_ratio = r.number_or("amsmc.surface_bandwidth_ratio", a.surface_bandwidth_ratio);
+  a.observer_bandwidth_ratio = r.number_or("amsmc.observer_bandwidth_ratio", a.observer_bandwidth_ratio);
   a.saturated_adaptation = r.choice_or(
       "amsmc.saturated_adaptation", "freeze",
       {std::pair{"freeze", SaturatedAdaptation::kFreeze}, std::pair{"leak", SaturatedAdaptation::kLeak},

@@ -52,6 +52,11 @@
 //   towards 0 along rays and keep their damping; never below the box
 //   (c_i s^(n-1-i) >= c_min_i). The outer loop has a delay margin as the inner
 //   one does. c_hat itself is kept, and does not grow its w_S while capped.
+// - observer_bandwidth_ratio > 0 (with the observer): its triple pole at
+//   -min(w, ratio B). d_hat enters S, so the observer is a loop around the
+//   rig's position as the surface is; on a light rig with a long dead time a
+//   fast observer drives the valve into a saturating oscillation that neither
+//   the force loop's nor the surface's cap removes.
 //
 // Throws std::invalid_argument at construction naming the parameter and value.
 
@@ -100,6 +105,7 @@ struct AdaptiveMovingSmcParameters {
   double disturbance_observer_rad_s = 0.0;    ///< w of the observer of a_m's error (n = 3), 0 = off
   double disturbance_observer_limit = 20.0;   ///< bound on |d_hat|, units of e^(n-1) (m/s^2), > 0
   double surface_bandwidth_ratio = 0.0;       ///< w_S <= ratio * force-loop bandwidth, >= 0 (0 = off)
+  double observer_bandwidth_ratio = 0.0;      ///< observer's w <= ratio * force-loop bandwidth, >= 0 (0 = off)
   CommonLawParameters common;
 };
 
@@ -144,7 +150,8 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     AffineTerms<N> terms = measured;
     if constexpr (N == 3) {
       if (p_.disturbance_observer_rad_s > 0.0) {
-        terms.output(2) += observer_.update(measured.output(0), measured.output(1), measured.output(2), dt);
+        terms.output(2) += observer_.update(measured.output(0), measured.output(1), measured.output(2), dt,
+                                            observer_bandwidth());
       }
     }
     const auto e = ControlLaw<N>::tracking_errors(terms, reference);
@@ -220,6 +227,15 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     force_loop_bandwidth_ = std::isnan(per_s) ? std::numeric_limits<double>::infinity() : per_s;
   }
   [[nodiscard]] double force_loop_bandwidth() const { return force_loop_bandwidth_; }
+  /// The observer's w this step: min(disturbance_observer_rad_s, observer_bandwidth_ratio B)
+  /// (0 when the observer is off).
+  [[nodiscard]] double observer_bandwidth() const {
+    if (!(p_.disturbance_observer_rad_s > 0.0)) return 0.0;
+    if (!(p_.observer_bandwidth_ratio > 0.0) || !std::isfinite(force_loop_bandwidth_)) {
+      return p_.disturbance_observer_rad_s;
+    }
+    return std::min(p_.disturbance_observer_rad_s, p_.observer_bandwidth_ratio * force_loop_bandwidth_);
+  }
   [[nodiscard]] const Parameters& parameters() const { return p_; }
   /// z = int e dt of the integral term (0 when it is off).
   [[nodiscard]] double error_integral() const { return integral_; }
@@ -371,6 +387,7 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
           format_value(p.disturbance_observer_rad_s));
     }
     require_non_negative("amsmc.surface_bandwidth_ratio", p.surface_bandwidth_ratio);
+    require_non_negative("amsmc.observer_bandwidth_ratio", p.observer_bandwidth_ratio);
     require_non_negative("amsmc.leakage_c", p.leakage_c);
     require_non_negative("amsmc.leakage_theta", p.leakage_theta);
     require_non_negative("amsmc.theta_normalisation", p.theta_normalisation);

@@ -25,6 +25,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <string>
 
 #include "amsmc/core/require.hpp"
@@ -45,8 +46,12 @@ class DisturbanceObserver {
   }
 
   /// One step: y the position (m), v a velocity estimate to start from (m/s),
-  /// a_model the model's acceleration (m/s^2), dt (s). Returns d_hat.
-  double update(double y, double v, double a_model, double dt) {
+  /// a_model the model's acceleration (m/s^2), dt (s). Returns d_hat. The
+  /// triple pole sits at -min(w, max_bandwidth_rad_s) this step (a cap the
+  /// caller may lower while the loop's dead time is long; a non-positive or
+  /// NaN cap is ignored).
+  double update(double y, double v, double a_model, double dt,
+                double max_bandwidth_rad_s = std::numeric_limits<double>::infinity()) {
     if (!std::isfinite(y) || !std::isfinite(a_model) || !(dt > 0.0) || !std::isfinite(dt)) return d_hat_;
     if (!started_) {
       x_hat_ = y;
@@ -55,10 +60,11 @@ class DisturbanceObserver {
       started_ = true;
       return d_hat_;
     }
+    const double w = max_bandwidth_rad_s > 0.0 ? std::min(w_, max_bandwidth_rad_s) : w_;
     const double r = y - x_hat_;
-    const double x_next = x_hat_ + dt * (v_hat_ + 3.0 * w_ * r);
-    const double v_next = v_hat_ + dt * (a_model + d_hat_ + 3.0 * w_ * w_ * r);
-    d_hat_ = std::clamp(d_hat_ + dt * w_ * w_ * w_ * r, -limit_, limit_);
+    const double x_next = x_hat_ + dt * (v_hat_ + 3.0 * w * r);
+    const double v_next = v_hat_ + dt * (a_model + d_hat_ + 3.0 * w * w * r);
+    d_hat_ = std::clamp(d_hat_ + dt * w * w * w * r, -limit_, limit_);
     x_hat_ = x_next;
     v_hat_ = v_next;
     return d_hat_;
