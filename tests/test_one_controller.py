@@ -188,10 +188,22 @@ def test_the_driver_holds_the_safe_voltage_when_a_second_source_commands(control
             link.pump_until(lambda: hwio["last"].foreign_fault == 1, 5, "the driver's foreign-source fault")
             status = hwio["last"]
             assert status.latched_source_id == first_id and status.foreign_source_id == second_id
-            written = status.commands_written
-            link.pump_until(lambda: hwio["last"].foreign_commands > status.foreign_commands + 50, 5,
-                       "more foreign commands")
-            assert hwio["last"].commands_written == written, "nothing written while both command"
+            # Nothing is written while both command, for as long as the latched source is
+            # alive. On a loaded machine the first controller's commands can pause for the
+            # driver's 20 periods: its watchdog then trips (counted), clears the latch, and
+            # the next command latches again, which is one write by design. Such a window
+            # is observed again (at most 3 times); a write without a trip fails at once.
+            for _ in range(3):
+                link.pump_until(lambda: hwio["last"].foreign_fault == 1, 5, "the driver's foreign-source fault")
+                before = hwio["last"]
+                link.pump_until(lambda: hwio["last"].foreign_commands > before.foreign_commands + 50, 5,
+                                "more foreign commands")
+                after = hwio["last"]
+                if after.watchdog_trips == before.watchdog_trips:
+                    assert after.commands_written == before.commands_written, "nothing written while both command"
+                    break
+            else:
+                pytest.fail("the first controller's commands paused for the watchdog in 3 windows of 50 commands")
             assert hwio["last"].last_u_v == 0.0
             from pymodbus.client import ModbusTcpClient
 
