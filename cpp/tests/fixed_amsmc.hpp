@@ -2,6 +2,11 @@
 // An AMSMC for n = 3 with its adaptation switched off (gamma = 0): c_hat =
 // [1600, 80] (a double root at -40 rad/s), k_p = 110, k_d = 0, a wide box. The
 // tests that check what one option does to U and S start from it.
+#include <gtest/gtest.h>
+
+#include <stdexcept>
+#include <string>
+
 #include "amsmc/core/adaptive_moving_smc.hpp"
 
 namespace amsmc::testing {
@@ -19,6 +24,16 @@ inline AdaptiveMovingSmcParameters<3> fixed_amsmc_parameters() {
   p.theta_max = {1000.0, 1.0};
   p.theta_bound = 2000.0;
   return p;
+}
+
+/// Constructing AMSMC from `p` must throw std::invalid_argument naming `name`.
+inline void expect_refused_by_name(const AdaptiveMovingSmcParameters<3>& p, const std::string& name) {
+  try {
+    AdaptiveMovingSmc<3> law(p);
+    ADD_FAILURE() << "accepted, expected a refusal naming " << name;
+  } catch (const std::invalid_argument& error) {
+    EXPECT_NE(std::string(error.what()).find(name), std::string::npos) << error.what();
+  }
 }
 
 }  // namespace amsmc::testing

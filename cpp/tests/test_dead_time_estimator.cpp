@@ -351,12 +351,7 @@ TEST(AmsmcSurfaceCap, ABadRatioIsRefusedByName) {
   for (double bad : {-0.1, std::numeric_limits<double>::quiet_NaN()}) {
     auto p = amsmc_parameters();
     p.surface_bandwidth_ratio = bad;
-    try {
-      AdaptiveMovingSmc<3> law(p);
-      ADD_FAILURE() << "accepted " << bad;
-    } catch (const std::invalid_argument& error) {
-      EXPECT_NE(std::string(error.what()).find("amsmc.surface_bandwidth_ratio"), std::string::npos) << error.what();
-    }
+    testing::expect_refused_by_name(p, "amsmc.surface_bandwidth_ratio");
   }
 }
 

@@ -238,12 +238,7 @@ TEST(AdaptiveMovingSmcObserver, ItsBandwidthIsCappedByTheForceLoopsWhenAsked) {
   for (double bad : {-0.1, std::numeric_limits<double>::quiet_NaN()}) {
     auto q = fixed_amsmc(150.0);
     q.observer_bandwidth_ratio = bad;
-    try {
-      AdaptiveMovingSmc<3> refused(q);
-      ADD_FAILURE() << "accepted " << bad;
-    } catch (const std::invalid_argument& error) {
-      EXPECT_NE(std::string(error.what()).find("amsmc.observer_bandwidth_ratio"), std::string::npos) << error.what();
-    }
+    testing::expect_refused_by_name(q, "amsmc.observer_bandwidth_ratio");
   }
 }
 

@@ -572,6 +572,7 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
             (out / "validation.jsonl").open(mode) as vlog:
         task = ray.remote(max_retries=3)(_run_member_task)
         scenarios = {law: [ray.put(rset.scenario(m, law)) for m in rset.members] for law in laws}
+        labels = [m.label for m in rset.members]  # what a resumed trial must have run over
         for law in laws:
             study = optuna.create_study(direction="minimize", study_name=law,
                                         sampler=optuna.samplers.TPESampler(seed=seed, multivariate=True))
@@ -584,7 +585,6 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
                 point = suggest(trial, law)
                 recorded = done.get(law, {}).get(trial.number)
                 if recorded is not None:
-                    labels = [m.label for m in rset.members]
                     if [r["member"] for r in recorded["runs"]] != labels:
                         raise CampaignError(f"{out / 'trials.jsonl'}: {law} trial {trial.number} was run over "
                                             f"{len(recorded['runs'])} members, not this set's {len(labels)} "
