@@ -60,6 +60,16 @@ def amsmc_status(campaign, draw: int, text: str):
     return run_inproc(scenario, text, str(scenario.controller_path)).contents.of_kind("status")
 
 
+def paper_status(repo_dir, text: str):
+    """status_t of the paper-like scenario's law, in process, with the controller ``text``."""
+    from pybench.campaign.inproc import run_inproc
+    from pybench.scenario import load_scenario, scaled_controller_text
+
+    scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml")
+    text = scaled_controller_text(scenario.controller_path, scenario.law, 1.0, 1.0, text=text)
+    return run_inproc(scenario, text, str(scenario.controller_path)).contents.of_kind("status")
+
+
 def assert_lost_without_and_held_with(campaign, draw: int, without: str, with_: str) -> None:
     """AMSMC loses the loop on ``draw`` with the controller text ``without`` and holds it with ``with_``."""
     from pybench.campaign.campaigns import run_one

@@ -14,10 +14,8 @@ import re
 import numpy as np
 import pytest
 
-from conftest import amsmc_status, assert_lost_without_and_held_with, switched_off
-from pybench.campaign.inproc import run_inproc
+from conftest import amsmc_status, assert_lost_without_and_held_with, paper_status, switched_off
 from pybench.campaign.tuning import set_values
-from pybench.scenario import load_scenario, scaled_controller_text
 
 # Every sensor 3 samples late and a 4.1 ms spool lag on a 47.9 kg rig, multi-step
 # trajectory: without the estimator AMSMC holds position in a +-10 V chatter (12 % of
@@ -28,7 +26,9 @@ LONG_DEAD_TIME_DRAWS = (376, 753, 120)
 
 
 def without_estimator(text: str) -> str:
-    return switched_off(text, "dead_time")
+    """Without the estimator, and without the oscillation backoff that would otherwise
+    catch one of the same rigs (tests/test_oscillation_backoff.py): each alone."""
+    return switched_off(switched_off(text, "dead_time"), "oscillation_backoff")
 
 
 def without_observer(text: str) -> str:
@@ -63,7 +63,7 @@ def test_a_long_dead_time_the_shipped_gains_lost_is_held_with_the_estimator(
     params = robustness_campaign.draw(draw)
     assert params["sensors.delay_samples"] >= 2 and params["rig.valve.spool_lag_s"] >= 0.004, "the case it is for"
     assert_lost_without_and_held_with(robustness_campaign, draw, without_estimator(shipped_controller),
-                                      shipped_controller)
+                                      switched_off(shipped_controller, "oscillation_backoff"))
 
 
 def test_the_status_reports_the_rigs_dead_time(
@@ -77,11 +77,17 @@ def test_the_status_reports_the_rigs_dead_time(
     # which the pressures' jerk z shows too, and that correlation can bias the fit (at
     # 80 rad/s, before the observer started at rest, 10.7 ms here and 5.0 ms on the
     # paper rig's 3.5). As shipped both runs, with and without it, must find the truth.
+    #
+    # Both without the oscillation backoff: on this rig it acts in the first second (the
+    # model's mass bounded to 0.8, then 0.64), which changes what the command excites,
+    # and the estimate then ends 0.8 ms long (10.7 ms), on the side that caps harder.
+    # This test is the estimator's accuracy on the rig's own delays.
     draw = 376
     params = robustness_campaign.draw(draw)
     truth = loop_dead_time_s(params["rig.valve.spool_lag_s"], params["sensors.delay_samples"])
-    plain = np.asarray(amsmc_status(robustness_campaign, draw, without_observer(shipped_controller))["dead_time_s"])
-    status = amsmc_status(robustness_campaign, draw, shipped_controller)
+    shipped = switched_off(shipped_controller, "oscillation_backoff")
+    plain = np.asarray(amsmc_status(robustness_campaign, draw, without_observer(shipped))["dead_time_s"])
+    status = amsmc_status(robustness_campaign, draw, shipped)
     dead = np.asarray(status["dead_time_s"])
     print("dead time at the end", dead[-1], "without the observer", plain[-1], "truth", truth)
     assert plain[-1] == pytest.approx(truth, abs=DEAD_TIME_TOLERANCE_S)
@@ -100,12 +106,6 @@ def test_the_status_reports_the_rigs_dead_time(
     assert kp[-1] < 0.9 * 109.6, "the cap is active on this rig"
 
 
-def paper_run(repo_dir, text: str):
-    scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml")
-    text = scaled_controller_text(scenario.controller_path, scenario.law, 1.0, 1.0, text=text)
-    return run_inproc(scenario, text, str(scenario.controller_path)).contents.of_kind("status")
-
-
 def test_on_the_paper_rig_the_estimate_is_the_hold_and_the_low_pass(repo_dir, shipped_controller, build_dir):
     # The reference rig has no sensor delay and no spool lag: 1 ms of hold and the 3 ms
     # pressure low-pass, 3.5 ms over the window. Its noise is low and its moves smooth,
@@ -116,7 +116,7 @@ def test_on_the_paper_rig_the_estimate_is_the_hold_and_the_low_pass(repo_dir, sh
     for text in (shipped_controller, without_observer(shipped_controller)):
         text, n = re.subn(r"(?m)^dead_time_min_excitation = .*$", "dead_time_min_excitation = 2.0", text)
         assert n == 1
-        dead = np.asarray(paper_run(repo_dir, text)["dead_time_s"])
+        dead = np.asarray(paper_status(repo_dir, text)["dead_time_s"])
         print("dead time at the end", dead[-1], "truth", loop_dead_time_s(0.0, 0))
         assert dead[-1] == pytest.approx(loop_dead_time_s(0.0, 0), abs=DEAD_TIME_TOLERANCE_S)
 
@@ -124,8 +124,8 @@ def test_on_the_paper_rig_the_estimate_is_the_hold_and_the_low_pass(repo_dir, sh
 def test_on_the_paper_rig_the_cap_never_bites(repo_dir, shipped_controller, build_dir):
     # With the shipped settings the run is the run without the estimator, step for step
     # (and were the estimate used, 1.3 / 3.5 ms = 371 1/s is far above c_2 + k_p ~ 184).
-    on = paper_run(repo_dir, shipped_controller)
-    off = paper_run(repo_dir, without_estimator(shipped_controller))
+    on = paper_status(repo_dir, shipped_controller)
+    off = paper_status(repo_dir, without_estimator(shipped_controller))
     np.testing.assert_array_equal(np.asarray(on["u_v"]), np.asarray(off["u_v"]))
     assert np.all(np.asarray(on["dead_time_s"]) == 0.0)
     assert np.all(np.asarray(off["dead_time_s"]) == 0.0)

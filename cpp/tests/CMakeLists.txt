@@ -10,6 +10,7 @@ set(AMSMC_CORE_TESTS
   test_differentiator.cpp
   test_inertia_estimator.cpp
   test_dead_time_estimator.cpp
+  test_oscillation_backoff.cpp
   test_disturbance_observer.cpp
   test_msd_convergence.cpp
   test_robust_adaptation.cpp

@@ -4,10 +4,10 @@
 // tests that check what one option does to U and S start from it.
 #include <gtest/gtest.h>
 
-#include <stdexcept>
 #include <string>
 
 #include "amsmc/core/adaptive_moving_smc.hpp"
+#include "refused.hpp"
 
 namespace amsmc::testing {
 
@@ -28,12 +28,7 @@ inline AdaptiveMovingSmcParameters<3> fixed_amsmc_parameters() {
 
 /// Constructing AMSMC from `p` must throw std::invalid_argument naming `name`.
 inline void expect_refused_by_name(const AdaptiveMovingSmcParameters<3>& p, const std::string& name) {
-  try {
-    AdaptiveMovingSmc<3> law(p);
-    ADD_FAILURE() << "accepted, expected a refusal naming " << name;
-  } catch (const std::invalid_argument& error) {
-    EXPECT_NE(std::string(error.what()).find(name), std::string::npos) << error.what();
-  }
+  expect_construction_refused<AdaptiveMovingSmc<3>>(p, name);
 }
 
 }  // namespace amsmc::testing

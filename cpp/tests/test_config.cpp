@@ -116,7 +116,16 @@ INSTANTIATE_TEST_SUITE_P(
                 "estimator.dead_time_bandwidth_product must be > 0, got 0"},
         BadFile{R"(\[estimator\])", "[estimator]\ndead_time_min_updates = 1.5",
                 "estimator.dead_time_min_updates"},
-        BadFile{R"(\[estimator\])", "[estimator]\ndead_time = \"yes\"", "estimator.dead_time"}));
+        BadFile{R"(\[estimator\])", "[estimator]\ndead_time = \"yes\"", "estimator.dead_time"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff_step = 1.2",
+                "estimator.oscillation_backoff_step must be in (0, 1), got 1.2"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff_floor = 0.0",
+                "estimator.oscillation_backoff_floor must be in (0, 1], got 0"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_reversals = 0.5",
+                "estimator.oscillation_reversals must be > 1"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_memory_s = -1.0",
+                "estimator.oscillation_memory_s must be > 0, got -1"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff = 1", "estimator.oscillation_backoff"}));
 
 TEST(ControllerConfig, TheInertiaEstimatorIsOffByDefaultAndOnInTheShippedController) {
   EXPECT_FALSE(load_controller_config(kFixture).inertia.enabled);
@@ -133,6 +142,16 @@ TEST(ControllerConfig, TheDeadTimeEstimatorIsOffByDefaultAndOnInTheShippedContro
   EXPECT_EQ(shipped.dead_time.bandwidth_product, 1.3);
   EXPECT_EQ(shipped.dead_time.min_updates, 200);
   EXPECT_EQ(shipped.dead_time.initial_s, 0.0) << "no cap until the rig has shown its dead time";
+}
+
+TEST(ControllerConfig, TheOscillationBackoffIsOffByDefaultAndOnInTheShippedController) {
+  EXPECT_FALSE(load_controller_config(kFixture).backoff.enabled);
+  const ControllerConfig shipped = load_controller_config(kReference);
+  EXPECT_TRUE(shipped.backoff.enabled);
+  EXPECT_EQ(shipped.backoff.reversals, 6.0);
+  EXPECT_EQ(shipped.backoff.memory_s, 0.5);
+  EXPECT_EQ(shipped.backoff.step, 0.8);
+  EXPECT_EQ(shipped.backoff.floor, shipped.inertia.ratio_min) << "no lower than the inertia estimator may go";
 }
 
 TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {

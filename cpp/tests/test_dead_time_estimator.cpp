@@ -223,12 +223,7 @@ TEST(DeadTimeEstimator, BadParametersAreRefusedByName) {
   auto expect_refused = [](auto mutate, const std::string& key) {
     auto p = enabled();
     mutate(p);
-    try {
-      DeadTimeEstimator est(p);
-      ADD_FAILURE() << key << " accepted";
-    } catch (const std::invalid_argument& e) {
-      EXPECT_NE(std::string(e.what()).find(key), std::string::npos) << e.what();
-    }
+    testing::expect_construction_refused<DeadTimeEstimator>(p, key);
   };
   using P = DeadTimeEstimatorParameters;
   expect_refused([](P& p) { p.memory_s = 0.0; }, "estimator.dead_time_memory_s");

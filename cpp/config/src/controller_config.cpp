@@ -117,6 +117,12 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
     dt.*field = r.number_or(std::string("estimator.dead_time_") + key, dt.*field);
   }
   dt.min_updates = r.integer_or("estimator.dead_time_min_updates", dt.min_updates);
+  OscillationBackoffParameters& ob = c.backoff;
+  ob.enabled = r.boolean_or("estimator.oscillation_backoff", ob.enabled);
+  ob.reversals = r.number_or("estimator.oscillation_reversals", ob.reversals);
+  ob.memory_s = r.number_or("estimator.oscillation_memory_s", ob.memory_s);
+  ob.step = r.number_or("estimator.oscillation_backoff_step", ob.step);
+  ob.floor = r.number_or("estimator.oscillation_backoff_floor", ob.floor);
 
   // Each fixed-surface law may have its own c; [surface].c is the default.
   const Eigen::Vector2d surface = r.vector<2>("surface.c");
@@ -169,6 +175,7 @@ ControllerConfig read_controller(const TomlReader& r, const std::string& path) {
   check(r, [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "estimator.pressure_filter"); });
   check(r, [&] { c.inertia.validate(); });
   check(r, [&] { c.dead_time.validate(); });
+  check(r, [&] { c.backoff.validate(); });
   for (const std::string& law : law_names()) check(r, [&] { (void)make_law(c, law); });
   return c;
 }

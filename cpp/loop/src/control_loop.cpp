@@ -1,5 +1,6 @@
 #include "amsmc/loop/control_loop.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdarg>
 #include <cstdio>
@@ -42,7 +43,8 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       pressure_p_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
       pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
       inertia_(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m),
-      dead_time_(config.dead_time) {
+      dead_time_(config.dead_time),
+      backoff_(config.backoff) {
   validate_loop_settings(settings, config.source);
   if (config_.inertia.enabled) apply_inertia_ratio(inertia_.ratio());
   if (config_.dead_time.enabled) apply_dead_time(dead_time_.dead_time_s());
@@ -54,8 +56,10 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
 }
 
 void ControlLoop::apply_inertia_ratio(double ratio) {
-  model_.set_mass_kg(config_.model.mass_kg * ratio);
-  status_.inertia_ratio = ratio;
+  estimated_inertia_ratio_ = ratio;
+  const double applied = std::min(ratio, backoff_.factor());
+  model_.set_mass_kg(config_.model.mass_kg * applied);
+  status_.inertia_ratio = applied;
 }
 
 void ControlLoop::apply_dead_time(double dead_time_s) {
@@ -288,6 +292,14 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
     const double z = (terms.output(2) - previous_acceleration_) / dt - terms.f;
     apply_dead_time(dead_time_.update(z, out.g * out.u, dt));
     previous_acceleration_ = terms.output(2);
+  }
+  if (config_.backoff.enabled && out.status == ControlStatus::kOk &&
+      backoff_.update(out.saturated, out.u_unsaturated, dt)) {
+    // From the next step on: the model's mass, so every loop around the position, is lowered.
+    apply_inertia_ratio(estimated_inertia_ratio_);
+    set_reason("saturating oscillation (%.0f rail-to-rail reversals within %.2f s): the model's mass is bounded "
+               "to %.2f of model.mass_kg (detection %ld)",
+               config_.backoff.reversals, config_.backoff.memory_s, backoff_.factor(), backoff_.detections());
   }
   if (out.status != ControlStatus::kOk) {
     fault(FaultCode::kControlInvalid);

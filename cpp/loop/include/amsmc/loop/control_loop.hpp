@@ -81,7 +81,8 @@ class ControlLoop {
   void set_reason(const char* format, ...) __attribute__((format(printf, 2, 3)));
   void answer(const SensorSample& s, double u);
   void clear_control_status();
-  /// The model's mass from here on: model.mass_kg times the inertia estimator's ratio.
+  /// The model's mass from here on: model.mass_kg times min(the inertia estimator's
+  /// ratio, the oscillation backoff's factor); the status shows that product's ratio.
   void apply_inertia_ratio(double ratio);
   /// The loop's dead time from here on: into the status, and the law's force-loop cap.
   void apply_dead_time(double dead_time_s);
@@ -94,6 +95,8 @@ class ControlLoop {
   FirstOrderLowPass pressure_p_, pressure_n_;
   InertiaEstimator inertia_;
   DeadTimeEstimator dead_time_;
+  OscillationBackoff backoff_;
+  double estimated_inertia_ratio_ = 1.0;  // the inertia estimator's last ratio (1 when it is off)
   double previous_acceleration_ = std::numeric_limits<double>::quiet_NaN();  // the model's e'' + y_d'' of the last running step (NaN: none)
 
   LoopState state_ = LoopState::kIdle;
