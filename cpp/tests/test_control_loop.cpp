@@ -353,6 +353,7 @@ TEST_F(ControlLoopTest, ARailToRailOscillationBoundsTheModelsMassAndSaysWhy) {
   config.controller.backoff.enabled = true;
   config.controller.backoff.floor = 0.5;
   config.controller.inertia.enabled = false;  // the scripted jumps would excite it
+  config.controller.dead_time.enabled = false;  // nor does it wait for a dead time (next tests)
   Ringer r(config);
   ASSERT_EQ(r.loop().state(), LoopState::kRunning);
   // Reversals 30 ms apart: the leaky count (1 - q^k) / (1 - q), q = e^-0.06, is
@@ -383,12 +384,29 @@ TEST_F(ControlLoopTest, WithoutTheBackoffTheSameOscillationLeavesTheMass) {
   EXPECT_GE(r.reversals(), 60) << "the script rings the valve from rail to rail";
 }
 
+TEST_F(ControlLoopTest, WithTheDeadTimeEstimatorTheBackoffWaitsForItsDeadTime) {
+  // The scripted pressures never move, so the estimator never applies a dead time
+  // (its gain stays below min_gain): the ringing is the cap's to stop first, and is
+  // not counted.
+  ProcessConfig config = config_;
+  config.controller.backoff.enabled = true;
+  config.controller.inertia.enabled = false;
+  config.controller.dead_time.enabled = true;
+  Ringer r(config);
+  r.run(3000);
+  EXPECT_EQ(r.loop().status().dead_time_s, 0.0);
+  EXPECT_GE(r.reversals(), 90);
+  EXPECT_DOUBLE_EQ(r.ratio(), 1.0);
+  EXPECT_EQ(r.reason().find("saturating oscillation"), std::string::npos);
+}
+
 TEST_F(ControlLoopTest, TheBackoffBoundsTheInertiaEstimatorsRatioItDoesNotMultiplyIt) {
   ProcessConfig config = config_;
   config.controller.backoff.enabled = true;
   config.controller.inertia.enabled = true;
   config.controller.inertia.ratio_initial = 0.7;
   config.controller.inertia.min_updates = 1000000000;  // it stays at 0.7
+  config.controller.dead_time.enabled = false;
   Ringer r(config);
   EXPECT_DOUBLE_EQ(r.ratio(), 0.7);
   // The first detection (0.8 > 0.7) changes nothing the model sees; the second does.

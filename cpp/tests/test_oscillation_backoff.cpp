@@ -117,6 +117,43 @@ TEST(OscillationBackoff, NanZeroAndBadStepsNameNoRailAndCountNothing) {
   EXPECT_EQ(b.detections(), 0);
 }
 
+// The same rail-to-rail square wave, with the loop's dead time given each step by
+// `dead_time(k)`: the step of the first detection, or -1.
+template <class DeadTime>
+long first_detection_with(OscillationBackoff& b, int half, long steps, DeadTime dead_time) {
+  for (long k = 0; k < steps; ++k) {
+    b.on_dead_time(dead_time(k));
+    if (b.update(true, (k / half) % 2 == 0 ? 15.0 : -15.0, kDt)) return k;
+  }
+  return -1;
+}
+
+TEST(OscillationBackoff, NothingIsCountedBeforeTheDeadTimeIsApplied) {
+  // Half period 25 samples: alone, the first detection is at sample 175 (7 reversals,
+  // the first test). With no dead time applied until sample 1000, none before it,
+  // and then the same count from the first reversal after it: sample 1175.
+  OscillationBackoff b(enabled());
+  EXPECT_EQ(first_detection_with(b, 25, 1000, [](long) { return 0.0; }), -1);
+  EXPECT_EQ(b.count(), 0.0);
+  OscillationBackoff c(enabled());
+  EXPECT_EQ(first_detection_with(c, 25, 5000, [](long k) { return k < 1000 ? 0.0 : 0.008; }), 1175);
+}
+
+TEST(OscillationBackoff, ACapStillTighteningEmptiesTheCountAndACreepDoesNot) {
+  // The dead time steps from 8 to 8.4 ms (5 %) at sample 150, one reversal before the
+  // detection of 175: the count starts again there, with the reversal at 150 itself
+  // as its first, so the 7th (sample 150 + 6 x 25 = 300) detects.
+  OscillationBackoff b(enabled());
+  EXPECT_EQ(first_detection_with(b, 25, 5000, [](long k) { return k < 150 ? 0.008 : 0.0084; }), 300);
+  // A creep of 1.5 % over the same samples is not a tightening cap: 175, as alone.
+  OscillationBackoff c(enabled());
+  EXPECT_EQ(first_detection_with(c, 25, 5000, [](long k) { return 0.008 * (1.0 + 0.015 * std::min(k, 1000L) / 1000.0); }),
+            175);
+  // Nor is a fall: the loosening cap leaves the count as it is.
+  OscillationBackoff d(enabled());
+  EXPECT_EQ(first_detection_with(d, 25, 5000, [](long k) { return 0.008 - 1e-6 * k; }), 175);
+}
+
 TEST(OscillationBackoff, BadParametersAreRefusedNamingTheKey) {
   auto refused = [](auto edit, const std::string& key) {
     auto p = enabled();

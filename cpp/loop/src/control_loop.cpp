@@ -293,6 +293,7 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
     apply_dead_time(dead_time_.update(z, out.g * out.u, dt));
     previous_acceleration_ = terms.output(2);
   }
+  if (config_.backoff.enabled && config_.dead_time.enabled) backoff_.on_dead_time(dead_time_.dead_time_s());
   if (config_.backoff.enabled && out.status == ControlStatus::kOk &&
       backoff_.update(out.saturated, out.u_unsaturated, dt)) {
     // From the next step on: the model's mass, so every loop around the position, is lowered.

@@ -28,6 +28,16 @@
 // that only falls cannot make a cycle of its own, and a rig that rang once
 // will ring again at the gain that made it. `reset()` is for a new rig.
 //
+// The dead-time estimator goes first. Before it has measured the loop's dead
+// time the force loop runs uncapped, and on a late rig it rings at the rails
+// until the cap arrives (campaign draw 2639, 57 kg, 3 samples and 4.3 ms late:
+// 12 reversals in the first 0.3 s, gone once T is applied). That ringing is the
+// cap's to stop, and lowering the mass for it cost that heavy rig its
+// tracking (10.0 mm against 5.0). So with the estimator in the loop
+// (on_dead_time), nothing is counted while no dead time is applied, and the
+// count is emptied whenever the applied dead time has risen 2 % above its
+// lowest value since the last emptying (a cap that is still tightening).
+//
 // Failure modes, by construction: a detection makes the loop slower, never
 // faster; at most log(floor) / log(step) detections ever act; a loop that
 // never saturates at both rails is never touched.
@@ -36,6 +46,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "amsmc/core/require.hpp"
 
@@ -66,19 +77,39 @@ class OscillationBackoff {
     reset();
   }
 
-  /// A new rig: factor 1, nothing counted.
+  /// A new rig: factor 1, nothing counted, no dead time seen.
   void reset() {
     factor_ = 1.0;
     count_ = 0.0;
     last_rail_ = 0;
     detections_ = 0;
+    waiting_for_dead_time_ = false;
+    reference_dead_time_s_ = std::numeric_limits<double>::infinity();
+  }
+
+  /// The dead time the loop applies this step (s), when it has a dead-time
+  /// estimator: 0 (none yet) holds the count empty; a rise of more than 2 %
+  /// above its lowest value since the count was last emptied empties it.
+  void on_dead_time(double applied_s) {
+    if (!(applied_s > 0.0)) {
+      waiting_for_dead_time_ = true;
+      count_ = 0.0;
+      reference_dead_time_s_ = std::numeric_limits<double>::infinity();
+      return;
+    }
+    waiting_for_dead_time_ = false;
+    if (applied_s > kTighteningRise * reference_dead_time_s_ || std::isinf(reference_dead_time_s_)) {
+      count_ = 0.0;
+      reference_dead_time_s_ = applied_s;
+    }
+    reference_dead_time_s_ = std::min(reference_dead_time_s_, applied_s);
   }
 
   /// One control step: whether the command saturated, the command before
   /// saturation (its sign is the rail), and dt (s). Returns true when this
   /// step made a detection that lowered the factor.
   bool update(bool saturated, double u_unsaturated, double dt) {
-    if (!(dt > 0.0) || !std::isfinite(dt)) return false;
+    if (!(dt > 0.0) || !std::isfinite(dt) || waiting_for_dead_time_) return false;
     count_ *= std::exp(-dt / p_.memory_s);
     if (!saturated || !(u_unsaturated != 0.0)) return false;  // NaN and 0 name no rail
     const int rail = u_unsaturated > 0.0 ? 1 : -1;
@@ -100,6 +131,8 @@ class OscillationBackoff {
   /// Detections so far (those at the floor included).
   [[nodiscard]] long detections() const { return detections_; }
   [[nodiscard]] const OscillationBackoffParameters& parameters() const { return p_; }
+  /// The applied dead time's rise that empties the count (1.02: 2 %).
+  static constexpr double kTighteningRise = 1.02;
 
  private:
   OscillationBackoffParameters p_;
@@ -107,6 +140,8 @@ class OscillationBackoff {
   double count_ = 0.0;
   int last_rail_ = 0;
   long detections_ = 0;
+  bool waiting_for_dead_time_ = false;
+  double reference_dead_time_s_ = std::numeric_limits<double>::infinity();
 };
 
 }  // namespace amsmc
