@@ -48,6 +48,18 @@ def shipped_controller() -> str:
     return (REPO / "config" / "reference_controller.toml").read_text()
 
 
+@pytest.fixture(scope="session")
+def earlier_gains_controller(shipped_controller) -> str:
+    """The shipped controller with AMSMC's gains from before the oscillation backoff
+    (tests/data/amsmc_gains_before_backoff.toml says why the estimator tests use them)."""
+    import tomllib
+
+    from pybench.campaign.tuning import set_values
+
+    gains = tomllib.loads((REPO / "tests" / "data" / "amsmc_gains_before_backoff.toml").read_text())["amsmc"]
+    return set_values(shipped_controller, "amsmc", gains)
+
+
 def amsmc_status(campaign, draw: int, text: str):
     """status_t of AMSMC on one campaign draw, in process, with the controller ``text``
     (scaled as the campaign scales it)."""

@@ -1,6 +1,8 @@
 """The dead-time estimator in the loop ([estimator] dead_time, issue 11): campaign draws
-the shipped controller lost without it, the dead time status_t.dead_time_s reports
-against the rig's own delays, and a rig without delay left as it was.
+AMSMC's earlier gains lost without it (conftest.earlier_gains_controller: the
+shipped gains, tuned with every estimator on, hold them even without it),
+the dead time status_t.dead_time_s reports against the rig's own delays, and a
+rig without delay left as it was.
 
 In process (the campaign engine's ``run_one``, the same C++ loop as the binary),
 deterministic, a few seconds each. The draws come from ``campaigns/robustness.toml``
@@ -58,16 +60,16 @@ DEAD_TIME_TOLERANCE_S = 0.5e-3
 
 
 @pytest.mark.parametrize("draw", LONG_DEAD_TIME_DRAWS)
-def test_a_long_dead_time_the_shipped_gains_lost_is_held_with_the_estimator(
-        robustness_campaign, shipped_controller, draw, build_dir):
+def test_a_long_dead_time_the_earlier_gains_lost_is_held_with_the_estimator(
+        robustness_campaign, earlier_gains_controller, draw, build_dir):
     params = robustness_campaign.draw(draw)
     assert params["sensors.delay_samples"] >= 2 and params["rig.valve.spool_lag_s"] >= 0.004, "the case it is for"
-    assert_lost_without_and_held_with(robustness_campaign, draw, without_estimator(shipped_controller),
-                                      switched_off(shipped_controller, "oscillation_backoff"))
+    assert_lost_without_and_held_with(robustness_campaign, draw, without_estimator(earlier_gains_controller),
+                                      switched_off(earlier_gains_controller, "oscillation_backoff"))
 
 
 def test_the_status_reports_the_rigs_dead_time(
-        robustness_campaign, shipped_controller, build_dir):
+        robustness_campaign, earlier_gains_controller, build_dir):
     # Draw 376: 3 samples of sensor delay and a 4.1 ms spool lag, so 9.8 ms from the
     # command to the filtered pressures (the window centroid above). The estimate must
     # be that by the end of the run, and never negative. The gain U uses, k_p, must be
@@ -85,7 +87,7 @@ def test_the_status_reports_the_rigs_dead_time(
     draw = 376
     params = robustness_campaign.draw(draw)
     truth = loop_dead_time_s(params["rig.valve.spool_lag_s"], params["sensors.delay_samples"])
-    shipped = switched_off(shipped_controller, "oscillation_backoff")
+    shipped = switched_off(earlier_gains_controller, "oscillation_backoff")
     plain = np.asarray(amsmc_status(robustness_campaign, draw, without_observer(shipped))["dead_time_s"])
     status = amsmc_status(robustness_campaign, draw, shipped)
     dead = np.asarray(status["dead_time_s"])
@@ -106,14 +108,14 @@ def test_the_status_reports_the_rigs_dead_time(
     assert kp[-1] < 0.9 * 109.6, "the cap is active on this rig"
 
 
-def test_on_the_paper_rig_the_estimate_is_the_hold_and_the_low_pass(repo_dir, shipped_controller, build_dir):
+def test_on_the_paper_rig_the_estimate_is_the_hold_and_the_low_pass(repo_dir, earlier_gains_controller, build_dir):
     # The reference rig has no sensor delay and no spool lag: 1 ms of hold and the 3 ms
     # pressure low-pass, 3.5 ms over the window. Its noise is low and its moves smooth,
     # so the command's steps stay below the shipped min_excitation (20 m/s^3) and the
     # estimate is never used there (next test); with the threshold at 2 m/s^3 it is
     # learnt, and must be that, with AMSMC's disturbance observer (as shipped) and
     # without it.
-    for text in (shipped_controller, without_observer(shipped_controller)):
+    for text in (earlier_gains_controller, without_observer(earlier_gains_controller)):
         text, n = re.subn(r"(?m)^dead_time_min_excitation = .*$", "dead_time_min_excitation = 2.0", text)
         assert n == 1
         dead = np.asarray(paper_status(repo_dir, text)["dead_time_s"])

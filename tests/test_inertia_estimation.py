@@ -1,5 +1,6 @@
 """The inertia estimator in the loop ([estimator] inertia, issue 11): campaign draws
-the shipped controller lost without it, and what status_t.inertia_ratio says.
+AMSMC's earlier gains lost without it (conftest.earlier_gains_controller: the
+shipped gains, tuned with every estimator on, hold them even without it), and what status_t.inertia_ratio says.
 
 In process (the campaign engine's ``run_one``, the same C++ loop as the binary),
 deterministic, a few seconds each. The draws come from ``campaigns/robustness.toml``
@@ -26,12 +27,12 @@ def without_estimator(text: str) -> str:
 
 
 @pytest.mark.parametrize("draw", LIGHT_RIG_DRAWS)
-def test_a_light_rig_the_shipped_gains_lost_is_held_with_the_estimator(
-        robustness_campaign, shipped_controller, draw, build_dir):
+def test_a_light_rig_the_earlier_gains_lost_is_held_with_the_estimator(
+        robustness_campaign, earlier_gains_controller, draw, build_dir):
     mass = robustness_campaign.draw(draw)["rig.mechanics.mass_kg"]
     assert mass < 12.0, "a light rig: the case the estimator is for"
-    assert_lost_without_and_held_with(robustness_campaign, draw, without_estimator(shipped_controller),
-                                      switched_off(shipped_controller, "oscillation_backoff"))
+    assert_lost_without_and_held_with(robustness_campaign, draw, without_estimator(earlier_gains_controller),
+                                      switched_off(earlier_gains_controller, "oscillation_backoff"))
 
 
 def test_the_status_reports_a_ratio_near_the_rigs_over_the_models_mass(

@@ -29,10 +29,10 @@ STEP = 0.8
 
 @pytest.mark.parametrize("draw, estimator", DRAWS_AND_ESTIMATOR)
 def test_a_light_rig_lost_without_an_estimator_is_held_by_the_backoff_alone(
-        robustness_campaign, shipped_controller, draw, estimator, build_dir):
+        robustness_campaign, earlier_gains_controller, draw, estimator, build_dir):
     mass = robustness_campaign.draw(draw)["rig.mechanics.mass_kg"]
     assert mass < 14.0, "a light rig: the case it is for"
-    without_estimator = switched_off(shipped_controller, estimator)
+    without_estimator = switched_off(earlier_gains_controller, estimator)
     assert_lost_without_and_held_with(robustness_campaign, draw,
                                       switched_off(without_estimator, "oscillation_backoff"), without_estimator)
 
