@@ -298,8 +298,8 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
       backoff_.update(out.saturated, out.u_unsaturated, dt)) {
     // From the next step on: the model's mass, so every loop around the position, is lowered.
     apply_inertia_ratio(estimated_inertia_ratio_);
-    set_reason("saturating oscillation (%.0f rail-to-rail reversals within %.2f s): the model's mass is bounded "
-               "to %.2f of model.mass_kg (detection %ld)",
+    set_reason("saturating oscillation (a leaky count of %.0f rail-to-rail reversals, time constant %.2f s): the "
+               "model's mass is bounded to %.2f of model.mass_kg (detection %ld)",
                config_.backoff.reversals, config_.backoff.memory_s, backoff_.factor(), backoff_.detections());
   }
   if (out.status != ControlStatus::kOk) {

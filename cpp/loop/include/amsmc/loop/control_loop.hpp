@@ -82,7 +82,7 @@ class ControlLoop {
   void answer(const SensorSample& s, double u);
   void clear_control_status();
   /// The model's mass from here on: model.mass_kg times min(the inertia estimator's
-  /// ratio, the oscillation backoff's factor); the status shows that product's ratio.
+  /// ratio, the oscillation backoff's factor); status_t.inertia_ratio shows that ratio.
   void apply_inertia_ratio(double ratio);
   /// The loop's dead time from here on: into the status, and the law's force-loop cap.
   void apply_dead_time(double dead_time_s);
