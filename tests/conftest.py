@@ -60,26 +60,30 @@ def earlier_gains_controller(shipped_controller) -> str:
     return set_values(shipped_controller, "amsmc", gains)
 
 
-def amsmc_status(campaign, draw: int, text: str):
-    """status_t of AMSMC on one campaign draw, in process, with the controller ``text``
-    (scaled as the campaign scales it)."""
+def scenario_status(scenario, text: str, phi_scale: float = 1.0, psi_scale: float = 1.0):
+    """status_t of ``scenario``, in process, with the controller ``text`` (its valve
+    model scaled by ``phi_scale`` and ``psi_scale``)."""
     from pybench.campaign.inproc import run_inproc
     from pybench.scenario import scaled_controller_text
 
-    scenario = campaign.scenario(draw, "amsmc")
-    text = scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale, scenario.psi_scale,
-                                  text=text)
+    text = scaled_controller_text(scenario.controller_path, scenario.law, phi_scale, psi_scale, text=text)
     return run_inproc(scenario, text, str(scenario.controller_path)).contents.of_kind("status")
 
 
-def paper_status(repo_dir, text: str):
-    """status_t of the paper-like scenario's law, in process, with the controller ``text``."""
-    from pybench.campaign.inproc import run_inproc
-    from pybench.scenario import load_scenario, scaled_controller_text
+def amsmc_status(campaign, draw: int, text: str):
+    """status_t of AMSMC on one campaign draw, in process, with the controller ``text``
+    (scaled as the campaign scales it)."""
+    scenario = campaign.scenario(draw, "amsmc")
+    return scenario_status(scenario, text, scenario.phi_scale, scenario.psi_scale)
+
+
+def paper_status(repo_dir, text: str, law: str | None = None):
+    """status_t of the paper-like scenario, in process, with the controller ``text``;
+    its own law, or ``law``."""
+    from pybench.scenario import load_scenario
 
     scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml")
-    text = scaled_controller_text(scenario.controller_path, scenario.law, 1.0, 1.0, text=text)
-    return run_inproc(scenario, text, str(scenario.controller_path)).contents.of_kind("status")
+    return scenario_status(scenario if law is None else scenario.for_law(law), text)
 
 
 def assert_lost_without_and_held_with(campaign, draw: int, without: str, with_: str) -> None:

@@ -20,6 +20,7 @@ import tomllib
 import numpy as np
 import pytest
 
+from conftest import paper_status
 from pybench.campaign.campaigns import run_member, run_one
 from pybench.campaign.tuning import set_values
 from pybench.scenario import load_scenario
@@ -81,12 +82,7 @@ def test_on_a_high_friction_draw_the_observer_removes_most_of_the_static_error(r
 
 def moving_disturbance(repo_dir, text: str) -> float:
     """The median of d_hat sgn(v_d) over the paper-like run's cruise samples (|v_d| > 0.1 m/s)."""
-    from pybench.campaign.inproc import run_inproc
-    from pybench.scenario import scaled_controller_text
-
-    scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml").for_law("amsmc")
-    text = scaled_controller_text(scenario.controller_path, "amsmc", 1.0, 1.0, text=text)
-    status = run_inproc(scenario, text, str(scenario.controller_path)).contents.of_kind("status")
+    status = paper_status(repo_dir, text, law="amsmc")
     d_hat = np.asarray(status["disturbance_m_s2"])
     v_ref = np.asarray(status["reference"])[:, 1]
     moving = np.isfinite(d_hat) & (np.abs(v_ref) > 0.1)

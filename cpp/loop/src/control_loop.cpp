@@ -293,14 +293,15 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
     apply_dead_time(dead_time_.update(z, out.g * out.u, dt));
     previous_acceleration_ = terms.output(2);
   }
-  if (config_.backoff.enabled && config_.dead_time.enabled) backoff_.on_dead_time(dead_time_.dead_time_s());
-  if (config_.backoff.enabled && out.status == ControlStatus::kOk &&
-      backoff_.update(out.saturated, out.u_unsaturated, dt)) {
-    // From the next step on: the model's mass, so every loop around the position, is lowered.
-    apply_inertia_ratio(estimated_inertia_ratio_);
-    set_reason("saturating oscillation (a leaky count of %.0f rail-to-rail reversals, time constant %.2f s): the "
-               "model's mass is bounded to %.2f of model.mass_kg (detection %ld)",
-               config_.backoff.reversals, config_.backoff.memory_s, backoff_.factor(), backoff_.detections());
+  if (config_.backoff.enabled) {
+    if (config_.dead_time.enabled) backoff_.on_dead_time(dead_time_.dead_time_s());
+    if (out.status == ControlStatus::kOk && backoff_.update(out.saturated, out.u_unsaturated, dt)) {
+      // From the next step on: the model's mass, so every loop around the position, is lowered.
+      apply_inertia_ratio(estimated_inertia_ratio_);
+      set_reason("saturating oscillation (a leaky count of %.0f rail-to-rail reversals, time constant %.2f s): the "
+                 "model's mass is bounded to %.2f of model.mass_kg (detection %ld)",
+                 config_.backoff.reversals, config_.backoff.memory_s, backoff_.factor(), backoff_.detections());
+    }
   }
   if (out.status != ControlStatus::kOk) {
     fault(FaultCode::kControlInvalid);

@@ -98,11 +98,12 @@ class OscillationBackoff {
       return;
     }
     waiting_for_dead_time_ = false;
-    if (applied_s > kTighteningRise * reference_dead_time_s_ || std::isinf(reference_dead_time_s_)) {
-      count_ = 0.0;
+    if (std::isinf(reference_dead_time_s_) || applied_s > kTighteningRise * reference_dead_time_s_) {
+      count_ = 0.0;  // the first dead time, or a cap still tightening
       reference_dead_time_s_ = applied_s;
+    } else {
+      reference_dead_time_s_ = std::min(reference_dead_time_s_, applied_s);
     }
-    reference_dead_time_s_ = std::min(reference_dead_time_s_, applied_s);
   }
 
   /// One control step: whether the command saturated, the command before
