@@ -7,6 +7,7 @@ the waits only guard against a hang.
 
 from __future__ import annotations
 
+import argparse
 import copy
 import math
 import os
@@ -28,7 +29,8 @@ from pymodbus.client import ModbusTcpClient
 from pybench.rig.rig_config import load_rig_config
 from pybench.rig.simulator import RigSimulator
 from pybench.hil.virtual_rig import (CHANNELS, INPUT_CHANNELS, RegisterMap, VirtualRig, load_register_map,
-                                 modbus_transaction_bench, register_map_from_dict, virtual_rig_main)
+                                 modbus_transaction_bench, register_map_from_dict, virtual_rig_main,
+                                 add_virtual_rig_arguments)
 
 REPO = Path(__file__).resolve().parents[1]
 RIG_FILE = REPO / "config" / "reference_rig.toml"
@@ -201,6 +203,12 @@ def test_a_bad_map_file_is_refused_naming_the_key(tmp_path):
     assert bad.read_text() != text  # the edit took
     with pytest.raises(ValueError, match=re.escape("output.valve.scale must be finite and > 0, got -0.00030517578125")):
         load_register_map(bad)
+
+
+@pytest.mark.parametrize("latency", [-0.001, 1.5, math.nan, "1ms"])
+def test_a_bad_read_latency_is_refused_naming_the_value(latency):
+    with pytest.raises(ValueError, match=re.escape(f"read_latency_s must be in [0, 1] s, got {latency!r}")):
+        VirtualRig(RIG, MAP, port=0, read_latency_s=latency)
 
 
 def test_a_well_formed_map_with_other_registers_is_accepted():
@@ -383,9 +391,17 @@ def test_start_on_a_busy_port_raises_and_leaves_nothing_behind():
 # ---------------------------------------------------------------------------
 # Command line and benchmark
 # ---------------------------------------------------------------------------
+def cli_args(*argv: str) -> Namespace:
+    """The options as the command line parses them (every default included)."""
+    parser = argparse.ArgumentParser()
+    add_virtual_rig_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
 def test_cli_function_serves_for_a_duration_and_reports(capsys):
     port = free_port()
-    args = Namespace(rig=str(RIG_FILE), io=str(IO_FILE), host=None, port=port, seed=SEED, lockstep=False, duration=0.2)
+    args = cli_args("--rig", str(RIG_FILE), "--io", str(IO_FILE), "--port", str(port), "--seed", str(SEED),
+                    "--duration", "0.2")
     assert virtual_rig_main(args) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0] == f"virtual-rig: listening on 127.0.0.1:{port}"
@@ -396,9 +412,15 @@ def test_cli_function_serves_for_a_duration_and_reports(capsys):
 def test_cli_function_refuses_a_bad_map(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(IO_FILE.read_text().replace("unit_id = 1", "unit_id = 999"))
-    args = Namespace(rig=str(RIG_FILE), io=str(bad), host=None, port=0, seed=SEED, lockstep=False, duration=0.2)
+    args = cli_args("--rig", str(RIG_FILE), "--io", str(bad), "--port", "0", "--seed", str(SEED), "--duration", "0.2")
     assert virtual_rig_main(args) == 2
     assert "modbus.unit_id must be an integer in 0..255, got 999" in capsys.readouterr().err
+
+
+def test_cli_function_refuses_a_bad_read_latency(capsys):
+    args = cli_args("--rig", str(RIG_FILE), "--io", str(IO_FILE), "--port", "0", "--read-latency", "2")
+    assert virtual_rig_main(args) == 2
+    assert "read_latency_s must be in [0, 1] s, got 2.0" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])

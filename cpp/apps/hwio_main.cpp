@@ -28,6 +28,10 @@ namespace {
 
 using namespace amsmc;
 
+// Messages handled at most when a tick is due: the commands of many late periods,
+// few enough to keep the next read on time.
+constexpr int kMaxMessagesPerTick = 64;
+
 constexpr const char* kUsage = R"(usage: amsmc-hwio --config FILE [options]
 
 Hardware I/O driver: publishes sensor_t from a Modbus/TCP remote I/O module
@@ -130,6 +134,16 @@ int bench_rates(const HwioConfig& base, double seconds) {
   }
   std::printf("bench: hwio_max_sustained_rate_hz %.0f Hz\n", best_hz);
   return 0;
+}
+
+// Handles what already waits on LCM's descriptor, without blocking: at most
+// `limit` messages, so that a flood cannot hold the next read back for long.
+void handle_waiting(lcm::LCM& lcm, int fd, int limit) {
+  for (int n = 0; n < limit; ++n) {
+    pollfd p{fd, POLLIN, 0};
+    if (poll(&p, 1, 0) <= 0 || !(p.revents & POLLIN)) return;
+    lcm.handle();
+  }
 }
 
 }  // namespace
@@ -277,7 +291,14 @@ int main(int argc, char** argv) {
         loop.on_answer_timeout();
         continue;
       }
-      if (!awaiting && t >= next) break;
+      if (!awaiting && t >= next) {
+        // Due (or late: a read slower than the period, or this thread kept off the
+        // CPU). The answers already here are taken first: otherwise a module that
+        // answers in more than a period starves every command, and the watchdog
+        // trips on a live source (it did, at 1.5 ms reads on a 1 ms period).
+        handle_waiting(lcm, fd, kMaxMessagesPerTick);
+        break;
+      }
       const int64_t left = (awaiting ? std::max(next, published_ns + answer_timeout_ns) : next) - t;
       pollfd p{fd, POLLIN, 0};
       const timespec wait{static_cast<time_t>(left / 1000000000), static_cast<long>(left % 1000000000)};

@@ -56,9 +56,10 @@ class VirtualRigProcess(ManagedProcess):
     """
 
     def __init__(self, port: int, seed: int = 1, rig: Path = RIG_CONFIG, io: Path = HWIO_CONFIG,
-                 fifo_priority: int = 60, lockstep: bool = False) -> None:
+                 fifo_priority: int = 60, lockstep: bool = False, read_latency_s: float = 0.0) -> None:
         super().__init__([sys.executable, "-m", "pybench", "virtual-rig", "--rig", str(rig), "--io", str(io),
-                          "--port", str(port), "--seed", str(seed)] + (["--lockstep"] if lockstep else []),
+                          "--port", str(port), "--seed", str(seed), "--read-latency", repr(float(read_latency_s))]
+                         + (["--lockstep"] if lockstep else []),
                          fifo_priority=fifo_priority)
 
     def start(self) -> "VirtualRigProcess":

@@ -41,7 +41,11 @@ Timing assumptions of the loop (:class:`VirtualRig`):
    request. The driver's ``sampling.clock = "lockstep"`` pairs with it, so that
    the whole chain runs on simulation time whatever the machine's load (no
    period is ever late or skipped).
-5. Simulated time pauses while the virtual rig is stopped; :meth:`~VirtualRig.start`
+5. With ``read_latency_s`` > 0 (``--read-latency``) every input read is answered
+   that long after it arrives (at least; asyncio's sleep), with the readings
+   current when the answer leaves: a slow module, or a busy network, as some
+   users' rigs have. The valve write is not delayed.
+6. Simulated time pauses while the virtual rig is stopped; :meth:`~VirtualRig.start`
    continues from the state it stopped in (an I/O module restart, not a new
    rig). Counters are cumulative over the object's life.
 
@@ -394,9 +398,12 @@ class VirtualRig:
     """
 
     def __init__(self, rig: RigConfig, register_map: RegisterMap, host: str = "127.0.0.1", port: int = 0,
-                 seed: int | None = None, lockstep: bool = False) -> None:
+                 seed: int | None = None, lockstep: bool = False, read_latency_s: float = 0.0) -> None:
         if not (_is_int(port) and 0 <= port <= COUNT_MAX):
             raise ValueError(f"port must be an integer in 0..65535, got {port!r}")
+        if not (_is_real(read_latency_s) and 0.0 <= read_latency_s <= 1.0):
+            raise ValueError(f"read_latency_s must be in [0, 1] s, got {read_latency_s!r}")
+        self.read_latency_s = float(read_latency_s)
         self.rig = rig
         self.register_map = register_map
         self.host = host
@@ -600,6 +607,8 @@ class VirtualRig:
                          registers: list[int], set_values: list[int] | list[bool] | None) -> None:
         """pymodbus's access hook, called in the server's loop right before a request is served."""
         if function_code == _FC_READ_INPUT:
+            if self.read_latency_s > 0.0:
+                await asyncio.sleep(self.read_latency_s)
             if self.lockstep:
                 self._advance_one_period()
             with self._lock:
@@ -718,6 +727,8 @@ def add_virtual_rig_arguments(p: argparse.ArgumentParser) -> None:
                         "driver's sampling.clock = \"lockstep\")")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S s of wall time (default: until SIGINT/SIGTERM)")
+    p.add_argument("--read-latency", type=float, default=0.0, metavar="S",
+                   help="answer every input read S s after it arrives, like a slow module (default: 0)")
 
 
 def virtual_rig_main(args: argparse.Namespace) -> int:
@@ -740,7 +751,8 @@ def virtual_rig_main(args: argparse.Namespace) -> int:
         port = default_port if args.port is None else args.port
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise ValueError(f"--duration must be > 0, got {args.duration!r}")
-        vr = VirtualRig(rig, register_map, host=host, port=port, seed=args.seed, lockstep=args.lockstep)
+        vr = VirtualRig(rig, register_map, host=host, port=port, seed=args.seed, lockstep=args.lockstep,
+                        read_latency_s=args.read_latency)
     except (OSError, ValueError) as error:
         print(f"virtual-rig: {error}", file=sys.stderr, flush=True)
         return 2
