@@ -105,3 +105,45 @@ def test_the_pick_rule_on_known_figures(short, monkeypatch):
     fronts["super-twisting"] = [f for f in fronts["super-twisting"] if f["trial"] in (3, 4)]
     st = comparison.matched_tracking(short, metrics, fronts)["super-twisting"]
     assert st["trial"] == "shipped" and not st["reached_amsmc_error"] and st["matched_at_mm"] == 1.2
+
+
+def test_a_baseline_that_never_reaches_amsmc_meets_amsmcs_own_front_at_its_tracking(short, monkeypatch):
+    # Known figures per point. The baseline tracks to 1.2 mm at best (its shipped gains),
+    # never to AMSMC's shipped 1.0 mm: the match is at 1.2 mm, and AMSMC's side there is
+    # the quietest of its points that hold the loop and track to 1.2 mm or better:
+    # trial 11 (1.15 mm, 0.04 V). Trial 12 is quieter but lost the loop; trial 13 is
+    # quieter still but tracks worse (1.3 mm) than the level.
+    import pybench.analysis.comparison as comparison
+
+    figures = {("super-twisting", 4): (1.5, 0.01, "ok"), ("amsmc", 11): (1.15, 0.04, "ok"),
+               ("amsmc", 12): (1.0, 0.02, "loss_of_loop"), ("amsmc", 13): (1.3, 0.01, "ok")}
+    marks = {key: f"alpha = {1000.0 + key[1]}" for key in figures}
+
+    def fake(scenario, law, text):
+        key = next((k for k, mark in marks.items() if k[0] == law and mark in text), None)
+        dyn, hf, outcome = figures[key] if key is not None else (16.7, 0.5, "loss_of_loop")  # the paper's SMC row
+        return {"max_dynamic_error_mm": dyn, "mean_static_error_mm": 0.1, "chatter_hf_rms_v": hf, "outcome": outcome}
+
+    table = {"super-twisting": "super_twisting", "amsmc": "amsmc"}
+    fronts = {law: [{"trial": t, "values": {table[law]: {"alpha": 1000.0 + t}}} for (l, t) in figures if l == law]
+              for law in ("amsmc", "super-twisting")}
+    monkeypatch.setattr(comparison, "_nominal_point", fake)
+    metrics = {"amsmc": {"max_dynamic_error_mm": 1.0, "chatter_hf_rms_v": 0.1},
+               "super-twisting": {"max_dynamic_error_mm": 1.2, "chatter_hf_rms_v": 0.3, "faults": 0}}
+    matched = comparison.matched_tracking(short, metrics, fronts)
+    st = matched["super-twisting"]
+    assert st["trial"] == "shipped" and not st["reached_amsmc_error"] and st["matched_at_mm"] == 1.2
+    assert st["amsmc"] == {"trial": 11, "chatter_hf_rms_v": 0.04, "dynamic_error_mm": 1.15}
+    assert st["ratio_to_amsmc"] == pytest.approx(0.3 / 0.04) and st["ratio_to_amsmc_shipped"] == pytest.approx(3.0)
+    assert "both at its own best tracking" in st["note"]
+    # AMSMC's own row comes first: its shipped run, and every point of its front run.
+    assert list(matched)[0] == "amsmc" and matched["amsmc"]["ratio_to_amsmc"] == 1.0
+    assert [p["trial"] for p in matched["amsmc"]["points"]] == ["shipped", 11, 12, 13]
+    # Where the baseline reaches AMSMC's error (1.0 mm), only AMSMC's points at 1.0 mm or
+    # better count: trial 12 lost the loop, so AMSMC's side is its shipped run.
+    figures[("super-twisting", 5)] = (0.9, 0.2, "ok")
+    marks[("super-twisting", 5)] = "alpha = 1005.0"
+    fronts["super-twisting"].append({"trial": 5, "values": {"super_twisting": {"alpha": 1005.0}}})
+    st = comparison.matched_tracking(short, metrics, fronts)["super-twisting"]
+    assert st["reached_amsmc_error"] and st["trial"] == 5 and st["matched_at_mm"] == 1.0
+    assert st["amsmc"]["trial"] == "shipped" and st["ratio_to_amsmc"] == pytest.approx(2.0)

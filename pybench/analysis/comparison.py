@@ -24,11 +24,18 @@ same scenario in process (the same loop and rig; the engines agree bit for
 bit), and the baseline's figure is its lowest HF chattering among those that
 track at least as well as AMSMC's shipped gains here. A baseline whose front
 never reaches AMSMC's dynamic error is compared at its own best tracking, and
-says so. Classic SMC at the paper's η = 50 (with the surface the grid tuning
-found best for it) keeps a row of its own, labelled as such, unmatched.
-``comparison.json``'s ``matched_tracking`` has, per law, ``chatter_hf_rms_v``,
-``ratio_to_amsmc`` (its chattering over AMSMC's), ``matched_at_mm``, whether the
-front reached AMSMC's error, and every point run.
+says so. Both sides are then taken at that level: AMSMC's figure is the lowest
+HF chattering among its shipped gains and its own front's that track at least
+as well (its shipped gains always do, so AMSMC can only look quieter than its
+shipped run where a point of its front really tracks that well and chatters
+less). Comparing a baseline at 1.4 mm with AMSMC at 0.3 mm would not be at
+matched tracking. The ratio to AMSMC's shipped run is kept beside it. Classic
+SMC at the paper's η = 50 (with the surface the grid tuning found best for it)
+keeps a row of its own, labelled as such, unmatched.
+``comparison.json``'s ``matched_tracking`` has, per law (AMSMC's own row
+first), ``chatter_hf_rms_v``, ``ratio_to_amsmc`` (its chattering over AMSMC's at
+the same level), ``ratio_to_amsmc_shipped``, ``matched_at_mm``, AMSMC's point
+there (``amsmc``), whether the front reached AMSMC's error, and every point run.
 
 ``DIR/comparison.json`` holds every law's metrics, the paper's table, the
 shape checks and the matched comparison; ``DIR/figures`` the side-by-side
@@ -104,38 +111,80 @@ def _outcome_of(metrics: dict) -> str:
     return evaluate_outcome(metrics, bounds)[0]
 
 
+def _front_points(scenario: Scenario, law: str, metrics: dict, front: list, base: str) -> list[dict]:
+    """The law's shipped run and a run of every gain set on its front, each with its outcome."""
+    from pybench.campaign.tuning import apply_values
+
+    shipped = {k: metrics.get(k) for k in ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")}
+    points = [{"trial": "shipped", **shipped, "outcome": _outcome_of(metrics)}]
+    for f in front:
+        points.append({"trial": f["trial"], **_nominal_point(scenario, law, apply_values(base, f["values"]))})
+    return points
+
+
+def _usable(points: list[dict]) -> list[dict]:
+    """Only gain sets that held the loop here (the campaigns' rule) can stand for a law."""
+    return [p for p in points if p["outcome"] == "ok" and p["max_dynamic_error_mm"] is not None
+            and math.isfinite(p["max_dynamic_error_mm"]) and p["chatter_hf_rms_v"] is not None]
+
+
+def _quietest_within(points: list[dict], error_mm: float) -> dict | None:
+    """The lowest HF chattering among the points that track to ``error_mm`` or better."""
+    reach = [p for p in points if p["max_dynamic_error_mm"] <= error_mm]
+    return min(reach, key=lambda p: p["chatter_hf_rms_v"]) if reach else None
+
+
 def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[str, list]) -> dict[str, dict]:
-    """Each baseline's lowest HF chattering at AMSMC's dynamic error (module docstring)."""
-    from pybench.campaign.tuning import apply_values, set_values
+    """Each baseline against AMSMC at one tracking level (module docstring).
+
+    The level is AMSMC's dynamic error with its shipped gains, or the baseline's
+    best when its front never gets there. At that level each side is its lowest
+    HF chattering among its usable points (its shipped run and its front's) that
+    track at least that well; AMSMC's shipped run always does, so with no AMSMC
+    front AMSMC is its shipped run. ``ratio_to_amsmc`` is the baseline's over
+    AMSMC's there; ``ratio_to_amsmc_shipped`` is over AMSMC's shipped run's.
+    """
+    from pybench.campaign.tuning import set_values
 
     target = metrics["amsmc"]["max_dynamic_error_mm"]
     amsmc_hf = metrics["amsmc"]["chatter_hf_rms_v"]
     base = scenario.controller_path.read_text()
+    amsmc_points = _front_points(scenario, "amsmc", metrics["amsmc"], fronts.get("amsmc", []), base)
+    amsmc_usable = _usable(amsmc_points)
     out: dict[str, dict] = {}
     for law, front in fronts.items():
         if law == "amsmc" or law not in metrics:
             continue
-        shipped = {k: metrics[law].get(k) for k in ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")}
-        points = [{"trial": "shipped", **shipped, "outcome": _outcome_of(metrics[law])}]
-        for f in front:
-            points.append({"trial": f["trial"], **_nominal_point(scenario, law, apply_values(base, f["values"]))})
-        # Only gain sets that held the loop here (the campaigns' rule) can stand for the law.
-        usable = [p for p in points if p["outcome"] == "ok" and p["max_dynamic_error_mm"] is not None
-                  and math.isfinite(p["max_dynamic_error_mm"]) and p["chatter_hf_rms_v"] is not None]
-        reach = [p for p in usable if p["max_dynamic_error_mm"] <= target]
-        chosen = min(reach, key=lambda p: p["chatter_hf_rms_v"]) if reach else \
-            min(usable, key=lambda p: p["max_dynamic_error_mm"])
+        points = _front_points(scenario, law, metrics[law], front, base)
+        usable = _usable(points)
+        chosen = _quietest_within(usable, target)
+        reach = chosen is not None
+        if not reach:
+            chosen = min(usable, key=lambda p: p["max_dynamic_error_mm"])
+        level = target if reach else chosen["max_dynamic_error_mm"]
+        amsmc = _quietest_within(amsmc_usable, level) or amsmc_points[0]
         out[law] = {"chatter_hf_rms_v": chosen["chatter_hf_rms_v"],
-                    "ratio_to_amsmc": chosen["chatter_hf_rms_v"] / amsmc_hf,
-                    "matched_at_mm": target if reach else chosen["max_dynamic_error_mm"],
+                    "ratio_to_amsmc": chosen["chatter_hf_rms_v"] / amsmc["chatter_hf_rms_v"],
+                    "ratio_to_amsmc_shipped": chosen["chatter_hf_rms_v"] / amsmc_hf,
+                    "matched_at_mm": level,
                     "dynamic_error_mm": chosen["max_dynamic_error_mm"], "reached_amsmc_error": bool(reach),
                     "trial": chosen["trial"],
+                    "amsmc": {"trial": amsmc["trial"], "chatter_hf_rms_v": amsmc["chatter_hf_rms_v"],
+                              "dynamic_error_mm": amsmc["max_dynamic_error_mm"]},
                     "note": "at AMSMC's dynamic error" if reach else
-                            "its front never reaches AMSMC's dynamic error: at its own best tracking",
+                            "its front never reaches AMSMC's dynamic error: both at its own best tracking",
                     "points": points}
+    out = {"amsmc": {"chatter_hf_rms_v": amsmc_hf, "ratio_to_amsmc": 1.0, "ratio_to_amsmc_shipped": 1.0,
+                     "matched_at_mm": target, "dynamic_error_mm": target, "reached_amsmc_error": True,
+                     "trial": "shipped", "amsmc": {"trial": "shipped", "chatter_hf_rms_v": amsmc_hf,
+                                                   "dynamic_error_mm": target},
+                     "note": "its shipped gains; its points are the other side of each match below",
+                     "points": amsmc_points}, **out}
     paper = _nominal_point(scenario, "smc", set_values(base, "smc", PAPER_SMC))
     out[PAPER_SMC_ROW] = {"chatter_hf_rms_v": paper["chatter_hf_rms_v"],
                           "ratio_to_amsmc": paper["chatter_hf_rms_v"] / amsmc_hf,
+                          "ratio_to_amsmc_shipped": paper["chatter_hf_rms_v"] / amsmc_hf,
+                          "amsmc": {"trial": "shipped", "chatter_hf_rms_v": amsmc_hf, "dynamic_error_mm": target},
                           "matched_at_mm": paper["max_dynamic_error_mm"], "dynamic_error_mm": paper["max_dynamic_error_mm"],
                           "reached_amsmc_error": bool(paper["max_dynamic_error_mm"] <= target), "trial": "paper",
                           "note": "the paper's eta = 50, not matched: at its own tracking", "points": [paper]}
@@ -194,10 +243,14 @@ def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool =
         a = metrics["amsmc"]
         print(f"\nat matched tracking (each baseline's front, run here; AMSMC {a['max_dynamic_error_mm']:.3f} mm, "
               f"HF {a['chatter_hf_rms_v']:.3f} V):")
-        print(f"{'controller':<26} {'at mm':>8} {'its dyn mm':>11} {'HF V':>8} {'x AMSMC':>8}  note")
+        print(f"{'controller':<26} {'at mm':>8} {'its dyn mm':>11} {'HF V':>8} {'AMSMC HF V':>11} {'(mm)':>7} "
+              f"{'x AMSMC':>8} {'x shipped':>10}  note")
         for law, m in matched.items():
             print(f"{law:<26} {m['matched_at_mm']:8.3f} {m['dynamic_error_mm']:11.3f} {m['chatter_hf_rms_v']:8.3f} "
-                  f"{m['ratio_to_amsmc']:8.2f}  {m['note']}")
+                  f"{m['amsmc']['chatter_hf_rms_v']:11.3f} {m['amsmc']['dynamic_error_mm']:7.3f} "
+                  f"{m['ratio_to_amsmc']:8.2f} {m['ratio_to_amsmc_shipped']:10.2f}  {m['note']}")
+        print("x AMSMC: over AMSMC's lowest HF among its shipped gains and its front's that track at least as well "
+              "at that level; x shipped: over AMSMC's shipped gains")
     figures = plot_comparison({law: r.arrays for law, r in results.items()}, out / "figures",
                               title=f"{scenario.name} on the simulated rig")
     record = {
