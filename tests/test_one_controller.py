@@ -168,13 +168,17 @@ def test_the_plant_node_refuses_a_second_source_and_the_run_fails_saying_so(cont
     assert (truth["u_v"][-200:] == 0.0).all()
 
 
-def test_the_driver_holds_the_safe_voltage_when_a_second_source_commands(controller_file, build_dir, repo_dir):
+@pytest.mark.parametrize("read_latency_s", [0.0, 0.0015], ids=["module-on-time", "module-slower-than-the-period"])
+def test_the_driver_holds_the_safe_voltage_when_a_second_source_commands(controller_file, build_dir, repo_dir,
+                                                                         read_latency_s):
     """The virtual rig, amsmc-hwio and a running controller commanding the valve;
     a second controller joins (no window): the driver writes 0 V, holds it, and
-    says so in hwio_status_t, with both ids."""
+    says so in hwio_status_t, with both ids. Also with a module that answers each
+    read in more than a period: the driver before 8d95ce0 never wrote a command
+    there ("timed out waiting for commands at the valve")."""
     port, url = free_tcp_port(), free_udpm_url()
     types = import_lcmtypes()
-    with VirtualRigProcess(port), \
+    with VirtualRigProcess(port, read_latency_s=read_latency_s), \
             ControllerProcess(controller_file, url, ["--watchdog-timeout", "0.2", "--no-mlock"], realtime=True) as first, \
             HwioProcess(port, url, rt_priority=70), LockstepLink(url) as link:
         first_id = instance_of(first)
