@@ -17,7 +17,6 @@ asserted. The loops still get SCHED_FIFO where the machine allows it
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -142,21 +141,22 @@ def test_killing_the_modbus_server_faults_the_controller_and_the_driver_reconnec
     link.pump_until(lambda: link.statuses[-1].state == types.status_t.IDLE, 5, "the controller to reset")
 
 
-def test_a_module_slower_than_the_period_still_gets_every_command_and_no_spurious_trip():
+def test_a_module_slower_than_the_period_still_gets_every_command_and_no_spurious_trip(repo_dir):
     """On the wall clock, a module that answers each read in 1.5 ms (asyncio makes it
     2-3 ms) against a 1 ms period: every read is late. The driver must still take the
     commands waiting on LCM before each read. It once went straight to the next read,
     so it wrote no command at all and its watchdog tripped on a live controller."""
     port, url = free_tcp_port(), free_udpm_url()
-    controller_toml = Path(__file__).resolve().parents[1] / "config" / "reference_controller.toml"
+    controller_toml = repo_dir / "config" / "reference_controller.toml"
     with VirtualRigProcess(port, read_latency_s=0.0015), \
             ControllerProcess(controller_toml, url, ["--watchdog-timeout", "0.5", "--no-mlock"], realtime=True), \
             HwioProcess(port, url, rt_priority=70), LockstepLink(url) as link:
         hwio = HwioStatus(link)
         link.pump_until(lambda: hwio.last is not None and hwio.last.samples > 500, 20, "500 samples")
         s = hwio.last
-    # The condition under test held: most periods were missed, because the reads were slow.
-    assert s.missed_periods > s.samples / 2, (s.missed_periods, s.samples)
+    # The condition under test held: each read takes at least 1.5 periods, so the driver
+    # misses at least about half a period per sample (0.4: the first reads, and rounding).
+    assert s.missed_periods > 0.4 * s.samples, (s.missed_periods, s.samples)
     assert s.watchdog_trips == 0 and s.watchdog_active == 0
     # The status goes out right after a sample, before its answer; one more may be in
     # flight when a read was due.
