@@ -138,12 +138,15 @@ int bench_rates(const HwioConfig& base, double seconds) {
 
 // Handles what already waits on LCM's descriptor, without blocking: at most
 // `limit` messages, so that a flood cannot hold the next read back for long.
-void handle_waiting(lcm::LCM& lcm, int fd, int limit) {
-  for (int n = 0; n < limit; ++n) {
+// Returns how many it handled.
+int handle_waiting(lcm::LCM& lcm, int fd, int limit) {
+  int n = 0;
+  for (; n < limit; ++n) {
     pollfd p{fd, POLLIN, 0};
-    if (poll(&p, 1, 0) <= 0 || !(p.revents & POLLIN)) return;
+    if (poll(&p, 1, 0) <= 0 || !(p.revents & POLLIN)) break;
     lcm.handle();
   }
+  return n;
 }
 
 }  // namespace
@@ -283,11 +286,7 @@ int main(int argc, char** argv) {
       if (awaiting && t >= published_ns + answer_timeout_ns) {
         // Late, or was this thread kept off the CPU while the answer sat in the socket?
         // Read what is there before calling the source silent.
-        pollfd p{fd, POLLIN, 0};
-        if (poll(&p, 1, 0) > 0 && (p.revents & POLLIN)) {
-          lcm.handle();
-          continue;
-        }
+        if (handle_waiting(lcm, fd, 1) > 0) continue;
         loop.on_answer_timeout();
         continue;
       }

@@ -134,6 +134,12 @@ def _quietest_within(points: list[dict], error_mm: float) -> dict | None:
     return min(reach, key=lambda p: p["chatter_hf_rms_v"]) if reach else None
 
 
+def _side(point: dict) -> dict:
+    """A point as one side of a match: its trial, its HF chattering and its dynamic error."""
+    return {"trial": point["trial"], "chatter_hf_rms_v": point["chatter_hf_rms_v"],
+            "dynamic_error_mm": point["max_dynamic_error_mm"]}
+
+
 def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[str, list]) -> dict[str, dict]:
     """Each baseline against AMSMC at one tracking level (module docstring).
 
@@ -151,7 +157,13 @@ def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[
     base = scenario.controller_path.read_text()
     amsmc_points = _front_points(scenario, "amsmc", metrics["amsmc"], fronts.get("amsmc", []), base)
     amsmc_usable = _usable(amsmc_points)
-    out: dict[str, dict] = {}
+    shipped = _side(amsmc_points[0])
+    out: dict[str, dict] = {
+        "amsmc": {"chatter_hf_rms_v": amsmc_hf, "ratio_to_amsmc": 1.0, "ratio_to_amsmc_shipped": 1.0,
+                  "matched_at_mm": target, "dynamic_error_mm": target, "reached_amsmc_error": True,
+                  "trial": "shipped", "amsmc": shipped,
+                  "note": "its shipped gains; its points are the other side of each match below",
+                  "points": amsmc_points}}
     for law, front in fronts.items():
         if law == "amsmc" or law not in metrics:
             continue
@@ -169,22 +181,15 @@ def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[
                     "matched_at_mm": level,
                     "dynamic_error_mm": chosen["max_dynamic_error_mm"], "reached_amsmc_error": bool(reach),
                     "trial": chosen["trial"],
-                    "amsmc": {"trial": amsmc["trial"], "chatter_hf_rms_v": amsmc["chatter_hf_rms_v"],
-                              "dynamic_error_mm": amsmc["max_dynamic_error_mm"]},
+                    "amsmc": _side(amsmc),
                     "note": "at AMSMC's dynamic error" if reach else
                             "its front never reaches AMSMC's dynamic error: both at its own best tracking",
                     "points": points}
-    out = {"amsmc": {"chatter_hf_rms_v": amsmc_hf, "ratio_to_amsmc": 1.0, "ratio_to_amsmc_shipped": 1.0,
-                     "matched_at_mm": target, "dynamic_error_mm": target, "reached_amsmc_error": True,
-                     "trial": "shipped", "amsmc": {"trial": "shipped", "chatter_hf_rms_v": amsmc_hf,
-                                                   "dynamic_error_mm": target},
-                     "note": "its shipped gains; its points are the other side of each match below",
-                     "points": amsmc_points}, **out}
     paper = _nominal_point(scenario, "smc", set_values(base, "smc", PAPER_SMC))
     out[PAPER_SMC_ROW] = {"chatter_hf_rms_v": paper["chatter_hf_rms_v"],
                           "ratio_to_amsmc": paper["chatter_hf_rms_v"] / amsmc_hf,
                           "ratio_to_amsmc_shipped": paper["chatter_hf_rms_v"] / amsmc_hf,
-                          "amsmc": {"trial": "shipped", "chatter_hf_rms_v": amsmc_hf, "dynamic_error_mm": target},
+                          "amsmc": shipped,
                           "matched_at_mm": paper["max_dynamic_error_mm"], "dynamic_error_mm": paper["max_dynamic_error_mm"],
                           "reached_amsmc_error": bool(paper["max_dynamic_error_mm"] <= target), "trial": "paper",
                           "note": "the paper's eta = 50, not matched: at its own tracking", "points": [paper]}
