@@ -88,6 +88,8 @@ def test_unknown_override_key_is_refused_naming_it(overrides, key):
         ({"valve": {"laminar_ratio": 0.2}}, "valve.laminar_ratio must be > valve.critical_ratio = 0.3, got 0.2"),
         ({"valve": {"leak_fraction": 1.0}}, "valve.leak_fraction must be in [0, 1), got 1.0"),
         ({"valve": {"spool_lag_enabled": 1}}, "valve.spool_lag_enabled must be true or false, got 1"),
+        # 0.4 x the 0.2 ms RK4 sub-step: a faster lag diverged (6e6 V at 71 us); 80 us is the bound
+        ({"valve": {"spool_lag_enabled": True, "spool_lag_s": 7.9e-5}}, "valve.spool_lag_s must be >= 0.4 x"),
         ({"gas": {"polytropic_k": 1.67}}, "gas.polytropic_k must be in [1.0, 1.4], got 1.67"),
         ({"gas": {"supply_pressure_pa": 0.9e5}},
          "gas.supply_pressure_pa must be > gas.exhaust_pressure_pa = 100000.0, got 90000.0"),

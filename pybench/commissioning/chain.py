@@ -228,6 +228,7 @@ class _Link:
         m.first_sensor_utime = int(round(seg.first_t_s * 1e6))
         m.last_sensor_utime = int(round(seg.last_t_s * 1e6))
         m.u_v, m.end_stop, m.velocity_m_s, m.ended_by = seg.u_v, seg.end_stop, seg.velocity_m_per_s, seg.ended_by
+        m.detail = seg.detail
         self.lc.publish(self.channels.prefix + SEGMENT_CHANNEL, m.encode())
 
 

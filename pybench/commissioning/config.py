@@ -105,17 +105,18 @@ def _table(cls, where: str, raw: Any):
                 continue
             raise CommissioningError(f"missing key {where}.{name}")
         value = raw[name]
-        if f.type in ("float", float):
+        kind = str(f.type).replace(" | None", "")  # an optional key: absent means derived (see its table)
+        if kind in ("float", "<class 'float'>"):
             value = _number(where, name, value)
-        elif f.type in ("int", int):
+        elif kind in ("int", "<class 'int'>"):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise CommissioningError(f"{where}.{name} must be an integer, got {value!r}")
-        elif f.type in ("str", str):
+        elif kind in ("str", "<class 'str'>"):
             if not isinstance(value, str):
                 raise CommissioningError(f"{where}.{name} must be a string, got {value!r}")
-        elif "tuple[float, float]" in str(f.type):
+        elif kind == "tuple[float, float]":
             value = _numbers(where, name, value, 2)
-        elif "tuple[float, ...]" in str(f.type):
+        elif kind == "tuple[float, ...]":
             value = _numbers(where, name, value)
         values[name] = value
     return cls(**values)
@@ -214,16 +215,20 @@ class Limits:
 
 @dataclass(frozen=True)
 class FlowProgramme:
-    """Step (a): flow characteristics with the carriage held at an end stop."""
+    """Step (a): flow characteristics with the carriage held at an end stop.
 
-    u_v: tuple[float, ...]
+    ``u_v`` absent: the levels follow from the probe (the smallest fills the smaller
+    dead volume in about a second, then x2.5 up to the valve's range).
+    """
+
+    u_v: tuple[float, ...] | None = None
     hold_v: float = 10.0
     step_max_s: float = 2.0
     approach_speed_m_per_s: float = 0.03
 
     def check(self, geometry: Geometry, limits: Limits, where: str = "flow") -> None:
         lim = geometry.valve_input_limit_v
-        for u in self.u_v:
+        for u in self.u_v or ():
             _require(0 < u <= lim, where, "u_v", f"must be magnitudes in (0, valve_input_limit_v = {lim!r}] V",
                      list(self.u_v))
         _require(0 < self.hold_v <= lim, where, "hold_v", f"must be in (0, {lim!r}] V", self.hold_v)
@@ -235,57 +240,85 @@ class FlowProgramme:
 
 @dataclass(frozen=True)
 class FrictionProgramme:
-    """Step (b): constant-velocity moves in both directions at several speeds."""
+    """Step (b): constant-velocity moves in both directions at several speeds.
 
-    speeds_m_per_s: tuple[float, ...]
-    travel_m: tuple[float, float]
-    acceleration_m_per_s2: float = 1.0
+    Absent keys follow from the geometry and the probe: ``speeds_m_per_s`` seven
+    speeds from 4 mm/s to the smaller of half ``limits.max_speed_m_per_s`` and 0.4 of
+    what the valve can drive; ``travel_m`` the soft stroke less 10 % of its span at each
+    end; ``acceleration_m_per_s2`` 0.15 of the weaker side's largest force over the mass.
+    A given speed or acceleration is still capped by those.
+    """
+
+    speeds_m_per_s: tuple[float, ...] | None = None
+    travel_m: tuple[float, float] | None = None
+    acceleration_m_per_s2: float | None = None
     cruise_max_s: float = 4.0
 
     def check(self, limits: Limits, where: str = "friction") -> None:
-        for v in self.speeds_m_per_s:
+        for v in self.speeds_m_per_s or ():
             _require(0 < v < limits.max_speed_m_per_s, where, "speeds_m_per_s",
                      f"must be in (0, limits.max_speed_m_per_s = {limits.max_speed_m_per_s!r})",
                      list(self.speeds_m_per_s))
-        lo, hi = self.travel_m
-        slo, shi = limits.soft_stroke_m
-        _require(slo <= lo < hi <= shi, where, "travel_m",
-                 f"must be [low, high] inside limits.soft_stroke_m = {list(limits.soft_stroke_m)!r}",
-                 list(self.travel_m))
-        _require(self.acceleration_m_per_s2 > 0, where, "acceleration_m_per_s2", "must be > 0",
-                 self.acceleration_m_per_s2)
+        if self.travel_m is not None:
+            lo, hi = self.travel_m
+            slo, shi = limits.soft_stroke_m
+            _require(slo <= lo < hi <= shi, where, "travel_m",
+                     f"must be [low, high] inside limits.soft_stroke_m = {list(limits.soft_stroke_m)!r}",
+                     list(self.travel_m))
+        if self.acceleration_m_per_s2 is not None:
+            _require(self.acceleration_m_per_s2 > 0, where, "acceleration_m_per_s2", "must be > 0",
+                     self.acceleration_m_per_s2)
         _require(self.cruise_max_s > 0, where, "cruise_max_s", "must be > 0", self.cruise_max_s)
-        for v in self.speeds_m_per_s:  # each move must reach its speed with room to cruise
-            ramp = v * v / self.acceleration_m_per_s2
-            _require(ramp < 0.5 * (hi - lo), where, "speeds_m_per_s",
-                     f"has {v!r} m/s, which needs {ramp:.3g} m to speed up and stop, more than half of "
-                     f"travel_m ({hi - lo:.3g} m)", list(self.speeds_m_per_s))
+        if self.speeds_m_per_s is not None and self.travel_m is not None and self.acceleration_m_per_s2 is not None:
+            lo, hi = self.travel_m
+            for v in self.speeds_m_per_s:  # each move must reach its speed with room to cruise
+                ramp = v * v / self.acceleration_m_per_s2
+                _require(ramp < 0.5 * (hi - lo), where, "speeds_m_per_s",
+                         f"has {v!r} m/s, which needs {ramp:.3g} m to speed up and stop, more than half of "
+                         f"travel_m ({hi - lo:.3g} m)", list(self.speeds_m_per_s))
+
+    def travel(self, limits: Limits) -> tuple[float, float]:
+        """``travel_m``, or the soft stroke less 10 % of its span at each end."""
+        if self.travel_m is not None:
+            return self.travel_m
+        lo, hi = limits.soft_stroke_m
+        return lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)
 
 
 @dataclass(frozen=True)
 class ValidationProgramme:
-    """Step (c): an excitation held back from the fit."""
+    """Step (c): an excitation held back from the fit.
 
-    kind: str
-    amplitude_m: float
-    frequency_hz: tuple[float, float]
-    duration_s: float
+    Absent keys: ``amplitude_m`` 0.3 of half the travel; ``frequency_hz`` [0.2, 2.0],
+    the top capped so that the chirp's peak speed stays within the friction step's
+    fastest cruise.
+    """
+
+    kind: str = "chirp"
+    amplitude_m: float | None = None
+    frequency_hz: tuple[float, float] | None = None
+    duration_s: float = 12.0
     seed: int = 1
 
     def check(self, limits: Limits, friction: FrictionProgramme, where: str = "validation") -> None:
         _require(self.kind in ("chirp", "prbs"), where, "kind", "must be 'chirp' or 'prbs'", self.kind)
-        centre = 0.5 * sum(friction.travel_m)
+        lo_t, hi_t = friction.travel(limits)
+        centre = 0.5 * (lo_t + hi_t)
         lo, hi = limits.soft_stroke_m
-        _require(0 < self.amplitude_m and lo < centre - self.amplitude_m and centre + self.amplitude_m < hi,
-                 where, "amplitude_m",
-                 f"must be > 0 and keep {centre!r} +- amplitude inside limits.soft_stroke_m = {list(limits.soft_stroke_m)!r}",
-                 self.amplitude_m)
-        f0, f1 = self.frequency_hz
-        _require(0 < f0 < f1, where, "frequency_hz", "must be [start, end] with 0 < start < end", list(self.frequency_hz))
-        peak_speed = 2 * math.pi * f1 * self.amplitude_m if self.kind == "chirp" else 0.0
-        _require(peak_speed < limits.max_speed_m_per_s, where, "frequency_hz",
-                 f"gives a peak reference speed 2 pi f amplitude = {peak_speed:.3g} m/s, not below "
-                 f"limits.max_speed_m_per_s = {limits.max_speed_m_per_s!r}", list(self.frequency_hz))
+        if self.amplitude_m is not None:
+            _require(0 < self.amplitude_m and lo < centre - self.amplitude_m and centre + self.amplitude_m < hi,
+                     where, "amplitude_m",
+                     f"must be > 0 and keep {centre!r} +- amplitude inside limits.soft_stroke_m = "
+                     f"{list(limits.soft_stroke_m)!r}", self.amplitude_m)
+        if self.frequency_hz is not None:
+            f0, f1 = self.frequency_hz
+            _require(0 < f0 < f1, where, "frequency_hz", "must be [start, end] with 0 < start < end",
+                     list(self.frequency_hz))
+            if self.amplitude_m is not None:
+                peak_speed = 2 * math.pi * f1 * self.amplitude_m if self.kind == "chirp" else 0.0
+                _require(peak_speed < limits.max_speed_m_per_s, where, "frequency_hz",
+                         f"gives a peak reference speed 2 pi f amplitude = {peak_speed:.3g} m/s, not below "
+                         f"limits.max_speed_m_per_s = {limits.max_speed_m_per_s!r}", list(self.frequency_hz))
         _require(self.duration_s > 0, where, "duration_s", "must be > 0", self.duration_s)
 
 
@@ -315,18 +348,18 @@ def parse_commissioning(text: str, source: str = "<commissioning>") -> Commissio
         unknown = sorted(set(raw) - {"geometry", "limits", "flow", "friction", "validation"})
         if unknown:
             raise CommissioningError(f"unknown table [{unknown[0]}]")
-        for name in ("geometry", "limits", "flow", "friction", "validation"):
+        for name in ("geometry", "limits"):
             if name not in raw:
                 raise CommissioningError(f"missing table [{name}]")
         geometry = _table(Geometry, "geometry", raw["geometry"])
         geometry.check()
         limits = _table(Limits, "limits", raw["limits"])
         limits.check(geometry)
-        flow = _table(FlowProgramme, "flow", raw["flow"])
+        flow = _table(FlowProgramme, "flow", raw.get("flow", {}))
         flow.check(geometry, limits)
-        friction = _table(FrictionProgramme, "friction", raw["friction"])
+        friction = _table(FrictionProgramme, "friction", raw.get("friction", {}))
         friction.check(limits)
-        validation = _table(ValidationProgramme, "validation", raw["validation"])
+        validation = _table(ValidationProgramme, "validation", raw.get("validation", {}))
         validation.check(limits, friction)
     except tomllib.TOMLDecodeError as error:
         raise CommissioningError(f"{source}: not valid TOML: {error}") from None

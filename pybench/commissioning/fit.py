@@ -184,7 +184,7 @@ def load_step_logs(paths) -> dict[str, StepData]:
                 m = types.commission_segment_t.decode(event.data)
                 segments.append(Segment(m.step, m.kind, m.first_sensor_seq, m.last_sensor_seq,
                                         m.first_sensor_utime * 1e-6, m.last_sensor_utime * 1e-6, m.u_v, m.end_stop,
-                                        m.velocity_m_s, m.ended_by))
+                                        m.velocity_m_s, m.ended_by, m.detail))
             elif ch.endswith("AMSMC_SENSOR"):
                 m = types.sensor_t.decode(event.data)
                 rows.append((m.utime * 1e-6, m.seq, m.position_m, m.pressure_p_pa, m.pressure_n_pa))

@@ -484,6 +484,10 @@ class LoadProfile(_Table):
         return force if force.ndim else float(force)
 
 
+SPOOL_LAG_PER_SUBSTEP = 0.4
+"""The shortest spool lag, in plant sub-steps, that the simulator integrates stably (with margin)."""
+
+
 @dataclass(frozen=True)
 class RigConfig(_Table):
     """The whole simulated rig: one field per TOML table.
@@ -507,6 +511,15 @@ class RigConfig(_Table):
         y0 = self.initial.position_m
         if not -half <= y0 <= half:
             raise ValueError(f"initial.position_m must be inside the stroke [{-half}, {half}] m, got {y0!r}")
+        # The spool's first-order lag is integrated with the plant's RK4 sub-steps, stable for
+        # h / tau below 2.78 (the real-axis limit): with a margin, the lag must be at least
+        # 0.4 of the sub-step, or the spool position diverges (it did, to 6e6 V, at 71 us).
+        h = self.simulator.max_substep_s
+        if self.valve.spool_lag_enabled and self.valve.spool_lag_s < SPOOL_LAG_PER_SUBSTEP * h:
+            raise ValueError(f"valve.spool_lag_s must be >= {SPOOL_LAG_PER_SUBSTEP} x simulator.max_substep_s = "
+                             f"{SPOOL_LAG_PER_SUBSTEP * h!r} s while valve.spool_lag_enabled (the sub-step's RK4 is "
+                             f"unstable on a faster lag; a lag that short is no lag at 1 kHz: disable it), "
+                             f"got {self.valve.spool_lag_s!r}")
 
     def with_overrides(self, overrides: Mapping[str, Any] | None) -> RigConfig:
         """A copy with the values of ``overrides`` (a nested mapping) replaced.
