@@ -277,6 +277,12 @@ int main(int argc, char** argv) {
   const int64_t answer_timeout_ns =
       std::max<int64_t>(config.command_timeout_periods * period_ns, std::llround(kLockstepMinAnswerWaitS * 1e9));
   int64_t published_ns = 0;
+  // The status carries the samples' clock, so that a log's watchdog edges and its samples
+  // share one time base: on the wall clock that is the monotonic clock (each sample's utime
+  // is its read time); in lockstep, simulation time, which the utime of the latest sample
+  // gives (the monotonic clock there is hours or seconds off, by the load).
+  int64_t sample_clock_us = -1;
+  auto status_clock = [&](int64_t now_us) { return lockstep && sample_clock_us >= 0 ? sample_clock_us : now_us; };
   for (int64_t tick = 0; !stop.load(); ++tick) {
     // Until the deadline (and in lockstep until the last sample's answer, or the
     // watchdog's time): write every command as it comes.
@@ -313,16 +319,17 @@ int main(int argc, char** argv) {
       to_lcm(s, sensor_msg);
       lcm.publish(channels.sensor, &sensor_msg);
       published_ns = now_ns();
+      sample_clock_us = s.utime_us;
     }
     if (loop.connected() != was_connected) {
       was_connected = loop.connected();
       std::fprintf(stderr, "amsmc-hwio: link %s%s%s\n", was_connected ? "up" : "down",
                    was_connected ? "" : ": ", was_connected ? "" : loop.last_error().c_str());
     }
-    if (loop.take_state_change() || tick % status_every == 0) publish_status(now / 1000);
+    if (loop.take_state_change() || tick % status_every == 0) publish_status(status_clock(now / 1000));
   }
   loop.shutdown();
-  publish_status(now_ns() / 1000);
+  publish_status(status_clock(now_ns() / 1000));
   const HwioCounters& c = loop.counters();
   std::printf(
       "amsmc-hwio: stopped, safe voltage %.3f V written: samples=%lld missed_periods=%lld read_errors=%lld "

@@ -152,7 +152,7 @@ TEST_F(HwioLockstepTest, SamplesAreStampedOnTheSampleClockWhateverTheReadTime) {
   for (int k = 0; k < 5; ++k) {
     ASSERT_TRUE(loop_.on_tick(read_times_us[k], 0, s));
     EXPECT_EQ(s.seq, k + 1);
-    EXPECT_EQ(s.utime_us, 5000 + 1000 * k) << "first utime + (seq - 1) * period_s";
+    EXPECT_EQ(s.utime_us, kLockstepEpochUs + 1000 * k) << "the epoch + (seq - 1) * period_s";
   }
 }
 

@@ -42,10 +42,9 @@ bool HwioLoop::on_tick(int64_t now_us, int64_t missed, SensorSample& out) {
     return false;
   }
   if (++periods_without_command_ >= config_.command_timeout_periods && !watchdog_active_) trip_watchdog();
-  if (seq_ == 0) first_utime_us_ = now_us;
   out.seq = ++seq_;
   out.utime_us = config_.clock == SampleClock::Lockstep
-                     ? first_utime_us_ + std::llround(1e6 * config_.period_s * static_cast<double>(seq_ - 1))
+                     ? kLockstepEpochUs + std::llround(1e6 * config_.period_s * static_cast<double>(seq_ - 1))
                      : now_us;
   out.position_m = in.position_m;
   out.velocity_m_s = std::numeric_limits<double>::quiet_NaN();  // no velocity channel on this rig

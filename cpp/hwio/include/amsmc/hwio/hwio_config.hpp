@@ -29,9 +29,12 @@ struct ChannelScaling {
 ///    last sample as well as for the deadline (at most the command watchdog's
 ///    time or kLockstepMinAnswerWaitS of wall time, whichever is longer, which
 ///    then trips it), and samples are stamped on the sample clock,
-///    first utime + (seq - 1) * period_s. The chain then runs on simulation
-///    time, whatever the machine's load.
+///    kLockstepEpochUs + (seq - 1) * period_s. The chain then runs on
+///    simulation time, whatever the machine's load, and a run's sample times
+///    do not depend on when it started (a run can be replayed bit for bit).
 enum class SampleClock { Wall, Lockstep };
+/// us: the lockstep sample clock's first utime (1 s, not 0: a first utime of 0 reads as "none").
+constexpr int64_t kLockstepEpochUs = 1000000;
 /// s: the shortest wait for an answer in lockstep (a loaded machine delays a live source);
 /// below the 0.2 s sensor time-outs of the controller and the commissioning bench, so
 /// that a wait for one source never looks like a lost link to the others.

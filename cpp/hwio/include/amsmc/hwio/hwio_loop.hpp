@@ -21,7 +21,7 @@
 //     source sends, until the latched source is gone (the command watchdog
 //     trips), which unlatches; the next command's source is latched then.
 //  7. sampling.clock = "lockstep" (an I/O module that samples per read):
-//     samples are stamped first utime + (seq - 1) * period_s, and while
+//     samples are stamped kLockstepEpochUs + (seq - 1) * period_s, and while
 //     awaits_answer() the app holds the next read back until the latched
 //     source's command answering the last sample (its sensor_seq) has been
 //     written. If none comes within the command watchdog's time (at least
@@ -94,7 +94,6 @@ class HwioLoop {
   bool state_changed_ = true;
   int64_t next_connect_us_ = 0;
   int64_t seq_ = 0;
-  int64_t first_utime_us_ = 0;
   int64_t answered_seq_ = 0;
   double last_written_v_;
 };
