@@ -26,6 +26,12 @@ def _cmd_plot_offline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_commission_campaign(args: argparse.Namespace) -> int:
+    from pybench.commissioning.campaign import commission_campaign_main
+
+    return commission_campaign_main(args)
+
+
 def _cmd_identify(args: argparse.Namespace) -> int:
     if (args.rig is None) == (not args.from_log):
         print("pybench identify: give either --rig (the simulated valve) or --from-log LOG... (a commissioning run)",
@@ -165,7 +171,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--from-log", nargs="+", metavar="LOG",
                    help="the logs of `pybench commission` (flow, friction, and validation for --report)")
     p.add_argument("--rig-out", metavar="RIG.toml", help="--from-log: also write a rig file for the simulator")
-    p.add_argument("--report", metavar="DIR", help="--from-log: report.json and figures (validation included)")
+    p.add_argument("--report", metavar="DIR", help="--from-log: report.json and figures (validation included), "
+                                                    "written also when a quality gate fails")
+    p.add_argument("--accept-failed-gates", action="store_true",
+                   help="--from-log: write the files even when quality gates fail, the failures stamped in a "
+                        "comment at their top (default: a failed gate writes nothing and exits 1)")
     p.add_argument("--out", required=True, help="controller TOML file to write the model into")
     p.add_argument("--working-range", nargs=2, type=float, metavar=("LO_PA", "HI_PA"),
                    help="fit range, Pa abs (default: [P_E + 5 kPa, P_S - 5 kPa])")
@@ -186,6 +196,13 @@ def build_parser() -> argparse.ArgumentParser:
                                                "controller, track the paper-like trajectory (make commission-demo)")
     add_demo_arguments(p)
     p.set_defaults(func=_cmd_commission_demo)
+
+    p = sub.add_parser("commission-campaign", help="commission many drawn rigs in process, with the quality "
+                                                   "gates, and compare each fit and its tracking with the truth")
+    from pybench.commissioning.campaign import add_campaign_arguments
+
+    add_campaign_arguments(p)
+    p.set_defaults(func=_cmd_commission_campaign)
 
     p = sub.add_parser("bench", help="run the Python benchmarks and print 'bench:' lines")
     p.add_argument("--rig", default=None,

@@ -33,13 +33,12 @@ REPO = Path(__file__).resolve().parents[1]
 RIGS = {"reference": ("config/reference_rig.toml", "config/commissioning/reference_rig.toml"),
         "other": ("config/other_rig.toml", "config/commissioning/other_rig.toml")}
 
-# The CI-sized programme: three step magnitudes (the dead-volume chamber resolves 0.25 and 1 V,
-# the other chamber 10 V), three speeds, a 5 s chirp.
+# The CI-sized programme: the file's tables with shorter holds, three cruise speeds and a 5 s
+# chirp (the levels and the rest still follow from the probe).
 SHORT = {
-    "u_v = [0.25, 0.5, 1.0, 2.0, 4.0, 10.0]": "u_v = [0.25, 1.0, 10.0]",
-    "step_max_s = 2.0": "step_max_s = 1.0",
-    "approach_speed_m_per_s = 0.03": "approach_speed_m_per_s = 0.08",
-    "speeds_m_per_s = [0.01, 0.02, 0.05, 0.1, 0.2, 0.3]": "speeds_m_per_s = [0.02, 0.1, 0.25]",
+    "[flow]": "[flow]\nstep_max_s = 0.5",
+    "step_max_s = 2.0 ": "# step_max_s = 2.0 ",
+    "[friction]": "[friction]\nspeeds_m_per_s = [0.05, 0.1, 0.2]",
     "cruise_max_s = 4.0": "cruise_max_s = 1.5",
     "duration_s = 12.0": "duration_s = 5.0",
 }
@@ -50,7 +49,7 @@ def short_config(name: str, extra: dict[str, str] | None = None):
     text = path.read_text()
     for old, new in {**SHORT, **(extra or {})}.items():
         assert old in text, old
-        text = text.replace(old, new)
+        text = text.replace(old, new, 1)
     return parse_commissioning(text, f"{path} (short)")
 
 
@@ -83,17 +82,31 @@ def test_a_bad_geometry_is_refused_naming_the_key_and_the_value(old, new, key, v
 @pytest.mark.parametrize("old, new, key", [
     ("soft_stroke_m = [-0.23, 0.23]", "soft_stroke_m = [-0.23, 0.26]", "limits.soft_stroke_m"),
     ("pressure_range_pa = [0.5e5, 7.3e5]", "pressure_range_pa = [0.5e5, 6.5e5]", "limits.pressure_range_pa"),
-    ("max_speed_m_per_s = 0.6", "max_speed_m_per_s = 0.25", "friction.speeds_m_per_s"),
+    ("[friction]", "[friction]\nspeeds_m_per_s = [0.1, 0.7]", "friction.speeds_m_per_s"),
     ("max_speed_m_per_s = 0.6", "max_speed_m_per_s = 0.0", "limits.max_speed_m_per_s"),
-    ("u_v = [0.25, 0.5, 1.0, 2.0, 4.0, 10.0]", "u_v = [0.25, 12.0]", "flow.u_v"),
-    ("travel_m = [-0.2, 0.2]", "travel_m = [-0.24, 0.2]", "friction.travel_m"),
-    ("frequency_hz = [0.2, 0.8]", "frequency_hz = [0.2, 3.0]", "validation.frequency_hz"),
+    ("[flow]", "[flow]\nu_v = [0.25, 12.0]", "flow.u_v"),
+    ("[friction]", "[friction]\ntravel_m = [-0.24, 0.2]", "friction.travel_m"),
+    ("[validation]", "[validation]\namplitude_m = 0.06\nfrequency_hz = [0.2, 3.0]", "validation.frequency_hz"),
     ("holding_force_margin_n = 150.0", "holding_force_margin_n = -1.0", "limits.holding_force_margin_n"),
     ("[limits]", "[limitz]", "limitz"),
+    ("[validation]", "[gates]\nmax_fit_error = 0.0\n[validation]", "gates.max_fit_error"),
+    ("[validation]", "[gates]\nmax_fit_eror = 0.1\n[validation]", "gates.max_fit_eror"),
 ])
 def test_bad_limits_and_programmes_are_refused_naming_the_key(old, new, key):
     with pytest.raises(CommissioningError, match=key.replace(".", r"\.")):
         parse_commissioning(_replace(REFERENCE_TEXT, old, new), "mine.toml")
+
+
+def test_a_programme_left_out_follows_from_the_geometry_and_the_gates_have_their_defaults():
+    """Only [geometry] and [limits] are required; every programme key and gate then has its default."""
+    from pybench.commissioning.config import GateLimits
+
+    text = REFERENCE_TEXT[:REFERENCE_TEXT.index("[flow]")]
+    config = parse_commissioning(text, "mine.toml")
+    assert config.flow.u_v is None and config.friction.speeds_m_per_s is None and config.friction.travel_m is None
+    assert config.gates == GateLimits()
+    lo, hi = config.limits.soft_stroke_m
+    assert config.friction.travel(config.limits) == pytest.approx((lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)))
 
 
 def test_the_shipped_commissioning_files_load():
@@ -294,7 +307,7 @@ def _start_bench(url: str, out: Path, config_text: str) -> subprocess.Popen:
 def _short_text() -> str:
     text = REFERENCE_TEXT
     for old, new in SHORT.items():
-        text = _replace(text, old, new)
+        text = text.replace(old, new, 1)
     return text
 
 

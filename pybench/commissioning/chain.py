@@ -249,10 +249,10 @@ _STOP = _StopFlag()
 
 
 def _run_step(link: _Link, config: CommissioningConfig, step: str, setup_seq: int, link_timeout_s: float,
-              safe_voltage_v: float, step_timeout_s: float) -> tuple[bool, str, int, int]:
+              safe_voltage_v: float, step_timeout_s: float, caution: float = 1.0) -> tuple[bool, str, int, int]:
     """Drive one step to its end or an abort; returns (completed, reason, samples, segments)."""
     runner = StepRunner(config, step, on_segment=lambda seg: link.segment(seg, {}),
-                        safe_voltage_v=safe_voltage_v)
+                        safe_voltage_v=safe_voltage_v, caution=caution)
     # Samples queued while the logger started are old: answer them with the safe voltage and
     # start the programme on fresh ones (a backlog would run the loop on stale positions).
     link.on_sample = lambda s, utime: link.command(safe_voltage_v, s.seq, utime)
@@ -322,12 +322,13 @@ def _send_safe(link: _Link, safe_voltage_v: float) -> None:
 def run_commissioning(config: CommissioningConfig, out_dir: str | Path, url: str, channel_prefix: str = "",
                       steps: tuple[str, ...] = STEPS, logger: str = "amsmc-logger", link_timeout_s: float = 0.2,
                       safe_voltage_v: float = 0.0, step_timeout_s: float = 900.0,
-                      rt_priority: int = 0) -> CommissioningResult:
+                      rt_priority: int = 0, caution: float = 1.0) -> CommissioningResult:
     """Run the programme's steps through the chain on ``url``, one log per step in ``out_dir``.
 
     The driver (``amsmc-hwio``) must be running on ``url``; nothing else may
     command the valve. Returns when every step has finished or one aborted;
-    the logs of every step run so far are kept either way.
+    the logs of every step run so far are kept either way. ``caution`` (<= 1)
+    scales the programme's speeds and loop down (a retry after a limit abort).
     """
     from pybench.hil.logs import check_complete, read_log
 
@@ -379,7 +380,7 @@ def run_commissioning(config: CommissioningConfig, out_dir: str | Path, url: str
             gc.disable()
             try:
                 completed, reason, n, nseg = _run_step(link, config, step, i, link_timeout_s, safe_voltage_v,
-                                                       step_timeout_s)
+                                                       step_timeout_s, caution)
             finally:
                 gc.enable()
                 _stop_logger(proc)

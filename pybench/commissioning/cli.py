@@ -61,30 +61,50 @@ def commission_command(args: argparse.Namespace) -> int:
 
 
 def identify_from_logs_command(args: argparse.Namespace) -> int:
-    """``identify --from-log``: the model block and rig file, and with ``--report`` the validation report."""
-    from pybench.commissioning.fit import identify, identify_from_logs_main, load_step_logs
-    from pybench.commissioning.report import plot_identification, validate
+    """``identify --from-log``: fit, validate, check every quality gate, then write (or refuse).
+
+    Exit 0 when every gate passed and the files were written; 1 when a log or a fit
+    is refused (the reason on stderr), or when a gate failed (one line per failed
+    gate on stderr: what, by how much, what to do) and nothing was written;
+    0 with ``--accept-failed-gates``, the files then stamped with the failures.
+    With ``--report DIR`` the report (``report.json``, the figures) is written in
+    every case but the first, since it is where a failure is read.
+    """
+    from pybench.commissioning.fit import load_step_logs, print_identification, write_identification
+    from pybench.commissioning.gates import assess, failed_gates_header
+    from pybench.commissioning.report import plot_identification
 
     if not args.out:
         print("pybench identify: --out is required", file=sys.stderr)
         return 2
-    code = identify_from_logs_main(args)
-    if code != 0 or not args.report:
-        return code
+    report_dir = Path(args.report) if args.report else None
     try:
         steps = load_step_logs(args.from_log)
-        ident = identify(steps)
-        out = Path(args.report)
-        out.mkdir(parents=True, exist_ok=True)
-        report = dict(ident.summary())
-        if "validation" in steps:
-            report.update(validate(ident, steps["validation"], out))
-        plot_identification(ident, out)
-        (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
+        if report_dir is not None:
+            report_dir.mkdir(parents=True, exist_ok=True)
+        verdict = assess(steps, report_dir)
     except (ValueError, OSError) as error:
         print(f"identify: error: {error}", file=sys.stderr)
         return 1
-    print(f"identify: report in {out / 'report.json'}"
-          + (f": validation NRMSE position {report['validation_nrmse_position']:.2f} %, pressure "
-             f"{report['validation_nrmse_pressure']:.2f} %" if "validation_nrmse_position" in report else ""))
+    print_identification(verdict.ident, steps["flow"].source)
+    if report_dir is not None:
+        plot_identification(verdict.ident, report_dir)
+        (report_dir / "report.json").write_text(json.dumps(verdict.report(), indent=2, default=float) + "\n")
+        print(f"identify: report in {report_dir / 'report.json'}")
+    print(f"identify: {sum(g.passed for g in verdict.gates)} of {len(verdict.gates)} quality gates passed")
+    for gate in verdict.failed:
+        print(f"identify: GATE FAILED {gate.name}: {gate.message}", file=sys.stderr)
+    if verdict.failed and not args.accept_failed_gates:
+        print("identify: nothing written (--accept-failed-gates writes the files with the failures stamped in them)",
+              file=sys.stderr)
+        return 1
+    header = failed_gates_header(verdict.gates) if verdict.failed else ""
+    try:
+        write_identification(verdict.ident, args.out, getattr(args, "rig_out", None), args.from_log, header)
+    except (ValueError, OSError) as error:
+        print(f"identify: error: {error}", file=sys.stderr)
+        return 1
+    print(f"identify: wrote the model block into {args.out}"
+          + (f", the rig file {args.rig_out}" if getattr(args, "rig_out", None) else "")
+          + (f" (with {len(verdict.failed)} failed gates stamped in them)" if verdict.failed else ""))
     return 0

@@ -65,6 +65,7 @@ __all__ = [
     "CommissioningError",
     "FlowProgramme",
     "FrictionProgramme",
+    "GateLimits",
     "Geometry",
     "Limits",
     "ValidationProgramme",
@@ -242,8 +243,8 @@ class FlowProgramme:
 class FrictionProgramme:
     """Step (b): constant-velocity moves in both directions at several speeds.
 
-    Absent keys follow from the geometry and the probe: ``speeds_m_per_s`` seven
-    speeds from 4 mm/s to the smaller of half ``limits.max_speed_m_per_s`` and 0.4 of
+    Absent keys follow from the geometry and the probe: ``speeds_m_per_s`` eight
+    speeds from 4 mm/s to the smaller of half ``limits.max_speed_m_per_s`` and 0.6 of
     what the valve can drive; ``travel_m`` the soft stroke less 10 % of its span at each
     end; ``acceleration_m_per_s2`` 0.15 of the weaker side's largest force over the mass.
     A given speed or acceleration is still capped by those.
@@ -323,6 +324,30 @@ class ValidationProgramme:
 
 
 @dataclass(frozen=True)
+class GateLimits:
+    """The ``[gates]`` table: the quality gates' limits (:mod:`pybench.commissioning.gates` says why each)."""
+
+    max_fit_error: float = 0.15
+    max_interval_c_max: float = 0.10
+    max_interval_critical_ratio: float = 0.05
+    max_interval_leak: float = 0.01
+    max_end_gap: float = 0.08
+    max_inner_gap: float = 0.2
+    phi_gap_flow_fraction: float = 0.25
+    max_validation_nrmse_position: float = 10.0
+    max_validation_nrmse_pressure: float = 20.0
+    min_steady_cruises: int = 2
+    max_jackknife_coulomb: float = 0.1
+    max_jackknife_viscous: float = 0.15
+    max_dropped_fraction: float = 0.25
+
+    def check(self, where: str = "gates") -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            _require(value > 0, where, f.name, "must be > 0", value)
+
+
+@dataclass(frozen=True)
 class CommissioningConfig:
     """A validated commissioning file; :attr:`text` is the file as read (it goes into every log)."""
 
@@ -333,6 +358,7 @@ class CommissioningConfig:
     validation: ValidationProgramme
     text: str
     source: str
+    gates: GateLimits = GateLimits()
 
 
 def parse_commissioning(text: str, source: str = "<commissioning>") -> CommissioningConfig:
@@ -345,7 +371,7 @@ def parse_commissioning(text: str, source: str = "<commissioning>") -> Commissio
     """
     try:
         raw = tomllib.loads(text)
-        unknown = sorted(set(raw) - {"geometry", "limits", "flow", "friction", "validation"})
+        unknown = sorted(set(raw) - {"geometry", "limits", "flow", "friction", "validation", "gates"})
         if unknown:
             raise CommissioningError(f"unknown table [{unknown[0]}]")
         for name in ("geometry", "limits"):
@@ -361,11 +387,13 @@ def parse_commissioning(text: str, source: str = "<commissioning>") -> Commissio
         friction.check(limits)
         validation = _table(ValidationProgramme, "validation", raw.get("validation", {}))
         validation.check(limits, friction)
+        gates = _table(GateLimits, "gates", raw.get("gates", {}))
+        gates.check()
     except tomllib.TOMLDecodeError as error:
         raise CommissioningError(f"{source}: not valid TOML: {error}") from None
     except CommissioningError as error:
         raise CommissioningError(f"{source}: {error}") from None
-    return CommissioningConfig(geometry, limits, flow, friction, validation, text, source)
+    return CommissioningConfig(geometry, limits, flow, friction, validation, text, source, gates)
 
 
 def load_commissioning(path: str | Path) -> CommissioningConfig:

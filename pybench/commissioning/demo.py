@@ -18,8 +18,8 @@
    ``tracking_ratio_vs_truth_model``. The same in lockstep (deterministic,
    the scenario runner) gives ``tracking_ratio_vs_truth_model_lockstep``.
 
-``DIR/report.json`` holds every figure; the targets of issue 12 are checked
-and printed (exit code 1 if one is missed).
+``DIR/report.json`` holds every figure and every quality gate; the targets are
+checked and printed (exit code 1 if one is missed, or a gate fails: one line each).
 """
 
 from __future__ import annotations
@@ -37,12 +37,14 @@ import numpy as np
 
 from pybench.commissioning.config import CommissioningConfig, load_commissioning
 from pybench.commissioning.fit import Identification, errors_against
+from pybench.commissioning.programme import is_limit_abort
 from pybench.rig.identify import (default_input_grid_v, default_pressure_grid_pa, default_working_range_pa,
                                   identify_rig, render_model_block, splice_model_block)
 from pybench.rig.rig_config import RigConfig, load_rig_config
 from pybench.rig.valve import ServoValve
 
-__all__ = ["TARGETS", "chain_dynamic_error_mm", "commission_on_virtual_rig", "commission_with_retries",
+__all__ = ["TARGETS", "CommissioningAborted", "chain_dynamic_error_mm", "commission_on_virtual_rig",
+           "commission_with_retries",
            "controller_text", "demo_command", "lockstep_dynamic_error_mm", "run_demo", "truth_comparison"]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -53,7 +55,7 @@ VIRTUAL_RIG_RESPONSE_TIMEOUT_S = 0.1  # s: the driver's Modbus time-out against 
 LOSS_OF_LOOP_MM = 10.0  # mm: a dynamic error above this is a loss of loop (as in the campaigns)
 COMMISSION_ATTEMPTS = 3  # runs at most, when one is aborted by a lost link (see commission_with_retries)
 
-#: issue 12's targets: key -> (bound, kind)
+#: the demo's targets: key -> bound
 TARGETS = {
     "phi_error_vs_truth": 0.10,
     "psi_pos_error_vs_truth": 0.10,
@@ -92,7 +94,8 @@ def controller_text(block: str) -> str:
 
 
 def commission_on_virtual_rig(rig_file: Path, config: CommissioningConfig, out_dir: Path, logger: str = "amsmc-logger",
-                              seed: int = 1, steps=("flow", "friction", "validation"), lockstep: bool = False):
+                              seed: int = 1, steps=("flow", "friction", "validation"), lockstep: bool = False,
+                              caution: float = 1.0, io_config: Path | None = None):
     """The virtual rig and the driver on fresh ports, the commissioning run through them, all stopped after.
 
     On the wall clock by default, as on a rig; with ``lockstep`` the rig integrates a
@@ -105,10 +108,11 @@ def commission_on_virtual_rig(rig_file: Path, config: CommissioningConfig, out_d
 
     port, url = free_tcp_port(), free_udpm_url()
     out_dir.mkdir(parents=True, exist_ok=True)
-    io = hwio_config_for_virtual_rig(out_dir / "hwio.toml")
-    with VirtualRigProcess(port, seed=seed, rig=rig_file, lockstep=lockstep):
+    io = io_config or hwio_config_for_virtual_rig(out_dir / "hwio.toml")
+    with VirtualRigProcess(port, seed=seed, rig=rig_file, io=io, lockstep=lockstep):
         with HwioProcess(port, url, rt_priority=70, config=io, lockstep=lockstep):
-            return run_commissioning(config, out_dir, url, steps=tuple(steps), logger=logger, rt_priority=65)
+            return run_commissioning(config, out_dir, url, steps=tuple(steps), logger=logger, rt_priority=65,
+                                     caution=caution)
 
 
 def hwio_config_for_virtual_rig(path: Path, response_timeout_s: float = VIRTUAL_RIG_RESPONSE_TIMEOUT_S) -> Path:
@@ -232,28 +236,40 @@ def lockstep_dynamic_error_mm(controller_file: Path, rig_file: Path, out_dir: Pa
 
 def commission_with_retries(rig_file: Path, config: CommissioningConfig, out: Path, logger: str = "amsmc-logger",
                             attempts: int = COMMISSION_ATTEMPTS, lockstep: bool = False):
-    """:func:`commission_on_virtual_rig`, done again from the start when a run is aborted
-    by a lost link (at most ``attempts`` runs); returns (the run, the aborted attempts).
+    """:func:`commission_on_virtual_rig`, done again from the start when a run is aborted by a lost
+    link or by a limit (at most ``attempts`` runs); returns (the run, the aborted attempts).
 
-    A lost link on this shared machine is the virtual rig answering late, not the rig:
-    each aborted run's logs are kept aside in ``out/aborted_attempt<k>``. Any other abort,
-    or a lost link on the last attempt, raises RuntimeError naming the reason.
+    A lost link on this shared machine is the virtual rig answering late, not the rig; a
+    limit abort (the programme stopped before a breach, or at one) is retried where that
+    is safe (the bench stopped the motion and the carriage is held at the safe voltage),
+    with the programme's speeds and loop halved (``caution``). Each aborted run's logs are
+    kept aside in ``out/aborted_attempt<k>``. Any other abort, or one on the last attempt,
+    raises :class:`CommissioningAborted`, whose message is one line.
     """
     aborted_attempts = []
+    caution = 1.0
     for attempt in range(1, attempts + 1):
-        result = commission_on_virtual_rig(rig_file, config, out, logger, lockstep=lockstep)
+        result = commission_on_virtual_rig(rig_file, config, out, logger, lockstep=lockstep, caution=caution)
         if not result.aborted:
             return result, aborted_attempts
         kept = out / f"aborted_attempt{attempt}"
         kept.mkdir(exist_ok=True)
         for log in result.logs:
             Path(log).rename(kept / Path(log).name)
-        aborted_attempts.append({"attempt": attempt, "reason": result.abort_reason, "logs": str(kept)})
+        aborted_attempts.append({"attempt": attempt, "reason": result.abort_reason, "logs": str(kept),
+                                 "caution": caution})
         print(f"commission-demo: attempt {attempt} aborted ({result.abort_reason}); logs kept in {kept}",
               file=sys.stderr, flush=True)
-        if not result.abort_reason.startswith("lost link"):
+        if is_limit_abort(result.abort_reason):
+            caution *= 0.5
+        elif not result.abort_reason.startswith("lost link"):
             break
-    raise RuntimeError(f"the commissioning run aborted: {result.abort_reason}")
+    raise CommissioningAborted(f"the commissioning run aborted after {len(aborted_attempts)} attempt(s): "
+                               f"{result.abort_reason}")
+
+
+class CommissioningAborted(RuntimeError):
+    """A commissioning run that could not be completed; the message is one line to act on."""
 
 
 def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_runs: int = 3,
@@ -263,9 +279,12 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
 
     ``lockstep`` runs the commissioning through the chain in lockstep (see
     :func:`commission_on_virtual_rig`); the tracking through the chain stays real time.
+    The identification passes ``identify``'s quality gates or the demo stops there
+    (the report says which failed, ``targets`` has ``gates`` unmet).
     """
-    from pybench.commissioning.fit import identify, load_step_logs, rig_toml
-    from pybench.commissioning.report import plot_identification, validate
+    from pybench.commissioning.fit import load_step_logs, rig_toml
+    from pybench.commissioning.gates import assess
+    from pybench.commissioning.report import plot_identification
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -275,7 +294,8 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
     result, aborted_attempts = commission_with_retries(Path(rig_file), config, out, logger, lockstep=lockstep)
     commission_s = time.monotonic() - started
     steps = load_step_logs(result.logs)
-    ident = identify(steps)
+    verdict = assess(steps, out)
+    ident = verdict.ident
     from pybench.commissioning.fit import _provenance
     from pybench.rig.identify import StaticCharacteristics
 
@@ -291,10 +311,13 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
     report = {"rig_file": str(rig_file), "commissioning_file": str(commissioning_file), "commission_wall_s": commission_s,
               "logs": list(result.logs), "aborted_attempts": aborted_attempts,
               "logs_complete": all(bool(s.log_complete) for s in result.steps)}
-    report.update(ident.summary())
+    report.update(verdict.report())
     report.update(truth_comparison(ident, truth))
-    report.update(validate(ident, steps["validation"], out))
     plot_identification(ident, out, ServoValve.from_rig(truth).mass_flow, _true_friction(truth))
+    if not verdict.passed:
+        report["targets"] = {"gates": {"bound": "all pass", "value": [g.name for g in verdict.failed], "met": False}}
+        (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
+        return report
 
     lock_c = lockstep_dynamic_error_mm(commissioned, rig_file, out / "lockstep_commissioned")
     lock_t = lockstep_dynamic_error_mm(truth_controller, rig_file, out / "lockstep_truth")
@@ -327,6 +350,7 @@ def run_demo(rig_file: Path, commissioning_file: Path, out_dir: Path, tracking_r
         report["tracking_ratio_source"] = "lockstep"
     report["targets"] = {key: {"bound": bound, "value": report.get(key), "met": bool(report.get(key, math.inf) <= bound)}
                          for key, bound in TARGETS.items()}
+    report["targets"]["gates"] = {"bound": "all pass", "value": [], "met": True}
     (out / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     return report
 
@@ -344,7 +368,18 @@ def _true_friction(rig: RigConfig):
 
 
 def demo_command(args: argparse.Namespace) -> int:
-    report = run_demo(Path(args.rig), Path(args.commissioning), Path(args.out), args.tracking_runs, args.logger)
+    try:
+        report = run_demo(Path(args.rig), Path(args.commissioning), Path(args.out), args.tracking_runs, args.logger)
+    except CommissioningAborted as error:
+        print(f"commission-demo: {error}", file=sys.stderr)
+        return 1
+    if not report["targets"]["gates"]["met"]:
+        for gate in report["gates"]:
+            if not gate["passed"]:
+                print(f"commission-demo: GATE FAILED {gate['name']}: {gate['message']}", file=sys.stderr)
+        print(f"commission-demo: the identification failed its quality gates; report in "
+              f"{Path(args.out) / 'report.json'}", file=sys.stderr)
+        return 1
     keys = ("phi_error_vs_truth", "psi_pos_error_vs_truth", "psi_neg_error_vs_truth", "coulomb_friction_n",
             "coulomb_friction_truth_n", "viscous_friction_n_s_per_m", "viscous_friction_truth_n_s_per_m",
             "validation_nrmse_position", "validation_nrmse_pressure", "tracking_ratio_vs_truth_model",

@@ -27,8 +27,8 @@ velocity) the probe estimates the valve's sonic conductance per volt
 * the flow step's input levels (the smallest fills the dead volume in about a
   second) and its hold times;
 * the friction step's speeds (from a few mm/s, where a Stribeck peak shows, to
-  half the speed the valve can drive the piston at) and its acceleration (a
-  quarter of what the weaker side's force can give the mass);
+  0.6 of the speed the valve can drive the piston at) and its acceleration
+  (0.15 of what the weaker side's force can give the mass);
 * the validation chirp's top frequency (its peak speed within the same limit).
 
 The steps
@@ -76,6 +76,7 @@ from pybench.commissioning.config import CommissioningConfig, Geometry
 
 __all__ = [
     "AbortRun",
+    "is_limit_abort",
     "BenchLoop",
     "ProgrammePlan",
     "Sample",
@@ -129,10 +130,15 @@ FLOW_STEP_MAX_FACTOR = 8.0  # a flow step lasts at most this many times flow.ste
 PROGRESS_WINDOW_S = 0.5  # s: a flow step past step_max_s ends when its dead chamber moved...
 PROGRESS_FRACTION = 0.005  # ...less than this fraction of (P_S - P_E) over the window
 
+LEAVE_WAIT_S = 10.0  # s: after its move, the longest a carriage may take to be back inside the soft stroke
+PHI_RUNGS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)  # of (P_S - P_E) above exhaust: the phi ladder's rungs
+PHI_PRESET_MAX_S = 3.0  # s: the longest fill to a rung
+PHI_DWELL_S = 0.6  # s: at u = 0 on each rung
+
 # The friction step's speeds (see plan_programme()).
 SLOWEST_CRUISE_M_PER_S = 0.004  # m/s: under a typical Stribeck velocity (5-20 mm/s)
-CRUISE_SPEEDS = 7  # speeds, geometric from the slowest to the fastest
-SPEED_CAPACITY_FRACTION = 0.4  # the fastest cruise: this fraction of what the valve can drive
+CRUISE_SPEEDS = 8  # speeds, geometric from the slowest to the fastest
+SPEED_CAPACITY_FRACTION = 0.6  # the fastest cruise: this fraction of what the valve can drive
 ACCELERATION_FORCE_FRACTION = 0.15  # of the weaker side's largest force, over the mass
 HOLDING_MARGIN_FRACTION = 0.1  # the holding margin is at most this fraction of the largest holding force
 
@@ -143,6 +149,15 @@ LATENCY_FLOOR_S = 0.003  # s: the latency assumed until a worse one is seen
 
 class AbortRun(RuntimeError):
     """The run stops at once: a limit was exceeded, the link was lost, or the operator stopped it."""
+
+
+LIMIT_ABORTS = ("stopped before", "position ", "speed ", "p_P = ", "p_N = ", "the carriage left")
+
+
+def is_limit_abort(reason: str) -> bool:
+    """An abort for a limit (breached or predicted): the runner stopped the motion itself and the
+    carriage rests at the safe voltage, so that a gentler retry (``caution`` 0.5) is safe."""
+    return reason.startswith(LIMIT_ABORTS)
 
 
 @dataclass(frozen=True)
@@ -202,6 +217,9 @@ class ValveEstimate:
         How many chamber flows the median was taken over.
     probe_u_v, probe_s : float
         The doublet the estimate comes from: its amplitude (V) and the length of each pulse (s).
+    response_s : float
+        How long the pressures take to follow a command step (transport, sensor delay and
+        spool lag together), s; NaN when unknown.
     """
 
     conductance_per_v: float
@@ -210,6 +228,7 @@ class ValveEstimate:
     estimates: int = 0
     probe_u_v: float = math.nan
     probe_s: float = math.nan
+    response_s: float = math.nan
 
     def gain_fill(self, geometry: Geometry, p_pa: float) -> float:
         """d q / d u into a chamber at p through its supply path, kg/(s V)."""
@@ -315,10 +334,12 @@ class BenchLoop:
     (tenths of a volt of the valve's flow near its null, which can hold a
     chamber at its pressure) or a gain error cannot stall the force while the
     carriage does not move. Against a stop (within ``contact_zone_m`` of it) the
-    carriage does not accelerate whatever the force: there a = a_ref and
-    F_want = M a_ref + F_bar, the force a free carriage would need, so that
-    leaving a stop first takes the holding force off (kilonewtons, which the
-    error dynamics of a few-kilogram mass would take seconds to ask for).
+    carriage does not accelerate whatever the force: there a = a_ref, and
+    F_want starts, on entering the contact, from M a_ref + F_bar, the force a
+    free carriage would need, so that leaving a stop first takes the holding
+    force off (kilonewtons, which the error dynamics of a few-kilogram mass
+    would take seconds to ask for); the error's demand then accumulates on it,
+    so that static friction cannot keep the carriage at the stop.
 
     ``omega_rad_s`` is w: what the chain's delay allows (a few ms of transport,
     sensor delay and spool lag: 3 w = 36 rad/s of force-loop crossover at the
@@ -336,10 +357,11 @@ class BenchLoop:
     _direction: int = 1
     _f_want: float = math.nan
     _f_int: float = 0.0
+    _in_contact: bool = False
 
     def reset(self) -> None:
         self._v, self._y_prev, self._f_bar, self._direction = 0.0, math.nan, [0.0, 0.0], 1
-        self._f_want, self._f_int = math.nan, 0.0
+        self._f_want, self._f_int, self._in_contact = math.nan, 0.0, False
 
     def state_gains(self, s: Sample, sign: float) -> tuple[float, float]:
         """(G_F in N/(s V), K in N/m) at the sample's position and pressures, for a command of ``sign``.
@@ -382,6 +404,7 @@ class BenchLoop:
         # Against a stop, the stop takes whatever the air gives: the carriage does not accelerate,
         # and the force a free carriage would need is the reference's plus the friction.
         a = a_ref if in_contact else (force - self._f_bar[d]) / m
+        was_in_contact, self._in_contact = self._in_contact, in_contact
         _, kk = self.state_gains(s, 1.0)
         spring = kk / m
         c_v = max(3 * w * w - spring, 0.0)
@@ -391,7 +414,13 @@ class BenchLoop:
         # back, so that leakage, the valve's gain error and a stuck carriage cannot stall it
         lead = LOOP_FORCE_WINDUP_FRACTION * largest_holding_force_n(g)
         if in_contact:
-            self._f_want = m * a_ref + self._f_bar[d] + want * dt_s
+            # from the force a free carriage would need, on entering the contact; then the
+            # error's demand accumulates, so that static friction cannot hold the carriage there
+            free = m * a_ref + self._f_bar[d]
+            if not was_in_contact:
+                self._f_want = free
+            full = largest_holding_force_n(g)
+            self._f_want = min(max(self._f_want + want * dt_s, free - full), free + full)
         else:
             self._f_want = min(max(self._f_want + want * dt_s, force - lead), force + lead)
         error = self._f_want - force
@@ -403,6 +432,17 @@ class BenchLoop:
         if not (abs(u) >= self.u_limit_v and u * error > 0):
             self._f_int += error * dt_s
         return min(max(u, -self.u_limit_v), self.u_limit_v)
+
+    def state(self) -> dict:
+        """The loop's internal state (its filters, friction estimates, force servo), to restore a replay's."""
+        return {"v": self._v, "y_prev": self._y_prev, "f_bar": list(self._f_bar), "direction": self._direction,
+                "f_want": self._f_want, "f_int": self._f_int, "in_contact": self._in_contact}
+
+    def restore(self, state: dict) -> None:
+        """Take up :meth:`state`'s values."""
+        self._v, self._y_prev, self._f_bar = state["v"], state["y_prev"], list(state["f_bar"])
+        self._direction, self._f_want, self._f_int = state["direction"], state["f_want"], state["f_int"]
+        self._in_contact = state["in_contact"]
 
     def describe(self) -> dict:
         return {"omega_rad_s": self.omega_rad_s, "velocity_tau_s": LOOP_VELOCITY_TAU_S,
@@ -503,6 +543,8 @@ class StepProgramme:
     plan: ProgrammePlan | None = None
     loop: BenchLoop | None = None
     predict: bool = True  # the runner predicts breaches (off in the replay on a model)
+    replay: bool = False  # the validation replay: straight to the excitation, from the state it started in
+    loop_state: dict | None = None  # the replay's loop state at the excitation's start
     _open: tuple | None = None
 
     def __post_init__(self) -> None:
@@ -567,6 +609,25 @@ def _chamber_flows(g: Geometry, t: np.ndarray, y: np.ndarray, pp: np.ndarray, pn
     return q_p, q_n, v
 
 
+def _response_time(pulse: np.ndarray) -> float:
+    """How long after a command step the pressure of the chamber that moves most follows it, s.
+
+    The pressure's straight line over the pulse after PROBE_SKIP_S, extended back
+    to the pressure at the step: where they meet is the transport, sensor delay and
+    spool lag together (a first-order lag tau and a dead time T give T + tau). NaN
+    when the pressure did not move clearly.
+    """
+    t = pulse[:, 0]
+    late = t >= PROBE_SKIP_S
+    if late.sum() < 4:
+        return math.nan
+    col = 2 if np.ptp(pulse[:, 2]) >= np.ptp(pulse[:, 3]) else 3
+    slope, intercept = np.polyfit(t[late], pulse[late, col], 1)
+    if slope == 0:
+        return math.nan
+    return float(min(max((pulse[0, col] - intercept) / slope, 0.0), PROBE_SKIP_S + t[-1]))
+
+
 def probe(prog: StepProgramme, s: Sample) -> Gen:
     """The probe that starts every step (see the module docstring); sets ``prog.valve``, ``prog.plan``
     and ``prog.loop``, and records a ``probe`` segment with them."""
@@ -587,19 +648,21 @@ def probe(prog: StepProgramme, s: Sample) -> Gen:
             return float(np.sqrt(np.mean((rest[:, col] - fit) ** 2)))
 
         sigma_y, sigma_p = sigma(1), max(sigma(2), sigma(3), 1.0)
-        estimate, used = math.nan, (math.nan, math.nan, 0)
+        estimate, used, response = math.nan, (math.nan, math.nan, 0), math.nan
         speed_cap = PROBE_MAX_SPEED_FRACTION * cfg.flow.approach_speed_m_per_s
         for fraction, duration in PROBE_LADDER:
             u = fraction * u_lim / 10.0
             windows = []
+            whole = []
             for sign in (1.0, -1.0):
                 rows = []
                 t1 = s.t_s
                 while s.t_s - t1 < duration:
-                    if s.t_s - t1 >= PROBE_SKIP_S:
-                        rows.append((s.t_s, s.y_m, s.p_p_pa, s.p_n_pa))
+                    rows.append((s.t_s - t1, s.y_m, s.p_p_pa, s.p_n_pa))
                     s = yield sign * u
-                windows.append((sign, np.array(rows)))
+                pulse = np.array(rows)
+                whole.append(pulse)
+                windows.append((sign, pulse[pulse[:, 0] >= PROBE_SKIP_S]))
             rows = []
             t1 = s.t_s
             while s.t_s - t1 < PROBE_GAP_S:
@@ -623,16 +686,16 @@ def probe(prog: StepProgramme, s: Sample) -> Gen:
                 for dq, gain in ((sign * (q_p - q_rest_p), gp), (-sign * (q_n - q_rest_n), gn)):
                     if gain > 0 and dq > 0:
                         values.append(dq / (u * gain))
-            if values and (strong or moved > speed_cap):
-                estimate, used = float(np.median(values)), (u, duration, len(values))
-                break
             if values:
                 estimate, used = float(np.median(values)), (u, duration, len(values))
+                response = _response_time(whole[0])
+            if values and (strong or moved > speed_cap):
+                break
         if not math.isfinite(estimate) or estimate <= 0:
             raise AbortRun("the probe found no valve: the pressures did not answer doublets of up to "
                            f"{u_lim:g} V for {PROBE_LADDER[-1][1]:g} s (is the valve powered, and wired to the "
                            "chambers as the register map says?)")
-        prog.valve = ValveEstimate(estimate, sigma_y, sigma_p, used[2], used[0], used[1])
+        prog.valve = ValveEstimate(estimate, sigma_y, sigma_p, used[2], used[0], used[1], response)
     prog.plan = prog.plan or plan_programme(cfg, prog.valve, prog.caution)
     prog.loop = BenchLoop(g, prog.valve, u_lim, prog.plan.loop_omega_rad_s, cfg.limits.end_stop_tolerance_m)
     detail = json.dumps({"valve": asdict(prog.valve), "plan": asdict(prog.plan), "loop": prog.loop.describe()},
@@ -682,6 +745,39 @@ def _hold_command(prog: StepProgramme, s: Sample, stop: int, u: float, kind: str
             ended = "no progress"
             break
     prog.end(s, ended)
+    return s
+
+
+def _phi_ladder(prog: StepProgramme, s: Sample, stop: int) -> Gen:
+    """phi at rungs up the range of the chamber at the stop (its dead volume): filled at the smallest
+    level to each rung (a ``preset``), then u = 0 for PHI_DWELL_S (a ``flow_step``).
+
+    A valve that hardly leaks moves no pressure at u = 0, and one that leaks slowly
+    takes minutes to approach its leakage equilibrium from either side: the rungs
+    give phi over the whole range either way. The ladder ends at the first rung the
+    holding margin does not allow (at the -y stop, chamber P's rungs end below
+    supply: S_N / S_P of it).
+    """
+    g = prog.config.geometry
+    ps, pe = g.supply_pressure_pa, g.exhaust_pressure_pa
+    u_fill = -stop * prog.plan.flow_levels_v[0]  # fills N at +y (it gets -u), P at -y
+    for fraction in PHI_RUNGS:
+        target = pe + fraction * (ps - pe)
+        prog.begin("preset", s, u_v=u_fill, end_stop=stop)
+        t0 = s.t_s
+        ended = "at the rung"
+        while (s.p_n_pa if stop > 0 else s.p_p_pa) < target:
+            if stop * g.pneumatic_force_n(s.p_p_pa, s.p_n_pa) < prog.plan.holding_force_margin_n:
+                ended = "force margin"
+                break
+            if s.t_s - t0 > PHI_PRESET_MAX_S:
+                ended = "duration"
+                break
+            s = yield u_fill
+        prog.end(s, ended)
+        if ended == "force margin":
+            break
+        s = yield from _hold_command(prog, s, stop, 0.0, "flow_step", PHI_DWELL_S, min_s=PHI_DWELL_S)
     return s
 
 
@@ -744,10 +840,28 @@ def _approach_stop(prog: StepProgramme, s: Sample, stop: int) -> Gen:
 
 
 def _leave_stop(prog: StepProgramme, s: Sample, y1: float) -> Gen:
-    """Back into the soft stroke, slowly, from a stop."""
+    """Back into the soft stroke, slowly, from a stop; then hold ``y1`` until the carriage is there.
+
+    A carriage whose static friction is most of what the air can push (190 N of
+    220 N) lags its reference by centimetres: the step goes on only once it is
+    inside the soft stroke again (by the end-stop tolerance), or aborts after LEAVE_WAIT_S.
+    """
     prog.held_at_stop = 0
     prog.loop.reset()
     s = yield from _move(prog, s, y1, 3 * prog.plan.approach_speed_m_per_s, kind="leave")
+    lo, hi = prog.config.limits.soft_stroke_m
+    margin = prog.config.limits.end_stop_tolerance_m
+    t0 = t_prev = s.t_s
+    prog.begin("leave", s)
+    while not lo + margin < s.y_m < hi - margin:
+        if s.t_s - t0 > LEAVE_WAIT_S:
+            raise AbortRun(f"the carriage did not come back inside the soft stroke [{lo:+.4f}, {hi:+.4f}] m within "
+                           f"{LEAVE_WAIT_S:g} s of leaving the stop: at {s.y_m:+.4f} m (is its friction close to "
+                           f"what the air can push, {largest_holding_force_n(prog.config.geometry):.0f} N?)")
+        u = prog.loop.command(s, y1, 0.0, 0.0, s.t_s - t_prev)
+        t_prev = s.t_s
+        s = yield u
+    prog.end(s, "inside the soft stroke")
     prog.allowed_stroke_m = prog.config.limits.soft_stroke_m
     return s
 
@@ -766,12 +880,11 @@ def flow_step(prog: StepProgramme) -> Gen:
             s = yield from _hold_command(prog, s, stop, stop * hold, "hold", 1.5 * step_max)
             s = yield from _hold_command(prog, s, stop, -stop * a, "flow_step", longest, progress=True)
             s = yield from _hold_command(prog, s, stop, stop * a, "flow_step", longest, progress=True)
-        # phi: u = 0 from the exhausted side of the chamber at the stop, then from the filled side
+        # phi: u = 0 from the exhausted side of the chamber at the stop, then at rungs up its range
         s = yield from _hold_command(prog, s, stop, stop * hold, "hold", 1.5 * step_max)
         s = yield from _hold_command(prog, s, stop, 0.0, "flow_step", longest, progress=True)
         s = yield from _hold_command(prog, s, stop, stop * hold, "hold", 1.5 * step_max)
-        s = yield from _hold_command(prog, s, stop, -stop * hold, "fill", step_max)
-        s = yield from _hold_command(prog, s, stop, 0.0, "flow_step", longest, progress=True)
+        s = yield from _phi_ladder(prog, s, stop)
         s = yield from _hold_command(prog, s, stop, stop * hold, "hold", 1.5 * step_max)
         lo, hi = cfg.limits.soft_stroke_m
         s = yield from _leave_stop(prog, s, 0.5 * (hi if stop > 0 else lo))
@@ -848,12 +961,17 @@ def validation_reference(config: CommissioningConfig, plan: ProgrammePlan):
 
 
 def validation_step(prog: StepProgramme) -> Gen:
-    """Step (c): the bench loop tracks the validation reference."""
+    """Step (c): the bench loop tracks the validation reference (in a replay, from where it started)."""
     s = yield 0.0
     s = yield from probe(prog, s)
     reference, duration = validation_reference(prog.config, prog.plan)
-    prog.loop.reset()
-    s = yield from _move(prog, s, reference(0.0)[0], 3 * prog.plan.approach_speed_m_per_s, kind="move")
+    if prog.replay:
+        # from the state at the excitation's first sample, the loop as it was then
+        prog.loop.restore(prog.loop_state)
+    else:
+        prog.loop.reset()
+        s = yield from _move(prog, s, reference(0.0)[0], 3 * prog.plan.approach_speed_m_per_s, kind="move")
+    state = json.dumps({"loop": prog.loop.state()}, allow_nan=True)
     prog.begin("excitation", s)
     t0 = t_prev = s.t_s
     while s.t_s - t0 < duration:
@@ -861,8 +979,16 @@ def validation_step(prog: StepProgramme) -> Gen:
         u = prog.loop.command(s, y_ref, v_ref, a_ref, s.t_s - t_prev)
         t_prev = s.t_s
         s = yield u
-    prog.end(s, "duration")
+    prog.end(s, "duration", state)
     return s
+
+
+def loop_state_from_segments(segments) -> dict | None:
+    """The bench loop's state at the start of a validation log's excitation, or None."""
+    for seg in segments:
+        if seg.kind == "excitation" and seg.detail:
+            return json.loads(seg.detail)["loop"]
+    return None
 
 
 _STEP_FUNCTIONS = {"flow": flow_step, "friction": friction_step, "validation": validation_step}
@@ -893,10 +1019,10 @@ class StepRunner:
     def __init__(self, config: CommissioningConfig, step: str,
                  on_segment: Callable[[Segment], None] | None = None, safe_voltage_v: float = 0.0,
                  caution: float = 1.0, valve: ValveEstimate | None = None, predict: bool = True,
-                 plan: ProgrammePlan | None = None) -> None:
+                 plan: ProgrammePlan | None = None, replay: bool = False, loop_state: dict | None = None) -> None:
         self.config = config
         self.prog, self._gen = make_step(config, step, on_segment, caution, valve, plan)
-        self.prog.predict = predict
+        self.prog.predict, self.prog.replay, self.prog.loop_state = predict, replay, loop_state
         self.safe_voltage_v = safe_voltage_v
         self.done = False
         next(self._gen)  # to the programme's first yield: it waits for the first sample
@@ -1009,7 +1135,8 @@ class StepRunner:
 
 def run_on_simulator(config: CommissioningConfig, step: str, simulator, max_s: float = 1800.0,
                      delay_samples: int = 1, caution: float = 1.0, valve: ValveEstimate | None = None,
-                     predict: bool = True, io=None, plan: ProgrammePlan | None = None):
+                     predict: bool = True, io=None, plan: ProgrammePlan | None = None, replay: bool = False,
+                     loop_state: dict | None = None):
     """Drive one step against a :class:`~pybench.rig.simulator.RigSimulator` directly, no transport.
 
     The command answering sample k is applied from sample k + ``delay_samples`` on
@@ -1021,7 +1148,8 @@ def run_on_simulator(config: CommissioningConfig, step: str, simulator, max_s: f
     segments, abort_reason)`` with samples and commands as arrays (t, seq, y, p_P,
     p_N) and (seq, u).
     """
-    runner = StepRunner(config, step, caution=caution, valve=valve, predict=predict, plan=plan)
+    runner = StepRunner(config, step, caution=caution, valve=valve, predict=predict, plan=plan, replay=replay,
+                        loop_state=loop_state)
     dt = simulator.rig.sampling.period_s
     pending = deque([0.0] * delay_samples)
     rows, cmds = [], []

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from pybench.commissioning.fit import Identification, StepData
-from pybench.commissioning.programme import plan_from_segments, run_on_simulator, valve_from_segments
+from pybench.commissioning.programme import (loop_state_from_segments, plan_from_segments, run_on_simulator,
+                                             valve_from_segments)
 from pybench.rig.simulator import PlantState, RigSimulator
 
 __all__ = ["nrmse_percent", "plot_identification", "validate"]
@@ -54,9 +55,10 @@ def validate(ident: Identification, validation: StepData, out_dir: str | Path | 
                        float(validation.p_n_pa[idx[0]]), 0.0)
     sim = RigSimulator(ident.rig, initial_state=start, seed=0)
     # the loop the rig saw: the probe's estimate from the log (no probe on the model)
-    rows, _, segments, reason = run_on_simulator(validation.config, "validation", sim,
+    rows, _, segments, reason = run_on_simulator(validation.config, "validation", sim, delay_samples=0,
                                                  valve=valve_from_segments(validation.segments), predict=False,
-                                                 plan=plan_from_segments(validation.segments))
+                                                 plan=plan_from_segments(validation.segments), replay=True,
+                                                 loop_state=loop_state_from_segments(validation.segments))
     if reason:
         raise ValueError(f"the replay on the identified model aborted: {reason}")
     replay = [s for s in segments if s.kind == "excitation"][0]

@@ -1,0 +1,286 @@
+"""Quality gates: ``identify`` checks every estimate before it writes anything.
+
+Each gate compares one figure of the identification with a limit from the
+commissioning file's ``[gates]`` table (every key has a default, below), and a
+failed gate says what failed, by how much, and what to do. ``identify`` writes
+the controller's model block and the rig file only when every gate passed, or
+with ``--accept-failed-gates``, the failures stamped in a comment at the top.
+
+The gates and why each default is what it is (the commissioning campaign,
+``python -m pybench commission-campaign``, measures them on rigs drawn far
+wider than the shipped ones; ``results/commissioning_campaign.json``):
+
+``max_fit_error`` (0.15)
+    How far the control model misses its measured flow beyond the
+    measurement's own error (:func:`band_fit_errors`), per branch (phi,
+    psi(+), psi(-)), relative to the full scale of each input level. A valve
+    that is not affine in u (a dead band, an overlapped spool) puts it near
+    or over 1; a well-measured ISO valve keeps it at the degree-5
+    polynomial's own misfit (a few %).
+``parameter_at_bound``
+    C_max or the critical ratio b of the ISO 6358 fit at a bound of the fit (b
+    at 0.02 or 0.95, C_max at 1/20 or 20 times the first guess), or the
+    leakage at 0.5: the data did not determine it.
+``max_interval``
+    The 95 % bootstrap intervals' half-widths: C_max within 10 % of its value
+    (``max_interval_c_max``, 0.10), b within 0.05 (``max_interval_critical_ratio``)
+    and the leakage within 0.01 of C_max (``max_interval_leak``).
+``coverage``
+    Each branch's bins must reach each end of the working range within
+    ``max_end_gap`` (0.08) of its span, and leave no inner gap wider than
+    ``max_inner_gap`` (0.2): beyond its data a branch is held flat, which
+    a short gap at a choked end forgives and a long one does not. phi's inner
+    gap across its zero (the leakage equilibrium, which every sweep approaches
+    ever more slowly) is allowed where the measured flow next to it is under
+    ``phi_gap_flow_fraction`` (0.25) of phi's full scale.
+``validation``
+    The held-back excitation replayed on the identified rig: NRMSE within
+    ``max_validation_nrmse_position`` (10 %) and
+    ``max_validation_nrmse_pressure`` (20 %). Good fits give 1-3 % and 4-12 %;
+    a valve 30 % too small gives 8.9 % in position; a doubled friction 30 % in
+    pressure.
+``friction``
+    At least ``min_steady_cruises`` (2) steady cruises in each direction, and
+    estimates the cruises pin down: leaving any one steady cruise out moves
+    the Coulomb friction by at most ``max_jackknife_coulomb`` (10 %) and the
+    viscous by at most ``max_jackknife_viscous`` (15 %).
+``data``
+    At most ``max_dropped_fraction`` (0.25) of the flow steps, or of the
+    cruises, left out because the valve did not get what was logged
+    (the driver's watchdog, a stall, late commands): beyond that the run
+    measured the chain's jitter more than the rig.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pybench.commissioning.config import GateLimits
+from pybench.commissioning.valve_fit import BIN_PA, FlowPoints, phi_floor_kg_per_s, relative_errors
+
+__all__ = ["GATE_DEFAULTS", "Gate", "GateLimits", "evaluate_gates", "failed_gates_header"]
+
+
+GATE_DEFAULTS = GateLimits()
+
+
+@dataclass(frozen=True)
+class Gate:
+    """One gate's verdict: its name, pass or fail, the figure and the limit, and a line to act on."""
+
+    name: str
+    passed: bool
+    value: float | str
+    limit: float | str
+    message: str
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "passed": self.passed, "value": self.value, "limit": self.limit,
+                "message": self.message}
+
+
+def band_fit_errors(points: FlowPoints, model) -> dict:
+    """How far the control model misses its measured flow beyond the measurement's own error, per branch.
+
+    The bins of each input level are merged into 5 kPa bands (1 / sigma^2 means);
+    a band's miss is ``max(0, |fit - mean| - 3 sigma_band)``, over the full scale of
+    its level (phi's at least its floor: :func:`relative_errors`), and a branch's
+    figure is its largest band's. Noise alone gives 0; a valve that is not affine
+    in u, or a polynomial that cannot follow the curve, gives its misfit.
+    """
+    lo, hi = model.working_range_pa
+    inside = (points.p_pa >= lo) & (points.p_pa <= hi)
+    u, p, q, sigma = (a[inside] for a in (points.u_v, points.p_pa, points.q_kg_per_s, points.sigma_kg_per_s))
+    band = np.floor(p / BIN_PA).astype(np.int64)
+    keys = np.stack([u, band.astype(float)], axis=1)
+    uniq, index = np.unique(keys, axis=0, return_inverse=True)
+    index = index.ravel()
+    w = 1.0 / sigma**2
+    total = np.bincount(index, w)
+    qb = np.bincount(index, w * q) / total
+    pb = np.bincount(index, w * p) / total
+    sb = 1.0 / np.sqrt(total)
+    ub = uniq[:, 0]
+    grid = np.linspace(lo, hi, 50)
+    floor = phi_floor_kg_per_s(model.psi(grid, True), model.psi(grid, False))
+    fit = model.mass_flow(ub, pb)
+    beyond = qb + np.sign(fit - qb) * np.minimum(np.abs(fit - qb), 3.0 * sb)  # moved 3 sigma towards the fit
+    e = relative_errors(ub, fit, beyond, floor)
+    return {"phi": e.phi, "psi_pos": e.psi_pos, "psi_neg": e.psi_neg}
+
+
+def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits) -> list[Gate]:
+    span = working_range_pa[1] - working_range_pa[0]
+    gates = []
+    advice = {
+        "phi": "lengthen the u = 0 steps (flow.step_max_s) so that the chamber's pressure travels further",
+        "psi_pos": "add smaller flow levels (flow.u_v), so that a fill from exhaust is slow enough to resolve, "
+                   "or enlarge the dead volume at the stops",
+        "psi_neg": "add smaller flow levels (flow.u_v), so that an exhaust from supply is slow enough to resolve",
+    }
+    for name in ("phi", "psi_pos", "psi_neg"):
+        c = coverage[name]
+        for end in ("low", "high"):
+            gap = c[f"{end}_end_gap_pa"] / span
+            gates.append(Gate(f"coverage.{name}.{end}_end", gap <= limits.max_end_gap, gap, limits.max_end_gap,
+                              f"{name}'s bins stop {c[f'{end}_end_gap_pa'] / 1e3:.1f} kPa ({100 * gap:.1f} % of the "
+                              f"working range) short of its {end} end (gates.max_end_gap = "
+                              f"{100 * limits.max_end_gap:g} %): {advice[name]}"))
+        gap = c["largest_gap_pa"] / span
+        bridged = name == "phi" and c.get("largest_gap_flow_fraction", 1.0) <= limits.phi_gap_flow_fraction
+        gates.append(Gate(f"coverage.{name}.inner", gap <= limits.max_inner_gap or bridged, gap, limits.max_inner_gap,
+                          f"{name} has no bin over {c['largest_gap_pa'] / 1e3:.1f} kPa around "
+                          f"{c['largest_gap_at_pa'] / 1e5:.2f} bar ({100 * gap:.1f} % of the working range, "
+                          f"gates.max_inner_gap = {100 * limits.max_inner_gap:g} %): {advice[name]}"))
+    return gates
+
+
+def evaluate_gates(ident, validation: dict | None, limits: GateLimits = GATE_DEFAULTS,
+                   dropped: dict | None = None) -> list[Gate]:
+    """Every gate of the module docstring on an :class:`~pybench.commissioning.fit.Identification`.
+
+    ``validation``: :func:`pybench.commissioning.report.validate`'s result, or None
+    when no validation log was given (that gate then fails: nothing was held back).
+    ``dropped``: {"flow": (dropped, total), "friction": (dropped, total)} segments.
+    """
+    gates: list[Gate] = []
+    errors = band_fit_errors(ident.flow, ident.model)
+    for name, value in errors.items():
+        gates.append(Gate(f"fit.{name}", bool(value <= limits.max_fit_error), value, limits.max_fit_error,
+                          f"the control model's {name} misses its measured flow by {100 * value:.1f} % of full scale "
+                          f"(gates.max_fit_error = {100 * limits.max_fit_error:g} %): the valve is not affine in u "
+                          "(a dead band, an overlapped spool) or the flow log is noisy; look at flow_fit.png"))
+    fit = ident.valve_fit
+    bound_advice = {
+        "critical_ratio": "the bins do not show the subsonic end of the flow: add flow levels between the "
+                          "smallest and 1 V (flow.u_v) and lengthen the holds at the stops (flow.step_max_s)",
+        "c_max_m3_per_s_pa": "the largest level's flow did not settle: lengthen the holds at the stops "
+                             "(flow.step_max_s) and check the valve's input range (geometry.valve_input_limit_v)",
+        "leak_fraction": "the leakage is not that of a valve: check for a leak in the tubing or the cylinder",
+    }
+    for name in ("c_max_m3_per_s_pa", "critical_ratio", "leak_fraction"):
+        at = name in fit.at_bound
+        gates.append(Gate(f"bound.{name}", not at, fit.parameters[name], "inside the fit's bounds",
+                          f"the ISO 6358 fit's {name} = {fit.parameters[name]:.4g} sits at a bound of the fit: "
+                          f"{bound_advice[name]}"))
+    intervals = fit.intervals or {}
+    for name, limit, relative in (("c_max_m3_per_s_pa", limits.max_interval_c_max, True),
+                                  ("critical_ratio", limits.max_interval_critical_ratio, False),
+                                  ("leak_fraction", limits.max_interval_leak, False)):
+        lo, hi = intervals.get(name, (math.nan, math.nan))
+        value = fit.parameters[name]
+        half = 0.5 * (hi - lo) / (abs(value) if relative else 1.0)
+        ok = bool(math.isfinite(half) and half <= limit)
+        unit = " of its value" if relative else ""
+        gates.append(Gate(f"interval.{name}", ok, half, limit,
+                          f"{name}'s 95 % interval [{lo:.4g}, {hi:.4g}] is +-{half:.3g}{unit}, wider than "
+                          f"gates.max_interval_{'c_max' if name.startswith('c_max') else name.replace('_fraction', '')}"
+                          f" = {limit:g}: the flow steps disagree with each other; lengthen the holds "
+                          "(flow.step_max_s) or add levels (flow.u_v), and look for stalls in the run"))
+    gates.extend(_coverage_gates(ident.coverage, ident.working_range_pa, limits))
+    if validation is None:
+        gates.append(Gate("validation", False, "no validation log", "a validation log",
+                          "no validation step was given: run it (pybench commission --steps validation) so that "
+                          "the model is checked against an excitation it was not fitted to"))
+    else:
+        for key, limit in (("validation_nrmse_position", limits.max_validation_nrmse_position),
+                           ("validation_nrmse_pressure", limits.max_validation_nrmse_pressure)):
+            value = validation[key]
+            gates.append(Gate(key, bool(value <= limit), value, limit,
+                              f"{key} = {value:.1f} % exceeds {limit:g} % (gates.max_{key}): the identified rig does "
+                              "not reproduce the held-back excitation; check the geometry you measured (dead volumes, "
+                              "mass, bore) and look at validation.png"))
+    fp = ident.friction_data
+    for sign, direction in ((1, "+y"), (-1, "-y")):
+        n = int(np.sum(fp.steady & (np.sign(fp.v_m_per_s) == sign)))
+        gates.append(Gate(f"friction.steady_cruises{direction}", n >= limits.min_steady_cruises, n,
+                          limits.min_steady_cruises,
+                          f"{n} steady cruises towards {direction} (gates.min_steady_cruises = "
+                          f"{limits.min_steady_cruises}): the carriage stuck and slipped; add faster speeds "
+                          "(friction.speeds_m_per_s) or lower the load"))
+    fr = ident.friction
+    for name, value, scale, limit, key in (
+            ("coulomb", fr.coulomb_jackknife_n, fr.coulomb_friction_n, limits.max_jackknife_coulomb,
+             "max_jackknife_coulomb"),
+            ("viscous", fr.viscous_jackknife_n_s_per_m, fr.viscous_friction_n_s_per_m, limits.max_jackknife_viscous,
+             "max_jackknife_viscous")):
+        relative = value / scale if scale > 0 else math.inf
+        gates.append(Gate(f"friction.{name}_jackknife", bool(relative <= limit), relative, limit,
+                          f"the {name} friction moves by {100 * relative:.0f} % when one steady cruise is left out "
+                          f"(gates.{key} = {100 * limit:g} %): the cruises do not pin it down; add speeds "
+                          "(friction.speeds_m_per_s), faster ones for the viscous term, and look for stick-slip "
+                          "in friction_fit.png"))
+    for step, (n_dropped, total) in (dropped or {}).items():
+        share = n_dropped / total if total else 0.0
+        gates.append(Gate(f"data.{step}", share <= limits.max_dropped_fraction, share, limits.max_dropped_fraction,
+                          f"{n_dropped} of {total} {step} segments were left out (the driver's watchdog, stalls or "
+                          f"late commands: see the report's dropped segments): run again on a quieter machine, "
+                          "with the bench at a real-time priority (--rt-priority)"))
+    return gates
+
+
+def failed_gates_header(gates: list[Gate]) -> str:
+    """The comment stamped at the top of files written with ``--accept-failed-gates``."""
+    failed = [g for g in gates if not g.passed]
+    lines = [f"WRITTEN WITH {len(failed)} FAILED QUALITY GATE{'S' if len(failed) != 1 else ''} "
+             "(identify --accept-failed-gates):"]
+    lines.extend(f"  {g.name}: {g.message}" for g in failed)
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """What ``identify --from-log`` found and what the gates made of it."""
+
+    ident: object  # Identification
+    validation: dict | None
+    gates: tuple[Gate, ...]
+    dropped: dict  # step -> list of the dropped segments (kind, time, reason)
+
+    @property
+    def passed(self) -> bool:
+        return all(g.passed for g in self.gates)
+
+    @property
+    def failed(self) -> list[Gate]:
+        return [g for g in self.gates if not g.passed]
+
+    def report(self) -> dict:
+        """The whole of it as report.json holds it."""
+        out = dict(self.ident.summary())
+        if self.validation is not None:
+            out.update(self.validation)
+        fr = self.ident.friction
+        out.update({"stribeck_observable": fr.stribeck_observable, "slowest_steady_cruise_m_per_s":
+                    fr.slowest_steady_m_per_s, "unsteady_cruises": fr.unsteady,
+                    "worst_cruise_speed_error": fr.worst_speed_error})
+        out["gates_passed"] = self.passed
+        out["gates"] = [g.to_dict() for g in self.gates]
+        out["dropped_segments"] = self.dropped
+        return out
+
+
+def assess(steps: dict, out_dir=None, intervals: bool = True) -> Assessment:
+    """Identify from the steps' data, replay the validation (figures into ``out_dir`` when given) and
+    run every gate with the commissioning file's limits.
+
+    Raises
+    ------
+    ValueError
+        What the fit itself refuses (a branch without bins, a non-positive psi, no steady cruise).
+    """
+    from pybench.commissioning.fit import identify
+    from pybench.commissioning.report import validate
+
+    ident = identify(steps, intervals=intervals)
+    validation = validate(ident, steps["validation"], out_dir) if "validation" in steps else None
+    dropped, counts = {}, {}
+    for step, kinds in (("flow", ("flow_step",)), ("friction", ("cruise",))):
+        data = steps[step]
+        dropped[step] = data.dropped(kinds)
+        counts[step] = (len(dropped[step]), data.count(kinds))
+    gates = evaluate_gates(ident, validation, ident.config.gates, counts)
+    return Assessment(ident, validation, tuple(gates), dropped)

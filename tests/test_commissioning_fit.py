@@ -1,0 +1,229 @@
+"""The commissioning fit and its quality gates, on runs of the programme in process
+(:mod:`pybench.commissioning.inprocess`, the lockstep chain's conversions), against the
+simulated rig's truth: the ISO 6358 valve's intervals and their stability, the probe,
+the bins' uncertainty, the data-quality checks, a valve the control model cannot
+describe, and ``identify``'s refusal and ``--accept-failed-gates``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pybench.commissioning.config import load_commissioning, parse_commissioning
+from pybench.commissioning.fit import step_data_from_arrays
+from pybench.commissioning.inprocess import ChainIO, commission_in_process
+from pybench.commissioning.programme import Segment, plan_programme
+from pybench.commissioning.valve_fit import fit_iso6358_valve, flow_points, valve_intervals
+from pybench.rig.rig_config import load_rig_config
+
+REPO = Path(__file__).resolve().parents[1]
+RIGS = {"reference": ("config/reference_rig.toml", "config/commissioning/reference_rig.toml"),
+        "other": ("config/other_rig.toml", "config/commissioning/other_rig.toml")}
+
+
+@pytest.fixture(scope="module")
+def reference_flow():
+    """The flow step on the reference rig, in process (the chain's conversions), once for the module."""
+    rig = load_rig_config(REPO / RIGS["reference"][0])
+    config = load_commissioning(REPO / RIGS["reference"][1])
+    run = commission_in_process(rig, config, seed=3, steps=("flow",))
+    assert not run.aborted, run.abort_reason
+    return rig, config, run.steps["flow"]
+
+
+def test_the_probe_finds_the_valve_and_the_programme_follows_from_it(reference_flow):
+    """The probe's conductance per volt against the truth's C_max / u_lim; the levels from it."""
+    import json
+
+    rig, config, data = reference_flow
+    probe = [s for s in data.segments if s.kind == "probe"]
+    assert len(probe) == 1 and probe[0].first_seq == data.seq[0]  # the step starts with it
+    detail = json.loads(probe[0].detail)
+    truth = rig.valve.sonic_conductance_max_m3_per_s_pa / rig.valve.input_limit_v
+    # The probe assumes the ISO shape with b = 0.3 and measures over a doublet of tens of ms
+    # with the carriage free: a quarter of error leaves the loop's gain margin.
+    assert detail["valve"]["conductance_per_v"] == pytest.approx(truth, rel=0.25)
+    # noise at rest: the rig's sigmas (5 um, 300 Pa) within the ADC's quantisation and a short window
+    assert detail["valve"]["sigma_pressure_pa"] == pytest.approx(rig.sensors.pressure.noise_sigma_pa, rel=0.3)
+    from pybench.commissioning.programme import ValveEstimate
+
+    plan = plan_programme(config, ValveEstimate(**detail["valve"]))
+    assert list(plan.flow_levels_v) == detail["plan"]["flow_levels_v"]
+    # the smallest level fills the smaller dead volume from exhaust to supply in about a second
+    g = config.geometry
+    k_ref = 1.185 * math.sqrt(293.15 / g.temperature_k)
+    sweep = (g.dead_volume_p_m3 * (g.supply_pressure_pa - g.exhaust_pressure_pa)
+             / (g.polytropic_k * g.gas_constant_j_per_kg_k * g.temperature_k)
+             / (detail["valve"]["conductance_per_v"] * k_ref * g.supply_pressure_pa * plan.flow_levels_v[0]))
+    assert sweep == pytest.approx(1.0, rel=0.01)
+    assert plan.flow_levels_v[-1] == g.valve_input_limit_v
+
+
+def test_the_iso_valve_is_recovered_with_intervals_that_hold_the_truth(reference_flow):
+    rig, config, data = reference_flow
+    points = flow_points(data)
+    fit = valve_intervals(points, config.geometry, fit_iso6358_valve(points, config.geometry))
+    truth = {"c_max_m3_per_s_pa": rig.valve.sonic_conductance_max_m3_per_s_pa,
+             "critical_ratio": rig.valve.critical_ratio, "leak_fraction": rig.valve.leak_fraction}
+    print(fit.parameters, fit.intervals)
+    assert not fit.at_bound
+    for name, value in truth.items():
+        lo, hi = fit.intervals[name]
+        # the 95 % interval (the bootstrap's, and for C_max the flows' 2 % scale), widened by a
+        # tenth of its width for the simulator's integration and the sensors' quantisation
+        margin = 0.1 * (hi - lo)
+        assert lo - margin <= value <= hi + margin, (name, value, lo, hi)
+        assert fit.parameters[name] == pytest.approx(value, rel=0.03 if name != "leak_fraction" else 0.1)
+
+
+def test_dropping_any_one_input_level_moves_every_parameter_less_than_its_interval(reference_flow):
+    """The fit does not hang on any one level (the old one: C_max 9.7e-9 against 2e-8 when four bins
+    of -10 V carried 2029.7 of a cost of 2030)."""
+    _, config, data = reference_flow
+    points = flow_points(data)
+    fit = valve_intervals(points, config.geometry, fit_iso6358_valve(points, config.geometry))
+    levels = np.unique(points.u_v)
+    assert levels.size >= 9  # both signs of the levels and u = 0
+    for level in levels:
+        refit = fit_iso6358_valve(points.select(points.u_v != level), config.geometry)
+        for name, value in refit.parameters.items():
+            lo, hi = fit.intervals[name]
+            half = 0.5 * (hi - lo)
+            assert abs(value - fit.parameters[name]) < half, (level, name, value, fit.parameters[name], half)
+
+
+def test_a_bins_sigma_has_the_derivatives_floor(reference_flow):
+    """The flow is a derivative of a filtered pressure: its error has an absolute floor set by the
+    sensor noise, sigma_p sqrt(12 / (W (W^2 - 1))) / dt V / (k r T) over sqrt(n / W)."""
+    rig, config, data = reference_flow
+    points = flow_points(data)
+    g = config.geometry
+    krt = g.polytropic_k * g.gas_constant_j_per_kg_k * g.temperature_k
+    dead = g.volume_n_m3(g.half_stroke_m)  # chamber N at the +y stop: the 11-sample window
+    sigma_p = rig.sensors.pressure.noise_sigma_pa
+    rows = (points.chamber == "N") & (points.end_stop == 1)
+    w = 11
+    floor = dead / krt * sigma_p * math.sqrt(12.0 / (w * (w * w - 1))) / 1e-3 / np.sqrt(np.maximum(1, points.samples[rows] / w))
+    # the floor is estimated from the pressure's own wander (median absolute deviation), a few tens of % off
+    assert np.all(points.sigma_kg_per_s[rows] >= 0.6 * floor)
+
+
+def _segments_data(t: np.ndarray, commands_delay: np.ndarray | None = None, watchdog=()):
+    config = load_commissioning(REPO / RIGS["reference"][1])
+    n = t.size
+    rows = np.column_stack([t, np.arange(1, n + 1), np.zeros(n), np.full(n, 5e5), np.full(n, 5e5)])
+    seg = Segment("friction", "cruise", 1, n, float(t[0]), float(t[-1]), velocity_m_per_s=0.1)
+    data = step_data_from_arrays("friction", config, rows, np.column_stack([np.arange(1, n + 1), np.zeros(n)]),
+                                 [seg])
+    return dataclasses.replace(data, command_delay_s=commands_delay, watchdog_intervals=tuple(watchdog)), seg
+
+
+def test_a_segment_the_valve_did_not_see_as_logged_is_left_out_and_named():
+    t = np.arange(2000) * 1e-3
+    clean, seg = _segments_data(t, np.full(t.size, 2e-4))
+    assert clean.usable(seg) and clean.dropped(("cruise",)) == []
+    stalled, seg = _segments_data(np.where(t > 1.0, t + 0.004, t))  # 4 ms without a sample
+    assert "stall" in stalled.problem(seg) and "5.0 ms" in stalled.problem(seg)
+    delay = np.full(t.size, 2e-4)
+    delay[:100] = 3e-3  # 100 of 2000 commands a period late: 5 % > 2 %
+    late, seg = _segments_data(t, delay)
+    assert "100 of 2000 commands" in late.problem(seg)
+    tripped, seg = _segments_data(t, watchdog=[(1.2, 1.3)])
+    assert "watchdog" in tripped.problem(seg)
+    assert tripped.dropped(("cruise",))[0]["reason"] == tripped.problem(seg)
+
+
+class _OverlappedValve(ChainIO):
+    """The chain's conversions in front of an overlapped spool: a dead band of 0.6 V and an opening
+    that grows with the square of the input beyond it, as the valves that sent 207 % through."""
+
+    def valve(self, u_v: float) -> float:
+        u = super().valve(u_v)
+        beyond = max(abs(u) - 0.6, 0.0) / 9.4
+        return math.copysign(10.0 * beyond * beyond, u)
+
+
+def test_a_valve_the_control_model_cannot_describe_fails_the_gates_and_nothing_is_written(tmp_path, capsys,
+                                                                                          monkeypatch):
+    """The overlapped valve through in-process commissioning, its logs written as the chain writes them,
+    then ``identify --from-log``: exit 1, one line per failed gate, no file; with
+    --accept-failed-gates the files, the failures stamped in them."""
+    import pybench.commissioning.inprocess as inprocess
+    from pybench.cli import main
+    from pybench.commissioning.inprocess import write_step_logs
+
+    rig = load_rig_config(REPO / RIGS["other"][0])
+    text = (REPO / RIGS["other"][1]).read_text().replace("duration_s = 12.0", "duration_s = 4.0")
+    config = parse_commissioning(text, "overlapped.toml")
+    monkeypatch.setattr(inprocess, "ChainIO", _OverlappedValve)
+    run = commission_in_process(rig, config, seed=1)
+    assert not run.aborted, run.abort_reason
+    logs = write_step_logs(run.steps, tmp_path)
+    controller = tmp_path / "controller.toml"
+    original = (REPO / "config" / "reference_controller.toml").read_text()
+    controller.write_text(original)
+    code = main(["identify", "--from-log", *map(str, logs), "--out", str(controller), "--rig-out",
+                 str(tmp_path / "rig.toml"), "--report", str(tmp_path / "report")])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    failed = [line for line in err.splitlines() if line.startswith("identify: GATE FAILED ")]
+    assert any("GATE FAILED fit.psi" in line for line in failed), err
+    assert all(" by " in line or "interval" in line or "bound" in line or "bins" in line or "%" in line
+               for line in failed), failed  # each says by how much
+    assert controller.read_text() == original and not (tmp_path / "rig.toml").exists()
+    assert (tmp_path / "report" / "report.json").exists()  # the report is where a failure is read
+    code = main(["identify", "--from-log", *map(str, logs), "--out", str(controller), "--rig-out",
+                 str(tmp_path / "rig.toml"), "--accept-failed-gates"])
+    assert code == 0
+    assert "WRITTEN WITH" in controller.read_text() and "fit.psi" in controller.read_text()
+    assert (tmp_path / "rig.toml").read_text().startswith("# WRITTEN WITH")
+    load_rig_config(tmp_path / "rig.toml")  # and it still loads
+
+
+def test_an_iso_valve_passes_every_gate_through_its_logs(tmp_path, capsys):
+    """The other rig in process, written as logs, through ``identify --from-log``: exit 0, every gate."""
+    from pybench.cli import main
+    from pybench.commissioning.inprocess import write_step_logs
+
+    rig = load_rig_config(REPO / RIGS["other"][0])
+    config = load_commissioning(REPO / RIGS["other"][1])
+    run = commission_in_process(rig, config, seed=1)
+    assert not run.aborted, run.abort_reason
+    logs = write_step_logs(run.steps, tmp_path)
+    controller = tmp_path / "controller.toml"
+    controller.write_text((REPO / "config" / "reference_controller.toml").read_text())
+    code = main(["identify", "--from-log", *map(str, logs), "--out", str(controller), "--report",
+                 str(tmp_path / "report")])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "GATE FAILED" not in out.err and "quality gates passed" in out.out
+    import json
+
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert report["gates_passed"] and all(g["passed"] for g in report["gates"])
+    assert {g["name"] for g in report["gates"]} >= {"fit.phi", "bound.critical_ratio", "interval.c_max_m3_per_s_pa",
+                                                     "coverage.psi_pos.low_end", "validation_nrmse_pressure",
+                                                     "friction.viscous_jackknife", "data.flow"}
+
+
+def test_in_process_data_read_back_from_its_logs_is_the_same(tmp_path):
+    """write_step_logs + load_step_logs give the StepData commission_in_process made, to the bit."""
+    from pybench.commissioning.fit import load_step_logs
+    from pybench.commissioning.inprocess import write_step_logs
+
+    rig = load_rig_config(REPO / RIGS["reference"][0])
+    text = (REPO / RIGS["reference"][1]).read_text()
+    config = parse_commissioning(text[:text.index("[flow]")] + "[friction]\nspeeds_m_per_s = [0.1]\n",
+                                 "short.toml")
+    run = commission_in_process(rig, config, seed=2, steps=("friction",))
+    back = load_step_logs(write_step_logs(run.steps, tmp_path))["friction"]
+    made = run.steps["friction"]
+    for name in ("t_s", "seq", "y_m", "p_p_pa", "p_n_pa", "u_v"):
+        assert np.array_equal(getattr(back, name), getattr(made, name)), name
+    assert repr(back.segments) == repr(made.segments)  # repr: NaN fields compare equal, floats to the bit
+
