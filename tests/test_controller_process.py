@@ -20,6 +20,7 @@ import subprocess
 import pytest
 
 from pybench.hil.lcm_link import Channels, LockstepLink, free_udpm_url
+from pybench.hil.lockstep_plant import LockstepPlant as Plant
 from pybench.hil.processes import ControllerProcess, controller_binary
 from pybench.rig.rig_config import load_rig_config
 from pybench.rig.simulator import RigSimulator
@@ -56,33 +57,6 @@ def session(controller_config, build_dir, watchdog_s):
     proc.stop()
 
 
-class Plant:
-    """The simulated rig driven in lockstep through the link."""
-
-    def __init__(self, rig, link: LockstepLink, seed: int = 1) -> None:
-        self.sim = RigSimulator(rig, seed=seed)
-        self.link = link
-        self.seq = 0
-        self.sample = self.sim.sample
-        self.commands = []
-
-    def step(self, **override):
-        """Send the current sample (fields may be overridden), apply the answer for DT."""
-        self.seq += 1
-        s = self.sample
-        values = dict(position_m=s.position_m, pressure_p_pa=s.pressure_p_pa, pressure_n_pa=s.pressure_n_pa,
-                      velocity_m_s=s.velocity_m_s)
-        values.update(override)
-        cmd = self.link.exchange(T0_US + 1000 * self.seq, override.pop("seq", self.seq), **values)
-        self.commands.append(cmd)
-        _, self.sample = self.sim.advance(cmd.u_v, DT)
-        return cmd
-
-    def run(self, n: int):
-        for _ in range(n):
-            self.step()
-
-
 def running_plant(rig, link: LockstepLink, before: int = 10, after: int = 10) -> Plant:
     """A plant whose controller has seen `before` samples, been enabled, and run `after` more."""
     plant = Plant(rig, link)
@@ -92,9 +66,9 @@ def running_plant(rig, link: LockstepLink, before: int = 10, after: int = 10) ->
     return plant
 
 
-def last_status(plant: "Plant"):
+def last_status(plant: Plant):
     """The status of the step that answered the plant's last sample."""
-    return plant.link.status_for(plant.commands[-1])
+    return plant.last_status()
 
 
 def test_lockstep_two_simulated_seconds_every_command_answers_its_sample(session, rig):

@@ -9,6 +9,10 @@
 //   internal absolute CLOCK_MONOTONIC deadlines (clock_nanosleep TIMER_ABSTIME)
 //            in the real-time thread, on the newest sample; a receive thread
 //            hands samples, requests and trajectories over lock-free queues.
+// In both, a stop (ESTOP, DISABLE) bypasses every queue: the receiving thread
+// latches it in the loop at once (ControlLoop::latch_request, lock-free), and
+// the next step honours it, whether a new sample came or not. The ordinary
+// requests' queue drops its oldest request when full, and counts it.
 // status_t goes through a queue to a publisher thread, so that publishing it
 // never blocks the loop. On SIGINT or SIGTERM the process publishes the safe
 // command, prints a one-line summary of its counters, and exits 0.
@@ -31,6 +35,7 @@
 #include "amsmc/bridge/lcm_bridge.hpp"
 #include "command_line.hpp"
 #include "amsmc/loop/control_loop.hpp"
+#include "amsmc/loop/evicting_queue.hpp"
 #include "amsmc/loop/instance_id.hpp"
 #include "amsmc/loop/realtime.hpp"
 #include "amsmc/loop/spsc_queue.hpp"
@@ -255,12 +260,14 @@ void print_summary(const ControlLoop& loop, int64_t steps, int64_t drops) {
   std::printf(
       "amsmc-controller: stopped in %s after %lld steps: missed_deadlines=%lld stale_samples=%lld "
       "rejected_samples=%lld decode_failures=%lld sequence_gaps=%lld watchdog_trips=%lld "
-      "rejected_trajectories=%lld foreign_messages=%lld status_drops=%lld\n",
+      "rejected_trajectories=%lld foreign_messages=%lld requests_received=%lld dropped_requests=%lld "
+      "status_drops=%lld\n",
       to_string(loop.state()), static_cast<long long>(steps), static_cast<long long>(c.missed_deadlines),
       static_cast<long long>(c.stale_samples), static_cast<long long>(c.rejected_samples),
       static_cast<long long>(c.decode_failures), static_cast<long long>(c.sequence_gaps),
       static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.rejected_trajectories),
-      static_cast<long long>(c.foreign_messages), static_cast<long long>(drops));
+      static_cast<long long>(c.foreign_messages), static_cast<long long>(c.requests_received),
+      static_cast<long long>(c.dropped_requests), static_cast<long long>(drops));
   std::fflush(stdout);
 }
 
@@ -367,7 +374,7 @@ int main(int argc, char** argv) {
       int64_t receipt_us;
     };
     auto samples = std::make_unique<SpscQueue<Stamped, 64>>();
-    auto requests = std::make_unique<SpscQueue<Request, 16>>();
+    auto requests = std::make_unique<EvictingQueue<Request, 16>>();
     auto trajectories = std::make_unique<SpscQueue<TrajectoryRequest, 4>>();
     std::atomic<int64_t> decode_failures{0}, dropped_inputs{0};
     std::thread receiver;
@@ -377,7 +384,7 @@ int main(int argc, char** argv) {
            if (!samples->try_push({s, monotonic_us()})) dropped_inputs.fetch_add(1);
          },
          [&](const Request& r) {
-           if (!requests->try_push(r)) dropped_inputs.fetch_add(1);
+           if (!loop->latch_request(r)) requests->push(r);  // a stop is latched, never queued
          },
          [&](const TrajectoryRequest& t) {
            if (!trajectories->try_push(t)) dropped_inputs.fetch_add(1);
@@ -408,6 +415,7 @@ int main(int argc, char** argv) {
     add_ns(next, period_ns);
     int64_t seen_decode_failures = 0;
     int64_t seen_foreign = 0;
+    int64_t seen_dropped_requests = 0;
     Stamped stamped{};
     Request request{};
     auto trajectory = std::make_unique<TrajectoryRequest>();
@@ -423,7 +431,11 @@ int main(int argc, char** argv) {
       add_ns(next, (missed + 1) * period_ns);
 
       const int64_t started = monotonic_us();
-      while (requests->try_pop(request)) loop->on_request(request);
+      loop->honour_stops();  // first: nothing queued is applied before a stop that came with it
+      for (const int64_t dropped = requests->evictions(); seen_dropped_requests < dropped; ++seen_dropped_requests) {
+        loop->on_dropped_request();
+      }
+      while (requests->try_pop(request)) loop->on_queued_request(request);
       while (trajectories->try_pop(*trajectory)) loop->on_trajectory(*trajectory);
       for (const int64_t failures = decode_failures.load(); seen_decode_failures < failures; ++seen_decode_failures) {
         loop->on_decode_failure();

@@ -17,7 +17,8 @@ set(AMSMC_CORE_TESTS
   test_pneumatic_convergence.cpp
   test_config.cpp
   test_offline_closed_loop.cpp
-  test_control_loop.cpp)
+  test_control_loop.cpp
+  test_evicting_queue.cpp)
 
 add_executable(amsmc_core_tests ${AMSMC_CORE_TESTS})
 target_link_libraries(amsmc_core_tests PRIVATE amsmc_loop GTest::gtest_main amsmc_warnings)

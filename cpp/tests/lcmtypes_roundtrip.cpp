@@ -60,6 +60,7 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("foreign_instance_id", m.foreign_instance_id); v("rt_memory_locked", m.rt_memory_locked);
   v("rt_priority", m.rt_priority); v("rt_cpu", m.rt_cpu); v("status_drops", m.status_drops);
   v("fault_code", m.fault_code); v("reason", m.reason);
+  v("requests_received", m.requests_received); v("dropped_requests", m.dropped_requests);
 }
 
 template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {

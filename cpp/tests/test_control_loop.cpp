@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <thread>
 
 #include "amsmc/loop/control_loop.hpp"
 
@@ -249,6 +250,97 @@ TEST_F(ControlLoopTest, EstopFaultsAtOnceFromAnyState) {
   EXPECT_NE(reason().find("unknown action 42"), std::string::npos);
 }
 
+TEST_F(ControlLoopTest, AStopHoldsUntilTheNextAnsweredSampleWhateverArrivesWithIt) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  // A stuck client: resets and enables around the e-stop, all before the next sample.
+  request(RequestAction::kReset);
+  request(RequestAction::kEstop);
+  request(RequestAction::kReset);
+  EXPECT_NE(reason().find("reset refused: an e-stop (request seq 0) came after the last answered sample"),
+            std::string::npos) << reason();
+  request(RequestAction::kEnable);
+  EXPECT_EQ(loop_.state(), LoopState::kFault);
+  const Command& c = feed(3);
+  EXPECT_EQ(c.state, LoopState::kFault);
+  EXPECT_EQ(c.u_v, config_.controller.safe_command_v);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kEstop);
+  EXPECT_EQ(loop_.status().counters.requests_received, 5);
+  // Answered in FAULT: from now on a reset is the operator's again.
+  request(RequestAction::kReset);
+  EXPECT_EQ(loop_.state(), LoopState::kIdle);
+  request(RequestAction::kEnable);
+  EXPECT_EQ(loop_.state(), LoopState::kRunning);
+}
+
+TEST_F(ControlLoopTest, ADisableHoldsUntilTheNextAnsweredSampleToo) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  loop_.on_request({0, 7, static_cast<int8_t>(RequestAction::kDisable)});
+  request(RequestAction::kEnable);
+  EXPECT_EQ(loop_.state(), LoopState::kIdle);
+  EXPECT_NE(reason().find("enable refused: a disable (request seq 7)"), std::string::npos) << reason();
+  EXPECT_EQ(feed(3).u_v, config_.controller.safe_command_v);
+  request(RequestAction::kEnable);
+  EXPECT_EQ(loop_.state(), LoopState::kRunning);
+}
+
+TEST_F(ControlLoopTest, ALatchedStopIsHonouredAtTheNextTickWithoutANewSample) {
+  loop_.on_sample(sample(1), now(1));
+  loop_.on_tick(now(1), 0);
+  loop_.on_queued_request({0, 1, static_cast<int8_t>(RequestAction::kEnable)});
+  loop_.on_sample(sample(2), now(2));
+  EXPECT_EQ(loop_.on_tick(now(2), 0).state, LoopState::kRunning);
+  // The receive thread's part: the stop is latched, not applied, and never queued.
+  EXPECT_TRUE(loop_.latch_request({0, 9, static_cast<int8_t>(RequestAction::kEstop)}));
+  EXPECT_FALSE(loop_.latch_request({0, 10, static_cast<int8_t>(RequestAction::kReset)}));
+  EXPECT_EQ(loop_.state(), LoopState::kRunning) << "honoured by the loop's next step, not by the receiver";
+  // The next tick has no new sample: the stop does not wait for one.
+  const Command& c = loop_.on_tick(now(3), 0);
+  EXPECT_EQ(loop_.status().counters.stale_samples, 1);
+  EXPECT_EQ(c.state, LoopState::kFault);
+  EXPECT_EQ(c.u_v, config_.controller.safe_command_v);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kEstop);
+  EXPECT_NE(reason().find("e-stop requested (request seq 9)"), std::string::npos) << reason();
+  // The reset the receiver queued after it: refused, no sample was answered since.
+  loop_.on_queued_request({0, 10, static_cast<int8_t>(RequestAction::kReset)});
+  EXPECT_EQ(loop_.state(), LoopState::kFault);
+  EXPECT_EQ(loop_.status().counters.requests_received, 2) << "the two latch_request calls; ENABLE came queued";
+  loop_.on_dropped_request();
+  EXPECT_EQ(loop_.status().counters.dropped_requests, 1);
+}
+
+TEST_F(ControlLoopTest, AStopLatchedFromAnotherThreadIsHonouredAtTheNextStep) {
+  feed(1);
+  request(RequestAction::kEnable);
+  int64_t seq = 2;
+  feed(seq);
+  const int64_t before = loop_.status().counters.requests_received;  // the ENABLE
+  std::thread receiver([this] {
+    for (int i = 0; i < 1000; ++i) (void)loop_.latch_request({0, i, static_cast<int8_t>(RequestAction::kReset)});
+    (void)loop_.latch_request({0, 1000, static_cast<int8_t>(RequestAction::kEstop)});
+  });
+  // Steps run meanwhile; each sees the count it read, and once the count includes
+  // the e-stop (the receiver's 1001st) that step has honoured it.
+  bool faulted = false;
+  for (int k = 0; k < 100000 && !faulted; ++k) {
+    const Command& c = feed(++seq);
+    const int64_t received = loop_.status().counters.requests_received;
+    if (received == before + 1001) {
+      EXPECT_EQ(c.state, LoopState::kFault) << "the count came with the stop";
+      faulted = true;
+    } else {
+      EXPECT_EQ(c.state, LoopState::kRunning) << received;
+    }
+  }
+  receiver.join();
+  if (!faulted) feed(++seq);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kEstop);
+  EXPECT_EQ(loop_.status().counters.requests_received, before + 1001);
+}
+
 TEST_F(ControlLoopTest, InternalClockStepsOnTheNewestSampleAndCountsStaleOnes) {
   loop_.on_sample(sample(1), now(1));
   loop_.on_sample(sample(2), now(2));  // newer: replaces sample 1
@@ -367,6 +459,7 @@ TEST_F(ControlLoopTest, ARailToRailOscillationBoundsTheModelsMassAndSaysWhy) {
   r.run(3000);
   EXPECT_DOUBLE_EQ(r.ratio(), 0.5);
   r.loop().on_request({0, 0, static_cast<int8_t>(RequestAction::kDisable)});
+  r.run(1);  // a disable holds until the loop has answered a sample
   r.loop().on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
   r.run(1);
   EXPECT_DOUBLE_EQ(r.ratio(), 0.5) << "a rig that rang once rings again at the gain that made it";

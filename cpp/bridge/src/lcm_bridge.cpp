@@ -83,6 +83,8 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.status_drops = s.status_drops;
   m.fault_code = static_cast<int16_t>(s.fault_code);
   m.reason.assign(s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
+  m.requests_received = s.counters.requests_received;
+  m.dropped_requests = s.counters.dropped_requests;
 }
 
 namespace {
@@ -144,6 +146,9 @@ ControllerInputs::ControllerInputs(lcm::LCM& lcm, const Channels& channels, Hand
   subscriptions_[2] = lcm_.subscribe(channels.trajectory, &ControllerInputs::on_trajectory, this);
   // Only the newest sample matters; a deep queue would only add latency.
   subscriptions_[0]->setQueueCapacity(4);
+  // A stop must never be lost in LCM's own queue (30 by default) behind a flood of
+  // requests: they are handled in microseconds, so a deep queue costs no latency.
+  subscriptions_[1]->setQueueCapacity(kRequestQueueCapacity);
 }
 
 ControllerInputs::~ControllerInputs() {

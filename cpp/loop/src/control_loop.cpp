@@ -138,6 +138,7 @@ ControlLoop::SampleCheck ControlLoop::check_sample(const SensorSample& s) {
 }
 
 void ControlLoop::answer(const SensorSample& s, double u) {
+  stop_unanswered_ = false;  // this answer went out in the stop's state
   command_.utime_us = s.utime_us;
   ++command_.seq;
   command_.sensor_seq = s.seq;
@@ -152,6 +153,7 @@ void ControlLoop::answer(const SensorSample& s, double u) {
 }
 
 const Command& ControlLoop::on_sensor(const SensorSample& s, int64_t now_us) {
+  honour_stops();
   check_watchdog(now_us);
   switch (check_sample(s)) {
     case SampleCheck::kOutOfOrder:
@@ -176,6 +178,7 @@ void ControlLoop::on_sample(const SensorSample& s, int64_t now_us) {
 }
 
 const Command& ControlLoop::on_tick(int64_t now_us, int64_t missed) {
+  honour_stops();  // a stop is honoured on this tick, new sample or not
   status_.counters.missed_deadlines += missed;
   overrun_streak_ = missed > 0 ? overrun_streak_ + 1 : 0;
   if (overrun_streak_ >= settings_.overrun_fault_streak && state_ == LoopState::kRunning) {
@@ -313,11 +316,74 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   answer(s, out.u);
 }
 
+bool ControlLoop::latch_stop(const Request& r) noexcept {
+  uint32_t stop = 0;
+  if (r.action == static_cast<int8_t>(RequestAction::kEstop)) {
+    latched_estop_seq_.store(r.seq, std::memory_order_relaxed);
+    stop = kStopEstop;
+  } else if (r.action == static_cast<int8_t>(RequestAction::kDisable)) {
+    latched_disable_seq_.store(r.seq, std::memory_order_relaxed);
+    stop = kStopDisable;
+  }
+  if (stop != 0) latched_stops_.fetch_or(stop, std::memory_order_release);
+  return stop != 0;
+}
+
+bool ControlLoop::latch_request(const Request& r) noexcept {
+  const bool stop = latch_stop(r);
+  // Counted after the latch: a step that sees this count also sees the stop (honour_stops).
+  requests_received_.fetch_add(1, std::memory_order_release);
+  return stop;
+}
+
+void ControlLoop::honour_stops() {
+  status_.counters.requests_received = requests_received_.load(std::memory_order_acquire);
+  const uint32_t stops = latched_stops_.exchange(0, std::memory_order_acq_rel);
+  if (stops == 0) return;
+  // An e-stop still unanswered stays the one a refusal names, whatever disable follows it.
+  const bool estop_unanswered = stop_unanswered_ && stop_is_estop_;
+  stop_unanswered_ = true;
+  if ((stops & kStopEstop) != 0) {
+    stop_is_estop_ = true;
+    stop_seq_ = latched_estop_seq_.load(std::memory_order_relaxed);
+    fault(FaultCode::kEstop);
+    set_reason("e-stop requested (request seq %lld)", static_cast<long long>(stop_seq_));
+  } else {
+    if (!estop_unanswered) {
+      stop_is_estop_ = false;
+      stop_seq_ = latched_disable_seq_.load(std::memory_order_relaxed);
+    }
+    if (state_ == LoopState::kRunning) {
+      state_ = LoopState::kIdle;
+      active_ = -1;
+    }
+  }
+  status_.state = state_;
+  command_.state = state_;
+  if (state_ != LoopState::kRunning) command_.u_v = config_.safe_command_v;
+}
+
 void ControlLoop::on_request(const Request& request) {
+  const bool stop = latch_request(request);
+  honour_stops();
+  if (!stop) apply_request(request);
+}
+
+void ControlLoop::on_queued_request(const Request& request) {
+  // A stop handed over here is latched now: it is never applied in queue order.
+  const bool stop = latch_stop(request);
+  honour_stops();
+  if (!stop) apply_request(request);
+}
+
+void ControlLoop::apply_request(const Request& request) {
   switch (static_cast<RequestAction>(request.action)) {
     case RequestAction::kEnable:
       if (state_ == LoopState::kFault) {
         set_reason("enable refused: in FAULT (%s); reset first", to_string(status_.fault_code));
+      } else if (stop_unanswered_) {
+        set_reason("enable refused: %s (request seq %lld) came after the last answered sample and holds until the next",
+                   stop_is_estop_ ? "an e-stop" : "a disable", static_cast<long long>(stop_seq_));
       } else if (!have_sample_) {
         set_reason("enable refused: no valid sensor sample yet");
       } else if (state_ == LoopState::kIdle) {
@@ -328,20 +394,15 @@ void ControlLoop::on_request(const Request& request) {
         status_.trajectory_seq = -1;
       }
       break;
-    case RequestAction::kDisable:
-      if (state_ == LoopState::kRunning) {
-        state_ = LoopState::kIdle;
-        active_ = -1;
-      }
-      break;
-    case RequestAction::kEstop:
-      fault(FaultCode::kEstop);
-      set_reason("e-stop requested (request seq %lld)", static_cast<long long>(request.seq));
-      break;
     case RequestAction::kReset:
       if (state_ == LoopState::kFault) {
-        state_ = LoopState::kIdle;
-        status_.fault_code = FaultCode::kNone;
+        if (stop_unanswered_) {
+          set_reason("reset refused: %s (request seq %lld) came after the last answered sample and holds until the next",
+                     stop_is_estop_ ? "an e-stop" : "a disable", static_cast<long long>(stop_seq_));
+        } else {
+          state_ = LoopState::kIdle;
+          status_.fault_code = FaultCode::kNone;
+        }
       }
       break;
     default:

@@ -64,8 +64,11 @@ class ForeignSourceWatch {
 };
 
 /// Receives the controller's inputs; each handler gets the decoded plain struct.
+/// LCM queues at most kRequestQueueCapacity request_t for the handler (LCM's
+/// default is 30), so that a flood of requests does not crowd out a stop.
 class ControllerInputs {
  public:
+  static constexpr int kRequestQueueCapacity = 65536;
   struct Handlers {
     std::function<void(const SensorSample&)> sensor;
     std::function<void(const Request&)> request;

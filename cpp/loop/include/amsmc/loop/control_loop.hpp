@@ -20,7 +20,17 @@
 // trajectory; with none, holds the position it had when enabled; after the last
 // knot holds the final point) -> FAULT (latched, safe command, needs RESET).
 // E-stop goes to FAULT at once. A refused trajectory does not fault: the old
-// one stays active and the status says why. Reactions to bad input:
+// one stays active and the status says why.
+//
+// Stops (ESTOP, DISABLE) bypass every queue: latch_request(), safe from any
+// thread and lock-free, latches them, and the loop honours them at the start of
+// its next step (on_sensor, on_tick: with or without a new sample) before
+// anything else. A stop holds until the loop has answered a sample after it: an
+// ENABLE or RESET that arrives in between is refused, so nothing that arrives
+// with a stop, before or after it, undoes it. Ordinary requests (ENABLE, RESET,
+// anything else) are applied in arrival order, on_request() in the loop's
+// thread, or on_queued_request() for one the receive thread counted and queued.
+// Reactions to bad input:
 //  - non-finite or out-of-range sample: rejected (counted), answered with the
 //    safe command, and a FAULT if RUNNING;
 //  - repeated or out-of-order seq, or a utime that does not increase: rejected
@@ -30,6 +40,7 @@
 //    channels (on_foreign_source): counted, and a FAULT whatever the state: two
 //    controllers answering one valve is never safe.
 
+#include <atomic>
 #include <limits>
 #include <memory>
 
@@ -55,7 +66,20 @@ class ControlLoop {
   /// Internal clock: the deadline tick; `missed` deadlines were skipped before it.
   const Command& on_tick(int64_t now_us, int64_t missed);
 
+  /// The loop's thread: any request as it arrives (a stop is honoured at once).
   void on_request(const Request& request);
+  /// Any thread, lock-free: counts the request as received and latches it if it is
+  /// a stop (ESTOP, DISABLE), which the next step honours; true then. False for an
+  /// ordinary request, which the caller hands to the loop's thread (on_queued_request).
+  bool latch_request(const Request& request) noexcept;
+  /// The loop's thread: an ordinary request that latch_request() already counted.
+  void on_queued_request(const Request& request);
+  /// The loop's thread: an ordinary request the caller's queue dropped when full.
+  void on_dropped_request() { ++status_.counters.dropped_requests; }
+  /// The loop's thread: honours the latched stops now and refreshes the request
+  /// counters. Every step begins with it; the internal clock also calls it first
+  /// thing at each tick, before it takes the queued requests and trajectories.
+  void honour_stops();
   /// True when the trajectory was accepted; otherwise status().reason says why.
   bool on_trajectory(const TrajectoryRequest& trajectory);
   void on_decode_failure() { ++status_.counters.decode_failures; }
@@ -75,6 +99,9 @@ class ControlLoop {
  private:
   enum class SampleCheck { kOk, kInvalid, kOutOfOrder };
 
+  /// Latches `request` if it is a stop (any thread); true then.
+  bool latch_stop(const Request& request) noexcept;
+  void apply_request(const Request& request);
   SampleCheck check_sample(const SensorSample& s);
   void step(const SensorSample& s, int64_t now_us);
   void fault(FaultCode code);
@@ -109,6 +136,16 @@ class ControlLoop {
   int64_t last_utime_us_ = 0;    // of the last accepted sample
   int64_t last_receipt_us_ = 0;  // monotonic receipt of the last accepted sample
   double last_position_m_ = 0.0;
+
+  // Stops latched by latch_request() (any thread) until honour_stops() honours them.
+  static constexpr uint32_t kStopDisable = 1u, kStopEstop = 2u;
+  std::atomic<uint32_t> latched_stops_{0};
+  std::atomic<int64_t> latched_estop_seq_{0};    // request seq of the last e-stop latched
+  std::atomic<int64_t> latched_disable_seq_{0};  // and of the last disable
+  std::atomic<int64_t> requests_received_{0};
+  bool stop_unanswered_ = false;  // a stop was honoured and no sample answered since
+  bool stop_is_estop_ = false;    // which (an unanswered e-stop is kept), and its request seq,
+  int64_t stop_seq_ = 0;          // for the reason of a refused ENABLE or RESET
 
   SensorSample newest_{};        // internal clock: the newest stored sample
   bool newest_is_fresh_ = false;

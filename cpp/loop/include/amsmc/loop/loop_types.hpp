@@ -60,6 +60,8 @@ struct LoopCounters {
   int64_t watchdog_trips = 0;
   int64_t rejected_trajectories = 0;
   int64_t foreign_messages = 0;  ///< command_t or status_t of another instance on our channels
+  int64_t requests_received = 0; ///< request_t received, every action (stops included)
+  int64_t dropped_requests = 0;  ///< ordinary requests dropped, the oldest first, by a full queue (never a stop)
 };
 
 struct Command {
