@@ -59,11 +59,7 @@ def session(controller_config, build_dir, watchdog_s):
 
 def running_plant(rig, link: LockstepLink, before: int = 10, after: int = 10) -> Plant:
     """A plant whose controller has seen `before` samples, been enabled, and run `after` more."""
-    plant = Plant(rig, link)
-    plant.run(before)
-    link.request(link.types.request_t.ENABLE)
-    plant.run(after)
-    return plant
+    return Plant(rig, link).run_enabled(before, after)
 
 
 def last_status(plant: Plant):
@@ -210,6 +206,7 @@ def test_the_command_line_overrides_the_config(controller_config, rig):
         ((r'(\[smc\]\neta = )[^ #\n]*', r'\g<1>-50.0'), "smc.eta must be > 0, got -50"),
         (('clock = "sensor"', 'clock = "wall"'), 'loop.clock must be "sensor" or "internal", got "wall"'),
         (("watchdog_timeout_s = 0.05", "watchdog_timeout_s = 0.0001"), "loop.watchdog_timeout_s must be >"),
+        (("max_dt_periods = 10.0", "max_dt_periods = 0.5"), "loop.max_dt_periods must be >= 1, got 0.5"),
         (("priority = 80", "priority = 120"), "realtime.priority must be in [0, 99], got 120"),
     ],
 )
@@ -231,6 +228,7 @@ def test_an_invalid_config_exits_nonzero_naming_the_key_and_starts_nothing(tmp_p
 
 def test_bad_command_line_values_are_refused(controller_config):
     for args, expected in [(["--clock", "wall"], "--clock must be sensor or internal"),
+                           (["--max-dt-periods", "0"], "loop.max_dt_periods must be >= 1, got 0"),
                            (["--rt-priority", "x"], '--rt-priority needs a number, got "x"'),
                            (["--frobnicate"], "unknown option --frobnicate"),
                            ([], None)]:
@@ -244,7 +242,7 @@ def test_help_explains_every_option():
     out = subprocess.run([controller_binary(), "--help"], capture_output=True, text=True, timeout=10)
     assert out.returncode == 0
     for option in ["--config", "--law", "--lcm-url", "--channel-prefix", "--clock", "--period",
-                   "--watchdog-timeout", "--rt-priority", "--cpu", "--no-mlock", "--require-rt"]:
+                   "--watchdog-timeout", "--max-dt-periods", "--rt-priority", "--cpu", "--no-mlock", "--require-rt"]:
         assert option in out.stdout
 
 

@@ -56,10 +56,7 @@ def test_a_flood_around_an_estop_ends_in_fault_at_the_next_sample_with_the_senso
     url = f"{free_udpm_url()}&recv_buf_size={RECV_BUF}"
     with ControllerProcess(repo_dir / "config" / "reference_controller.toml", url, ["--watchdog-timeout", "2"]), \
             LockstepLink(url, timeout_s=10.0) as link:
-        plant = LockstepPlant(rig, link)
-        plant.run(20)
-        link.request(link.types.request_t.ENABLE)
-        plant.run(20)
+        plant = LockstepPlant(rig, link).run_enabled(20, 20)
         before = plant.last_status()
         assert before.state == link.types.status_t.RUNNING, before.reason
         estop_seq = flood(link, seed=1)

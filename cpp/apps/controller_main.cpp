@@ -58,6 +58,9 @@ below also exists in the TOML config (key in brackets); the command line wins.
                          internal: own CLOCK_MONOTONIC deadlines, newest sample   [loop.clock]
   --period S             internal-clock period in seconds (default 0.001)   [loop.period_s]
   --watchdog-timeout S   FAULT when RUNNING and no valid sample for S seconds   [loop.watchdog_timeout_s]
+  --max-dt-periods N     a sample whose utime advances more than N periods is a gap: the laws
+                         integrate one period, the filters are re-seeded; beyond the watchdog's
+                         time, FAULT (fault_code 8)   [loop.max_dt_periods, default 10]
   --startup-listen S     listen S seconds before ready; another controller heard: exit 5 (0 = off)
                          [lcm.startup_listen_s, default 0.2]
   --rt-priority N        SCHED_FIFO priority 1..99, 0 = do not change   [realtime.priority]
@@ -69,6 +72,10 @@ below also exists in the TOML config (key in brackets); the command line wins.
 Exit codes: 0 after SIGINT/SIGTERM, 2 on a bad command line or config,
 3 when --require-rt and a real-time set-up failed, 4 when LCM cannot start,
 5 when another controller already publishes on the same URL and channels.
+
+A sample whose utime goes back or repeats is refused (the previous command
+answers it); one that jumps ahead beyond --max-dt-periods periods is a gap, and
+beyond --watchdog-timeout a FAULT while RUNNING (fault_code 8).
 
 Every command_t and status_t carries this process's instance id (64 random
 bits drawn at start). A command_t or status_t of another instance on these
@@ -121,6 +128,8 @@ ProcessConfig parse_command_line(int argc, char** argv) {
       p.loop.period_s = kCli.number(a, value());
     } else if (a == "--watchdog-timeout") {
       p.loop.watchdog_timeout_s = kCli.number(a, value());
+    } else if (a == "--max-dt-periods") {
+      p.loop.max_dt_periods = kCli.number(a, value());
     } else if (a == "--startup-listen") {
       p.lcm.startup_listen_s = kCli.number(a, value());
     } else if (a == "--rt-priority") {

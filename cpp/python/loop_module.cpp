@@ -67,7 +67,8 @@ struct StepRecord {
       dead_time_s, disturbance_m_s2, u_v, u_unsaturated_v, compute_time_us, period_us, latency_us;
   int64_t missed_deadlines, stale_samples, rejected_samples, decode_failures, sequence_gaps, watchdog_trips,
       rejected_trajectories, foreign_messages, foreign_instance_id, rt_memory_locked, rt_priority, rt_cpu,
-      status_drops, fault_code, reason_index, requests_received, dropped_requests;
+      status_drops, fault_code, reason_index, requests_received, dropped_requests,
+      time_gaps;
 };
 
 struct RecordField {
@@ -96,7 +97,7 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(foreign_instance_id, 'i', 1), AMSMC_FIELD(rt_memory_locked, 'i', 1),
     AMSMC_FIELD(rt_priority, 'i', 1), AMSMC_FIELD(rt_cpu, 'i', 1), AMSMC_FIELD(status_drops, 'i', 1),
     AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1), AMSMC_FIELD(requests_received, 'i', 1),
-    AMSMC_FIELD(dropped_requests, 'i', 1)};
+    AMSMC_FIELD(dropped_requests, 'i', 1), AMSMC_FIELD(time_gaps, 'i', 1)};
 #undef AMSMC_FIELD
 
 std::string reason_of(const StatusReport& s) { return std::string(s.reason.data(), strnlen(s.reason.data(), s.reason.size())); }
@@ -219,6 +220,7 @@ class BoundLoop {
     r.reason_index = static_cast<int64_t>(reasons_.size() - 1);
     r.requests_received = s.counters.requests_received;
     r.dropped_requests = s.counters.dropped_requests;
+    r.time_gaps = s.counters.time_gaps;
     records_.push_back(r);
   }
 
@@ -408,6 +410,7 @@ NB_MODULE(amsmc_loop, m) {
       .def_prop_ro("reason", [](const StatusReport& s) { return reason_of(s); })
       .def_prop_ro("requests_received", [](const StatusReport& s) { return s.counters.requests_received; })
       .def_prop_ro("dropped_requests", [](const StatusReport& s) { return s.counters.dropped_requests; })
+      .def_prop_ro("time_gaps", [](const StatusReport& s) { return s.counters.time_gaps; })
       .def("__repr__", [](const StatusReport& s) {
         return std::string("Status(seq=") + std::to_string(s.seq) + ", state=" + to_string(s.state) + ", law=" + s.law +
                ", fault_code=" + std::to_string(static_cast<int>(s.fault_code)) + ", reason=\"" + reason_of(s) + "\")";

@@ -61,6 +61,7 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("rt_priority", m.rt_priority); v("rt_cpu", m.rt_cpu); v("status_drops", m.status_drops);
   v("fault_code", m.fault_code); v("reason", m.reason);
   v("requests_received", m.requests_received); v("dropped_requests", m.dropped_requests);
+  v("time_gaps", m.time_gaps);
 }
 
 template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {

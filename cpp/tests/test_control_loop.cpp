@@ -5,7 +5,9 @@
 
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <thread>
+#include <vector>
 
 #include "amsmc/loop/control_loop.hpp"
 
@@ -339,6 +341,154 @@ TEST_F(ControlLoopTest, AStopLatchedFromAnotherThreadIsHonouredAtTheNextStep) {
   if (!faulted) feed(++seq);
   EXPECT_EQ(loop_.status().fault_code, FaultCode::kEstop);
   EXPECT_EQ(loop_.status().counters.requests_received, before + 1001);
+}
+
+// Two loops on one script: `jumped` sees the utime step `jump_us` ahead at sample
+// `at` (and every sample after it keeps that offset), `nominal` sees 1 ms steps.
+// The carriage moves slowly with a velocity channel and constant pressures, so
+// that a re-seeded filter and a running one agree, and nothing but the law's dt
+// and the trajectory's clock could tell the two apart.
+struct TwinRun {
+  std::vector<double> jumped_u, nominal_u;
+  StatusReport jumped_status, nominal_status;
+};
+
+TwinRun run_twins(const ProcessConfig& config, int64_t jump_us, int at = 100, int n = 300) {
+  ControlLoop jumped(config.controller, config.loop), nominal(config.controller, config.loop);
+  TwinRun out;
+  for (int k = 1; k <= n; ++k) {
+    SensorSample s = sample_at(k, 0.002 * std::sin(0.01 * k));
+    s.velocity_m_s = 0.002 * 0.01 * 1e3 * std::cos(0.01 * k);
+    SensorSample j = s;
+    if (k >= at) j.utime_us += jump_us;
+    const int64_t now = 5000000 + 1000 * k;
+    if (k == 20) {
+      for (ControlLoop* loop : {&jumped, &nominal}) loop->on_request({0, 1, static_cast<int8_t>(RequestAction::kEnable)});
+    }
+    if (k == 30) {
+      TrajectoryRequest t;
+      t.seq = 1;
+      t.num_knots = 2;
+      t.knots[0] = {0.0, s.position_m, 0, 0, 0};
+      t.knots[1] = {1.0, s.position_m + 0.01, 0, 0, 0};
+      for (ControlLoop* loop : {&jumped, &nominal}) EXPECT_TRUE(loop->on_trajectory(t)) << loop->status().reason.data();
+    }
+    out.jumped_u.push_back(jumped.on_sensor(j, now).u_v);
+    out.nominal_u.push_back(nominal.on_sensor(s, now).u_v);
+  }
+  out.jumped_status = jumped.status();
+  out.nominal_status = nominal.status();
+  return out;
+}
+
+TEST_F(ControlLoopTest, AUtimeGapIntegratesOneNominalPeriodAndIsCounted) {
+  // 30 ms ahead: beyond 10 periods, within the 50 ms watchdog.
+  const TwinRun run = run_twins(config_, 30000);
+  EXPECT_EQ(run.jumped_status.counters.time_gaps, 1);
+  EXPECT_EQ(run.nominal_status.counters.time_gaps, 0);
+  EXPECT_EQ(run.jumped_status.state, LoopState::kRunning);
+  EXPECT_EQ(run.jumped_status.trajectory_seq, 1);
+  // No command beyond what the nominal period gives: the same commands, sample by
+  // sample, the gap's answer included (the laws, the filters' seeds and the
+  // trajectory's clock all took one period).
+  for (std::size_t k = 0; k < run.jumped_u.size(); ++k) {
+    ASSERT_EQ(run.jumped_u[k], run.nominal_u[k]) << "sample " << k + 1;
+  }
+  // And the law was at work: commands that move, inside the rails.
+  int inside = 0;
+  for (std::size_t k = 20; k < run.nominal_u.size(); ++k) {
+    inside += std::abs(run.nominal_u[k]) > 1e-3 && std::abs(run.nominal_u[k]) < config_.controller.u_max_v;
+  }
+  EXPECT_GT(inside, 200);
+  // The same script without the bound (1000 periods) integrates the 31 ms: the test can fail.
+  ProcessConfig unbounded = config_;
+  unbounded.loop.max_dt_periods = 1000.0;
+  unbounded.loop.watchdog_timeout_s = 2.0;
+  const TwinRun raw = run_twins(unbounded, 30000);
+  EXPECT_EQ(raw.jumped_status.counters.time_gaps, 0);
+  EXPECT_NE(raw.jumped_u[99], raw.nominal_u[99]);
+}
+
+TEST_F(ControlLoopTest, AOneSecondGapWithALongWatchdogStillGivesTheNominalCommand) {
+  ProcessConfig config = config_;
+  config.loop.watchdog_timeout_s = 2.0;
+  const TwinRun run = run_twins(config, 1000000);
+  EXPECT_EQ(run.jumped_status.counters.time_gaps, 1);
+  for (std::size_t k = 0; k < run.jumped_u.size(); ++k) ASSERT_EQ(run.jumped_u[k], run.nominal_u[k]) << k + 1;
+}
+
+TEST_F(ControlLoopTest, AUtimeJumpBeyondTheWatchdogFaultsWithItsOwnCodeAndSaysHowFar) {
+  for (const int64_t jump_us : {int64_t{1000000}, int64_t{3600} * 1000000, int64_t{1} << 62}) {
+    ControlLoop loop(config_.controller, config_.loop);
+    loop.on_sensor(sample(1), now(1));
+    loop.on_request({0, 1, static_cast<int8_t>(RequestAction::kEnable)});
+    loop.on_sensor(sample(2), now(2));
+    SensorSample s = sample(3);
+    s.utime_us = sample(2).utime_us + jump_us;
+    const Command& c = loop.on_sensor(s, now(3));
+    EXPECT_EQ(c.u_v, config_.controller.safe_command_v) << jump_us;
+    EXPECT_EQ(c.sensor_seq, 3);
+    EXPECT_EQ(loop.status().fault_code, FaultCode::kSampleClockJump) << jump_us;
+    EXPECT_EQ(loop.status().counters.time_gaps, 1);
+    const std::string reason = loop.status().reason.data();
+    EXPECT_NE(reason.find("utime jumped " + std::to_string(jump_us) + " us"), std::string::npos) << reason;
+    EXPECT_NE(reason.find("beyond the watchdog's 50.0 ms"), std::string::npos) << reason;
+  }
+  // While IDLE the same jump is a gap, no fault: the watchdog does not run there either.
+  feed(1);
+  SensorSample s = sample(2);
+  s.utime_us += 1000000;
+  loop_.on_sensor(s, now(2));
+  EXPECT_EQ(loop_.state(), LoopState::kIdle);
+  EXPECT_EQ(loop_.status().counters.time_gaps, 1);
+}
+
+TEST_F(ControlLoopTest, UtimeThatGoesBackOrRepeatsIsRefusedAsBefore) {
+  feed(1);
+  request(RequestAction::kEnable);
+  const double u = feed(2).u_v;
+  for (const int64_t utime : {sample(2).utime_us, sample(2).utime_us - 500, std::numeric_limits<int64_t>::min()}) {
+    SensorSample s = sample(3);  // a new seq
+    s.utime_us = utime;
+    const Command& c = loop_.on_sensor(s, now(3));
+    EXPECT_EQ(c.u_v, u) << "answered with the previous command";
+    EXPECT_NE(reason().find("does not increase"), std::string::npos) << reason();
+  }
+  EXPECT_EQ(loop_.status().counters.rejected_samples, 3);
+  EXPECT_EQ(loop_.status().counters.time_gaps, 0);
+  EXPECT_EQ(loop_.state(), LoopState::kRunning);
+}
+
+TEST_F(ControlLoopTest, HugeSeqGapsSaturateInsteadOfOverflowing) {
+  SensorSample s = sample(1);
+  s.seq = std::numeric_limits<int64_t>::min();
+  loop_.on_sensor(s, now(1));
+  s = sample(2);
+  s.seq = std::numeric_limits<int64_t>::max();
+  loop_.on_sensor(s, now(2));
+  EXPECT_EQ(loop_.status().counters.sequence_gaps, std::numeric_limits<int64_t>::max());
+  EXPECT_EQ(loop_.status().counters.rejected_samples, 0);
+}
+
+TEST_F(ControlLoopTest, AfterTheWatchdogsSilenceANewStreamIsTakenAsItComes) {
+  for (int64_t k = 1; k <= 10; ++k) feed(k);
+  // Seq and utime back to the start without a pause: out of order, refused.
+  loop_.on_sensor(sample(1), now(11));
+  EXPECT_EQ(loop_.status().counters.rejected_samples, 1);
+  // The source restarts after more than the watchdog's silence: a new stream.
+  const int64_t later = now(11) + 60000;
+  const Command& c = loop_.on_sensor(sample(1), later);
+  EXPECT_EQ(c.sensor_seq, 1);
+  EXPECT_EQ(loop_.status().counters.rejected_samples, 1) << "taken, not refused";
+  EXPECT_EQ(loop_.status().counters.time_gaps, 1);
+  loop_.on_sensor(sample(2), later + 1000);
+  EXPECT_EQ(loop_.status().counters.rejected_samples, 1);
+  request(RequestAction::kEnable);
+  EXPECT_EQ(loop_.state(), LoopState::kRunning);
+  // While RUNNING the same silence is first the watchdog's fault.
+  loop_.on_sensor(sample(3), later + 1000 + 60000);
+  EXPECT_EQ(loop_.status().fault_code, FaultCode::kSensorTimeout);
+  EXPECT_EQ(loop_.status().counters.time_gaps, 2);
 }
 
 TEST_F(ControlLoopTest, InternalClockStepsOnTheNewestSampleAndCountsStaleOnes) {

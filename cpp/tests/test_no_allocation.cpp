@@ -4,11 +4,16 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cmath>
 #include <cstdlib>
+#include <memory>
 #include <new>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/process_config.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
+#include "amsmc/loop/control_loop.hpp"
+#include "amsmc/loop/evicting_queue.hpp"
 
 namespace {
 std::atomic<long> g_allocations{0};
@@ -133,6 +138,40 @@ TEST(NoAllocation, BacksteppingAndPassivityOnTheSecondPlantAllocateNothing) {
     sum += passivity.compute(terms, Reference<2>(0.0, 0.0, 0.0), 1e-3).u;
   }
   EXPECT_EQ(counter.count(), 0) << "(sum " << sum << ")";
+}
+
+TEST(NoAllocation, TheLoopsStopLatchQueueGapsAndNewStreamsAllocateNothing) {
+  const ProcessConfig config = load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  ControlLoop loop(config.controller, config.loop);
+  auto queue = std::make_unique<EvictingQueue<Request, 16>>();
+  SensorSample s;
+  s.velocity_m_s = 0.0 / 0.0;
+  s.pressure_p_pa = 4.0e5;
+  s.pressure_n_pa = 4.2e5;
+  int64_t utime = 1000000, now = 5000000;
+  CountAllocations counter;
+  for (int64_t k = 1; k <= 3000; ++k) {
+    s.seq = k;
+    utime += k % 100 == 0 ? 30000 : (k % 1000 == 550 ? 2000000 : 1000);  // gaps, and jumps that fault
+    now += k % 1000 == 730 ? 100000 : 1000;                              // silences: new streams
+    s.utime_us = utime;
+    s.position_m = 0.001 * std::sin(0.01 * static_cast<double>(k));
+    if (k % 50 == 10) {
+      for (int8_t a : {int8_t{4}, int8_t{1}, int8_t{99}, int8_t{1}}) {
+        if (!loop.latch_request({0, k, a})) queue->push({0, k, a});
+      }
+    }
+    if (k % 333 == 0) (void)loop.latch_request({0, k, static_cast<int8_t>(RequestAction::kEstop)});
+    if (k % 250 == 0) loop.on_request({0, k, static_cast<int8_t>(RequestAction::kDisable)});
+    loop.honour_stops();
+    Request r;
+    while (queue->try_pop(r)) loop.on_queued_request(r);
+    loop.on_sample(s, now);
+    (void)loop.on_tick(now, 0);
+  }
+  EXPECT_EQ(counter.count(), 0);
+  EXPECT_EQ(loop.status().counters.time_gaps, 30 + 3 + 3) << "the gaps, the jumps and the new streams were taken";
+  EXPECT_GT(loop.status().counters.requests_received, 200);
 }
 
 }  // namespace

@@ -63,6 +63,13 @@ class LockstepPlant:
         for _ in range(n):
             self.step()
 
+    def run_enabled(self, before: int = 10, after: int = 10) -> "LockstepPlant":
+        """``before`` samples, ENABLE, ``after`` samples: the controller is RUNNING unless it refused."""
+        self.run(before)
+        self.link.request(self.link.types.request_t.ENABLE)
+        self.run(after)
+        return self
+
     def last_status(self):
         """The status_t of the step that answered the last sample (status seq == command seq)."""
         return self.link.status_for(self.commands[-1])

@@ -85,6 +85,7 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.reason.assign(s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
   m.requests_received = s.counters.requests_received;
   m.dropped_requests = s.counters.dropped_requests;
+  m.time_gaps = s.counters.time_gaps;
 }
 
 namespace {

@@ -198,6 +198,8 @@ void validate_loop_settings(const LoopSettings& l, const std::string& source) {
   require_setting(std::isfinite(l.watchdog_timeout_s) && l.watchdog_timeout_s > l.period_s, source,
                   "loop.watchdog_timeout_s", "> loop.period_s = " + format_value(l.period_s), l.watchdog_timeout_s);
   require_setting(l.overrun_fault_streak >= 1, source, "loop.overrun_fault_streak", ">= 1", l.overrun_fault_streak);
+  require_setting(std::isfinite(l.max_dt_periods) && l.max_dt_periods >= 1.0, source, "loop.max_dt_periods", ">= 1",
+                  l.max_dt_periods);
   require_setting(std::isfinite(l.soft_stroke_max_m) && l.soft_stroke_max_m > l.soft_stroke_min_m, source,
                   "limits.soft_stroke_m[1]", "> limits.soft_stroke_m[0] = " + format_value(l.soft_stroke_min_m),
                   l.soft_stroke_max_m);
@@ -228,6 +230,7 @@ ProcessConfig read_process_config(const toml::table& root, const std::string& pa
   l.period_s = r.number_or("loop.period_s", l.period_s);
   l.watchdog_timeout_s = r.number_or("loop.watchdog_timeout_s", l.watchdog_timeout_s);
   l.overrun_fault_streak = r.integer_or("loop.overrun_fault_streak", l.overrun_fault_streak);
+  l.max_dt_periods = r.number_or("loop.max_dt_periods", l.max_dt_periods);
   if (r.find("limits.soft_stroke_m") != nullptr) {
     const Eigen::Vector2d v = r.vector<2>("limits.soft_stroke_m");
     l.soft_stroke_min_m = v(0);

@@ -9,6 +9,15 @@
 namespace amsmc {
 namespace {
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+/// b - a in microseconds, as a double: defined for any two int64 (no overflow).
+double elapsed_us(int64_t since, int64_t now) { return static_cast<double>(now) - static_cast<double>(since); }
+
+/// counter += n, held at INT64_MAX instead of overflowing (a hostile seq can ask for 2^63).
+void add_saturating(int64_t& counter, uint64_t n) {
+  const auto room = static_cast<uint64_t>(std::numeric_limits<int64_t>::max() - counter);
+  counter = n > room ? std::numeric_limits<int64_t>::max() : counter + static_cast<int64_t>(n);
+}
 }  // namespace
 
 const char* to_string(LoopState state) {
@@ -30,6 +39,7 @@ const char* to_string(FaultCode code) {
     case FaultCode::kOverrunStreak: return "overrun streak";
     case FaultCode::kEstop: return "e-stop";
     case FaultCode::kForeignController: return "another controller";
+    case FaultCode::kSampleClockJump: return "sample clock jump";
   }
   return "?";
 }
@@ -93,22 +103,26 @@ void ControlLoop::clear_control_status() {
   status_.disturbance_m_s2 = kNaN;
 }
 
-ControlLoop::SampleCheck ControlLoop::check_sample(const SensorSample& s) {
+ControlLoop::SampleCheck ControlLoop::check_sample(const SensorSample& s, int64_t now_us) {
   if (have_seq_ && s.seq <= last_seq_) {
     ++status_.counters.rejected_samples;
     set_reason("sample seq %lld refused: out of order or repeated (last seq %lld)", static_cast<long long>(s.seq),
                static_cast<long long>(last_seq_));
     return SampleCheck::kOutOfOrder;
   }
-  if (have_sample_ && s.utime_us <= last_utime_us_) {
+  if (have_sample_ && !new_stream_ && s.utime_us <= last_utime_us_) {
     ++status_.counters.rejected_samples;
     set_reason("sample seq %lld refused: utime %lld us does not increase (last %lld us)", static_cast<long long>(s.seq),
                static_cast<long long>(s.utime_us), static_cast<long long>(last_utime_us_));
     return SampleCheck::kOutOfOrder;
   }
-  if (have_seq_ && s.seq > last_seq_ + 1) status_.counters.sequence_gaps += s.seq - last_seq_ - 1;
+  if (have_seq_) {
+    // s.seq > last_seq_, so the difference is exact in uint64 whatever their values.
+    add_saturating(status_.counters.sequence_gaps, static_cast<uint64_t>(s.seq) - static_cast<uint64_t>(last_seq_) - 1);
+  }
   have_seq_ = true;
   last_seq_ = s.seq;
+  stream_receipt_us_ = now_us;
 
   const LoopSettings& l = settings_;
   const char* bad = nullptr;
@@ -155,7 +169,14 @@ void ControlLoop::answer(const SensorSample& s, double u) {
 const Command& ControlLoop::on_sensor(const SensorSample& s, int64_t now_us) {
   honour_stops();
   check_watchdog(now_us);
-  switch (check_sample(s)) {
+  if (have_seq_ && elapsed_us(stream_receipt_us_, now_us) > 1e6 * settings_.watchdog_timeout_s) {
+    // No sample in order for the watchdog's time: that stream is over (its source
+    // restarted, or this process was stopped). The next one is taken as it comes.
+    have_seq_ = false;
+    new_stream_ = true;
+    ++status_.counters.time_gaps;
+  }
+  switch (check_sample(s, now_us)) {
     case SampleCheck::kOutOfOrder:
       answer(s, command_.u_v);  // no step: repeat what the valve already has
       return command_;
@@ -218,7 +239,7 @@ void ControlLoop::on_foreign_source(int64_t instance_id) {
 
 bool ControlLoop::check_watchdog(int64_t now_us) {
   if (state_ != LoopState::kRunning) return false;
-  const double silent_s = 1e-6 * static_cast<double>(now_us - last_receipt_us_);
+  const double silent_s = 1e-6 * elapsed_us(last_receipt_us_, now_us);
   if (silent_s <= settings_.watchdog_timeout_s) return false;
   ++status_.counters.watchdog_trips;
   fault(FaultCode::kSensorTimeout);
@@ -231,17 +252,51 @@ bool ControlLoop::check_watchdog(int64_t now_us) {
 }
 
 void ControlLoop::step(const SensorSample& s, int64_t now_us) {
-  // The first sample only initialises the filters (step 0); the law then
-  // integrates over the nominal period once.
-  const double filter_dt = have_sample_ ? 1e-6 * static_cast<double>(s.utime_us - last_utime_us_) : 0.0;
-  const double dt = have_sample_ ? filter_dt : settings_.period_s;
-  status_.period_us = 1e6 * filter_dt;
+  // The first sample of a stream only initialises the filters (step 0); the law
+  // then integrates over the nominal period once. A gap (utime advanced beyond
+  // loop.max_dt_periods periods) does the same: the filters are re-seeded on this
+  // sample, the law integrates one nominal period, and the trajectory plays on
+  // from where one period takes it. A gap beyond the watchdog's time while RUNNING
+  // is a fault: no sensor is silent that long without the watchdog noticing, so
+  // the sample clock jumped.
+  const bool first = !have_sample_ || new_stream_;
+  new_stream_ = false;
+  // utime > last_utime_us_ (check_sample), so the difference is exact in uint64.
+  const uint64_t advance_us = first ? 0 : static_cast<uint64_t>(s.utime_us) - static_cast<uint64_t>(last_utime_us_);
+  const double advance = static_cast<double>(advance_us);
+  const bool gap = !first && advance > settings_.max_dt_periods * settings_.period_s * 1e6;
+  if (gap) {
+    ++status_.counters.time_gaps;
+    if (state_ == LoopState::kRunning && advance > 1e6 * settings_.watchdog_timeout_s) {
+      fault(FaultCode::kSampleClockJump);
+      set_reason("sample seq %lld: utime jumped %llu us (%.6g s) ahead in one step, beyond the watchdog's %.1f ms",
+                 static_cast<long long>(s.seq), static_cast<unsigned long long>(advance_us), 1e-6 * advance,
+                 1e3 * settings_.watchdog_timeout_s);
+    } else if (active_ >= 0) {
+      // Within the watchdog's time, so the excess fits an int64 by far.
+      const auto excess = static_cast<int64_t>(advance_us) - std::llround(settings_.period_s * 1e6);
+      if (__builtin_add_overflow(trajectory_t0_us_, excess, &trajectory_t0_us_)) {
+        trajectory_t0_us_ = std::numeric_limits<int64_t>::max();
+      }
+    }
+  }
+  const bool seed = first || gap;
+  const double filter_dt = seed ? 0.0 : 1e-6 * advance;
+  const double dt = seed ? settings_.period_s : filter_dt;
+  status_.period_us = advance;
+  if (seed && have_sample_) {
+    pressure_p_.reset();
+    pressure_n_.reset();
+    inertia_.restart();
+    dead_time_.restart();
+    previous_acceleration_ = kNaN;
+  }
   // The estimates run in every state, so they are settled when enabled.
-  const double v_estimate = velocity_.update(s.position_m, filter_dt);
+  const double v_estimate = seed ? velocity_.reseed(s.position_m) : velocity_.update(s.position_m, filter_dt);
   const double v = std::isnan(s.velocity_m_s) ? v_estimate : s.velocity_m_s;
   const double pp = pressure_p_.update(s.pressure_p_pa, filter_dt);
   const double pn = pressure_n_.update(s.pressure_n_pa, filter_dt);
-  if (config_.inertia.enabled && have_sample_) {
+  if (config_.inertia.enabled && !seed) {
     // Every state: by the time the loop is enabled the estimate has what the rig did.
     apply_inertia_ratio(
         inertia_.update(model_.piston_force(s.pressure_p_pa, s.pressure_n_pa), s.position_m, v, filter_dt));
@@ -267,7 +322,7 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
 
   SepticHermiteTrajectory::Sample r = SepticHermiteTrajectory::Sample::Zero();
   if (active_ >= 0) {
-    r = trajectories_[active_].evaluate(1e-6 * static_cast<double>(s.utime_us - trajectory_t0_us_));
+    r = trajectories_[active_].evaluate(1e-6 * elapsed_us(trajectory_t0_us_, s.utime_us));
   } else {
     r(0) = hold_position_m_;
   }

@@ -16,6 +16,9 @@ struct LoopSettings {
   ClockMode clock = ClockMode::kSensor;
   double period_s = 1.0e-3;            ///< internal clock period; nominal sample period
   double watchdog_timeout_s = 0.05;    ///< no valid sample for this long while RUNNING: FAULT
+  /// A sample whose utime advances more than this many periods is a gap: the laws
+  /// integrate one period, the filters are re-seeded; beyond the watchdog, a FAULT.
+  double max_dt_periods = 10.0;
   int overrun_fault_streak = 10;       ///< this many missed deadlines in a row: FAULT
   // Soft stroke: RUNNING faults beyond it, trajectories must stay inside it.
   double soft_stroke_min_m = -0.24;

@@ -6,7 +6,8 @@
 // Used for the velocity from position and for S' in AMSMC. Jerk is never
 // differentiated twice from position (ARCHITECTURE.md). The first sample after
 // reset() initialises the filter and yields 0; dt <= 0 (a repeated sample)
-// leaves the estimate unchanged.
+// leaves the estimate unchanged; reseed(x) restarts the difference from x (a
+// hole in the samples) and keeps the estimate.
 
 #include "amsmc/core/require.hpp"
 
@@ -24,6 +25,14 @@ class FilteredDifferentiator {
   }
 
   void reset() { initialised_ = false; derivative_ = 0.0; smoothed_ = 0.0; }
+
+  /// After a hole in the samples: the next difference is taken from x; the
+  /// estimate is kept (an uninitialised filter is initialised at x). Returns it.
+  double reseed(double x) {
+    if (!initialised_) return update(x, 0.0);
+    previous_ = x;
+    return output();
+  }
 
   /// Feeds one sample x taken dt seconds after the previous one; returns dx/dt.
   double update(double x, double dt) {

@@ -106,6 +106,13 @@ class InertiaEstimator {
     ratio_ = p_.ratio_initial;
   }
 
+  /// After a hole in the samples: the regression's filters start again at rest on
+  /// the next sample (and wait as at the start); the fit and the ratio are kept.
+  void restart() {
+    samples_ = 0;
+    elapsed_s_ = 0.0;
+  }
+
   /// One sample: the piston force (N, from the measured pressures), the
   /// position (m), a velocity estimate (m/s, for the sign of friction) and
   /// the time since the last sample (s). Returns the ratio to apply.

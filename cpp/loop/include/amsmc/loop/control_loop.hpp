@@ -36,6 +36,13 @@
 //  - repeated or out-of-order seq, or a utime that does not increase: rejected
 //    (counted), answered with the previous command, no step;
 //  - a gap in seq: counted, the sample is used;
+//  - a gap in time, a utime advance beyond loop.max_dt_periods periods: counted
+//    (time_gaps); the filters are re-seeded, the laws integrate one nominal
+//    period and the trajectory's clock advances one period; beyond the
+//    watchdog's time while RUNNING, a FAULT (sample clock jump);
+//  - no sample in order for the watchdog's time (a source that restarted, or
+//    this process stopped): the next sample starts a new stream, its seq and
+//    utime taken as they come, the filters re-seeded (counted in time_gaps);
 //  - a command_t or status_t of another controller instance on this loop's
 //    channels (on_foreign_source): counted, and a FAULT whatever the state: two
 //    controllers answering one valve is never safe.
@@ -102,7 +109,7 @@ class ControlLoop {
   /// Latches `request` if it is a stop (any thread); true then.
   bool latch_stop(const Request& request) noexcept;
   void apply_request(const Request& request);
-  SampleCheck check_sample(const SensorSample& s);
+  SampleCheck check_sample(const SensorSample& s, int64_t now_us);
   void step(const SensorSample& s, int64_t now_us);
   void fault(FaultCode code);
   void set_reason(const char* format, ...) __attribute__((format(printf, 2, 3)));
@@ -134,6 +141,8 @@ class ControlLoop {
   int64_t last_seq_ = 0;         // of the last sample that was in order
   bool have_seq_ = false;
   int64_t last_utime_us_ = 0;    // of the last accepted sample
+  int64_t stream_receipt_us_ = 0;  // monotonic receipt of the last sample in order (seq and utime)
+  bool new_stream_ = false;      // the old stream ended (no sample in order for the watchdog's time)
   int64_t last_receipt_us_ = 0;  // monotonic receipt of the last accepted sample
   double last_position_m_ = 0.0;
 

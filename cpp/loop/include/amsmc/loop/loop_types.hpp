@@ -46,6 +46,7 @@ enum class FaultCode : int16_t {
   kOverrunStreak = 5,     ///< loop.overrun_fault_streak missed deadlines in a row
   kEstop = 6,             ///< e-stop requested
   kForeignController = 7, ///< another controller instance publishes on this controller's channels
+  kSampleClockJump = 8,   ///< a sample's utime advanced beyond loop.watchdog_timeout_s in one step while RUNNING
 };
 
 const char* to_string(LoopState state);
@@ -62,6 +63,7 @@ struct LoopCounters {
   int64_t foreign_messages = 0;  ///< command_t or status_t of another instance on our channels
   int64_t requests_received = 0; ///< request_t received, every action (stops included)
   int64_t dropped_requests = 0;  ///< ordinary requests dropped, the oldest first, by a full queue (never a stop)
+  int64_t time_gaps = 0;         ///< samples after a gap in time (filters re-seeded, see ControlLoop)
 };
 
 struct Command {
