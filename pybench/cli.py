@@ -145,6 +145,16 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     return campaign_main(args)
 
 
+def _cmd_fuzz(args: argparse.Namespace) -> int:
+    from pybench.hil.fuzz import fuzz_main
+
+    if args.packets < 1 or args.hwio_packets < 1 or not args.watchdog > 0:
+        print(f"pybench fuzz: --packets and --hwio-packets must be >= 1 and --watchdog > 0, got {args.packets}, "
+              f"{args.hwio_packets} and {args.watchdog}", file=sys.stderr)
+        return 2
+    return fuzz_main(args)
+
+
 def _cmd_virtual_rig(args: argparse.Namespace) -> int:
     from pybench.hil.virtual_rig import virtual_rig_main
 
@@ -250,6 +260,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="then run the K worst draws of each law through the lcm engine and compare the metrics")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_campaign)
+
+    p = sub.add_parser("fuzz", help="the hostile-input suite: the real controller (and amsmc-hwio) against every "
+                                    "kind of hostile packet, checked against the reaction table")
+    p.add_argument("--target", choices=("controller", "hwio", "both"), default="both",
+                   help="which process (default both)")
+    p.add_argument("--packets", type=int, default=20000, help="hostile packets for the controller (default 20000)")
+    p.add_argument("--hwio-packets", type=int, default=3000, help="hostile packets for amsmc-hwio (default 3000)")
+    p.add_argument("--seed", type=int, default=2028, help="the packets' seed (default 2028)")
+    p.add_argument("--watchdog", type=float, default=5.0,
+                   help="the controller's watchdog, s: long, so that a paused suite is never a trip; the clock-jump "
+                        "rows take it as their threshold (default 5)")
+    p.add_argument("--out", help="write the summary as JSON (e.g. results/fuzz_20000.json)")
+    p.set_defaults(func=_cmd_fuzz)
 
     p = sub.add_parser("virtual-rig", help="serve the simulated rig in real time as a Modbus/TCP remote I/O module")
     from pybench.hil.virtual_rig import add_virtual_rig_arguments

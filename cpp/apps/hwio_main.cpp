@@ -31,6 +31,8 @@ using namespace amsmc;
 // Messages handled at most when a tick is due: the commands of many late periods,
 // few enough to keep the next read on time.
 constexpr int kMaxMessagesPerTick = 64;
+// LCM's queue for command_t (its default is 30).
+constexpr int kCommandQueueCapacity = 4096;
 
 constexpr const char* kUsage = R"(usage: amsmc-hwio --config FILE [options]
 
@@ -218,10 +220,13 @@ int main(int argc, char** argv) {
     void on(const lcm::ReceiveBuffer* rbuf, const std::string&) {
       if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) {
         loop->on_command(msg.u_v, msg.instance_id, msg.sensor_seq);
+      } else {
+        loop->on_undecodable_command();
       }
     }
   } handler{&loop, {}};
-  lcm.subscribe(channels.command, &CommandHandler::on, &handler);
+  // Every command is written or counted, a burst of them too (LCM's default queue is 30).
+  lcm.subscribe(channels.command, &CommandHandler::on, &handler)->setQueueCapacity(kCommandQueueCapacity);
 
   install_stop_signals();
   std::atomic<bool>& stop = stop_requested();
@@ -262,6 +267,8 @@ int main(int argc, char** argv) {
     status.foreign_commands = c.foreign_commands;
     status.foreign_source_id = loop.foreign_source_id();
     status.last_error = loop.last_error();
+    status.undecodable_commands = c.undecodable_commands;
+    status.invalid_commands = c.invalid_commands;
     lcm.publish(status_channel, &status);
   };
 
@@ -296,6 +303,10 @@ int main(int argc, char** argv) {
         // answers in more than a period starves every command, and the watchdog
         // trips on a live source (it did, at 1.5 ms reads on a 1 ms period).
         handle_waiting(lcm, fd, kMaxMessagesPerTick);
+        // One of them may have latched a source (the first command after start or after
+        // a trip) that has not answered the last sample yet: in lockstep that answer
+        // comes first, as every other.
+        if (loop.awaits_answer()) continue;
         break;
       }
       const int64_t left = (awaiting ? std::max(next, published_ns + answer_timeout_ns) : next) - t;
@@ -326,10 +337,12 @@ int main(int argc, char** argv) {
   const HwioCounters& c = loop.counters();
   std::printf(
       "amsmc-hwio: stopped, safe voltage %.3f V written: samples=%lld missed_periods=%lld read_errors=%lld "
-      "write_errors=%lld reconnects=%lld watchdog_trips=%lld commands_written=%lld foreign_commands=%lld\n",
+      "write_errors=%lld reconnects=%lld watchdog_trips=%lld commands_written=%lld foreign_commands=%lld "
+      "undecodable_commands=%lld invalid_commands=%lld\n",
       loop.last_written_v(), static_cast<long long>(c.samples), static_cast<long long>(c.missed_periods),
       static_cast<long long>(c.read_errors), static_cast<long long>(c.write_errors), static_cast<long long>(c.reconnects),
       static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.commands_written),
-      static_cast<long long>(c.foreign_commands));
+      static_cast<long long>(c.foreign_commands), static_cast<long long>(c.undecodable_commands),
+      static_cast<long long>(c.invalid_commands));
   return 0;
 }

@@ -71,6 +71,7 @@ template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {
   v("watchdog_trips", m.watchdog_trips); v("commands_written", m.commands_written);
   v("latched_source_id", m.latched_source_id); v("foreign_fault", m.foreign_fault);
   v("foreign_commands", m.foreign_commands); v("foreign_source_id", m.foreign_source_id); v("last_error", m.last_error);
+  v("undecodable_commands", m.undecodable_commands); v("invalid_commands", m.invalid_commands);
 }
 
 class Filler {

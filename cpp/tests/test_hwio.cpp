@@ -171,6 +171,43 @@ TEST_F(HwioLockstepTest, TheNextReadAwaitsTheLatchedSourcesAnswerToTheLastSample
   EXPECT_EQ(fake_.writes.back(), 0.0);
 }
 
+TEST_F(HwioLockstepTest, AnAnswerToASampleNotYetPublishedAnswersNothing) {
+  SensorSample s;
+  tick(1, s);
+  loop_.on_command(1.0, kSource, 1);
+  tick(2, s);
+  ASSERT_TRUE(loop_.awaits_answer());
+  // A corrupt or hostile sensor_seq: once it stopped every later wait, and the chain ran
+  // on without its controller.
+  loop_.on_command(2.0, kSource, int64_t{1} << 62);
+  EXPECT_TRUE(loop_.awaits_answer()) << "still waiting for sample 2's answer";
+  EXPECT_EQ(fake_.writes.back(), 2.0) << "written all the same: the latched source sent it";
+  loop_.on_command(3.0, kSource, 2);
+  EXPECT_FALSE(loop_.awaits_answer());
+  tick(3, s);
+  EXPECT_TRUE(loop_.awaits_answer()) << "and the next one is awaited again";
+}
+
+TEST_F(HwioLoopTest, NonFiniteCommandsAreCountedAndHugeOnesWrittenAsTheSpansEnd) {
+  SensorSample s;
+  tick(1, s);
+  loop_.on_command(std::nan(""), kSource);
+  loop_.on_command(-INFINITY, kSource);
+  EXPECT_EQ(loop_.counters().invalid_commands, 2);
+  EXPECT_EQ(loop_.counters().commands_written, 2);
+  EXPECT_EQ(loop_.last_written_v(), config_.safe_voltage_v);
+  loop_.on_command(1e308, kSource);
+  EXPECT_EQ(loop_.last_written_v(), config_.valve.to_value(65535)) << "the register holds its top count";
+  loop_.on_command(-1e308, kSource);
+  EXPECT_EQ(loop_.last_written_v(), config_.valve.to_value(0));
+  EXPECT_EQ(loop_.counters().invalid_commands, 2);
+  loop_.on_command(2.5, kSource);
+  EXPECT_EQ(loop_.last_written_v(), config_.valve.to_value(config_.valve.to_count(2.5)));
+  loop_.on_undecodable_command();
+  EXPECT_EQ(loop_.counters().undecodable_commands, 1);
+  EXPECT_EQ(loop_.counters().commands_written, 5);
+}
+
 TEST_F(HwioLockstepTest, NoAnswerWithinTheWatchdogsTimeTripsItAndStopsTheWait) {
   SensorSample s;
   tick(1, s);

@@ -196,5 +196,29 @@ TEST(SepticHermiteValidation, ChecksTheInterpolantAgainstTheLimits) {
   EXPECT_EQ(tr.check_limits(limits).error, KnotError::kAccelerationTooHigh);
 }
 
+TEST(SepticHermiteValidation, RefusesFiniteKnotsWhoseInterpolantOverflows) {
+  // Hostile but finite knots: their interpolant overflows to inf or to NaN. A NaN
+  // passes every comparison with a limit, so it is refused on its own.
+  TrajectoryLimits limits;
+  limits.position_min_m = -0.24;
+  limits.position_max_m = 0.24;
+  SepticHermiteTrajectory tr;
+  int non_finite = 0;
+  for (const double big : {1e308, -1e308, 1.7e308}) {
+    for (int field = 0; field < 3; ++field) {  // v, a, j at the first knot, their opposite at the second
+      std::vector<TrajectoryKnot> knots = {{0.0, 0.0, 0, 0, 0}, {1.0, 0.0, 0, 0, 0}};
+      double* first[] = {&knots[0].v_m_s, &knots[0].a_m_s2, &knots[0].j_m_s3};
+      double* second[] = {&knots[1].v_m_s, &knots[1].a_m_s2, &knots[1].j_m_s3};
+      *first[field] = big;
+      *second[field] = -big;
+      ASSERT_TRUE(tr.assign(knots.data(), 2).ok());
+      const KnotCheck check = tr.check_limits(limits);
+      EXPECT_FALSE(check.ok()) << big << " in field " << field;
+      non_finite += check.error == KnotError::kInterpolantNonFinite;
+    }
+  }
+  EXPECT_GT(non_finite, 0) << "some of them overflow to NaN: the check that catches them can fail";
+}
+
 }  // namespace
 }  // namespace amsmc

@@ -112,6 +112,8 @@ ForeignSourceWatch::ForeignSourceWatch(lcm::LCM& lcm, const Channels& channels, 
     : lcm_(lcm), own_id_(own_id), on_foreign_(std::move(on_foreign)) {
   subscriptions_[0] = lcm_.subscribe(channels.command, &ForeignSourceWatch::on_command, this);
   subscriptions_[1] = lcm_.subscribe(channels.status, &ForeignSourceWatch::on_status, this);
+  // Every foreign message is counted, a burst of them too (LCM's default queue is 30).
+  for (lcm::Subscription* s : subscriptions_) s->setQueueCapacity(kQueueCapacity);
 }
 
 ForeignSourceWatch::~ForeignSourceWatch() {
@@ -150,6 +152,8 @@ ControllerInputs::ControllerInputs(lcm::LCM& lcm, const Channels& channels, Hand
   // A stop must never be lost in LCM's own queue (30 by default) behind a flood of
   // requests: they are handled in microseconds, so a deep queue costs no latency.
   subscriptions_[1]->setQueueCapacity(kRequestQueueCapacity);
+  // Nor a refused trajectory uncounted (each is 10 kB: at most 10 MB wait).
+  subscriptions_[2]->setQueueCapacity(kTrajectoryQueueCapacity);
 }
 
 ControllerInputs::~ControllerInputs() {

@@ -56,6 +56,9 @@ void KnotCheck::describe(char* buf, std::size_t size) const {
       std::snprintf(buf, size, "first knot is %.9g m from the current position, more than the tolerance %.9g m",
                     value, limit);
       break;
+    case KnotError::kInterpolantNonFinite:
+      std::snprintf(buf, size, "interval %d: the interpolant is not finite (its knots overflow it)", index);
+      break;
   }
 }
 
@@ -203,6 +206,11 @@ KnotCheck SepticHermiteTrajectory::check_limits(const TrajectoryLimits& limits, 
         r = evaluate_segment(i, t);
       }
       check.index = i;
+      // A NaN passes every comparison below: it is refused on its own.
+      if (!r.head<3>().allFinite()) {
+        check.error = KnotError::kInterpolantNonFinite;
+        return check;
+      }
       if (r(0) < limits.position_min_m || r(0) > limits.position_max_m) {
         check.error = KnotError::kPositionOutOfStroke;
         check.value = r(0);

@@ -7,7 +7,7 @@
 namespace amsmc {
 
 HwioLoop::HwioLoop(const HwioConfig& config, IoBackend& backend)
-    : config_(config), backend_(backend), last_written_v_(config.safe_voltage_v) {}
+    : config_(config), backend_(backend), last_written_v_(config.valve.to_value(config.valve.to_count(config.safe_voltage_v))) {}
 
 bool HwioLoop::write(double u_v) {
   if (!backend_.write_valve(u_v)) {
@@ -15,7 +15,7 @@ bool HwioLoop::write(double u_v) {
     state_changed_ = true;
     return false;
   }
-  last_written_v_ = u_v;
+  last_written_v_ = config_.valve.to_value(config_.valve.to_count(u_v));
   return true;
 }
 
@@ -93,14 +93,18 @@ void HwioLoop::on_command(double u_v, int64_t source_id, int64_t sensor_seq) {
   }
   periods_without_command_ = 0;  // the latched source is alive
   if (foreign_fault_) return;    // held at the safe voltage until it is gone
-  if (!std::isfinite(u_v)) u_v = config_.safe_voltage_v;  // never write garbage to a valve
+  if (!std::isfinite(u_v)) {  // never write garbage to a valve
+    u_v = config_.safe_voltage_v;
+    ++counters_.invalid_commands;
+  }
   if (watchdog_active_) {
     watchdog_active_ = false;
     state_changed_ = true;
   }
   if (write(u_v)) {
     ++counters_.commands_written;
-    answered_seq_ = std::max(answered_seq_, sensor_seq);
+    // An answer to a sample not yet published (a corrupt or hostile sensor_seq) answers nothing.
+    if (sensor_seq <= seq_) answered_seq_ = std::max(answered_seq_, sensor_seq);
   }
 }
 

@@ -46,6 +46,7 @@ bool peek_instance_id(const void* data, std::size_t size, int64_t fingerprint, i
 /// back to the sender) and are ignored.
 class ForeignSourceWatch {
  public:
+  static constexpr int kQueueCapacity = 4096;  ///< LCM's queue per channel (its default is 30)
   ForeignSourceWatch(lcm::LCM& lcm, const Channels& channels, int64_t own_id,
                      std::function<void(int64_t instance_id)> on_foreign);
   ~ForeignSourceWatch();
@@ -65,10 +66,12 @@ class ForeignSourceWatch {
 
 /// Receives the controller's inputs; each handler gets the decoded plain struct.
 /// LCM queues at most kRequestQueueCapacity request_t for the handler (LCM's
-/// default is 30), so that a flood of requests does not crowd out a stop.
+/// default is 30), so that a flood of requests does not crowd out a stop, and
+/// kTrajectoryQueueCapacity trajectory_t; sensor_t only the newest 4.
 class ControllerInputs {
  public:
   static constexpr int kRequestQueueCapacity = 65536;
+  static constexpr int kTrajectoryQueueCapacity = 1024;
   struct Handlers {
     std::function<void(const SensorSample&)> sensor;
     std::function<void(const Request&)> request;

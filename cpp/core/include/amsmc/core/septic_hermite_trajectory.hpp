@@ -52,6 +52,7 @@ enum class KnotError : int {
   kVelocityTooHigh,
   kAccelerationTooHigh,
   kFirstKnotFarFromStart,
+  kInterpolantNonFinite,  ///< finite knots whose interpolant overflows (e.g. a jerk of 1e308)
 };
 
 struct KnotCheck {

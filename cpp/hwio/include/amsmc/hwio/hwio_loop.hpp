@@ -5,7 +5,11 @@
 //  1. Every sample period, on_tick() reads the inputs once and returns a
 //     sensor sample (seq + 1 per sample; utime = the driver's monotonic time,
 //     or on the sample clock with sampling.clock = "lockstep", see 7).
-//  2. on_command() writes the valve voltage at once, on receipt.
+//  2. on_command() writes the valve voltage at once, on receipt; a non-finite
+//     one is written as the safe voltage (counted, invalid_commands), a finite
+//     one beyond the output's span as its nearest end (the register's count is
+//     clamped to 0..65535). A command_t that does not decode is counted
+//     (on_undecodable_command) and ignored.
 //  3. Command watchdog: after watchdog.command_timeout_periods periods with no
 //     command, the safe voltage is written (once) and reported; the next
 //     command ends it.
@@ -24,7 +28,7 @@
 //     samples are stamped first utime + (seq - 1) * period_s, and while
 //     awaits_answer() the app holds the next read back until the latched
 //     source's command answering the last sample (its sensor_seq) has been
-//     written. If none comes within the command watchdog's time (at least
+//     written; a sensor_seq beyond the last sample published answers nothing. If none comes within the command watchdog's time (at least
 //     kLockstepMinAnswerWaitS of wall time), the app calls on_answer_timeout(),
 //     which trips the watchdog as 3 does; with the
 //     watchdog tripped, or no source latched, nothing is awaited.
@@ -47,6 +51,8 @@ struct HwioCounters {
   int64_t watchdog_trips = 0;
   int64_t commands_written = 0;
   int64_t foreign_commands = 0;  ///< commands from another source than the latched one
+  int64_t undecodable_commands = 0;  ///< packets on the command channel that do not decode as command_t
+  int64_t invalid_commands = 0;      ///< commands with a non-finite voltage: the safe voltage was written
 };
 
 class HwioLoop {
@@ -59,6 +65,8 @@ class HwioLoop {
   /// A command_t from controller `source_id` arrived, answering sample
   /// `sensor_seq` (-1: not known): write it (see 6 for other sources).
   void on_command(double u_v, int64_t source_id, int64_t sensor_seq = -1);
+  /// A packet on the command channel that does not decode: counted, nothing written.
+  void on_undecodable_command() { ++counters_.undecodable_commands; }
   /// Lockstep (7): whether the next read must wait for the answer to the last sample.
   [[nodiscard]] bool awaits_answer() const;
   /// Lockstep (7): no answer came within the command watchdog's time: trip it.
@@ -71,6 +79,7 @@ class HwioLoop {
   [[nodiscard]] int64_t latched_source_id() const { return latched_source_; }
   [[nodiscard]] bool foreign_fault() const { return foreign_fault_; }
   [[nodiscard]] int64_t foreign_source_id() const { return foreign_source_; }
+  /// The voltage the valve's register holds since the last write (its count's value).
   [[nodiscard]] double last_written_v() const { return last_written_v_; }
   [[nodiscard]] const HwioCounters& counters() const { return counters_; }
   [[nodiscard]] const std::string& last_error() const { return backend_.last_error(); }
