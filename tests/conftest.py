@@ -35,6 +35,20 @@ def repo_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
+def controller_file() -> Path:
+    """config/reference_controller.toml (the shipped controller)."""
+    return REPO / "config" / "reference_controller.toml"
+
+
+@pytest.fixture(scope="session")
+def rig():
+    """config/reference_rig.toml, loaded."""
+    from pybench.rig.rig_config import load_rig_config
+
+    return load_rig_config(REPO / "config" / "reference_rig.toml")
+
+
+@pytest.fixture(scope="session")
 def robustness_campaign():
     """campaigns/robustness.toml, loaded: its draws are what the estimator tests run."""
     from pybench.campaign.campaigns import load_campaign

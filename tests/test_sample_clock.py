@@ -21,19 +21,8 @@ import pytest
 from pybench.hil.lcm_link import Channels, LockstepLink, free_udpm_url
 from pybench.hil.lockstep_plant import LockstepPlant, T0_US
 from pybench.hil.processes import ControllerProcess
-from pybench.rig.rig_config import load_rig_config
 
 CLOCK_JUMP = 8
-
-
-@pytest.fixture
-def controller_file(repo_dir):
-    return repo_dir / "config" / "reference_controller.toml"
-
-
-@pytest.fixture
-def rig(repo_dir):
-    return load_rig_config(repo_dir / "config" / "reference_rig.toml")
 
 
 def scripted(k: int) -> dict:

@@ -17,20 +17,12 @@ from __future__ import annotations
 import random
 import time
 
-import pytest
-
 from pybench.hil.lcm_link import LockstepLink, free_udpm_url
-from pybench.hil.lockstep_plant import LockstepPlant, T0_US
+from pybench.hil.lockstep_plant import LockstepPlant
 from pybench.hil.processes import ControllerProcess
-from pybench.rig.rig_config import load_rig_config
 
 ESTOP_CODE = 6
 RECV_BUF = 16 * 1024 * 1024
-
-
-@pytest.fixture
-def rig(repo_dir):
-    return load_rig_config(repo_dir / "config" / "reference_rig.toml")
 
 
 def flood(link: LockstepLink, seed: int, n_before: int = 500, n_after: int = 500, first_seq: int = 1000) -> int:
@@ -84,27 +76,14 @@ def test_a_flood_around_an_estop_ends_in_fault_at_the_next_tick_with_the_interna
                            ["--clock", "internal", "--watchdog-timeout", "2"]), LockstepLink(url) as link:
         types = link.types
         plant = LockstepPlant(rig, link)
-        msg = types.sensor_t()
         every_command = []  # LockstepLink keeps one per sensor seq; ticks repeat them
         link.lc.subscribe(link.channels.command, lambda _c, data: every_command.append(
             types.command_t.decode(data))).set_queue_capacity(1_000_000)
-
-        def publish_sample() -> None:
-            plant.seq += 1
-            msg.utime, msg.seq = T0_US + 1000 * plant.seq, plant.seq
-            s = plant.sample
-            msg.position_m, msg.velocity_m_s = s.position_m, s.velocity_m_s
-            msg.pressure_p_pa, msg.pressure_n_pa = s.pressure_p_pa, s.pressure_n_pa
-            link.lc.publish(link.channels.sensor, msg.encode())
-            link.pump_until(lambda: link.statuses and link.statuses[-1].sensor_seq == plant.seq, 5,
-                            f"a step on sample {plant.seq}")
-            _, plant.sample = plant.sim.advance(link.statuses[-1].u_v, 1e-3)
-
         for _ in range(20):
-            publish_sample()
+            plant.tick_step()
         link.request(types.request_t.ENABLE)
         for _ in range(20):
-            publish_sample()
+            plant.tick_step()
         base = link.statuses[-1].requests_received
         assert link.statuses[-1].state == types.status_t.RUNNING, link.statuses[-1].reason
         first = len(link.statuses)
@@ -130,6 +109,6 @@ def test_a_flood_around_an_estop_ends_in_fault_at_the_next_tick_with_the_interna
         after_fault = [c for c in every_command if c.seq >= first_fault.seq]
         assert after_fault and all(c.u_v == 0.0 for c in after_fault), "nothing but the safe command after the stop"
         # The stop held until a sample was answered; now a reset works again.
-        publish_sample()
+        plant.tick_step()
         link.request(types.request_t.RESET)
         link.pump_until(lambda: link.statuses[-1].state == types.status_t.IDLE, 5, "the reset")

@@ -59,6 +59,24 @@ class LockstepPlant:
         _, self.sample = self.sim.advance(cmd.u_v, 1e-6 * self.period_us)
         return cmd
 
+    def send(self) -> None:
+        """Publish the next sample and return at once (a controller on its own clock answers when it ticks)."""
+        self.seq += 1
+        msg = self.link.types.sensor_t()
+        msg.utime, msg.seq = self.utime(self.seq), self.seq
+        for name, value in self.values().items():
+            setattr(msg, name, value)
+        self.link.lc.publish(self.link.channels.sensor, msg.encode())
+
+    def tick_step(self, timeout_s: float = 5.0) -> None:
+        """Internal clock: send the next sample, wait for the first status that stepped on it,
+        and apply that step's command for one period."""
+        self.send()
+        link = self.link
+        link.pump_until(lambda: link.statuses and link.statuses[-1].sensor_seq == self.seq, timeout_s,
+                        f"a step on sample {self.seq}")
+        _, self.sample = self.sim.advance(link.statuses[-1].u_v, 1e-6 * self.period_us)
+
     def run(self, n: int) -> None:
         for _ in range(n):
             self.step()
