@@ -49,7 +49,7 @@ target_link_libraries(amsmc-offline PRIVATE amsmc_config amsmc_warnings)
 
 find_package(benchmark REQUIRED)
 add_executable(amsmc-bench-core bench/bench_control_step.cpp)
-target_link_libraries(amsmc-bench-core PRIVATE amsmc_config benchmark::benchmark amsmc_warnings)
+target_link_libraries(amsmc-bench-core PRIVATE amsmc_loop benchmark::benchmark amsmc_warnings)
 target_compile_definitions(amsmc-bench-core PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 if(BUILD_TESTING)

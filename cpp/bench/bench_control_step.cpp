@@ -6,15 +6,26 @@
 // of medians of one run; amsmc_dead_time_capped is AMSMC's step with the
 // dead-time estimate's bandwidth set, so that its caps are computed.
 //
-// Besides Google Benchmark's table it prints one line per law,
-//   bench: <law>_step_median <value> us
-// the median over repetitions (ARCHITECTURE.md, "Benchmarks").
+// The loop's own step (ControlLoop::on_sensor: the stop latch polled and the
+// dt bound checked on every sample, with the filters, the estimators and the
+// status around AMSMC's step) runs in the same binary: amsmc_loop on 1 ms
+// samples, amsmc_loop_gap on samples 20 ms apart (every one a gap: re-seeded,
+// one nominal period), and the latch on its own (stop_latch_poll: nothing
+// latched; stop_latch_honour: a DISABLE latched and honoured each time).
+//
+// Besides Google Benchmark's table it prints one line per benchmark,
+//   bench: <name>_step_median <value> us
+// the median over repetitions, and the loop's step over AMSMC's law step of
+// the same run.
 
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -22,6 +33,7 @@
 #include "amsmc/core/dead_time_estimator.hpp"
 #include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
+#include "amsmc/loop/control_loop.hpp"
 
 #ifndef AMSMC_SOURCE_DIR
 #error "AMSMC_SOURCE_DIR must point at the repository"
@@ -113,6 +125,71 @@ void inertia_update(benchmark::State& state) {
   }
 }
 
+// The loop on the paper-like trajectory, RUNNING, a sample every `sample_dt_us`
+// (the carriage 0.1 mm off the reference, constant pressures); the trajectory is
+// sent again, untimed, before its end.
+void loop_step(benchmark::State& state, int64_t sample_dt_us) {
+  const amsmc::ProcessConfig config =
+      amsmc::load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  amsmc::ControlLoop loop(config.controller, config.loop);
+  const auto knots =
+      amsmc::load_trajectory_knots(std::string(AMSMC_SOURCE_DIR) + "/config/trajectories/paper_like.toml");
+  const amsmc::SepticHermiteTrajectory& reference = paper_trajectory();
+  auto request = std::make_unique<amsmc::TrajectoryRequest>();
+  request->num_knots = static_cast<int32_t>(knots.size());
+  std::copy(knots.begin(), knots.end(), request->knots.begin());
+  amsmc::SensorSample s;
+  s.velocity_m_s = std::numeric_limits<double>::quiet_NaN();
+  s.pressure_p_pa = 4.0e5;
+  s.pressure_n_pa = 4.3e5;
+  int64_t k = 0, since_start = 0;
+  auto next = [&] {
+    ++k;
+    s.seq = k;
+    s.utime_us = 1000000 + sample_dt_us * k;
+    s.position_m = reference.evaluate(1e-3 * static_cast<double>(since_start++))(0) + 1.0e-4;
+    return loop.on_sensor(s, s.utime_us);
+  };
+  next();
+  loop.on_request({0, 1, static_cast<int8_t>(amsmc::RequestAction::kEnable)});
+  next();
+  auto restart = [&] {
+    request->seq = k;
+    since_start = 0;
+    if (!loop.on_trajectory(*request)) state.SkipWithError(loop.status().reason.data());
+  };
+  restart();
+  for (auto _ : state) {
+    if (since_start >= 9000) {
+      state.PauseTiming();
+      restart();
+      state.ResumeTiming();
+    }
+    benchmark::DoNotOptimize(next().u_v);
+  }
+  if (loop.state() != amsmc::LoopState::kRunning) state.SkipWithError(loop.status().reason.data());
+  state.counters["time_gaps_per_step"] =
+      static_cast<double>(loop.status().counters.time_gaps) / static_cast<double>(state.iterations());
+}
+
+void stop_latch_poll(benchmark::State& state) {
+  const amsmc::ProcessConfig config =
+      amsmc::load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  amsmc::ControlLoop loop(config.controller, config.loop);
+  for (auto _ : state) loop.honour_stops();
+}
+
+void stop_latch_honour(benchmark::State& state) {
+  const amsmc::ProcessConfig config =
+      amsmc::load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  amsmc::ControlLoop loop(config.controller, config.loop);
+  const amsmc::Request disable{0, 1, static_cast<int8_t>(amsmc::RequestAction::kDisable)};
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(loop.latch_request(disable));
+    loop.honour_stops();
+  }
+}
+
 class BenchLineReporter : public benchmark::ConsoleReporter {
  public:
   BenchLineReporter() : ConsoleReporter(OO_Tabular) {}
@@ -127,15 +204,22 @@ class BenchLineReporter : public benchmark::ConsoleReporter {
       char line[160];
       std::snprintf(line, sizeof line, "bench: %s_step_median %.4f us", name.c_str(), us);
       lines_.emplace_back(line);
+      medians_us_[name] = us;
     }
   }
   void Finalize() override {
     ConsoleReporter::Finalize();
     for (const std::string& line : lines_) std::printf("%s\n", line.c_str());
+    for (const char* loop_name : {"amsmc_loop", "amsmc_loop_gap"}) {
+      if (medians_us_.count(loop_name) != 0 && medians_us_.count("amsmc") != 0) {
+        std::printf("bench: %s_over_amsmc_step_ratio %.2f x\n", loop_name, medians_us_[loop_name] / medians_us_["amsmc"]);
+      }
+    }
   }
 
  private:
   std::vector<std::string> lines_;
+  std::map<std::string, double> medians_us_;
 };
 
 }  // namespace
@@ -154,6 +238,10 @@ int main(int argc, char** argv) {
   benchmark::RegisterBenchmark("amsmc_msd", msd_amsmc_step)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("dead_time_estimator", dead_time_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("inertia_estimator", inertia_update)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("amsmc_loop", loop_step, int64_t{1000})->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("amsmc_loop_gap", loop_step, int64_t{20000})->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("stop_latch_poll", stop_latch_poll)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("stop_latch_honour", stop_latch_honour)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::Initialize(&argc, argv);
   BenchLineReporter reporter;
   benchmark::RunSpecifiedBenchmarks(&reporter);

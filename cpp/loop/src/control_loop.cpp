@@ -10,7 +10,7 @@ namespace amsmc {
 namespace {
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
-/// b - a in microseconds, as a double: defined for any two int64 (no overflow).
+/// now - since in microseconds, as a double: defined for any two int64 (no overflow).
 double elapsed_us(int64_t since, int64_t now) { return static_cast<double>(now) - static_cast<double>(since); }
 
 /// counter += n, held at INT64_MAX instead of overflowing (a hostile seq can ask for 2^63).
