@@ -227,19 +227,24 @@ def test_a_flood_of_ordinary_requests_drops_the_oldest_and_keeps_the_newest_inte
 
 
 def test_the_drivers_modbus_link_lost_mid_move_holds_the_safe_voltage_until_reset(controller_file, build_dir,
-                                                                                   repo_dir):
+                                                                                   repo_dir, tmp_path):
     """Controller, driver and virtual rig in lockstep; mid-move the virtual rig is killed.
     The driver says the link is down and publishes no sample; the controller faults on
     its watchdog and commands 0 V; the rig comes back on the same port: the driver
     writes the safe voltage first, and the register holds 0 V, read after read, for as
-    long as the controller is in FAULT."""
+    long as the controller is in FAULT. The driver's Modbus time-out is 1 s here: the
+    killed server resets the connection (the read fails at once), and a loaded machine
+    slowing the virtual rig (Python) must not drop the link before the kill."""
     port, url = free_tcp_port(), free_udpm_url()
     types = import_lcmtypes()
+    hwio_config = tmp_path / "hwio.toml"
+    text = (repo_dir / "config" / "hwio_virtual_rig.toml").read_text()
+    assert "response_timeout_s = 0.02" in text
+    hwio_config.write_text(text.replace("response_timeout_s = 0.02", "response_timeout_s = 1.0"))
     rig_proc = VirtualRigProcess(port, lockstep=True).start()
     try:
-        with ControllerProcess(controller_file, url, ["--watchdog-timeout", "0.5", "--no-mlock"],
-                               realtime=True), HwioProcess(port, url, rt_priority=70, lockstep=True), \
-                LockstepLink(url) as link:
+        with ControllerProcess(controller_file, url, ["--watchdog-timeout", "0.5", "--no-mlock"], realtime=True), \
+                HwioProcess(port, url, rt_priority=70, lockstep=True, config=hwio_config), LockstepLink(url) as link:
             hwio = {}
             link.lc.subscribe("AMSMC_HWIO_STATUS", lambda c, d: hwio.__setitem__("last", types.hwio_status_t.decode(d)))
             commands = Commands(link)
@@ -253,7 +258,7 @@ def test_the_drivers_modbus_link_lost_mid_move_holds_the_safe_voltage_until_rese
             link.pump_until(lambda: link.statuses[-1].trajectory_seq == 1, 5, "the move")
             start_us = link.statuses[-1].utime
             link.pump_until(lambda: link.statuses[-1].utime > start_us + 400_000, 20, "mid-move (simulation time)")
-            assert link.statuses[-1].state == types.status_t.RUNNING
+            assert link.statuses[-1].state == types.status_t.RUNNING, link.statuses[-1].reason
             assert any(abs(c.u_v) > 0.05 for c in commands.items[-100:]), "the valve was driven"
             rig_proc.proc.kill()
             link.pump_until(lambda: "last" in hwio and hwio["last"].connected == 0, 5, "the link down")
@@ -269,9 +274,7 @@ def test_the_drivers_modbus_link_lost_mid_move_holds_the_safe_voltage_until_rese
             rig_proc = VirtualRigProcess(port, seed=2, lockstep=True).start()
             link.pump_until(lambda: hwio["last"].connected == 1, 10, "the driver to reconnect")
             link.pump_until(lambda: link.statuses[-1].sensor_seq > seq_down + 20, 10, "samples again")
-            # At least once: the new rig's first reads may outlast the 20 ms time-out (its
-            # process is just up), which drops the link again, and it reconnects again.
-            assert hwio["last"].reconnects >= 1 and hwio["last"].last_u_v == 0.0
+            assert hwio["last"].reconnects == 1 and hwio["last"].last_u_v == 0.0
             counts = [valve_count(port) for _ in range(20)]
             link.pump(0.05)
             assert counts == [SAFE_COUNT] * 20, counts

@@ -84,7 +84,8 @@ def test_a_jump_beyond_the_watchdog_faults_with_its_own_code(controller_file, bu
         status = plant.last_status()
         assert cmd.u_v == 0.0 and cmd.sensor_seq == plant.seq
         assert status.state == link.types.status_t.FAULT and status.fault_code == CLOCK_JUMP, status.reason
-        assert f"utime jumped {jump_us + 1000} us" in status.reason  # the jump and the period and "beyond the watchdog's 500.0 ms" in status.reason
+        assert f"utime jumped {jump_us + 1000} us" in status.reason, status.reason  # the jump and the period
+        assert "beyond the watchdog's 500.0 ms" in status.reason, status.reason
         assert status.time_gaps == 1 and status.rejected_samples == 0
         plant.run(5)  # latched; the clock goes on from there, in order
         assert all(c.u_v == 0.0 for c in plant.commands[-5:])

@@ -97,7 +97,8 @@ def trajectory_verdict(knots, num_knots: int, position_m: float, lim: Controller
         return None
     for (t0, y0, *_), (t1, y1, *_) in zip(knots, knots[1:]):
         dy, dt = abs(y1 - y0), t1 - t0
-        if SMOOTHSTEP_V * dy / dt > 0.98 * lim.velocity_max_m_s or SMOOTHSTEP_A * dy / dt ** 2 > 0.98 * lim.acceleration_max_m_s2:
+        if (SMOOTHSTEP_V * dy / dt > 0.98 * lim.velocity_max_m_s
+                or SMOOTHSTEP_A * dy / dt ** 2 > 0.98 * lim.acceleration_max_m_s2):
             return None
     return True
 
