@@ -77,7 +77,7 @@ def test_a_one_second_gap_gives_the_nominal_command_and_is_counted(controller_fi
 @pytest.mark.parametrize("jump_us", [1_000_000, 3600 * 1_000_000, 1 << 62], ids=["1s", "1h", "2^62us"])
 def test_a_jump_beyond_the_watchdog_faults_with_its_own_code(controller_file, build_dir, rig, jump_us):
     url = free_udpm_url()
-    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "0.5"]), LockstepLink(url) as link:
+    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "1.0"]), LockstepLink(url) as link:
         plant = LockstepPlant(rig, link).run_enabled(10, 10)
         plant.offset_us = jump_us
         cmd = plant.step()
@@ -85,7 +85,7 @@ def test_a_jump_beyond_the_watchdog_faults_with_its_own_code(controller_file, bu
         assert cmd.u_v == 0.0 and cmd.sensor_seq == plant.seq
         assert status.state == link.types.status_t.FAULT and status.fault_code == CLOCK_JUMP, status.reason
         assert f"utime jumped {jump_us + 1000} us" in status.reason, status.reason  # the jump and the period
-        assert "beyond the watchdog's 500.0 ms" in status.reason, status.reason
+        assert "beyond the watchdog's 1000.0 ms" in status.reason, status.reason
         assert status.time_gaps == 1 and status.rejected_samples == 0
         plant.run(5)  # latched; the clock goes on from there, in order
         assert all(c.u_v == 0.0 for c in plant.commands[-5:])
@@ -94,7 +94,7 @@ def test_a_jump_beyond_the_watchdog_faults_with_its_own_code(controller_file, bu
 
 def test_a_gap_within_the_watchdog_keeps_running_and_a_small_late_sample_is_no_gap(controller_file, build_dir, rig):
     url = free_udpm_url()
-    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "0.5"]), LockstepLink(url) as link:
+    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "1.0"]), LockstepLink(url) as link:
         plant = LockstepPlant(rig, link).run_enabled(10, 10)
         plant.offset_us += 9000  # 10 periods: the bound itself, no gap
         plant.step()
@@ -111,7 +111,7 @@ def test_a_gap_within_the_watchdog_keeps_running_and_a_small_late_sample_is_no_g
 def test_a_utime_that_goes_back_or_repeats_is_refused_and_answered_with_the_previous_command(
         controller_file, build_dir, rig):
     url = free_udpm_url()
-    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "0.5"]), LockstepLink(url) as link:
+    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "1.0"]), LockstepLink(url) as link:
         plant = LockstepPlant(rig, link).run_enabled(10, 0)
         previous = plant.step()
         last_utime = plant.utime(plant.seq)
