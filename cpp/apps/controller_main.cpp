@@ -9,6 +9,10 @@
 //   internal absolute CLOCK_MONOTONIC deadlines (clock_nanosleep TIMER_ABSTIME)
 //            in the real-time thread, on the newest sample; a receive thread
 //            hands samples, requests and trajectories over lock-free queues.
+// In both, a stop (ESTOP, DISABLE) bypasses every queue: the receiving thread
+// latches it in the loop at once (ControlLoop::latch_request, lock-free), and
+// the next step honours it, whether a new sample came or not. The ordinary
+// requests' queue drops its oldest request when full, and counts it.
 // status_t goes through a queue to a publisher thread, so that publishing it
 // never blocks the loop. On SIGINT or SIGTERM the process publishes the safe
 // command, prints a one-line summary of its counters, and exits 0.
@@ -31,6 +35,7 @@
 #include "amsmc/bridge/lcm_bridge.hpp"
 #include "command_line.hpp"
 #include "amsmc/loop/control_loop.hpp"
+#include "amsmc/loop/evicting_queue.hpp"
 #include "amsmc/loop/instance_id.hpp"
 #include "amsmc/loop/realtime.hpp"
 #include "amsmc/loop/spsc_queue.hpp"
@@ -53,6 +58,9 @@ below also exists in the TOML config (key in brackets); the command line wins.
                          internal: own CLOCK_MONOTONIC deadlines, newest sample   [loop.clock]
   --period S             internal-clock period in seconds (default 0.001)   [loop.period_s]
   --watchdog-timeout S   FAULT when RUNNING and no valid sample for S seconds   [loop.watchdog_timeout_s]
+  --max-dt-periods N     a sample whose utime advances more than N periods is a gap: the laws
+                         integrate one period, the filters are re-seeded; beyond the watchdog's
+                         time, FAULT (fault_code 8)   [loop.max_dt_periods, default 10]
   --startup-listen S     listen S seconds before ready; another controller heard: exit 5 (0 = off)
                          [lcm.startup_listen_s, default 0.2]
   --rt-priority N        SCHED_FIFO priority 1..99, 0 = do not change   [realtime.priority]
@@ -64,6 +72,10 @@ below also exists in the TOML config (key in brackets); the command line wins.
 Exit codes: 0 after SIGINT/SIGTERM, 2 on a bad command line or config,
 3 when --require-rt and a real-time set-up failed, 4 when LCM cannot start,
 5 when another controller already publishes on the same URL and channels.
+
+A sample whose utime goes back or repeats is refused (the previous command
+answers it); one that jumps ahead beyond --max-dt-periods periods is a gap, and
+beyond --watchdog-timeout a FAULT while RUNNING (fault_code 8).
 
 Every command_t and status_t carries this process's instance id (64 random
 bits drawn at start). A command_t or status_t of another instance on these
@@ -116,6 +128,8 @@ ProcessConfig parse_command_line(int argc, char** argv) {
       p.loop.period_s = kCli.number(a, value());
     } else if (a == "--watchdog-timeout") {
       p.loop.watchdog_timeout_s = kCli.number(a, value());
+    } else if (a == "--max-dt-periods") {
+      p.loop.max_dt_periods = kCli.number(a, value());
     } else if (a == "--startup-listen") {
       p.lcm.startup_listen_s = kCli.number(a, value());
     } else if (a == "--rt-priority") {
@@ -255,12 +269,14 @@ void print_summary(const ControlLoop& loop, int64_t steps, int64_t drops) {
   std::printf(
       "amsmc-controller: stopped in %s after %lld steps: missed_deadlines=%lld stale_samples=%lld "
       "rejected_samples=%lld decode_failures=%lld sequence_gaps=%lld watchdog_trips=%lld "
-      "rejected_trajectories=%lld foreign_messages=%lld status_drops=%lld\n",
+      "rejected_trajectories=%lld foreign_messages=%lld requests_received=%lld dropped_requests=%lld "
+      "status_drops=%lld\n",
       to_string(loop.state()), static_cast<long long>(steps), static_cast<long long>(c.missed_deadlines),
       static_cast<long long>(c.stale_samples), static_cast<long long>(c.rejected_samples),
       static_cast<long long>(c.decode_failures), static_cast<long long>(c.sequence_gaps),
       static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.rejected_trajectories),
-      static_cast<long long>(c.foreign_messages), static_cast<long long>(drops));
+      static_cast<long long>(c.foreign_messages), static_cast<long long>(c.requests_received),
+      static_cast<long long>(c.dropped_requests), static_cast<long long>(drops));
   std::fflush(stdout);
 }
 
@@ -367,7 +383,7 @@ int main(int argc, char** argv) {
       int64_t receipt_us;
     };
     auto samples = std::make_unique<SpscQueue<Stamped, 64>>();
-    auto requests = std::make_unique<SpscQueue<Request, 16>>();
+    auto requests = std::make_unique<EvictingQueue<Request, 16>>();
     auto trajectories = std::make_unique<SpscQueue<TrajectoryRequest, 4>>();
     std::atomic<int64_t> decode_failures{0}, dropped_inputs{0};
     std::thread receiver;
@@ -377,7 +393,7 @@ int main(int argc, char** argv) {
            if (!samples->try_push({s, monotonic_us()})) dropped_inputs.fetch_add(1);
          },
          [&](const Request& r) {
-           if (!requests->try_push(r)) dropped_inputs.fetch_add(1);
+           if (!loop->latch_request(r)) requests->push(r);  // a stop is latched, never queued
          },
          [&](const TrajectoryRequest& t) {
            if (!trajectories->try_push(t)) dropped_inputs.fetch_add(1);
@@ -408,6 +424,7 @@ int main(int argc, char** argv) {
     add_ns(next, period_ns);
     int64_t seen_decode_failures = 0;
     int64_t seen_foreign = 0;
+    int64_t seen_dropped_requests = 0;
     Stamped stamped{};
     Request request{};
     auto trajectory = std::make_unique<TrajectoryRequest>();
@@ -423,7 +440,11 @@ int main(int argc, char** argv) {
       add_ns(next, (missed + 1) * period_ns);
 
       const int64_t started = monotonic_us();
-      while (requests->try_pop(request)) loop->on_request(request);
+      loop->honour_stops();  // first: nothing queued is applied before a stop that came with it
+      for (const int64_t dropped = requests->evictions(); seen_dropped_requests < dropped; ++seen_dropped_requests) {
+        loop->on_dropped_request();
+      }
+      while (requests->try_pop(request)) loop->on_queued_request(request);
       while (trajectories->try_pop(*trajectory)) loop->on_trajectory(*trajectory);
       for (const int64_t failures = decode_failures.load(); seen_decode_failures < failures; ++seen_decode_failures) {
         loop->on_decode_failure();

@@ -60,6 +60,8 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("foreign_instance_id", m.foreign_instance_id); v("rt_memory_locked", m.rt_memory_locked);
   v("rt_priority", m.rt_priority); v("rt_cpu", m.rt_cpu); v("status_drops", m.status_drops);
   v("fault_code", m.fault_code); v("reason", m.reason);
+  v("requests_received", m.requests_received); v("dropped_requests", m.dropped_requests);
+  v("time_gaps", m.time_gaps);
 }
 
 template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {
@@ -69,6 +71,7 @@ template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {
   v("watchdog_trips", m.watchdog_trips); v("commands_written", m.commands_written);
   v("latched_source_id", m.latched_source_id); v("foreign_fault", m.foreign_fault);
   v("foreign_commands", m.foreign_commands); v("foreign_source_id", m.foreign_source_id); v("last_error", m.last_error);
+  v("undecodable_commands", m.undecodable_commands); v("invalid_commands", m.invalid_commands);
 }
 
 class Filler {

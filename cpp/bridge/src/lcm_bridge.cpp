@@ -83,6 +83,9 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.status_drops = s.status_drops;
   m.fault_code = static_cast<int16_t>(s.fault_code);
   m.reason.assign(s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
+  m.requests_received = s.counters.requests_received;
+  m.dropped_requests = s.counters.dropped_requests;
+  m.time_gaps = s.counters.time_gaps;
 }
 
 namespace {
@@ -109,6 +112,8 @@ ForeignSourceWatch::ForeignSourceWatch(lcm::LCM& lcm, const Channels& channels, 
     : lcm_(lcm), own_id_(own_id), on_foreign_(std::move(on_foreign)) {
   subscriptions_[0] = lcm_.subscribe(channels.command, &ForeignSourceWatch::on_command, this);
   subscriptions_[1] = lcm_.subscribe(channels.status, &ForeignSourceWatch::on_status, this);
+  // Every foreign message is counted, a burst of them too (LCM's default queue is 30).
+  for (lcm::Subscription* s : subscriptions_) s->setQueueCapacity(kQueueCapacity);
 }
 
 ForeignSourceWatch::~ForeignSourceWatch() {
@@ -144,6 +149,11 @@ ControllerInputs::ControllerInputs(lcm::LCM& lcm, const Channels& channels, Hand
   subscriptions_[2] = lcm_.subscribe(channels.trajectory, &ControllerInputs::on_trajectory, this);
   // Only the newest sample matters; a deep queue would only add latency.
   subscriptions_[0]->setQueueCapacity(4);
+  // A stop must never be lost in LCM's own queue (30 by default) behind a flood of
+  // requests: they are handled in microseconds, so a deep queue costs no latency.
+  subscriptions_[1]->setQueueCapacity(kRequestQueueCapacity);
+  // Nor a refused trajectory uncounted (each is 10 kB: at most 10 MB wait).
+  subscriptions_[2]->setQueueCapacity(kTrajectoryQueueCapacity);
 }
 
 ControllerInputs::~ControllerInputs() {
