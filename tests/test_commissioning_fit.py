@@ -125,14 +125,17 @@ def _segments_data(t: np.ndarray, commands_delay: np.ndarray | None = None, watc
 
 def test_a_segment_the_valve_did_not_see_as_logged_is_left_out_and_named():
     t = np.arange(2000) * 1e-3
-    clean, seg = _segments_data(t, np.full(t.size, 2e-4))
+    clean, seg = _segments_data(t, np.full(t.size, -8e-4))
     assert clean.usable(seg) and clean.dropped(("cruise",)) == []
     stalled, seg = _segments_data(np.where(t > 1.0, t + 0.004, t))  # 4 ms without a sample
     assert "stall" in stalled.problem(seg) and "5.0 ms" in stalled.problem(seg)
-    delay = np.full(t.size, 2e-4)
-    delay[:100] = 3e-3  # 100 of 2000 commands a period late: 5 % > 2 %
+    delay = np.full(t.size, -8e-4)  # each command 0.2 ms after its sample, 0.8 ms before the next
+    delay[:100] = 2e-3  # 100 of 2000 commands after the next read: 5 % > 2 %
     late, seg = _segments_data(t, delay)
-    assert "100 of 2000 commands" in late.problem(seg)
+    assert "100 of 2000 commands reached the driver after its next read" in late.problem(seg)
+    delay[:100] = -8e-4
+    delay[:30] = 2e-3  # 1.5 %: kept
+    assert _segments_data(t, delay)[0].usable(seg)
     tripped, seg = _segments_data(t, watchdog=[(1.2, 1.3)])
     assert "watchdog" in tripped.problem(seg)
     assert tripped.dropped(("cruise",))[0]["reason"] == tripped.problem(seg)

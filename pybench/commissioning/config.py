@@ -220,12 +220,15 @@ class FlowProgramme:
 
     ``u_v`` absent: the levels follow from the probe (the smallest fills the smaller
     dead volume in about a second, then x2.5 up to the valve's range).
+    ``phi_rungs``: phi's ladder, that many pressures evenly over the dead volume's
+    range at each stop, each preset with the smallest level then held at u = 0.
     """
 
     u_v: tuple[float, ...] | None = None
     hold_v: float = 10.0
     step_max_s: float = 2.0
     approach_speed_m_per_s: float = 0.03
+    phi_rungs: int = 9
 
     def check(self, geometry: Geometry, limits: Limits, where: str = "flow") -> None:
         lim = geometry.valve_input_limit_v
@@ -234,6 +237,7 @@ class FlowProgramme:
                      list(self.u_v))
         _require(0 < self.hold_v <= lim, where, "hold_v", f"must be in (0, {lim!r}] V", self.hold_v)
         _require(self.step_max_s > 0, where, "step_max_s", "must be > 0", self.step_max_s)
+        _require(0 <= self.phi_rungs <= 50, where, "phi_rungs", "must be in [0, 50]", self.phi_rungs)
         _require(0 < self.approach_speed_m_per_s <= limits.max_speed_m_per_s, where, "approach_speed_m_per_s",
                  f"must be in (0, limits.max_speed_m_per_s = {limits.max_speed_m_per_s!r}]",
                  self.approach_speed_m_per_s)

@@ -9,8 +9,8 @@ counted (:meth:`StepData.quality`): those during which the driver's command
 watchdog held the safe voltage (the bench was late; ``hwio_status_t`` in the
 log gives those times, on the sample clock), those with a stall (samples more
 than ``MAX_STALL_S`` apart), and those where more than ``MAX_LATE_FRACTION``
-of the commands reached the logger later than ``LATE_COMMAND_S`` after their
-sample (the valve then held the previous command past the next sample).
+of the commands reached the logger after the next sample did (the driver read
+again before the command came: the valve held the previous one over a period).
 
 Friction (step b)
     On each cruise (constant reference velocity), after its first quarter
@@ -22,8 +22,8 @@ Friction (step b)
     and ``F_f(v) = sgn(v) [F_c + (F_s - F_c) exp(-(v / v_s)^2)] + b_v v`` is
     fitted over every steady cruise (both directions pooled: the model is
     symmetric, the per-direction residuals are reported). A cruise that stuck
-    and slipped (its velocity's spread over half its mean) is left out and
-    counted. Without steady cruises slower than 30 mm/s in both directions the
+    and slipped (its velocity's spread over a quarter of its mean), or ran a
+    quarter off its reference, is left out and counted. Without steady cruises slower than 30 mm/s in both directions the
     Stribeck terms are not identifiable: they are fixed at none and the report
     says the peak was not observable.
 """
@@ -72,13 +72,13 @@ __all__ = [
 STRIBECK_SPEED_M_PER_S = 0.03  # m/s: without steady cruises slower than this, no Stribeck terms
 STRIBECK_CRUISES = 3  # steady cruises below that speed, in each direction, for the Stribeck terms
 CRUISE_SKIP_FRACTION = 0.25
-STEADY_SPREAD = 0.5  # a cruise whose velocity spreads more than this fraction of its mean stuck and slipped
+STEADY_SPREAD = 0.25  # a cruise whose velocity spreads more than this fraction of its mean stuck and slipped
+SPEED_TOLERANCE = 0.25  # ...and one more than this off its reference speed was not the cruise planned
 SPREAD_WINDOW = 51  # samples: the local quadratic the velocity's spread is measured with
 CRUISE_SKIP_MIN_S = 0.15
 WATCHDOG_LEAD_S = 0.019  # s: commands were missing for the 20 periods before the driver's watchdog tripped
 MAX_STALL_S = 0.0035  # s: samples further apart are a stall (the fit's resampling bridges 2.5 periods)
-LATE_COMMAND_S = 0.001  # s: a command logged a period or more after its sample reached the valve late...
-MAX_LATE_FRACTION = 0.02  # ...and a segment with more than this share of such commands is left out
+MAX_LATE_FRACTION = 0.02  # a segment whose commands came after the next read this often is left out
 
 
 @dataclass(frozen=True)
@@ -102,8 +102,10 @@ class StepData:
     #: (start, end) times, s, while the driver's command watchdog held the safe voltage: the
     #: valve did not get the bench's command, so segments that overlap them are not used.
     watchdog_intervals: tuple[tuple[float, float], ...] = ()
-    #: per sample, s: when the logger got the command answering it, less when it got the sample
-    #: (NaN where either is missing, or for data that did not go through a log)
+    #: per sample, s: when the logger got the command answering it, less when it got the next
+    #: sample; > 0: the driver read the next sample before the command came, so the valve held
+    #: the previous command over that period (never in lockstep, where the read waits for the
+    #: answer). NaN where either is missing, or for data that did not go through a log.
     command_delay_s: np.ndarray | None = None
 
     def problem(self, seg: Segment) -> str:
@@ -117,10 +119,10 @@ class StepData:
                 return f"a stall: no sample for {1e3 * stall:.1f} ms"
         if self.command_delay_s is not None and idx.size:
             delay = self.command_delay_s[idx]
-            late = int(np.sum(delay > LATE_COMMAND_S))
+            late = int(np.sum(delay > 0.0))
             if late > MAX_LATE_FRACTION * idx.size:
-                return (f"{late} of {idx.size} commands reached the logger more than {1e3 * LATE_COMMAND_S:.1f} ms "
-                        f"after their sample (worst {1e3 * float(np.nanmax(delay)):.1f} ms)")
+                return (f"{late} of {idx.size} commands reached the driver after its next read (the valve held "
+                        f"the previous command; the worst {1e3 * float(np.nanmax(delay)):.1f} ms after it)")
         return ""
 
     def usable(self, seg: Segment) -> bool:
@@ -173,7 +175,7 @@ def load_step_logs(paths) -> dict[str, StepData]:
     for path in paths:
         setup, segments, rows, commands, watchdog = None, [], [], [], []
         received: dict[int, int] = {}  # seq -> the logger's receipt time, us
-        answered: dict[int, float] = {}  # seq -> its first command's receipt less the sample's, s
+        answered: dict[int, float] = {}  # seq -> its first command's receipt, s
         log = lcm.EventLog(str(path), "r")
         for event in log:
             ch = event.channel
@@ -200,8 +202,8 @@ def load_step_logs(paths) -> dict[str, StepData]:
                 except ValueError:
                     continue
                 commands.append((m.sensor_seq, m.u_v))
-                if m.sensor_seq in received and m.sensor_seq not in answered:
-                    answered[m.sensor_seq] = (event.timestamp - received[m.sensor_seq]) * 1e-6
+                if m.sensor_seq not in answered:
+                    answered[m.sensor_seq] = event.timestamp * 1e-6
         log.close()
         if setup is None:
             raise ValueError(f"{path}: no commission_setup_t on *{SETUP_CHANNEL}: not a commissioning log")
@@ -212,7 +214,9 @@ def load_step_logs(paths) -> dict[str, StepData]:
         rows_arr = np.array(rows, dtype=float)[uniq] if rows else np.zeros((0, 5))
         data = step_data_from_arrays(setup.step, config, rows_arr, np.array(commands, dtype=float).reshape(-1, 2),
                                      segments, str(path))
-        delay = np.array([answered.get(int(k), math.nan) for k in data.seq])
+        # the command answering sample k against the next sample's receipt (NaN for the last)
+        delay = np.array([answered.get(int(k), math.nan) - received.get(int(k) + 1, math.nan) * 1e-6
+                          for k in data.seq])
         out[setup.step] = dataclasses.replace(data, watchdog_intervals=_watchdog_intervals(watchdog),
                                               command_delay_s=delay)
     return out
@@ -295,9 +299,12 @@ def friction_points(data: StepData) -> FrictionPoints:
     """One friction measurement per usable cruise segment of a ``friction`` log.
 
     A cruise is steady when the velocity's spread about its mean is under
-    ``STEADY_SPREAD`` of the mean: a carriage that sticks and slips averages
-    static and sliding friction, which is neither. How far the steady cruises'
-    speeds are from their references is reported (``worst_speed_error``).
+    ``STEADY_SPREAD`` of the mean (a carriage that sticks and slips averages
+    static and sliding friction, which is neither) and its mean within
+    ``SPEED_TOLERANCE`` of its reference (a loop that overshot its speed by a
+    third carried a force of acceleration the quadratic does not see: 5 N,
+    and 47 % of the viscous term). How far the steady cruises' speeds are from
+    their references is reported (``worst_speed_error``).
     """
     g = data.config.geometry
     rows = []
@@ -318,7 +325,8 @@ def friction_points(data: StepData) -> FrictionPoints:
         wander = savgol_filter(residual, window, 2, deriv=1, delta=float(np.median(np.diff(data.t_s[idx]))))
         spread = float(np.sqrt(np.mean(wander**2)))
         target = seg.velocity_m_per_s
-        steady = spread < STEADY_SPREAD * abs(c1)
+        steady = spread < STEADY_SPREAD * abs(c1) and (
+            not math.isfinite(target) or abs(c1 / target - 1.0) <= SPEED_TOLERANCE)
         rows.append((target, c1, force - g.moving_mass_kg * 2 * c2, spread, steady))
     arr = np.array(rows, dtype=float).reshape(-1, 5)
     return FrictionPoints(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4].astype(bool))

@@ -181,8 +181,8 @@ def write_step_logs(steps: dict[str, StepData], out_dir, channel_prefix: str = "
     """Each step's data as the chain's log of it: ``DIR/<step>.lcmlog`` with its setup, samples,
     commands and segments on the chain's channels, which ``identify --from-log`` reads.
 
-    The events are stamped on the sample clock (a command 0.1 ms after its sample, as a logger on
-    the rig's host sees it). Returns the paths, in the steps' order.
+    The events are stamped on the sample clock (a command 0.1 ms after its sample, before the next
+    one, as a logger on the rig's host sees a lockstep chain). Returns the paths, in the steps' order.
     """
     import lcm
 

@@ -107,6 +107,9 @@ NOMINAL_CRITICAL_RATIO = 0.3  # the ISO 6358 shape the loop's scheduling assumes
 SOURCE_BAND = 0.03  # of the pressure ratio, next to 1, over which the scheduled gain of a path falls to 0
 
 # The probe (see probe()).
+REST_SAMPLES = 200  # samples: the carriage rests when these are within...
+REST_SPREAD_M = 2e-4  # m: ...this of each other (a few LSB of a 16-bit sensor over a metre)
+REST_WAIT_S = 15.0  # s: the longest wait for the rest
 PROBE_REST_S = 0.3  # s: at rest before the doublets: the sensors' noise
 PROBE_SKIP_S = 0.008  # s: of each pulse, before the flow is read (transport, spool)
 PROBE_GAP_S = 0.1  # s: at u = 0 between two doublets
@@ -131,7 +134,6 @@ PROGRESS_WINDOW_S = 0.5  # s: a flow step past step_max_s ends when its dead cha
 PROGRESS_FRACTION = 0.005  # ...less than this fraction of (P_S - P_E) over the window
 
 LEAVE_WAIT_S = 10.0  # s: after its move, the longest a carriage may take to be back inside the soft stroke
-PHI_RUNGS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)  # of (P_S - P_E) above exhaust: the phi ladder's rungs
 PHI_PRESET_MAX_S = 3.0  # s: the longest fill to a rung
 PHI_DWELL_S = 0.6  # s: at u = 0 on each rung
 
@@ -545,6 +547,7 @@ class StepProgramme:
     predict: bool = True  # the runner predicts breaches (off in the replay on a model)
     replay: bool = False  # the validation replay: straight to the excitation, from the state it started in
     loop_state: dict | None = None  # the replay's loop state at the excitation's start
+    settling: bool = False  # at the safe voltage until the carriage rests (the probe's start)
     _open: tuple | None = None
 
     def __post_init__(self) -> None:
@@ -628,6 +631,27 @@ def _response_time(pulse: np.ndarray) -> float:
     return float(min(max((pulse[0, col] - intercept) / slope, 0.0), PROBE_SKIP_S + t[-1]))
 
 
+def _await_rest(prog: StepProgramme, s: Sample) -> Gen:
+    """The safe voltage until the carriage rests: REST_SAMPLES samples within REST_SPREAD_M of each
+    other (a rig just powered, or a simulated one started with its pressures at the leakage
+    equilibrium, may still be on its way to a stop); AbortRun after REST_WAIT_S."""
+    recent: deque[float] = deque(maxlen=REST_SAMPLES)
+    t0 = s.t_s
+    prog.settling = True
+    while True:
+        recent.append(s.y_m)
+        if len(recent) == recent.maxlen and max(recent) - min(recent) < REST_SPREAD_M:
+            break
+        if s.t_s - t0 > REST_WAIT_S:
+            prog.settling = False
+            raise AbortRun(f"the carriage did not come to rest at the safe voltage within {REST_WAIT_S:g} s: "
+                           f"it moved {1e3 * (max(recent) - min(recent)):.1f} mm over the last "
+                           f"{REST_SAMPLES} samples (a leak, or a load that moves it?)")
+        s = yield 0.0
+    prog.settling = False
+    return s
+
+
 def probe(prog: StepProgramme, s: Sample) -> Gen:
     """The probe that starts every step (see the module docstring); sets ``prog.valve``, ``prog.plan``
     and ``prog.loop``, and records a ``probe`` segment with them."""
@@ -635,6 +659,7 @@ def probe(prog: StepProgramme, s: Sample) -> Gen:
     g, u_lim = cfg.geometry, cfg.geometry.valve_input_limit_v
     prog.begin("probe", s)
     if prog.valve is None:
+        s = yield from _await_rest(prog, s)
         rows: list[tuple] = []
         t0 = s.t_s
         while s.t_s - t0 < PROBE_REST_S:
@@ -761,7 +786,8 @@ def _phi_ladder(prog: StepProgramme, s: Sample, stop: int) -> Gen:
     g = prog.config.geometry
     ps, pe = g.supply_pressure_pa, g.exhaust_pressure_pa
     u_fill = -stop * prog.plan.flow_levels_v[0]  # fills N at +y (it gets -u), P at -y
-    for fraction in PHI_RUNGS:
+    rungs = prog.config.flow.phi_rungs
+    for fraction in (np.arange(1, rungs + 1) / (rungs + 1)):
         target = pe + fraction * (ps - pe)
         prog.begin("preset", s, u_v=u_fill, end_stop=stop)
         t0 = s.t_s
@@ -1033,6 +1059,7 @@ class StepRunner:
         self._accel = 0.0
         self.worst_latency_s = LATENCY_FLOOR_S
         self._start_band: tuple[float, float] | None = None
+        self._rested = False
         g = config.geometry
         self._braking_m_per_s2 = BRAKING_FORCE_FRACTION * largest_holding_force_n(g) / g.moving_mass_kg
 
@@ -1052,6 +1079,15 @@ class StepRunner:
                                  for r, p, q in zip(self._p_rate, (s.p_p_pa, s.p_n_pa), self._p_prev))
         elif not math.isfinite(self._t_prev):
             self._y_filtered = s.y_m
+        if prog.settling:
+            # the programme holds the safe voltage until the carriage rests: an abort would hold
+            # the same voltage, so the motion's limits wait for the rest (the readings' do not)
+            self._t_prev = s.t_s
+            self._p_prev = (s.p_p_pa, s.p_n_pa)
+            self._check_pressures(s)
+            return
+        if not self._rested:
+            self._rested = True
             slo, shi = lim.soft_stroke_m
             if not slo <= s.y_m <= shi:
                 # A rig left at the safe voltage rests where the air took it, often against a
@@ -1074,12 +1110,15 @@ class StepRunner:
         v = prog.velocity_m_per_s
         if abs(v) > lim.max_speed_m_per_s:
             raise AbortRun(f"speed {v:+.3f} m/s above limits.max_speed_m_per_s = {lim.max_speed_m_per_s}")
-        plo, phi = lim.pressure_range_pa
+        self._check_pressures(s)
+        if prog.predict:
+            self._predict(s, v, band)
+
+    def _check_pressures(self, s: Sample) -> None:
+        plo, phi = self.config.limits.pressure_range_pa
         for name, p in (("p_P", s.p_p_pa), ("p_N", s.p_n_pa)):
             if not plo <= p <= phi:
                 raise AbortRun(f"{name} = {p:.6g} Pa outside limits.pressure_range_pa = [{plo:.6g}, {phi:.6g}] Pa")
-        if prog.predict:
-            self._predict(s, v, band)
 
     def _predict(self, s: Sample, v: float, band: tuple[float, float] | None) -> None:
         """Abort before a breach: where the carriage, the speed and the pressures are in a latency and
