@@ -196,7 +196,6 @@ def test_commissioning_through_the_chain_identifies_the_rig(name, logger, build_
     from pybench.commissioning.demo import (commission_with_retries, controller_text, lockstep_dynamic_error_mm,
                                             truth_comparison)
     from pybench.commissioning.fit import _provenance, identify, load_step_logs
-    from pybench.commissioning.report import validate
     from pybench.hil.logs import check_complete, read_log
     from pybench.rig.identify import StaticCharacteristics, identify_rig, render_model_block
 

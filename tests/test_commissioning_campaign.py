@@ -107,7 +107,6 @@ def test_a_watchdog_trip_mid_cruise_drops_that_cruise_by_name_and_keeps_the_clea
     lands inside that cruise, which the fit leaves out and names; every other cruise is kept."""
     import pybench.commissioning.programme as programme
     from pybench.commissioning.fit import friction_points
-    from pybench.commissioning.gates import assess
 
     from pybench.rig.rig_config import load_rig_config
 

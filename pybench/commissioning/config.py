@@ -26,11 +26,14 @@ valve's flow characteristics, the friction) is identified. The file::
     end_stop_tolerance_m = 0.004    # m: in the flow step the carriage must stay this close to its stop
     holding_force_margin_n = 150.0  # N: a flow step ends before the force holding the carriage falls below this
 
+    # Everything below is optional: left out, it follows from the geometry and from
+    # what the run's probe measures (pybench.commissioning.programme.plan_programme).
     [flow]                          # step (a): carriage held at an end stop
     u_v = [0.25, 0.5, 1.0, 3.0, 10.0]   # V: step magnitudes, each applied with both signs at both stops
     hold_v = 10.0                   # V: the command that presses the carriage into its stop
-    step_max_s = 2.0                # s: longest step
+    step_max_s = 2.0                # s: past this, a step that no longer progresses ends (8x: the longest)
     approach_speed_m_per_s = 0.03   # m/s: speed of the moves towards the stops
+    phi_rungs = 9                   # phi's ladder: pressures held at u = 0 over the dead volume's range
 
     [friction]                      # step (b): constant-velocity moves, both directions
     speeds_m_per_s = [0.01, 0.02, 0.05, 0.1, 0.2, 0.3]
@@ -40,10 +43,13 @@ valve's flow characteristics, the friction) is identified. The file::
 
     [validation]                    # step (c): held back from the fit
     kind = "chirp"                  # chirp | prbs: the position reference of the bench loop
-    amplitude_m = 0.08              # m: about the centre of travel_m
+    amplitude_m = 0.08              # m: about the centre of the travel
     frequency_hz = [0.2, 2.0]       # Hz: chirp start and end (prbs: its switching rate is the second)
     duration_s = 10.0               # s
     seed = 1                        # prbs only
+
+    [gates]                         # identify's quality gates (pybench.commissioning.gates)
+    max_fit_error = 0.15            # and the other limits of GateLimits, each with its default
 
 Every value is checked once, at load (:func:`load_commissioning`), against
 itself and against the others (a rod wider than the bore, a soft stroke

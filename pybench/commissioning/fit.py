@@ -30,11 +30,9 @@ Friction (step b)
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -63,9 +61,10 @@ __all__ = [
     "friction_points",
     "identified_rig",
     "identify",
-    "identify_from_logs_main",
+    "print_identification",
     "load_step_logs",
     "rig_toml",
+    "write_identification",
     "step_data_from_arrays",
 ]
 

@@ -59,7 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pybench.commissioning.config import GateLimits
-from pybench.commissioning.valve_fit import BIN_PA, FlowPoints, phi_floor_kg_per_s, relative_errors
+from pybench.commissioning.valve_fit import BIN_PA, FlowPoints, phi_floor_kg_per_s
 
 __all__ = ["GATE_DEFAULTS", "Gate", "GateLimits", "evaluate_gates", "failed_gates_header"]
 
@@ -86,9 +86,9 @@ def band_fit_errors(points: FlowPoints, model) -> dict:
     """How far the control model misses its measured flow beyond the measurement's own error, per branch.
 
     The bins of each input level are merged into 5 kPa bands (1 / sigma^2 means);
-    a band's miss is ``max(0, |fit - mean| - 3 sigma_band)``, over the full scale of
-    its level (phi's at least its floor: :func:`relative_errors`), and a branch's
-    figure is its largest band's. Noise alone gives 0; a valve that is not affine
+    a band's miss is ``max(0, |fit - mean| - 3 sigma_band)``, over the model's full
+    scale at that level over the working range (phi's at least its floor, as in
+    :func:`relative_errors`), and a branch's figure is its largest band's. Noise alone gives 0; a valve that is not affine
     in u, or a polynomial that cannot follow the curve, gives its misfit.
     """
     lo, hi = model.working_range_pa
@@ -104,12 +104,20 @@ def band_fit_errors(points: FlowPoints, model) -> dict:
     pb = np.bincount(index, w * p) / total
     sb = 1.0 / np.sqrt(total)
     ub = uniq[:, 0]
-    grid = np.linspace(lo, hi, 50)
+    grid = np.linspace(lo, hi, 100)
     floor = phi_floor_kg_per_s(model.psi(grid, True), model.psi(grid, False))
     fit = model.mass_flow(ub, pb)
-    beyond = qb + np.sign(fit - qb) * np.minimum(np.abs(fit - qb), 3.0 * sb)  # moved 3 sigma towards the fit
-    e = relative_errors(ub, fit, beyond, floor)
-    return {"phi": e.phi, "psi_pos": e.psi_pos, "psi_neg": e.psi_neg}
+    miss = np.maximum(np.abs(fit - qb) - 3.0 * sb, 0.0)
+    # each level's full scale is the model's over the whole working range (what the controller
+    # meets), not the measured bands', which a fast opening resolves only over part of it
+    full = {level: max(float(np.max(np.abs(model.mass_flow(np.full(grid.size, level), grid)))),
+                       floor if level == 0 else 0.0, 1e-30) for level in np.unique(ub)}
+    rel = miss / np.array([full[level] for level in ub])
+
+    def worst(mask) -> float:
+        return float(rel[mask].max()) if mask.any() else math.nan
+
+    return {"phi": worst(ub == 0), "psi_pos": worst(ub > 0), "psi_neg": worst(ub < 0)}
 
 
 def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits) -> list[Gate]:

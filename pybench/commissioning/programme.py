@@ -501,7 +501,7 @@ def plan_programme(config: CommissioningConfig, valve: ValveEstimate, caution: f
     approach = min(flow.approach_speed_m_per_s, 0.25 * fastest) if fastest > 0 else flow.approach_speed_m_per_s
     accel_cap = caution * ACCELERATION_FORCE_FRACTION * largest_holding_force_n(g) / g.moving_mass_kg
     accel = min(fr.acceleration_m_per_s2, accel_cap) if fr.acceleration_m_per_s2 is not None else accel_cap
-    lo, hi = fr.travel_m if fr.travel_m is not None else _default_travel(config)
+    lo, hi = fr.travel(lim)
     if fr.speeds_m_per_s is not None:
         speeds = tuple(min(v, fastest) for v in fr.speeds_m_per_s)
     else:
@@ -510,22 +510,13 @@ def plan_programme(config: CommissioningConfig, valve: ValveEstimate, caution: f
         speeds = tuple(float(f"{slow * ratio**k:.3g}") for k in range(CRUISE_SPEEDS))
     # a cruise must fit: speeding up and stopping within half the travel
     speeds = tuple(v for v in speeds if v * v / accel < 0.5 * (hi - lo)) or (math.sqrt(0.25 * (hi - lo) * accel),)
-    centre = 0.5 * (lo + hi)
     amplitude = val.amplitude_m if val.amplitude_m is not None else 0.3 * (hi - lo) / 2
     amplitude = min(amplitude, 0.45 * (hi - lo))
     f0, f1 = val.frequency_hz if val.frequency_hz is not None else (0.2, 2.0)
     f1 = min(f1, fastest / (2 * math.pi * amplitude))
     f0 = min(f0, 0.5 * f1)
-    del centre
     return ProgrammePlan(levels, flow.step_max_s, margin, approach, speeds, accel, (lo, hi), amplitude, (f0, f1),
                          capacity, caution * LOOP_OMEGA_RAD_S)
-
-
-def _default_travel(config: CommissioningConfig) -> tuple[float, float]:
-    """The friction and validation travel: the soft stroke less 10 % of its span at each end."""
-    lo, hi = config.limits.soft_stroke_m
-    margin = 0.1 * (hi - lo)
-    return lo + margin, hi - margin
 
 
 @dataclass
