@@ -68,7 +68,22 @@ def _chain(rig, config, seed: int, tmp: Path, steps):
 
 @pytest.mark.parametrize("draw_id, steps", [(0, ("flow", "friction", "validation")), (1, ("flow",)),
                                             (2, ("flow",))])
-def test_in_process_commissioning_is_the_lockstep_chains_to_the_bit(draw_id, steps, build_dir, tmp_path):
+def test_in_process_commissioning_is_the_lockstep_chains_to_the_bit(draw_id, steps, build_dir, tmp_path,
+                                                                  monkeypatch):
+    # The bench takes 3 s between two steps (it checks a step's log before the next one starts;
+    # a slow machine took that long): the samples of that time are answered with the safe
+    # voltage, and the next step starts on time (it once waited on the driver's writes of
+    # thousands of stale answers and aborted for a lost link).
+    import pybench.hil.logs as logs
+
+    read_log = logs.read_log
+
+    def slow_read_log(path):
+        contents = read_log(path)
+        time.sleep(3.0)
+        return contents
+
+    monkeypatch.setattr(logs, "read_log", slow_read_log)
     campaign = load_commissioning_campaign(CAMPAIGN)
     rig, text, _ = draw_rig(campaign, draw_id)
     config = parse_commissioning(text + SHORT, f"draw {draw_id} (short)")

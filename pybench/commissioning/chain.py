@@ -51,6 +51,7 @@ import os
 import random
 import signal
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -72,6 +73,9 @@ SAFE_CONFIRM_S = 0.5  # s: at most this long the bench sends the safe voltage af
 FOREIGN_LISTEN_S = 0.3  # s: before starting, listen for another command source on the channel
 FIRST_SAMPLE_S = 5.0  # s: then wait at most this long for the driver's samples to flow steadily
 STEADY_SAMPLES = 200  # samples since the driver last reported its link down
+# s: a step's first sample may come this late (the driver's answer wait, then its watchdog trip,
+# when the sample the driver awaits an answer to never reached the bench); after it, link_timeout_s
+FIRST_STEP_SAMPLE_S = 2.0
 PR_SET_PDEATHSIG = 1
 
 
@@ -142,6 +146,37 @@ def _stop_logger(logger: ManagedProcess) -> None:
         time.sleep(0.1)  # the last messages reach it
         os.killpg(logger.proc.pid, signal.SIGINT)  # its clean stop: drain, flush, close
     logger.stop()
+
+
+class _HoldSafe:
+    """Between two steps (the logger stopped and started, the log checked): a thread answers
+    every sample with the safe voltage, so that the driver's watchdog never trips, no backlog
+    builds up, and in lockstep the rig goes on at the safe voltage as it would on the wall clock."""
+
+    def __init__(self, link: _Link, safe_voltage_v: float) -> None:
+        self.link, self.safe_voltage_v = link, safe_voltage_v
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="commission-hold-safe", daemon=True)
+        self.error: AbortRun | None = None
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.link.handle(20)
+            except AbortRun as error:  # LCM failed: reported by the next step's own handling
+                self.error = error
+                return
+
+    def __enter__(self) -> _HoldSafe:
+        link, v = self.link, self.safe_voltage_v
+        link.on_sample = lambda s, utime: link.command(v, s.seq, utime)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.link.on_sample = None
 
 
 class _Link:
@@ -253,11 +288,15 @@ def _run_step(link: _Link, config: CommissioningConfig, step: str, setup_seq: in
     """Drive one step to its end or an abort; returns (completed, reason, samples, segments)."""
     runner = StepRunner(config, step, on_segment=lambda seg: link.segment(seg, {}),
                         safe_voltage_v=safe_voltage_v, caution=caution)
-    # Samples queued while the logger started are old: answer them with the safe voltage and
-    # start the programme on fresh ones (a backlog would run the loop on stale positions).
-    link.on_sample = lambda s, utime: link.command(safe_voltage_v, s.seq, utime)
+    # Samples queued since the hold stopped are old: the newest is answered with the safe voltage
+    # and the programme starts on fresh ones (a backlog would run the loop on stale positions, and
+    # an answer to each old sample is a write the driver makes for nothing).
+    queued: list[tuple[Sample, int]] = []
+    link.on_sample = lambda s, utime: queued.append((s, utime))
     while link.handle(0) > 0:
         pass
+    if queued:
+        link.command(safe_voltage_v, queued[-1][0].seq, queued[-1][1])
     link.setup(step, config, setup_seq)
     failure: list[str] = []
     count = [0]
@@ -284,8 +323,9 @@ def _run_step(link: _Link, config: CommissioningConfig, step: str, setup_seq: in
             now = time.monotonic()
             if count[0] != last_count:
                 last_count, last_progress = count[0], now
-            elif now - last_progress > link_timeout_s:
-                raise AbortRun(f"lost link: no sample from the driver for {link_timeout_s} s")
+            elif now - last_progress > (link_timeout_s if count[0] else FIRST_STEP_SAMPLE_S):
+                raise AbortRun(f"lost link: no sample from the driver for "
+                               f"{link_timeout_s if count[0] else FIRST_STEP_SAMPLE_S} s")
             if link.hwio is not None and link.hwio.connected == 0:
                 raise AbortRun(f"lost link: the driver reports its I/O link down ({link.hwio.last_error!r})")
             if link.hwio is not None and link.hwio.foreign_fault:
@@ -373,27 +413,30 @@ def run_commissioning(config: CommissioningConfig, out_dir: str | Path, url: str
                            f"s ({link.sample_count} samples): is amsmc-hwio running and connected to the I/O module?")
         for i, step in enumerate(steps, start=1):
             log_path = out / f"{step}.lcmlog"
-            proc = _start_logger(logger, url, log_path)
-            # A full collection of the garbage collector stalls the loop for tens of ms (the
-            # driver's command watchdog trips at 20): collect now, then only by reference counts.
-            gc.collect()
+            with _HoldSafe(link, safe_voltage_v):
+                proc = _start_logger(logger, url, log_path)
+                # A full collection of the garbage collector stalls the loop for tens of ms (the
+                # driver's command watchdog trips at 20): collect now, then only by reference counts.
+                gc.collect()
             gc.disable()
             try:
                 completed, reason, n, nseg = _run_step(link, config, step, i, link_timeout_s, safe_voltage_v,
                                                        step_timeout_s, caution)
             finally:
                 gc.enable()
-                _stop_logger(proc)
+                with _HoldSafe(link, safe_voltage_v):
+                    _stop_logger(proc)
             complete, missing = None, ""
-            try:
-                contents = read_log(log_path)
-                check = check_complete(contents, channel_prefix)
-                # Commands answering samples from before the log (the safe answers to the backlog
-                # drained at the step's start) are expected; every seq in between must be there.
-                complete = check.sensor.complete and check.command.complete
-                missing = "; ".join(c.describe() for c in (check.sensor, check.command) if not c.complete)
-            except Exception as error:  # noqa: BLE001 - reported, the log is kept
-                missing = f"could not check the log: {error}"
+            with _HoldSafe(link, safe_voltage_v):
+                try:
+                    contents = read_log(log_path)
+                    check = check_complete(contents, channel_prefix)
+                    # Commands answering samples from before the log (the safe answers while the
+                    # logger started) are expected; every seq in between must be there.
+                    complete = check.sensor.complete and check.command.complete
+                    missing = "; ".join(c.describe() for c in (check.sensor, check.command) if not c.complete)
+                except Exception as error:  # noqa: BLE001 - reported, the log is kept
+                    missing = f"could not check the log: {error}"
             outcomes.append(StepOutcome(step, str(log_path), completed, reason, n, nseg, complete, missing))
             print(f"commission: {step}: {'done' if completed else 'ABORTED: ' + reason}, {n} samples, "
                   f"{nseg} segments, log {log_path}" + (f" (incomplete: {missing})" if missing else ""),
