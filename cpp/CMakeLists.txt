@@ -1,6 +1,6 @@
 # Three layers, each its own target:
 #   amsmc_core    control core: Eigen only, no LCM, no clock
-#   amsmc_config  TOML -> core parameter structs (toml++)
+#   amsmc_config  TOML -> core parameter structs (toml++), from one schema per file
 #   amsmc_loop    ControlLoop (timing, watchdog, state machine, statistics), real-time set-up
 #   amsmc_bridge  LCM <-> plain structs, and the subscriptions
 add_library(amsmc_core
@@ -9,9 +9,11 @@ add_library(amsmc_core
 target_include_directories(amsmc_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/core/include)
 target_link_libraries(amsmc_core PUBLIC Eigen3::Eigen PRIVATE amsmc_warnings)
 
-add_library(amsmc_config config/src/controller_config.cpp)
+# SHA-256 of the effective configuration: OpenSSL's libcrypto (Debian's libssl-dev).
+find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+add_library(amsmc_config config/src/controller_config.cpp config/src/controller_schema.cpp config/src/schema.cpp)
 target_include_directories(amsmc_config PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config/include)
-target_link_libraries(amsmc_config PUBLIC amsmc_core tomlplusplus::tomlplusplus PRIVATE amsmc_warnings)
+target_link_libraries(amsmc_config PUBLIC amsmc_core tomlplusplus::tomlplusplus PRIVATE OpenSSL::Crypto amsmc_warnings)
 
 add_library(amsmc_loop loop/src/control_loop.cpp loop/src/realtime.cpp)
 target_include_directories(amsmc_loop PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/loop/include)

@@ -233,7 +233,7 @@ def test_the_command_line_overrides_the_config(controller_config, rig):
 @pytest.mark.parametrize(
     "edit, expected",
     [
-        ((r'(\[smc\]\neta = )[^ #\n]*', r'\g<1>-50.0'), "smc.eta must be > 0, got -50"),
+        ((r'(\[smc\]\neta = )[^ #\n]*', r'\g<1>-50.0'), "smc.eta must be > 0 m/s^3, got -50.0"),
         (('clock = "sensor"', 'clock = "wall"'), 'loop.clock must be "sensor" or "internal", got "wall"'),
         (("watchdog_timeout_s = 0.05", "watchdog_timeout_s = 0.0001"), "loop.watchdog_timeout_s must be >"),
         (("priority = 80", "priority = 120"), "realtime.priority must be in [0, 99], got 120"),
@@ -256,14 +256,14 @@ def test_an_invalid_config_exits_nonzero_naming_the_key_and_starts_nothing(tmp_p
 
 
 def test_bad_command_line_values_are_refused(controller_config):
-    for args, expected in [(["--clock", "wall"], "--clock must be sensor or internal"),
-                           (["--rt-priority", "x"], '--rt-priority needs a number, got "x"'),
+    for args, expected in [(["--clock", "wall"], 'command line (--clock): loop.clock must be "sensor" or "internal", got "wall"'),
+                           (["--rt-priority", "x"], 'command line (--rt-priority): realtime.priority must be an integer in [0, 99], got "x"'),
                            (["--frobnicate"], "unknown option --frobnicate"),
                            ([], None)]:
         cmd = [controller_binary()] + (["--config", controller_config] if args else []) + args
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=10)
         assert out.returncode == 2
-        assert (expected or "--config FILE is required") in out.stderr
+        assert (expected or "--config FILE (or --check-config FILE) is required") in out.stderr
 
 
 def test_help_explains_every_option():

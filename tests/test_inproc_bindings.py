@@ -71,7 +71,8 @@ def test_a_bad_controller_file_raises_config_error_naming_the_file_the_key_and_t
     message = str(error.value)
     assert str(path) in message and key in message and value in message, message
     # The same text, given as text, names the source it is given.
-    with pytest.raises(amsmc_loop.ConfigError, match=f"^mine.toml: .*{key.replace('[', '.').replace(']', '.')}"):
+    with pytest.raises(amsmc_loop.ConfigError,
+                       match=rf"^mine.toml:\d+:\d+: .*{key.replace('[', '.').replace(']', '.')}"):
         amsmc_loop.ControlLoop.from_toml(path.read_text(), "mine.toml")
     assert issubclass(amsmc_loop.ConfigError, ValueError)
 
@@ -83,8 +84,10 @@ def test_syntax_errors_missing_files_and_bad_overrides_are_refused(amsmc_loop, c
         amsmc_loop.ControlLoop.from_file(str(tmp_path / "nowhere.toml"))
     with pytest.raises(ValueError, match='law must be .* got "pid"'):
         amsmc_loop.ControlLoop.from_file(str(controller_file), law="pid")
-    with pytest.raises(amsmc_loop.ConfigError, match="override: loop.watchdog_timeout_s must be > loop.period_s"):
+    with pytest.raises(amsmc_loop.ConfigError, match="override: loop.watchdog_timeout_s must be > 0 s, got 0.0"):
         amsmc_loop.ControlLoop.from_file(str(controller_file), watchdog_timeout_s=0.0)
+    with pytest.raises(amsmc_loop.ConfigError, match="override: loop.watchdog_timeout_s must be > loop.period_s"):
+        amsmc_loop.ControlLoop.from_file(str(controller_file), watchdog_timeout_s=0.0005)
     loop = amsmc_loop.ControlLoop.from_file(str(controller_file), law="smc", watchdog_timeout_s=2.0)
     assert loop.status.law == "smc" and loop.watchdog_timeout_s == 2.0
 

@@ -35,6 +35,9 @@ class CommandLine {
     }
   }
 
+  [[nodiscard]] const char* program() const { return program_; }
+  [[nodiscard]] const char* usage() const { return usage_; }
+
   [[nodiscard]] int integer(const std::string& option, const std::string& text) const {
     const double v = number(option, text);
     if (v != std::floor(v) || std::abs(v) > 1e9) fail(option + " needs an integer, got \"" + text + "\"");

@@ -19,6 +19,9 @@
 #include <vector>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/process_config.hpp"
+#include "amsmc/config/schema.hpp"
+#include "amsmc/config/toml_reader.hpp"
 #include "amsmc/core/dead_time_estimator.hpp"
 #include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
@@ -113,6 +116,21 @@ void inertia_update(benchmark::State& state) {
   }
 }
 
+// Loading the controller file, once at start: the whole load (parse, the unknown-key
+// check, every key read and checked, every law constructed) and the unknown-key check
+// alone on the parsed file, so that the check's share is a ratio of one run. Neither
+// runs in the loop.
+void config_load(benchmark::State& state) {
+  const std::string path = std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml";
+  for (auto _ : state) benchmark::DoNotOptimize(amsmc::load_process_config(path));
+}
+
+void config_unknown_key_check(benchmark::State& state) {
+  const std::string path = std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml";
+  const toml::table root = amsmc::parse_toml_file(path);
+  for (auto _ : state) amsmc::controller_schema().reject_unknown(root, path);
+}
+
 class BenchLineReporter : public benchmark::ConsoleReporter {
  public:
   BenchLineReporter() : ConsoleReporter(OO_Tabular) {}
@@ -125,7 +143,9 @@ class BenchLineReporter : public benchmark::ConsoleReporter {
       // GetAdjustedRealTime is in run.time_unit; the multiplier converts seconds to it.
       const double us = run.GetAdjustedRealTime() / benchmark::GetTimeUnitMultiplier(run.time_unit) * 1e6;
       char line[160];
-      std::snprintf(line, sizeof line, "bench: %s_step_median %.4f us", name.c_str(), us);
+      // A control step's figure is <law>_step_median; the configuration's are <name>_median.
+      const bool config = name.rfind("config_", 0) == 0;
+      std::snprintf(line, sizeof line, "bench: %s%s_median %.4f us", name.c_str(), config ? "" : "_step", us);
       lines_.emplace_back(line);
     }
   }
@@ -154,6 +174,10 @@ int main(int argc, char** argv) {
   benchmark::RegisterBenchmark("amsmc_msd", msd_amsmc_step)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("dead_time_estimator", dead_time_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("inertia_estimator", inertia_update)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("config_load", config_load)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("config_unknown_key_check", config_unknown_key_check)
+      ->Repetitions(15)
+      ->ReportAggregatesOnly(true);
   benchmark::Initialize(&argc, argv);
   BenchLineReporter reporter;
   benchmark::RunSpecifiedBenchmarks(&reporter);

@@ -45,6 +45,7 @@
 #include <vector>
 
 #include "amsmc/config/process_config.hpp"
+#include "amsmc/config/schema.hpp"
 #include "amsmc/loop/control_loop.hpp"
 #include "amsmc/loop/instance_id.hpp"
 
@@ -246,16 +247,10 @@ double fast_on_sensor(uint64_t handle, int64_t utime, int64_t seq, double positi
 
 ProcessConfig with_overrides(ProcessConfig config, const std::optional<std::string>& law,
                              const std::optional<double>& watchdog_timeout_s) {
-  if (law) {
-    const auto& names = law_names();
-    if (std::find(names.begin(), names.end(), *law) == names.end()) {
-      throw nb::value_error(("law must be " + law_list(" or ") + ", got \"" + *law + "\"").c_str());
-    }
-    config.controller.law = *law;
-  }
-  if (watchdog_timeout_s) config.loop.watchdog_timeout_s = *watchdog_timeout_s;
-  // The process checks its command-line overrides the same way.
-  validate_loop_settings(config.loop, "override");
+  // As the process's --law and --watchdog-timeout: checked as the file's values, then the whole again.
+  if (law) override_setting(config, "controller.law", *law, "override");
+  if (watchdog_timeout_s) override_setting(config, "loop.watchdog_timeout_s", toml_float(*watchdog_timeout_s), "override");
+  if (law || watchdog_timeout_s) finish_process_config(config, "override");
   return config;
 }
 
@@ -320,6 +315,36 @@ NB_MODULE(amsmc_loop, m) {
   m.attr("MAX_KNOTS") = SepticHermiteTrajectory::kMaxKnots;
   m.attr("LAWS") = law_names();
   m.attr("on_sensor_address") = reinterpret_cast<uintptr_t>(&fast_on_sensor);
+
+  m.def(
+      "schema",
+      [] {
+        // The controller file's schema, one dict per key (what --print-schema json prints).
+        const Schema<ProcessConfig>& schema = controller_schema();
+        nb::list keys;
+        for (const Key<ProcessConfig>& k : schema.keys()) {
+          nb::dict d;
+          d["name"] = k.name;
+          d["type"] = Schema<ProcessConfig>::kind_text(k.kind);
+          d["count"] = k.count;
+          d["unit"] = k.unit;
+          d["required"] = k.required;
+          d["live"] = k.change == Change::kLive;
+          d["low"] = k.range.lo;
+          d["low_open"] = k.range.lo_open;
+          d["high"] = k.range.hi;
+          d["high_open"] = k.range.hi_open;
+          nb::list choices;
+          for (const char* c : k.choices) choices.append(c);
+          d["choices"] = choices;
+          d["description"] = k.description;
+          d["conditions"] = k.conditions;
+          keys.append(d);
+        }
+        return keys;
+      },
+      "Every key of the controller file: name, type, count, unit, required, live, the valid range (low, high and "
+      "whether each is open) or choices, description and the cross-key conditions it takes part in.");
 
   nb::list fields;
   for (const RecordField& f : kRecordFields) {

@@ -239,7 +239,7 @@ INSTANTIATE_TEST_SUITE_P(
         InvalidCase{"amsmc.c_max[1] must be > amsmc.c_min[1] = 20, got 10", [](auto& p) { p.c_max(1) = 10.0; }},
         InvalidCase{"amsmc.c_initial[0] must be in [400, 6400], got 7000", [](auto& p) { p.c_initial(0) = 7000.0; }},
         InvalidCase{"amsmc.theta_min[0] must be >= 0, got -1", [](auto& p) { p.theta_min(0) = -1.0; }},
-        InvalidCase{"amsmc.theta_initial[1] must be in [0, 0.5], got 0.80000000000000004",
+        InvalidCase{"amsmc.theta_initial[1] must be in [0, 0.5], got 0.8",
                     [](auto& p) { p.theta_initial(1) = 0.8; }},
         InvalidCase{"amsmc.s_dot_filter.tau_s must be > 0, got -0.001",
                     [](auto& p) { p.s_dot_filter_tau_s = -0.001; }},

@@ -290,16 +290,16 @@ TEST_P(HwioConfigRefuses, NamingTheKeyAndTheValue) {
 INSTANTIATE_TEST_SUITE_P(
     Table, HwioConfigRefuses,
     ::testing::Values(BadHwio{"port = 1502", "port = 70000", "modbus.port must be in [1, 65535], got 70000"},
-                      BadHwio{"scale = 7.62939453125e-06", "scale = -1.0", "inputs.position.scale must be > 0, got -1"},
+                      BadHwio{"scale = 7.62939453125e-06", "scale = -1.0", ":18:36: inputs.position.scale must be > 0 m, got -1.0"},
                       BadHwio{"pressure_n = \\{ register = 2", "pressure_n = { register = 1",
                               "three different registers"},
                       BadHwio{"pressure_n = \\{ register = 2", "pressure_n = { register = 9",
-                              "first_register + 2 (one read), got 9"},
+                              "inputs.pressure_n.register must lie in inputs.first_register .. first_register + 2 (one read), got 9"},
                       BadHwio{"safe_voltage_v = 0.0", "safe_voltage_v = 12.0",
                               "watchdog.safe_voltage_v must be within the valve's range"},
                       BadHwio{"command_timeout_periods = 20", "command_timeout_periods = 0",
                               "watchdog.command_timeout_periods must be >= 1, got 0"},
-                      BadHwio{"period_s = 0.001", "period_s = 0.0", "sampling.period_s must be in [1e-4, 1] s"},
+                      BadHwio{"period_s = 0.001", "period_s = 0.0", "sampling.period_s must be in [0.0001, 1] s, got 0.0"},
                       BadHwio{"clock = \"wall\"", "clock = \"sometimes\"",
                               "sampling.clock must be \"wall\" or \"lockstep\", got \"sometimes\""}));
 

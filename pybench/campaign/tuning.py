@@ -94,7 +94,7 @@ import numpy as np
 
 from pybench.scenario import LAWS, Scenario
 
-__all__ = ["DISQUALIFIED", "apply_values", "SPACES", "RobustnessSet", "choose", "cost", "delay_load_s", "finalists",
+__all__ = ["DISQUALIFIED", "DIRECT_KEYS", "apply_values", "check_spaces", "SPACES", "RobustnessSet", "choose", "cost", "delay_load_s", "finalists",
            "hardest_draws", "pareto_front", "set_values", "shipped_params", "suggest", "tune", "validation_rounds",
            "values_of"]
 
@@ -153,7 +153,17 @@ def _render(value) -> str:
 # (omega, zeta): c = [omega^2, 2 zeta omega], so every candidate surface is Hurwitz.
 
 SURFACE = {"omega": (3.0, 200.0, True), "zeta": (0.5, 3.0, False)}
-SATURATED = ("freeze", "leak", "conditional")
+
+
+def _schema() -> dict[str, dict]:
+    """The controller file's schema by key name (``amsmc_loop.schema()``: the table the loader reads)."""
+    from pybench.campaign.inproc import load_bindings
+
+    return {k["name"]: k for k in load_bindings().schema()}
+
+
+#: A choice of the space is every valid value of its key: the schema's choices.
+SATURATED = tuple(_schema()["amsmc.saturated_adaptation"]["choices"])
 SPACES: dict[str, dict[str, tuple]] = {
     "smc": {**SURFACE, "eta": (1.0, 2.0e4, True)},
     "smc-boundary": {**SURFACE, "eta": (1.0, 2.0e4, True), "boundary_width": (0.01, 100.0, True)},
@@ -192,6 +202,56 @@ SPACES: dict[str, dict[str, tuple]] = {
     "passivity": {"lambda": (10.0, 300.0, True), "k_s": (10.0, 300.0, True), "k_z": (10.0, 300.0, True),
                   "gamma": (1.0, 1.0e4, True)},
 }
+
+
+#: The parameters of a space that are a key of the controller file (an array's element by
+#: its index): their search ranges must lie in the key's valid range (:func:`check_spaces`).
+#: The others are built into keys by :func:`values_of`, whose results the loader checks,
+#: cross-key conditions included.
+DIRECT_KEYS: dict[str, dict[str, tuple[str, int]]] = {
+    "smc": {"eta": ("smc.eta", 0)},
+    "smc-boundary": {"eta": ("smc_boundary.eta", 0), "boundary_width": ("smc_boundary.boundary_width", 0)},
+    "super-twisting": {"lambda": ("super_twisting.lambda", 0), "alpha": ("super_twisting.alpha", 0)},
+    "amsmc": {"zeta_min": ("amsmc.zeta_min", 0), "gamma_c1": ("amsmc.gamma_c", 0), "gamma_c2": ("amsmc.gamma_c", 1),
+              "kp0": ("amsmc.theta_initial", 0), "gamma_kp": ("amsmc.gamma_theta", 0),
+              "kd_max": ("amsmc.theta_max", 1), "gamma_kd": ("amsmc.gamma_theta", 1),
+              "dead_zone": ("amsmc.dead_zone", 0), "leakage_c": ("amsmc.leakage_c", 0),
+              "leakage_theta": ("amsmc.leakage_theta", 0), "theta_normalisation": ("amsmc.theta_normalisation", 0),
+              "c_normalisation": ("amsmc.c_normalisation", 0),
+              "saturated_adaptation": ("amsmc.saturated_adaptation", 0),
+              "integral_limit": ("amsmc.integral_limit", 0),
+              "observer_rad_s": ("amsmc.disturbance_observer_rad_s", 0),
+              "observer_limit": ("amsmc.disturbance_observer_limit", 0),
+              "surface_ratio": ("amsmc.surface_bandwidth_ratio", 0),
+              "observer_ratio": ("amsmc.observer_bandwidth_ratio", 0)},
+    "backstepping": {"k1": ("backstepping.k", 0), "k2": ("backstepping.k", 1), "k3": ("backstepping.k", 2),
+                     "rho": ("backstepping.rho", 0), "epsilon": ("backstepping.epsilon", 0)},
+    "passivity": {k: (f"passivity.{k}", 0) for k in ("lambda", "k_s", "k_z", "gamma")},
+}
+
+
+def _inside(key: dict, value: float) -> bool:
+    low = value > key["low"] if key["low_open"] else value >= key["low"]
+    high = value < key["high"] if key["high_open"] else value <= key["high"]
+    return low and high
+
+
+def check_spaces(spaces: Mapping[str, Mapping[str, tuple]] | None = None) -> None:
+    """Every search range of a parameter that is a key lies in the key's valid range, and
+    every choice is among the key's choices; ValueError naming the law, the parameter and
+    the key otherwise. ``tune`` checks before it starts."""
+    schema = _schema()
+    for law, direct in DIRECT_KEYS.items():
+        space = (spaces or SPACES)[law]
+        for name, (key_name, _) in direct.items():
+            key, spec = schema[key_name], space[name]
+            if spec[0] == "choice":
+                bad = [c for c in spec[1] if c not in key["choices"]]
+                if bad:
+                    raise ValueError(f"{law}: {name} offers {bad}, not valid for {key_name} ({key['choices']})")
+            elif not (_inside(key, spec[0]) and _inside(key, spec[1])):
+                raise ValueError(f"{law}: the search range [{spec[0]}, {spec[1]}] of {name} leaves {key_name}'s "
+                                 f"valid range ({key['low']}, {key['high']})")
 
 
 INSIDE = 1.0 + 1e-6  # AMSMC's c_hat(0) starts this factor of damping inside the damped set
@@ -541,6 +601,7 @@ def tune(scenario: Scenario, out_dir: str | Path, laws=LAWS, trials: int = 200, 
 
     from pybench.campaign.campaigns import CampaignError, load_campaign, ray_session
 
+    check_spaces()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     robustness = Path(robustness) if robustness else Path(__file__).resolve().parents[2] / "campaigns" / "robustness.toml"

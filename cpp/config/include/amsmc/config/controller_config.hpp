@@ -6,6 +6,7 @@
 // offending value, e.g.
 //   config/x.toml: amsmc.gamma_c[1] must be >= 0, got -3
 
+#include <limits>
 #include <memory>
 #include <stdexcept>
 #include <string>
@@ -57,7 +58,11 @@ struct ControllerConfig {
   std::string law = "amsmc";
   double u_max_v = 10.0;
   double safe_command_v = 0.0;
+  double g_min = 1.0e-6;              ///< |g| below this is degenerate (every law's common.g_min)
   PneumaticParameters model;
+  /// model.valve.max_relative_fit_error as the identification wrote it (NaN: not given); a record only.
+  double model_fit_error = std::numeric_limits<double>::quiet_NaN();
+  Eigen::Vector2d surface_c = Eigen::Vector2d::Zero();  ///< [surface].c: a fixed-surface law's c unless it has its own
   VelocityEstimatorParameters velocity;
   InertiaEstimatorParameters inertia;  ///< [estimator] inertia_*: the model's mass online
   DeadTimeEstimatorParameters dead_time;  ///< [estimator] dead_time_*: the loop's dead time online
@@ -70,8 +75,9 @@ struct ControllerConfig {
   PassivityParameters passivity;
 };
 
-/// Reads and validates `path`; every law is constructed once so that a bad
-/// gain of any law, not only the selected one, is refused at load.
+/// Reads and validates `path`, a whole controller file (load_process_config's
+/// checks: unknown keys refused too); every law is constructed once so that a
+/// bad gain of any law, not only the selected one, is refused at load.
 ControllerConfig load_controller_config(const std::string& path);
 
 /// A fresh law instance by name (one of law_names()).

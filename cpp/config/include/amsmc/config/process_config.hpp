@@ -5,8 +5,10 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/provenance.hpp"
 
 namespace amsmc {
 
@@ -51,13 +53,42 @@ struct ProcessConfig {
   LoopSettings loop;
   LcmSettings lcm;
   RealtimeSettings realtime;
+  std::vector<Provenance> provenance;  ///< per key of controller_schema(): where its value came from
 };
 
-/// The whole file; throws ConfigError naming the key and the value.
+inline LcmSettings& lcm_of(ProcessConfig& c) { return c.lcm; }
+inline RealtimeSettings& realtime_of(ProcessConfig& c) { return c.realtime; }
+
+template <class Root>
+class Schema;
+/// Every key of the controller file (cpp/config/src/controller_schema.cpp).
+const Schema<ProcessConfig>& controller_schema();
+
+/// The whole file; throws ConfigError naming the file, the line, the key and the
+/// value. An unknown key or table is refused, with the nearest valid name.
 ProcessConfig load_process_config(const std::string& path);
 
 /// The same from TOML text; `source` stands for the file name in every error.
 ProcessConfig load_process_config_text(const std::string& text, const std::string& source);
+
+/// Sets the key `name` from command-line text, checked as the file's value would
+/// be (its origin becomes "command line"); call finish_process_config afterwards.
+void override_setting(ProcessConfig& config, const std::string& name, const std::string& value,
+                      const std::string& source = "command line");
+
+/// What loading does once every value is read: the settings every law shares
+/// (controller.u_max_v, controller.g_min), the surfaces taken from [surface], and
+/// the cross-key conditions. Throws ConfigError naming `source`, the key and the value.
+void finish_process_config(ProcessConfig& config, const std::string& source);
+
+/// The effective configuration as canonical TOML: every key of the schema with its
+/// value, in the schema's order. Equal values give equal text, whatever the file's
+/// layout, comments or which keys it left to their defaults; config_sha256 is its hash.
+std::string effective_text(const ProcessConfig& config);
+/// The same, each line saying where its value came from (--check-config).
+std::string annotated_text(const ProcessConfig& config);
+/// SHA-256 of effective_text (64 lowercase hex digits).
+std::string config_sha256(const ProcessConfig& config);
 
 /// Validates lcm.startup_listen_s (also after a command-line override).
 void validate_startup_listen(double seconds, const std::string& source);

@@ -3,7 +3,10 @@
 // the offending value. Only configuration code calls these; the compute path
 // never checks or throws.
 
+#include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <sstream>
 #include <stdexcept>
 #include <string>
@@ -12,22 +15,30 @@
 
 namespace amsmc {
 
-/// Formats a double so that it reads back to the same value.
+/// Formats a double with the fewest significant digits that read back to the
+/// same value, without an exponent for 1 <= |v| < 1e16 ("100000", "0.8", "5e-05").
 inline std::string format_value(double value) {
-  std::ostringstream out;
-  out.precision(17);
-  out << value;
-  return out.str();
+  if (std::isnan(value)) return "nan";
+  if (std::isinf(value)) return value > 0 ? "inf" : "-inf";
+  char buffer[32];
+  int precision = 1;
+  for (; precision < 17; ++precision) {
+    std::snprintf(buffer, sizeof buffer, "%.*g", precision, value);
+    if (std::strtod(buffer, nullptr) == value) break;
+  }
+  const double magnitude = std::abs(value);
+  if (magnitude >= 1.0 && magnitude < 1e16) {
+    precision = std::max(precision, static_cast<int>(std::floor(std::log10(magnitude))) + 1);
+  }
+  std::snprintf(buffer, sizeof buffer, "%.*g", precision, value);
+  return buffer;
 }
 
 template <typename Derived>
 std::string format_value(const Eigen::MatrixBase<Derived>& values) {
-  std::ostringstream out;
-  out.precision(17);
-  out << "[";
-  for (Eigen::Index i = 0; i < values.size(); ++i) out << (i ? ", " : "") << values(i);
-  out << "]";
-  return out.str();
+  std::string out = "[";
+  for (Eigen::Index i = 0; i < values.size(); ++i) out += (i ? ", " : "") + format_value(values(i));
+  return out + "]";
 }
 
 /// Throws std::invalid_argument "<name> must be <what>, got <value>" unless ok.

@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "amsmc/config/process_config.hpp"
 
@@ -51,10 +52,29 @@ struct HwioConfig {
   int command_timeout_periods = 20;
   double safe_voltage_v = 0.0;
   LcmSettings lcm;
-  RealtimeSettings realtime;
+  RealtimeSettings realtime = RealtimeSettings{70};  ///< the driver's priority: below the controller's 80
+  std::vector<Provenance> provenance;  ///< per key of hwio_schema(): where its value came from
 };
 
-/// Reads and validates `path`; throws ConfigError naming the key and the value.
+inline LcmSettings& lcm_of(HwioConfig& c) { return c.lcm; }
+inline RealtimeSettings& realtime_of(HwioConfig& c) { return c.realtime; }
+
+/// Every key of the driver's file (cpp/hwio/src/hwio_config.cpp).
+const Schema<HwioConfig>& hwio_schema();
+
+/// Reads and validates `path`; throws ConfigError naming the file, the line, the
+/// key and the value. An unknown key or table is refused, with the nearest valid name.
 HwioConfig load_hwio_config(const std::string& path);
+
+/// Sets the key `name` from command-line text, checked as the file's value would
+/// be; call finish_hwio_config afterwards.
+void override_setting(HwioConfig& config, const std::string& name, const std::string& value,
+                      const std::string& source = "command line");
+
+/// The cross-key conditions (registers in one read, the safe voltage within the valve's range).
+void finish_hwio_config(HwioConfig& config, const std::string& source);
+
+/// Every key with its effective value, each line saying where it came from (--check-config).
+std::string annotated_text(const HwioConfig& config);
 
 }  // namespace amsmc
