@@ -97,6 +97,16 @@ def test_a_campaign_runs_on_ray_streams_its_rows_and_resumes_without_duplicates(
     for key in METRIC_KEYS:
         assert here[key] == there[key], key
     assert there["error"] == "" and there["host"] and there["wall_s"] > 0
+    # The row says which configuration ran: the draw's controller (its valve model scaled) as the loop loaded it.
+    from pybench.campaign.inproc import load_bindings
+    from pybench.scenario import scaled_controller_text
+
+    scenario = smoke.scenario(3, "amsmc")
+    text = scaled_controller_text(scenario.controller_path, "amsmc", scenario.phi_scale, scenario.psi_scale)
+    loaded = load_bindings().ControlLoop.from_toml(text, str(scenario.controller_path), law="amsmc",
+                                                    watchdog_timeout_s=scenario.watchdog_s)
+    assert there["config_sha256"] == here["config_sha256"] == loaded.config_sha256
+    assert len({r["config_sha256"] for r in rows}) > 1, "draws with another valve model ran another configuration"
 
 
 def test_a_run_that_raises_is_recorded_with_its_error(ray_session, repo_dir, tmp_path):

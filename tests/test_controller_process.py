@@ -221,6 +221,37 @@ def test_sigterm_publishes_the_safe_command_and_prints_a_summary(session, rig):
     assert summary and "after 60 steps" in summary[0] and "decode_failures=0" in summary[0]
 
 
+def test_the_controller_publishes_its_configuration_and_every_status_carries_its_hash(controller_config, rig):
+    """config_t once at start (before ready), its text's SHA-256 in the start line and in every
+    status_t; --check-config with the same options gives the same hash, offline."""
+    import hashlib
+
+    url = free_udpm_url()
+    channels = Channels("P_")
+    options = ["--channel-prefix", channels.prefix, "--watchdog-timeout", "0.5"]
+    with LockstepLink(url, channels) as link:
+        configs = []
+        link.lc.subscribe(channels.config, lambda _c, data: configs.append(link.types.config_t.decode(data)))
+        with ControllerProcess(controller_config, url, options) as proc:
+            link.pump_until(lambda: configs, 5.0, "config_t")
+            plant = running_plant(rig, link, 5, 5)
+            link.pump(0.1)
+            statuses = [link.status_for(c) for c in plant.commands]
+    (config,) = configs
+    assert config.seq == 1 and config.changes == 0 and config.change == ""
+    assert config.source == str(controller_config) and config.instance_id == statuses[0].instance_id
+    assert config.sha256 == hashlib.sha256(config.text.encode()).hexdigest()
+    assert {s.config_sha256 for s in statuses} == {config.sha256}
+    assert f"config {config.sha256}," in proc.stdout_lines[0]
+    assert 'url = "' + url + '"' in config.text and 'channel_prefix = "P_"' in config.text
+    check = subprocess.run([controller_binary(), "--check-config", controller_config, "--lcm-url", url,
+                            "--no-mlock", "--rt-priority", "0"] + options, capture_output=True, text=True, timeout=10)
+    assert check.returncode == 0 and check.stdout.rstrip().endswith(config.sha256)
+    other = subprocess.run([controller_binary(), "--check-config", controller_config], capture_output=True,
+                           text=True, timeout=10)
+    assert not other.stdout.rstrip().endswith(config.sha256), "another URL and prefix: another configuration"
+
+
 def test_the_command_line_overrides_the_config(controller_config, rig):
     url = free_udpm_url()
     with ControllerProcess(controller_config, url, ["--law", "smc"]) as proc, LockstepLink(url) as link:

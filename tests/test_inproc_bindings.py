@@ -161,6 +161,8 @@ def test_the_watchdog_runs_on_the_time_the_caller_gives(amsmc_loop, controller_f
 
 STATUS_TIMING = {"compute_time_us", "latency_us"}  # measured around the process's transport; NaN in process
 IDENTITY = {"instance_id"}  # each process and each bound loop draws its own
+# The hash of each one's effective configuration: the process's has its own URL, prefix and real-time settings.
+CONFIGURATION = {"config_sha256"}
 
 
 def _script(sim: RigSimulator, n: int):
@@ -218,6 +220,9 @@ def test_every_status_field_equals_the_process_for_the_same_inputs(amsmc_loop, c
             if name in IDENTITY:
                 assert 0 != getattr(theirs, name) != getattr(mine, name) != 0
                 continue
+            if name in CONFIGURATION:
+                assert getattr(mine, name) == loop.config_sha256 and len(getattr(theirs, name)) == 64
+                continue
             a, b = getattr(theirs, name), getattr(mine, name)
             if isinstance(a, (list, tuple)):
                 np.testing.assert_array_equal(np.asarray(a, float), np.asarray(b, float), err_msg=name)
@@ -226,7 +231,8 @@ def test_every_status_field_equals_the_process_for_the_same_inputs(amsmc_loop, c
             else:
                 assert a == b, (name, a, b)
             compared += 1
-    assert compared == len(rows) * (len(process[0].__slots__) - len(STATUS_TIMING) - len(IDENTITY))
+    assert compared == len(rows) * (len(process[0].__slots__) - len(STATUS_TIMING) - len(IDENTITY) -
+                                    len(CONFIGURATION))
     # The script did reach what it meant to: a refused sample, a fault, a refused request.
     assert ours[-1].rejected_samples == 2 and ours[75].fault_code == 6 and "unknown action 99" in ours[-1].reason
     assert ours[-1].state == amsmc_loop.RUNNING and ours[40].trajectory_seq == 1

@@ -30,8 +30,12 @@ from pybench.hil.schedule import T0_US, RunError
 WALL_CLOCK_METRICS = {"latency_median_us", "latency_p99_us", "compute_median_us", "compute_p99_us",
                       "lockstep_realtime_factor", "logger_realtime"}
 WALL_CLOCK_STATUS = {"compute_time_us", "latency_us", "log_utime"}
-# Drawn at random by each process and each bound loop: one controller instance each.
-IDENTITY = {"instance_id"}
+# Drawn at random by each process and each bound loop: one controller instance each. And the
+# hash of each one's effective configuration, which differs where the lcm engine's command line
+# sets the transport and real time (_assert_same_configuration says where exactly).
+IDENTITY = {"instance_id", "config_sha256"}
+PER_RUN_KEYS = {"lcm.url", "realtime.priority", "realtime.mlock"}
+PER_RUN_METRICS = {"config_sha256", "config_sha256_final"}
 COMMAND_FIELDS = ["utime", "seq", "sensor_seq", "sensor_utime", "u_v", "state"]
 
 
@@ -87,6 +91,33 @@ def _restricted(contents: LogContents, to: LogContents) -> LogContents:
     return LogContents(None, channels)
 
 
+def _keys_of(text: str) -> dict[str, str]:
+    """An effective configuration's text as {dotted key: value}."""
+    keys, table = {}, ""
+    for line in text.splitlines():
+        if line.startswith("["):
+            table = line.strip("[]")
+        elif " = " in line:
+            key, value = line.split(" = ", 1)
+            keys[f"{table}.{key}"] = value
+    return keys
+
+
+def _assert_same_configuration(logged: LogContents, ours: LogContents) -> None:
+    """Each run published its effective configuration once and every status carries its hash; the two
+    differ only in the keys the lcm engine sets per run on the controller's command line."""
+    import hashlib
+
+    texts = []
+    for run in (logged, ours):
+        (config,) = run.of_kind("config")
+        assert hashlib.sha256(config["text"].encode()).hexdigest() == config["sha256"]
+        assert set(run.of_kind("status")["config_sha256"]) == {config["sha256"]}
+        texts.append(_keys_of(config["text"]))
+    assert set(texts[0]) == set(texts[1])
+    assert {k for k in texts[0] if texts[0][k] != texts[1][k]} == PER_RUN_KEYS
+
+
 def _assert_identical(lcm_run, inproc_run, scenario):
     """Bit for bit: the command the valve got at every sample (the plant's record,
     complete in lockstep whatever the logger does), every logged command, status,
@@ -108,6 +139,7 @@ def _assert_identical(lcm_run, inproc_run, scenario):
     for run in (logged, ours):  # one instance each, never 0, and not the same one
         assert len(set(run.of_kind("command")["instance_id"]) | set(run.of_kind("status")["instance_id"])) == 1
     assert 0 != a["instance_id"][0] != b["instance_id"][0] != 0
+    _assert_same_configuration(logged, ours)
     _assert_same_messages(_by_seq(logged.of_kind("sensor")), _by_seq(kept.of_kind("sensor")), {"log_utime"})
     for kind in ("request", "trajectory"):
         _assert_same_messages(logged.of_kind(kind), ours.of_kind(kind), {"log_utime"})
@@ -119,7 +151,7 @@ def _assert_identical(lcm_run, inproc_run, scenario):
             assert value == got[key] or (math.isnan(value) and math.isnan(got[key])), key
     if lcm_run.complete:  # then the runner's own metrics are those of the whole run, in both engines
         for key, value in lcm_run.metrics.items():
-            if key not in WALL_CLOCK_METRICS:
+            if key not in WALL_CLOCK_METRICS | PER_RUN_METRICS:
                 assert value == inproc_run.metrics[key] or (
                     isinstance(value, float) and math.isnan(value) and math.isnan(inproc_run.metrics[key])), key
     for key in ("latency_median_us", "compute_median_us", "logger_realtime"):

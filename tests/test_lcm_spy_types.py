@@ -1,5 +1,6 @@
-"""The Java classes that lcm-spy uses decode what the C++ controller publishes,
-with the same field values as the Python decode of the same log events.
+"""The Java classes that lcm-spy uses decode what the C++ controller publishes
+(its configuration included), with the same field values as the Python decode
+of the same log events.
 
 A short lockstep run of the real controller is logged by the real lcm-logger;
 tests/java/DecodeLog.java decodes the log with the generated jar (fields by
@@ -9,6 +10,7 @@ compared with the Python decode, bit for bit for doubles.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import shutil
@@ -58,7 +60,7 @@ def test_java_classes_decode_the_controllers_messages_with_equal_fields(java_dec
     for event in lcm.EventLog(str(log), "r"):
         for kind, cls in (("AMSMC_SENSOR", types.sensor_t), ("AMSMC_COMMAND", types.command_t),
                           ("AMSMC_STATUS", types.status_t), ("AMSMC_TRAJECTORY", types.trajectory_t),
-                          ("AMSMC_REQUEST", types.request_t)):
+                          ("AMSMC_REQUEST", types.request_t), ("AMSMC_CONFIG", types.config_t)):
             if event.channel.endswith(kind):
                 python.append((event.channel, cls.decode(event.data)))
     assert len(decoded) == len(python) > 2000, "every sensor, command and status of the run"
@@ -74,3 +76,9 @@ def test_java_classes_decode_the_controllers_messages_with_equal_fields(java_dec
                 assert _same(ours, theirs), f"{j['type']}.{name}: python {ours!r} java {theirs!r}"
         statuses += j["type"] == "status_t"
     assert statuses > 900
+    # The configuration the controller published at start decodes in lcm-spy's classes too, and
+    # its hash is the one every status carries (and the hash of its text).
+    configs = [j for j in decoded if j["type"] == "config_t"]
+    assert len(configs) == 1
+    assert configs[0]["sha256"] == hashlib.sha256(configs[0]["text"].encode()).hexdigest()
+    assert {j["config_sha256"] for j in decoded if j["type"] == "status_t"} == {configs[0]["sha256"]}

@@ -49,6 +49,10 @@ def test_an_incomplete_lockstep_log_is_kept_and_the_run_repeated(tmp_path, write
     assert result.complete and result.metrics["log_complete"]
     record = json.loads((out / "metrics.json").read_text())
     assert record["log_attempts"] == 2
+    # Which configuration ran: the hash of the config_t the log holds, carried by every status.
+    (config,) = read_log(out / "run.lcmlog").of_kind("config")
+    assert record["config_sha256"] == record["config_sha256_final"] == config["sha256"]
+    assert record["config_published"] and record["config_changes"] == 0
     assert len(record["incomplete_attempts"]) == 1 and "123456" in record["incomplete_attempts"][0]
     kept, final = read_log(out / "run.attempt1.lcmlog"), read_log(out / "run.lcmlog")
     assert kept.of_kind("command")["u_v"].tolist() == final.of_kind("command")["u_v"].tolist(), \

@@ -3,12 +3,14 @@
 // Wiring only: the control core computes, ControlLoop owns timing, watchdog,
 // state machine and statistics, the LCM bridge translates messages. This file
 // parses the command line, sets up real time, and runs one of the two timing
-// modes (ARCHITECTURE.md):
+// modes:
 //   sensor   each sensor_t triggers exactly one step and one command_t, in the
 //            LCM thread; time is the sensor's utime;
 //   internal absolute CLOCK_MONOTONIC deadlines (clock_nanosleep TIMER_ABSTIME)
 //            in the real-time thread, on the newest sample; a receive thread
 //            hands samples, requests and trajectories over lock-free queues.
+// Before it reports ready it publishes its effective configuration (config_t on
+// AMSMC_CONFIG, the text and its SHA-256); every status_t carries the hash.
 // status_t goes through a queue to a publisher thread, so that publishing it
 // never blocks the loop. On SIGINT or SIGTERM the process publishes the safe
 // command, prints a one-line summary of its counters, and exits 0.
@@ -18,6 +20,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -125,6 +128,7 @@ class StatusPublisher {
   StatusPublisher(lcm::LCM& lcm, std::string channel) : lcm_(lcm), channel_(std::move(channel)) {
     message_.law.reserve(32);
     message_.reason.reserve(256);
+    message_.config_sha256.reserve(64);
     thread_ = std::thread([this] { run(); });
   }
   ~StatusPublisher() { stop(); }
@@ -254,6 +258,15 @@ int main(int argc, char** argv) {
     std::cerr << "amsmc-controller: " << e.what() << "\n";
     return 2;
   }
+  // What runs: the effective configuration, in every status_t by its hash and once on AMSMC_CONFIG.
+  config_t config_msg;
+  config_msg.seq = 1;
+  config_msg.instance_id = instance_id;
+  config_msg.source = config.controller.source;
+  config_msg.text = effective_text(config);
+  config_msg.sha256 = sha256_hex(config_msg.text);
+  config_msg.changes = 0;
+  std::copy(config_msg.sha256.begin(), config_msg.sha256.end(), loop->status().config_sha256.begin());
 
   lcm::LCM lcm(config.lcm.url);
   if (!lcm.good()) {
@@ -274,6 +287,9 @@ int main(int argc, char** argv) {
     }
     return 5;
   }
+  config_msg.utime = std::chrono::duration_cast<std::chrono::microseconds>(
+                         std::chrono::system_clock::now().time_since_epoch()).count();
+  lcm.publish(channels.config, &config_msg);
 
   install_stop_signals();
   std::atomic<bool>& stop = stop_requested();
@@ -291,8 +307,10 @@ int main(int argc, char** argv) {
   loop->status().rt_priority = static_cast<int16_t>(rt.priority);
   loop->status().rt_cpu = static_cast<int16_t>(rt.cpu);
   const bool internal = config.loop.clock == ClockMode::kInternal;
-  std::printf("amsmc-controller: instance %016llx, law %s, clock %s%s, lcm %s, channels %s*, watchdog %.0f ms, rt: %s\n",
-              static_cast<unsigned long long>(instance_id), config.controller.law.c_str(), internal ? "internal" : "sensor",
+  std::printf("amsmc-controller: instance %016llx, config %s, law %s, clock %s%s, lcm %s, channels %s*, watchdog %.0f ms, "
+              "rt: %s\n",
+              static_cast<unsigned long long>(instance_id), config_msg.sha256.c_str(), config.controller.law.c_str(),
+              internal ? "internal" : "sensor",
               internal ? (" (" + std::to_string(static_cast<int>(std::lround(config.loop.period_s * 1e6))) + " us)").c_str()
                        : "",
               config.lcm.url.c_str(), prefix.c_str(),

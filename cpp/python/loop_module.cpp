@@ -13,6 +13,7 @@
 //   loop.on_trajectory(t_s, y_m, v_m_s, a_m_s2, j_m_s3, seq=1, start_utime=0, utime=0)
 //       -> (accepted: bool, reason: str)
 //   loop.status -> Status (a read-only snapshot, status_t's field names)
+//   loop.config_text, loop.config_sha256: the effective configuration and its hash
 // Field names follow the lcmtypes (sensor_t, command_t, status_t), so a status
 // from here and one decoded from the process's log compare field by field.
 //
@@ -68,7 +69,7 @@ struct StepRecord {
       dead_time_s, disturbance_m_s2, u_v, u_unsaturated_v, compute_time_us, period_us, latency_us;
   int64_t missed_deadlines, stale_samples, rejected_samples, decode_failures, sequence_gaps, watchdog_trips,
       rejected_trajectories, foreign_messages, foreign_instance_id, rt_memory_locked, rt_priority, rt_cpu,
-      status_drops, fault_code, reason_index;
+      status_drops, fault_code, reason_index, config_index;
 };
 
 struct RecordField {
@@ -96,10 +97,21 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(rejected_trajectories, 'i', 1), AMSMC_FIELD(foreign_messages, 'i', 1),
     AMSMC_FIELD(foreign_instance_id, 'i', 1), AMSMC_FIELD(rt_memory_locked, 'i', 1),
     AMSMC_FIELD(rt_priority, 'i', 1), AMSMC_FIELD(rt_cpu, 'i', 1), AMSMC_FIELD(status_drops, 'i', 1),
-    AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1)};
+    AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1), AMSMC_FIELD(config_index, 'i', 1)};
 #undef AMSMC_FIELD
 
 std::string reason_of(const StatusReport& s) { return std::string(s.reason.data(), strnlen(s.reason.data(), s.reason.size())); }
+std::string hash_of(const StatusReport& s) {
+  return std::string(s.config_sha256.data(), strnlen(s.config_sha256.data(), s.config_sha256.size()));
+}
+
+/// Appends `text` (length `length`) to `distinct` unless it is the last entry; returns its index.
+int64_t distinct_index(std::vector<std::string>& distinct, const char* text, std::size_t length) {
+  if (distinct.back().size() != length || distinct.back().compare(0, length, text, length) != 0) {
+    distinct.emplace_back(text, length);
+  }
+  return static_cast<int64_t>(distinct.size() - 1);
+}
 
 /// A ControlLoop with its recording: what the Python object owns.
 class BoundLoop {
@@ -108,7 +120,10 @@ class BoundLoop {
       : source_(std::move(source)),
         law_name_(config.controller.law),
         loop_(config.controller, config.loop, draw_instance_id()),
-        watchdog_timeout_s_(config.loop.watchdog_timeout_s) {
+        watchdog_timeout_s_(config.loop.watchdog_timeout_s),
+        config_text_(effective_text(config)),
+        config_sha256_(sha256_hex(config_text_)) {
+    std::copy(config_sha256_.begin(), config_sha256_.end(), loop_.status().config_sha256.begin());
     mark_unmeasured();
   }
 
@@ -137,6 +152,7 @@ class BoundLoop {
     records_.clear();
     records_.reserve(static_cast<std::size_t>(capacity));
     reasons_.assign(1, std::string());
+    hashes_.assign(1, std::string());
     recording_ = true;
   }
 
@@ -149,6 +165,9 @@ class BoundLoop {
   [[nodiscard]] double watchdog_timeout_s() const { return watchdog_timeout_s_; }
   [[nodiscard]] const std::vector<StepRecord>& records() const { return records_; }
   [[nodiscard]] const std::vector<std::string>& reasons() const { return reasons_; }
+  [[nodiscard]] const std::vector<std::string>& hashes() const { return hashes_; }
+  [[nodiscard]] const std::string& config_text() const { return config_text_; }
+  [[nodiscard]] const std::string& config_sha256() const { return config_sha256_; }
   [[nodiscard]] bool recording() const { return recording_; }
   [[nodiscard]] bool record_failed() const { return record_failed_; }
   void mark_record_failed() {
@@ -210,13 +229,10 @@ class BoundLoop {
     r.rt_cpu = s.rt_cpu;
     r.status_drops = s.status_drops;
     r.fault_code = static_cast<int64_t>(s.fault_code);
-    // Reasons change rarely: each distinct run of them is stored once.
-    const char* reason = s.reason.data();
-    const std::size_t length = strnlen(reason, s.reason.size());
-    if (reasons_.back().size() != length || reasons_.back().compare(0, length, reason, length) != 0) {
-      reasons_.emplace_back(reason, length);
-    }
-    r.reason_index = static_cast<int64_t>(reasons_.size() - 1);
+    // Reasons and hashes change rarely: each distinct run of them is stored once.
+    r.reason_index = distinct_index(reasons_, s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
+    r.config_index =
+        distinct_index(hashes_, s.config_sha256.data(), strnlen(s.config_sha256.data(), s.config_sha256.size()));
     records_.push_back(r);
   }
 
@@ -226,8 +242,11 @@ class BoundLoop {
   double watchdog_timeout_s_;
   bool recording_ = false;
   bool record_failed_ = false;
+  std::string config_text_;
+  std::string config_sha256_;
   std::vector<StepRecord> records_;
   std::vector<std::string> reasons_{std::string()};
+  std::vector<std::string> hashes_{std::string()};
 };
 
 // The C entry point for compiled callers (numba, through ctypes): one sensor
@@ -428,6 +447,7 @@ NB_MODULE(amsmc_loop, m) {
       .def_ro("status_drops", &StatusReport::status_drops)
       .def_prop_ro("fault_code", [](const StatusReport& s) { return static_cast<int>(s.fault_code); })
       .def_prop_ro("reason", [](const StatusReport& s) { return reason_of(s); })
+      .def_prop_ro("config_sha256", [](const StatusReport& s) { return hash_of(s); })
       .def("__repr__", [](const StatusReport& s) {
         return std::string("Status(seq=") + std::to_string(s.seq) + ", state=" + to_string(s.state) + ", law=" + s.law +
                ", fault_code=" + std::to_string(static_cast<int>(s.fault_code)) + ", reason=\"" + reason_of(s) + "\")";
@@ -509,6 +529,9 @@ NB_MODULE(amsmc_loop, m) {
       .def_prop_ro("law", &BoundLoop::law)
       .def_prop_ro("source", &BoundLoop::source)
       .def_prop_ro("watchdog_timeout_s", &BoundLoop::watchdog_timeout_s)
+      .def_prop_ro("config_text", &BoundLoop::config_text,
+                   "The effective configuration as canonical TOML (what amsmc-controller publishes in config_t).")
+      .def_prop_ro("config_sha256", &BoundLoop::config_sha256, "SHA-256 of config_text, as status_t carries it.")
       .def_prop_ro("handle", [](const BoundLoop& self) { return reinterpret_cast<uintptr_t>(&self); },
                    "The address on_sensor_address takes as its first argument; valid while this object lives.")
       .def("start_recording", &BoundLoop::start_recording, "capacity"_a,
@@ -520,9 +543,10 @@ NB_MODULE(amsmc_loop, m) {
             if (self.record_failed()) throw std::runtime_error("the recording ran out of memory and was stopped");
             const auto& records = self.records();
             nb::bytes data(reinterpret_cast<const char*>(records.data()), records.size() * sizeof(StepRecord));
-            return nb::make_tuple(data, self.reasons());
+            return nb::make_tuple(data, self.reasons(), self.hashes());
           },
-          "(bytes of RECORD_SIZE-byte records laid out as RECORD_FIELDS, the distinct reasons by reason_index).")
+          "(bytes of RECORD_SIZE-byte records laid out as RECORD_FIELDS, the distinct reasons by reason_index, the "
+          "distinct configuration hashes by config_index).")
       .def("__repr__", [](const BoundLoop& self) {
         return "ControlLoop(law=" + self.law() + ", source=" + self.source() + ", state=" +
                to_string(self.loop().state()) + ")";

@@ -563,3 +563,28 @@ def metrics_from_log(contents, trajectory, prefix: str | None = None, trajectory
     statuses = contents.of_kind("status", prefix)
     statuses = statuses[np.argsort(statuses["utime"], kind="stable")]
     return metrics_from_arrays(arrays, statuses=statuses, cutoff_hz=cutoff_hz, skip_s=skip_s)
+
+
+def config_provenance(contents, prefix: str | None = None) -> dict:
+    """Which configuration a logged run ran with.
+
+    Every status_t carries the SHA-256 of the controller's effective configuration,
+    and the controller publishes that configuration (config_t: its text and hash)
+    at start and after each accepted live change. Returns ``config_sha256`` (the
+    first step's), ``config_sha256_final`` (the last step's), ``config_changes``
+    (how often the hash changed from one step to the next) and ``config_published``
+    (every hash the statuses carry is a config_t of the log whose text hashes to
+    it; False when the log has none, as an in-process run without ``--log`` has).
+    None for the hashes when the log has no status.
+    """
+    import hashlib
+
+    hashes = [str(h) for h in contents.of_kind("status", prefix)["config_sha256"]]
+    distinct = [h for i, h in enumerate(hashes) if i == 0 or h != hashes[i - 1]]
+    published = {str(c["sha256"]) for c in contents.of_kind("config", prefix)
+                 if hashlib.sha256(str(c["text"]).encode()).hexdigest() == c["sha256"]}
+    return {"config_sha256": distinct[0] if distinct else None,
+            "config_sha256_final": distinct[-1] if distinct else None,
+            "config_changes": max(len(distinct) - 1, 0),
+            "config_published": bool(distinct) and set(distinct) <= published}
+

@@ -402,13 +402,14 @@ def _ray_node() -> str:
 
 
 def run_member(scenario: Scenario, outcome: Mapping[str, float], controller_text: str | None = None) -> dict[str, Any]:
-    """One in-process run of ``scenario``: its metrics, ``saturated_fraction``, ``outcome`` and ``reasons``.
+    """One in-process run of ``scenario``: its metrics, ``saturated_fraction``, ``config_sha256``, ``outcome``
+    and ``reasons``.
 
     ``controller_text`` replaces the contents of the scenario's controller file
     (a tuning candidate); the scenario's law and valve-model scales apply to it.
     Raises what the run raises.
     """
-    from pybench.analysis.metrics import count_faults, metrics_from_log
+    from pybench.analysis.metrics import config_provenance, count_faults, metrics_from_log
     from pybench.campaign.inproc import run_inproc
     from pybench.hil.schedule import EventSchedule
     from pybench.scenario import scaled_controller_text
@@ -425,6 +426,7 @@ def run_member(scenario: Scenario, outcome: Mapping[str, float], controller_text
             raise
         metrics = {"faults": count_faults(statuses["state"])}  # faulted before it tracked: a loss of loop
     metrics["saturated_fraction"] = saturated_fraction(statuses)
+    metrics["config_sha256"] = config_provenance(run.contents)["config_sha256"]  # the configuration that ran
     verdict, reasons = evaluate_outcome(metrics, outcome)
     metrics.update(outcome=verdict, reasons="; ".join(reasons))
     return metrics
@@ -465,7 +467,8 @@ def row_schema(campaign: Campaign):
         values = [_cell(v) for v in p.args] if p.kind in ("choice", "grid", "fixed") else [0.0]
         fields.append((f"p.{p.path}", pa.array(values).type))
     fields += [(name, pa.float64()) for name in RunMetrics.__dataclass_fields__]
-    fields += [("saturated_fraction", pa.float64()), ("outcome", pa.string()), ("reasons", pa.string()),
+    fields += [("saturated_fraction", pa.float64()), ("config_sha256", pa.string()), ("outcome", pa.string()),
+               ("reasons", pa.string()),
                ("error", pa.string()), ("wall_s", pa.float64()), ("attempt", pa.int64())]
     return pa.schema(fields)
 

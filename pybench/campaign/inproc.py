@@ -49,7 +49,7 @@ from pybench.scenario import Scenario
 from pybench.hil.schedule import EventSchedule, RunError
 from pybench.rig.simulator import W_STATE, X_PN, X_PP, X_READINGS, X_V, X_Y, RigSimulator, step_workspace
 
-__all__ = ["InprocRun", "load_bindings", "run_inproc", "write_event_log"]
+__all__ = ["InprocRun", "config_message", "load_bindings", "run_inproc", "write_event_log"]
 
 # double fast_on_sensor(uint64 handle, int64 utime, int64 seq, double position_m, double velocity_m_s,
 #                       double pressure_p_pa, double pressure_n_pa, int64 now_us)
@@ -230,7 +230,7 @@ def run_inproc(scenario: Scenario, controller_text: str, controller_source: str,
         raise RunError(scenario.name, "inproc", k, error) from error
     wall = time.perf_counter() - start
     loop.stop_recording()
-    data, reasons = loop.take_recording()
+    data, reasons, hashes = loop.take_recording()
     records = np.frombuffer(data, dtype=_record_dtype(bindings))
     status = loop.status
     law = status.law
@@ -238,8 +238,8 @@ def run_inproc(scenario: Scenario, controller_text: str, controller_source: str,
     sent = ~schedule.dropped
     plant = PlantRun(truth[:, 0].copy(), truth[:, 1].copy(), truth[:, 2].copy(), truth[:, 3].copy(),
                      truth[:, 4].copy(), truth[:, 5].copy(), sent.copy(), wall, 0)
-    contents = _contents(types, schedule, channels, records, reasons, law, readings, sent, events_logged,
-                         loop.last_command, loop.safe_command)
+    contents = _contents(types, schedule, channels, records, reasons, hashes, law, readings, sent, events_logged,
+                         loop.last_command, loop.safe_command, config_message(types, loop, controller_source))
     summary = (f"amsmc_loop: stopped in {('IDLE', 'RUNNING', 'FAULT')[loop.state]} after {len(records)} steps: "
                f"missed_deadlines={status.missed_deadlines} stale_samples={status.stale_samples} "
                f"rejected_samples={status.rejected_samples} decode_failures={status.decode_failures} "
@@ -248,8 +248,17 @@ def run_inproc(scenario: Scenario, controller_text: str, controller_source: str,
     return InprocRun(plant, contents, law, summary)
 
 
-def _contents(types, schedule: EventSchedule, channels: Channels, records: np.ndarray, reasons, law: str,
-              readings: np.ndarray, sent: np.ndarray, events, last_command, safe_command: float) -> LogContents:
+def config_message(types, loop, source: str):
+    """The config_t the controller publishes at start: the bound loop's effective configuration."""
+    msg = types.config_t()
+    msg.utime, msg.seq, msg.instance_id, msg.changes = 0, 1, loop.status.instance_id, 0
+    msg.source, msg.text, msg.sha256, msg.change = source, loop.config_text, loop.config_sha256, ""
+    return msg
+
+
+def _contents(types, schedule: EventSchedule, channels: Channels, records: np.ndarray, reasons, hashes, law: str,
+              readings: np.ndarray, sent: np.ndarray, events, last_command, safe_command: float,
+              config) -> LogContents:
     """The run's messages as :func:`pybench.hil.logs.read_log` returns them (sensor time as log time)."""
     k_sent = np.flatnonzero(sent)
     utimes = schedule.utime(0) + k_sent.astype(np.int64) * schedule.period_us
@@ -271,9 +280,13 @@ def _contents(types, schedule: EventSchedule, channels: Channels, records: np.nd
     values = {name: records[name] for name in status_dtype.names if name in records.dtype.names}
     values["law"] = law
     values["reason"] = np.asarray(reasons, dtype=object)[records["reason_index"]]
+    values["config_sha256"] = np.asarray(hashes, dtype=object)[records["config_index"]]
     statuses = _message_array("status", records.size, values, records["utime"])
 
     arrays = {channels.sensor: sensors, channels.command: commands, channels.status: statuses}
+    # Published before the first sample, as the process publishes it before it reports ready.
+    arrays[channels.config] = np.array([message_row(config, tuple(type(config).__slots__), schedule.utime(0))],
+                                       dtype=message_dtype("config"))
     by_kind: dict[str, list] = {"request": [], "trajectory": []}
     for k, kind, msg in events:
         by_kind[kind].append((msg, schedule.utime(k)))
@@ -296,7 +309,7 @@ def write_event_log(contents: LogContents, path: str | Path) -> Path:
     import lcm
 
     types = import_lcmtypes()
-    rank = {"request": 0, "trajectory": 0, "sensor": 1, "command": 2, "status": 3}
+    rank = {"config": -1, "request": 0, "trajectory": 0, "sensor": 1, "command": 2, "status": 3}
     entries = []
     for channel, rows in contents.channels.items():
         kind = channel_kind(channel)

@@ -39,7 +39,7 @@ def import_lcmtypes():
         sys.path.insert(0, str(types_dir))
     try:
         import amsmc  # noqa: F401
-        from amsmc import command_t, request_t, sensor_t, status_t, trajectory_t  # noqa: F401
+        from amsmc import command_t, config_t, request_t, sensor_t, status_t, trajectory_t  # noqa: F401
     except ImportError as error:  # pragma: no cover - depends on the build
         raise ImportError(f"the generated LCM types are not in {types_dir}: run `make build` first") from error
     import amsmc
@@ -57,7 +57,7 @@ def free_udpm_url(group: str = "239.255.76.67") -> str:
 
 @dataclass(frozen=True)
 class Channels:
-    """The channel names of ARCHITECTURE.md behind an optional prefix."""
+    """The project's channel names behind an optional prefix."""
 
     prefix: str = ""
 
@@ -80,6 +80,10 @@ class Channels:
     @property
     def status(self) -> str:
         return self.prefix + "AMSMC_STATUS"
+
+    @property
+    def config(self) -> str:
+        return self.prefix + "AMSMC_CONFIG"
 
 
 class LockstepLink:

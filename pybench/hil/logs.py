@@ -2,7 +2,7 @@
 
 :func:`read_log` decodes every event whose channel ends in one of the
 project's channel names (``AMSMC_SENSOR``, ``AMSMC_COMMAND``,
-``AMSMC_STATUS``, ``AMSMC_TRAJECTORY``, ``AMSMC_REQUEST``; any prefix, as
+``AMSMC_STATUS``, ``AMSMC_TRAJECTORY``, ``AMSMC_REQUEST``, ``AMSMC_CONFIG``; any prefix, as
 ``--channel-prefix`` gives) with the matching generated type, and returns a
 :class:`LogContents`: one numpy structured array per channel, one field per
 message field with the message's own name (fixed-size array fields as
@@ -11,7 +11,7 @@ fields), plus ``log_utime``, the event's timestamp in the log (logger clock,
 microseconds). Rows are in log order. A packet that does not decode (wrong
 fingerprint, truncated, garbage) is counted in
 ``LogContents.decode_failures[channel]`` and skipped, never raised; events on
-channels that are none of the five are counted in ``other_channels``.
+channels that are none of these are counted in ``other_channels``.
 
 :func:`check_complete` checks the sequence numbers of sensor, command and
 status messages: per kind the first and last seq, the count, the missing seq
@@ -51,6 +51,7 @@ KIND_SUFFIXES: dict[str, tuple[str, str]] = {
     "status": ("AMSMC_STATUS", "status_t"),
     "trajectory": ("AMSMC_TRAJECTORY", "trajectory_t"),
     "request": ("AMSMC_REQUEST", "request_t"),
+    "config": ("AMSMC_CONFIG", "config_t"),
 }
 
 _NUMPY_TYPES = {"int8_t": "i1", "int16_t": "i2", "int32_t": "i4", "int64_t": "i8", "float": "f4",
@@ -103,7 +104,7 @@ class LogContents:
     decode_failures : dict of str to int
         Per known channel, the events that did not decode (0 when all did).
     other_channels : dict of str to int
-        Events on channels that are none of the project's five (not decoded).
+        Events on channels of no known kind (not decoded).
     """
 
     path: Path | None
@@ -123,7 +124,7 @@ class LogContents:
         Parameters
         ----------
         kind : str
-            ``"sensor"``, ``"command"``, ``"status"``, ``"trajectory"`` or ``"request"``.
+            ``"sensor"``, ``"command"``, ``"status"``, ``"trajectory"``, ``"request"`` or ``"config"``.
         prefix : str, optional
             Channel prefix; None means "the only channel of that kind in the log".
 
@@ -168,7 +169,7 @@ def read_log(path: str | Path, channels: Iterable[str] | Channels | None = None)
         The log (``lcm-logger`` output or ``lcm.EventLog(path, "w")``).
     channels : iterable of str or Channels, optional
         Only these channel names (a :class:`pybench.hil.lcm_link.Channels` means
-        its five); None decodes every channel of a known kind.
+        its own); None decodes every channel of a known kind.
 
     Returns
     -------
@@ -183,7 +184,8 @@ def read_log(path: str | Path, channels: Iterable[str] | Channels | None = None)
     if not path.exists():
         raise FileNotFoundError(f"no log at {path}")
     if isinstance(channels, Channels):
-        channels = [channels.sensor, channels.command, channels.status, channels.trajectory, channels.request]
+        channels = [channels.sensor, channels.command, channels.status, channels.trajectory, channels.request,
+                    channels.config]
     wanted = None if channels is None else set(channels)
     rows: dict[str, list[tuple]] = {}
     failures: dict[str, int] = {}

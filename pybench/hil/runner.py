@@ -170,7 +170,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     """
     from pybench.analysis.figures import plot_run
     from pybench.hil.logs import check_complete
-    from pybench.analysis.metrics import RunMetrics, metrics_from_log, run_arrays_from_log
+    from pybench.analysis.metrics import RunMetrics, config_provenance, metrics_from_log, run_arrays_from_log
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -220,6 +220,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     metrics["log_complete"] = bool(completeness.complete)
     metrics["logger_realtime"] = logger_realtime
     metrics["foreign_commands"] = plant.foreign_commands
+    metrics.update(config_provenance(contents))  # which configuration ran: the hash every status carries
 
     failures = [] if metrics_error is None else [metrics_error]
     if plant.foreign_commands:

@@ -36,8 +36,8 @@ public class DecodeLog {
 
   public static void main(String[] args) throws Exception {
     Log log = new Log(args[0], "r");
-    String[] kinds = {"SENSOR", "COMMAND", "STATUS", "HWIO_STATUS", "TRAJECTORY", "REQUEST"};
-    String[] types = {"sensor_t", "command_t", "status_t", "hwio_status_t", "trajectory_t", "request_t"};
+    String[] kinds = {"SENSOR", "COMMAND", "STATUS", "HWIO_STATUS", "TRAJECTORY", "REQUEST", "CONFIG"};
+    String[] types = {"sensor_t", "command_t", "status_t", "hwio_status_t", "trajectory_t", "request_t", "config_t"};
     while (true) {
       Log.Event ev;
       try {

@@ -6,7 +6,8 @@
 namespace amsmc {
 
 Channels Channels::with_prefix(const std::string& p) {
-  return {p + "AMSMC_SENSOR", p + "AMSMC_COMMAND", p + "AMSMC_TRAJECTORY", p + "AMSMC_REQUEST", p + "AMSMC_STATUS"};
+  return {p + "AMSMC_SENSOR",  p + "AMSMC_COMMAND", p + "AMSMC_TRAJECTORY",
+          p + "AMSMC_REQUEST", p + "AMSMC_STATUS",  p + "AMSMC_CONFIG"};
 }
 
 SensorSample from_lcm(const sensor_t& m) {
@@ -83,6 +84,7 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.status_drops = s.status_drops;
   m.fault_code = static_cast<int16_t>(s.fault_code);
   m.reason.assign(s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
+  m.config_sha256.assign(s.config_sha256.data(), strnlen(s.config_sha256.data(), s.config_sha256.size()));
 }
 
 namespace {

@@ -11,6 +11,7 @@
 #include <lcm/lcm-cpp.hpp>
 
 #include "amsmc/command_t.hpp"
+#include "amsmc/config_t.hpp"
 #include "amsmc/loop/loop_types.hpp"
 #include "amsmc/request_t.hpp"
 #include "amsmc/sensor_t.hpp"
@@ -19,9 +20,10 @@
 
 namespace amsmc {
 
-/// Channel names: the defaults of ARCHITECTURE.md behind an optional prefix.
+/// Channel names behind an optional prefix.
 struct Channels {
   std::string sensor, command, trajectory, request, status;
+  std::string config;  ///< config_t: the effective configuration
   static Channels with_prefix(const std::string& prefix);
 };
 
@@ -31,7 +33,7 @@ Request from_lcm(const request_t& m);
 void from_lcm(const trajectory_t& m, TrajectoryRequest& out);
 void to_lcm(const SensorSample& s, sensor_t& m);
 void to_lcm(const Command& c, command_t& m);
-/// Assigns the law and reason strings: give `m` reserved capacity to avoid allocating.
+/// Assigns the law, reason and hash strings: give `m` reserved capacity to avoid allocating.
 void to_lcm(const StatusReport& s, status_t& m);
 
 /// The sender's instance id of an encoded message of the type whose fingerprint is

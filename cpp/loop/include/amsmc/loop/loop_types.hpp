@@ -106,6 +106,7 @@ struct StatusReport {
   int64_t status_drops = 0;
   FaultCode fault_code = FaultCode::kNone;
   std::array<char, 192> reason{};  ///< last fault or rejection, NUL-terminated
+  std::array<char, 65> config_sha256{};  ///< of the effective configuration in force, NUL-terminated hex
 };
 
 }  // namespace amsmc
