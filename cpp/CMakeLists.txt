@@ -11,7 +11,8 @@ target_link_libraries(amsmc_core PUBLIC Eigen3::Eigen PRIVATE amsmc_warnings)
 
 # SHA-256 of the effective configuration: OpenSSL's libcrypto (Debian's libssl-dev).
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)
-add_library(amsmc_config config/src/controller_config.cpp config/src/controller_schema.cpp config/src/schema.cpp)
+add_library(amsmc_config config/src/controller_config.cpp config/src/controller_schema.cpp config/src/schema.cpp
+            config/src/live_config.cpp)
 target_include_directories(amsmc_config PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config/include)
 target_link_libraries(amsmc_config PUBLIC amsmc_core tomlplusplus::tomlplusplus PRIVATE OpenSSL::Crypto amsmc_warnings)
 
@@ -51,7 +52,7 @@ target_link_libraries(amsmc-offline PRIVATE amsmc_config amsmc_warnings)
 
 find_package(benchmark REQUIRED)
 add_executable(amsmc-bench-core bench/bench_control_step.cpp)
-target_link_libraries(amsmc-bench-core PRIVATE amsmc_config benchmark::benchmark amsmc_warnings)
+target_link_libraries(amsmc-bench-core PRIVATE amsmc_loop benchmark::benchmark amsmc_warnings)
 target_compile_definitions(amsmc-bench-core PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 if(BUILD_TESTING)

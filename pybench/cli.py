@@ -257,6 +257,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_virtual_rig_arguments(p)
     p.set_defaults(func=_cmd_virtual_rig)
 
+    p = sub.add_parser("ctl", help="talk to a running controller over LCM: set (live gain changes)")
+    from pybench.ctl.cli import add_ctl_arguments
+
+    add_ctl_arguments(p)
+
     p = sub.add_parser("plant", help="run the simulated rig as an LCM plant node for one scenario")
     p.add_argument("--scenario", required=True, help="scenario TOML file")
     p.add_argument("--lcm-url", required=True, help="LCM URL shared with the controller")

@@ -15,7 +15,8 @@ import subprocess
 
 import pytest
 
-TYPES = ["sensor_t", "command_t", "trajectory_t", "request_t", "status_t", "hwio_status_t", "config_t"]
+TYPES = ["sensor_t", "command_t", "trajectory_t", "request_t", "status_t", "hwio_status_t", "config_t", "config_set_t",
+         "config_answer_t"]
 INT_RANGES = {"int8_t": 8, "int16_t": 16, "int32_t": 32, "int64_t": 64}
 
 

@@ -10,7 +10,9 @@
 //            in the real-time thread, on the newest sample; a receive thread
 //            hands samples, requests and trajectories over lock-free queues.
 // Before it reports ready it publishes its effective configuration (config_t on
-// AMSMC_CONFIG, the text and its SHA-256); every status_t carries the hash.
+// AMSMC_CONFIG, the text and its SHA-256); every status_t carries the hash. Live
+// gain changes (config_set_t) are checked and answered where LCM is handled,
+// and the loop takes each between two steps (ConfigService, ControlLoop::offer_change).
 // status_t goes through a queue to a publisher thread, so that publishing it
 // never blocks the loop. On SIGINT or SIGTERM the process publishes the safe
 // command, prints a one-line summary of its counters, and exits 0.
@@ -20,7 +22,6 @@
 
 #include <algorithm>
 #include <atomic>
-#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -117,7 +118,7 @@ ProcessConfig parse_command_line(int argc, char** argv) {
        {"--rt-priority", "realtime.priority"},
        {"--cpu", "realtime.cpu"}},
       [](const std::string& path) { return load_process_config(path); },
-      finish_process_config,
+      [](ProcessConfig& c, const std::string& source) { finish_process_config(c, source); },
       check_listing};
   return parse_config_command_line(kCli, program, argc, argv, [](const std::string&, auto&&) { return false; });
 }
@@ -258,15 +259,6 @@ int main(int argc, char** argv) {
     std::cerr << "amsmc-controller: " << e.what() << "\n";
     return 2;
   }
-  // What runs: the effective configuration, in every status_t by its hash and once on AMSMC_CONFIG.
-  config_t config_msg;
-  config_msg.seq = 1;
-  config_msg.instance_id = instance_id;
-  config_msg.source = config.controller.source;
-  config_msg.text = effective_text(config);
-  config_msg.sha256 = sha256_hex(config_msg.text);
-  config_msg.changes = 0;
-  std::copy(config_msg.sha256.begin(), config_msg.sha256.end(), loop->status().config_sha256.begin());
 
   lcm::LCM lcm(config.lcm.url);
   if (!lcm.good()) {
@@ -287,9 +279,10 @@ int main(int argc, char** argv) {
     }
     return 5;
   }
-  config_msg.utime = std::chrono::duration_cast<std::chrono::microseconds>(
-                         std::chrono::system_clock::now().time_since_epoch()).count();
-  lcm.publish(channels.config, &config_msg);
+  // What runs: the effective configuration, once now on AMSMC_CONFIG and by its hash in every
+  // status_t; live changes come in on AMSMC_CONFIG_SET (handled with the other LCM input).
+  ConfigService config_service(lcm, channels, *loop, config, instance_id);
+  config_service.publish();
 
   install_stop_signals();
   std::atomic<bool>& stop = stop_requested();
@@ -309,7 +302,8 @@ int main(int argc, char** argv) {
   const bool internal = config.loop.clock == ClockMode::kInternal;
   std::printf("amsmc-controller: instance %016llx, config %s, law %s, clock %s%s, lcm %s, channels %s*, watchdog %.0f ms, "
               "rt: %s\n",
-              static_cast<unsigned long long>(instance_id), config_msg.sha256.c_str(), config.controller.law.c_str(),
+              static_cast<unsigned long long>(instance_id), config_service.config().sha256().c_str(),
+              config.controller.law.c_str(),
               internal ? "internal" : "sensor",
               internal ? (" (" + std::to_string(static_cast<int>(std::lround(config.loop.period_s * 1e6))) + " us)").c_str()
                        : "",

@@ -8,7 +8,7 @@
 //
 // Besides Google Benchmark's table it prints one line per law,
 //   bench: <law>_step_median <value> us
-// the median over repetitions (ARCHITECTURE.md, "Benchmarks").
+// the median over repetitions.
 
 #include <benchmark/benchmark.h>
 
@@ -19,12 +19,14 @@
 #include <vector>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/live_config.hpp"
 #include "amsmc/config/process_config.hpp"
 #include "amsmc/config/schema.hpp"
 #include "amsmc/config/toml_reader.hpp"
 #include "amsmc/core/dead_time_estimator.hpp"
 #include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
+#include "amsmc/loop/control_loop.hpp"
 
 #ifndef AMSMC_SOURCE_DIR
 #error "AMSMC_SOURCE_DIR must point at the repository"
@@ -131,6 +133,38 @@ void config_unknown_key_check(benchmark::State& state) {
   for (auto _ : state) amsmc::controller_schema().reject_unknown(root, path);
 }
 
+// The loop's whole step (ControlLoop::on_sensor: the sample's checks, the filters and
+// estimators, the law, the status) on the shipped controller, RUNNING on a hold; and the
+// same with a live gain change taken every 100 steps (offered from here, between two
+// steps, as the receiving thread does), so that the change path's share is a ratio of
+// medians of one run. Every step checks for a change; the second also takes them.
+void loop_step(benchmark::State& state, bool with_changes) {
+  const amsmc::ProcessConfig config =
+      amsmc::load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  amsmc::ControlLoop loop(config.controller, config.loop);
+  const amsmc::LiveConfig live(config);
+  const amsmc::LiveConfig::Proposal changes[2] = {live.propose("amsmc.dead_zone = 0.02", "a"),
+                                                  live.propose("amsmc.dead_zone = 0.005", "b")};
+  int64_t k = 0;
+  auto sample = [&k] {
+    ++k;
+    const double t = 1e-3 * static_cast<double>(k);
+    return amsmc::SensorSample{1000000 + 1000 * k, k, 0.01 * std::sin(3.0 * t), std::nan(""),
+                               4.0e5 + 1e4 * std::sin(5.0 * t), 4.3e5};
+  };
+  for (int i = 0; i < 10; ++i) (void)loop.on_sensor(sample(), 1000 * k);
+  loop.on_request({0, 0, static_cast<int8_t>(amsmc::RequestAction::kEnable)});
+  for (auto _ : state) {
+    if (with_changes && k % 100 == 0) {
+      const amsmc::LiveConfig::Proposal& c = changes[(k / 100) % 2];
+      (void)loop.offer_change(*c.law, c.sha256);
+    }
+    benchmark::DoNotOptimize(loop.on_sensor(sample(), 1000 * k));
+  }
+  state.counters["changes_per_step"] =
+      static_cast<double>(loop.changes_taken()) / static_cast<double>(state.iterations());
+}
+
 class BenchLineReporter : public benchmark::ConsoleReporter {
  public:
   BenchLineReporter() : ConsoleReporter(OO_Tabular) {}
@@ -143,9 +177,9 @@ class BenchLineReporter : public benchmark::ConsoleReporter {
       // GetAdjustedRealTime is in run.time_unit; the multiplier converts seconds to it.
       const double us = run.GetAdjustedRealTime() / benchmark::GetTimeUnitMultiplier(run.time_unit) * 1e6;
       char line[160];
-      // A control step's figure is <law>_step_median; the configuration's are <name>_median.
-      const bool config = name.rfind("config_", 0) == 0;
-      std::snprintf(line, sizeof line, "bench: %s%s_median %.4f us", name.c_str(), config ? "" : "_step", us);
+      // A law's step is <law>_step_median; the loop's and the configuration's are <name>_median.
+      const bool named = name.rfind("config_", 0) == 0 || name.rfind("loop_", 0) == 0;
+      std::snprintf(line, sizeof line, "bench: %s%s_median %.4f us", name.c_str(), named ? "" : "_step", us);
       lines_.emplace_back(line);
     }
   }
@@ -176,6 +210,10 @@ int main(int argc, char** argv) {
   benchmark::RegisterBenchmark("inertia_estimator", inertia_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("config_load", config_load)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("config_unknown_key_check", config_unknown_key_check)
+      ->Repetitions(15)
+      ->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("loop_step", loop_step, false)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("loop_step_with_live_changes", loop_step, true)
       ->Repetitions(15)
       ->ReportAggregatesOnly(true);
   benchmark::Initialize(&argc, argv);

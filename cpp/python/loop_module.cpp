@@ -14,6 +14,8 @@
 //       -> (accepted: bool, reason: str)
 //   loop.status -> Status (a read-only snapshot, status_t's field names)
 //   loop.config_text, loop.config_sha256: the effective configuration and its hash
+//   loop.set_config(assignments) -> (accepted, reason): a live change, taken by the next on_sensor
+//   loop.copy_law_state_from(other): the law's state of another loop of the same law
 // Field names follow the lcmtypes (sensor_t, command_t, status_t), so a status
 // from here and one decoded from the process's log compare field by field.
 //
@@ -45,6 +47,7 @@
 #include <string>
 #include <vector>
 
+#include "amsmc/config/live_config.hpp"
 #include "amsmc/config/process_config.hpp"
 #include "amsmc/config/schema.hpp"
 #include "amsmc/loop/control_loop.hpp"
@@ -69,7 +72,7 @@ struct StepRecord {
       dead_time_s, disturbance_m_s2, u_v, u_unsaturated_v, compute_time_us, period_us, latency_us;
   int64_t missed_deadlines, stale_samples, rejected_samples, decode_failures, sequence_gaps, watchdog_trips,
       rejected_trajectories, foreign_messages, foreign_instance_id, rt_memory_locked, rt_priority, rt_cpu,
-      status_drops, fault_code, reason_index, config_index;
+      status_drops, fault_code, reason_index, config_index, config_changes, refused_config_changes;
 };
 
 struct RecordField {
@@ -97,7 +100,8 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(rejected_trajectories, 'i', 1), AMSMC_FIELD(foreign_messages, 'i', 1),
     AMSMC_FIELD(foreign_instance_id, 'i', 1), AMSMC_FIELD(rt_memory_locked, 'i', 1),
     AMSMC_FIELD(rt_priority, 'i', 1), AMSMC_FIELD(rt_cpu, 'i', 1), AMSMC_FIELD(status_drops, 'i', 1),
-    AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1), AMSMC_FIELD(config_index, 'i', 1)};
+    AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1), AMSMC_FIELD(config_index, 'i', 1),
+    AMSMC_FIELD(config_changes, 'i', 1), AMSMC_FIELD(refused_config_changes, 'i', 1)};
 #undef AMSMC_FIELD
 
 std::string reason_of(const StatusReport& s) { return std::string(s.reason.data(), strnlen(s.reason.data(), s.reason.size())); }
@@ -121,10 +125,26 @@ class BoundLoop {
         law_name_(config.controller.law),
         loop_(config.controller, config.loop, draw_instance_id()),
         watchdog_timeout_s_(config.loop.watchdog_timeout_s),
-        config_text_(effective_text(config)),
-        config_sha256_(sha256_hex(config_text_)) {
-    std::copy(config_sha256_.begin(), config_sha256_.end(), loop_.status().config_sha256.begin());
+        live_(config) {
+    loop_.set_config_hash(live_.sha256());
     mark_unmeasured();
+  }
+
+  /// A live change, as the process takes one from config_set_t: checked here, taken by
+  /// the next on_sensor. (accepted, reason).
+  std::pair<bool, std::string> set_config(const std::string& assignments) {
+    LiveConfig::Proposal proposal = live_.propose(assignments, "set_config");
+    if (proposal.accepted && !loop_.offer_change(*proposal.law, proposal.sha256)) {
+      proposal.accepted = false;
+      proposal.reason = "set_config: the previous change has not been taken by a control step yet";
+    }
+    if (!proposal.accepted) {
+      live_.count_refused();
+      loop_.count_refused_change();
+      return {false, proposal.reason};
+    }
+    live_.commit(std::move(proposal), assignments);
+    return {true, std::string()};
   }
 
   const Command& on_sensor(const SensorSample& sample, int64_t now_us) {
@@ -166,8 +186,8 @@ class BoundLoop {
   [[nodiscard]] const std::vector<StepRecord>& records() const { return records_; }
   [[nodiscard]] const std::vector<std::string>& reasons() const { return reasons_; }
   [[nodiscard]] const std::vector<std::string>& hashes() const { return hashes_; }
-  [[nodiscard]] const std::string& config_text() const { return config_text_; }
-  [[nodiscard]] const std::string& config_sha256() const { return config_sha256_; }
+  [[nodiscard]] const std::string& config_text() const { return live_.text(); }
+  [[nodiscard]] const std::string& config_sha256() const { return live_.sha256(); }
   [[nodiscard]] bool recording() const { return recording_; }
   [[nodiscard]] bool record_failed() const { return record_failed_; }
   void mark_record_failed() {
@@ -229,6 +249,8 @@ class BoundLoop {
     r.rt_cpu = s.rt_cpu;
     r.status_drops = s.status_drops;
     r.fault_code = static_cast<int64_t>(s.fault_code);
+    r.config_changes = s.counters.config_changes;
+    r.refused_config_changes = s.counters.refused_config_changes;
     // Reasons and hashes change rarely: each distinct run of them is stored once.
     r.reason_index = distinct_index(reasons_, s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
     r.config_index =
@@ -242,8 +264,7 @@ class BoundLoop {
   double watchdog_timeout_s_;
   bool recording_ = false;
   bool record_failed_ = false;
-  std::string config_text_;
-  std::string config_sha256_;
+  LiveConfig live_;
   std::vector<StepRecord> records_;
   std::vector<std::string> reasons_{std::string()};
   std::vector<std::string> hashes_{std::string()};
@@ -448,6 +469,8 @@ NB_MODULE(amsmc_loop, m) {
       .def_prop_ro("fault_code", [](const StatusReport& s) { return static_cast<int>(s.fault_code); })
       .def_prop_ro("reason", [](const StatusReport& s) { return reason_of(s); })
       .def_prop_ro("config_sha256", [](const StatusReport& s) { return hash_of(s); })
+      .def_prop_ro("config_changes", [](const StatusReport& s) { return s.counters.config_changes; })
+      .def_prop_ro("refused_config_changes", [](const StatusReport& s) { return s.counters.refused_config_changes; })
       .def("__repr__", [](const StatusReport& s) {
         return std::string("Status(seq=") + std::to_string(s.seq) + ", state=" + to_string(s.state) + ", law=" + s.law +
                ", fault_code=" + std::to_string(static_cast<int>(s.fault_code)) + ", reason=\"" + reason_of(s) + "\")";
@@ -532,6 +555,20 @@ NB_MODULE(amsmc_loop, m) {
       .def_prop_ro("config_text", &BoundLoop::config_text,
                    "The effective configuration as canonical TOML (what amsmc-controller publishes in config_t).")
       .def_prop_ro("config_sha256", &BoundLoop::config_sha256, "SHA-256 of config_text, as status_t carries it.")
+      .def("set_config", &BoundLoop::set_config, "assignments"_a,
+           "A live change (TOML `table.key = value` lines), checked as the process checks config_set_t; the next "
+           "on_sensor takes it whole. Returns (accepted, reason).")
+      .def(
+          "copy_law_state_from",
+          [](BoundLoop& self, const BoundLoop& other) {
+            if (!self.loop().law().copy_state(other.loop().law())) {
+              throw nb::value_error(("copy_law_state_from: the laws differ (" + self.law() + ", " + other.law() + ")")
+                                        .c_str());
+            }
+          },
+          "other"_a,
+          "The law's state (estimates, integrators, filters) of `other`, a loop of the same law; this loop's "
+          "gains are kept: a run with other gains restarted from another run's state.")
       .def_prop_ro("handle", [](const BoundLoop& self) { return reinterpret_cast<uintptr_t>(&self); },
                    "The address on_sensor_address takes as its first argument; valid while this object lives.")
       .def("start_recording", &BoundLoop::start_recording, "capacity"_a,

@@ -17,7 +17,8 @@ set(AMSMC_CORE_TESTS
   test_pneumatic_convergence.cpp
   test_config.cpp
   test_offline_closed_loop.cpp
-  test_control_loop.cpp)
+  test_control_loop.cpp
+  test_live_change.cpp)
 
 add_executable(amsmc_core_tests ${AMSMC_CORE_TESTS})
 target_link_libraries(amsmc_core_tests PRIVATE amsmc_loop GTest::gtest_main amsmc_warnings)
@@ -26,7 +27,7 @@ gtest_discover_tests(amsmc_core_tests DISCOVERY_TIMEOUT 30)
 
 # Its own binary: it replaces the global operator new to count allocations.
 add_executable(amsmc_allocation_tests test_no_allocation.cpp)
-target_link_libraries(amsmc_allocation_tests PRIVATE amsmc_config GTest::gtest_main amsmc_warnings)
+target_link_libraries(amsmc_allocation_tests PRIVATE amsmc_loop GTest::gtest_main amsmc_warnings)
 target_compile_definitions(amsmc_allocation_tests PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(amsmc_allocation_tests DISCOVERY_TIMEOUT 30)
 

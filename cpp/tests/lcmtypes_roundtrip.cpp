@@ -19,6 +19,8 @@
 #include <vector>
 
 #include "amsmc/command_t.hpp"
+#include "amsmc/config_answer_t.hpp"
+#include "amsmc/config_set_t.hpp"
 #include "amsmc/config_t.hpp"
 #include "amsmc/hwio_status_t.hpp"
 #include "amsmc/request_t.hpp"
@@ -61,11 +63,22 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("foreign_instance_id", m.foreign_instance_id); v("rt_memory_locked", m.rt_memory_locked);
   v("rt_priority", m.rt_priority); v("rt_cpu", m.rt_cpu); v("status_drops", m.status_drops);
   v("fault_code", m.fault_code); v("reason", m.reason); v("config_sha256", m.config_sha256);
+  v("config_changes", m.config_changes); v("refused_config_changes", m.refused_config_changes);
 }
 
 template <typename V> void visit(amsmc::config_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("source", m.source); v("text", m.text);
   v("sha256", m.sha256); v("changes", m.changes); v("change", m.change);
+}
+
+template <typename V> void visit(amsmc::config_set_t& m, V& v) {
+  v("utime", m.utime); v("seq", m.seq); v("assignments", m.assignments);
+}
+
+template <typename V> void visit(amsmc::config_answer_t& m, V& v) {
+  v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("accepted", m.accepted);
+  v("reason", m.reason); v("sha256", m.sha256); v("accepted_changes", m.accepted_changes);
+  v("refused_changes", m.refused_changes);
 }
 
 template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {
@@ -192,6 +205,8 @@ int main(int argc, char** argv) {
   else if (type == "status_t") rc = run<amsmc::status_t>(mode, args);
   else if (type == "hwio_status_t") rc = run<amsmc::hwio_status_t>(mode, args);
   else if (type == "config_t") rc = run<amsmc::config_t>(mode, args);
+  else if (type == "config_set_t") rc = run<amsmc::config_set_t>(mode, args);
+  else if (type == "config_answer_t") rc = run<amsmc::config_answer_t>(mode, args);
   if (rc == 2) std::cerr << "amsmc-lcmtypes-roundtrip: bad arguments for " << mode << " " << type << "\n";
   return rc;
 }

@@ -1,6 +1,7 @@
 // A control step allocates nothing: every law of law_names() (backstepping and
 // passivity among them) and the generic ones on the n = 2 plant, the model, the
-// reference and the differentiator, with the global allocator instrumented.
+// reference and the differentiator, and the loop taking live gain changes, with
+// the global allocator instrumented.
 #include <gtest/gtest.h>
 
 #include <atomic>
@@ -8,6 +9,8 @@
 #include <new>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/live_config.hpp"
+#include "amsmc/loop/control_loop.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
 
 namespace {
@@ -100,6 +103,37 @@ TEST(NoAllocation, AmsmcWithEveryRobustAdaptationOptionAllocatesNothing) {
     EXPECT_EQ(counter.count(), 0) << static_cast<int>(mode);
     EXPECT_GT(saturated, 0) << "the saturated branch ran";
   }
+}
+
+TEST(NoAllocation, TheLoopTakingLiveChangesAllocatesNothing) {
+  // The receiving side checks a change and builds its law (it allocates there); handing it
+  // over (offer_change) and every step that takes one allocate nothing.
+  const ProcessConfig config = load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  ControlLoop loop(config.controller, config.loop);
+  const LiveConfig live(config);
+  const LiveConfig::Proposal changes[2] = {live.propose("amsmc.dead_zone = 0.02\namsmc.gamma_theta = [900.0, 1e-6]", "a"),
+                                           live.propose("amsmc.dead_zone = 0.005\namsmc.leakage_c = 2.0", "b")};
+  ASSERT_TRUE(changes[0].accepted && changes[1].accepted) << changes[0].reason << changes[1].reason;
+  auto sample = [](int64_t k) {
+    const double t = 1e-3 * static_cast<double>(k);
+    return SensorSample{1000000 + 1000 * k, k, 0.01 * std::sin(3.0 * t), std::nan(""), 4.0e5 + 1e4 * std::sin(5.0 * t),
+                        4.3e5};
+  };
+  for (int64_t k = 1; k <= 10; ++k) (void)loop.on_sensor(sample(k), 5000000 + 1000 * k);
+  loop.on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
+  int offered = 0;
+  CountAllocations counter;
+  for (int64_t k = 11; k <= 3000; ++k) {
+    if (k % 100 == 0) {
+      const LiveConfig::Proposal& c = changes[(k / 100) % 2];
+      offered += loop.offer_change(*c.law, c.sha256) ? 1 : 0;
+    }
+    (void)loop.on_sensor(sample(k), 5000000 + 1000 * k);
+  }
+  EXPECT_EQ(counter.count(), 0);
+  EXPECT_EQ(offered, 30);  // every 100th step of 11..3000
+  EXPECT_EQ(loop.changes_taken(), 30);
+  EXPECT_EQ(loop.state(), LoopState::kRunning);
 }
 
 TEST(NoAllocation, TheGenericLawOnTheSecondPlantAllocatesNothing) {

@@ -85,6 +85,14 @@ class Channels:
     def config(self) -> str:
         return self.prefix + "AMSMC_CONFIG"
 
+    @property
+    def config_set(self) -> str:
+        return self.prefix + "AMSMC_CONFIG_SET"
+
+    @property
+    def config_answer(self) -> str:
+        return self.prefix + "AMSMC_CONFIG_ANSWER"
+
 
 class LockstepLink:
     """Sensor-paced lockstep with a controller: publish sample k, wait for the

@@ -52,6 +52,8 @@ KIND_SUFFIXES: dict[str, tuple[str, str]] = {
     "trajectory": ("AMSMC_TRAJECTORY", "trajectory_t"),
     "request": ("AMSMC_REQUEST", "request_t"),
     "config": ("AMSMC_CONFIG", "config_t"),
+    "config_set": ("AMSMC_CONFIG_SET", "config_set_t"),
+    "config_answer": ("AMSMC_CONFIG_ANSWER", "config_answer_t"),
 }
 
 _NUMPY_TYPES = {"int8_t": "i1", "int16_t": "i2", "int32_t": "i4", "int64_t": "i8", "float": "f4",
@@ -185,7 +187,7 @@ def read_log(path: str | Path, channels: Iterable[str] | Channels | None = None)
         raise FileNotFoundError(f"no log at {path}")
     if isinstance(channels, Channels):
         channels = [channels.sensor, channels.command, channels.status, channels.trajectory, channels.request,
-                    channels.config]
+                    channels.config, channels.config_set, channels.config_answer]
     wanted = None if channels is None else set(channels)
     rows: dict[str, list[tuple]] = {}
     failures: dict[str, int] = {}

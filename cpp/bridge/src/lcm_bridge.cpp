@@ -1,13 +1,14 @@
 #include "amsmc/bridge/lcm_bridge.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cstring>
 
 namespace amsmc {
 
 Channels Channels::with_prefix(const std::string& p) {
-  return {p + "AMSMC_SENSOR",  p + "AMSMC_COMMAND", p + "AMSMC_TRAJECTORY",
-          p + "AMSMC_REQUEST", p + "AMSMC_STATUS",  p + "AMSMC_CONFIG"};
+  return {p + "AMSMC_SENSOR", p + "AMSMC_COMMAND",    p + "AMSMC_TRAJECTORY",  p + "AMSMC_REQUEST",
+          p + "AMSMC_STATUS", p + "AMSMC_CONFIG",     p + "AMSMC_CONFIG_SET", p + "AMSMC_CONFIG_ANSWER"};
 }
 
 SensorSample from_lcm(const sensor_t& m) {
@@ -85,6 +86,8 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.fault_code = static_cast<int16_t>(s.fault_code);
   m.reason.assign(s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
   m.config_sha256.assign(s.config_sha256.data(), strnlen(s.config_sha256.data(), s.config_sha256.size()));
+  m.config_changes = s.counters.config_changes;
+  m.refused_config_changes = s.counters.refused_config_changes;
 }
 
 namespace {
@@ -134,6 +137,76 @@ void ForeignSourceWatch::on_command(const lcm::ReceiveBuffer* rbuf, const std::s
 
 void ForeignSourceWatch::on_status(const lcm::ReceiveBuffer* rbuf, const std::string&) {
   check(rbuf, status_t::getHash());
+}
+
+namespace {
+
+int64_t wall_clock_us() {
+  return std::chrono::duration_cast<std::chrono::microseconds>(std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+}  // namespace
+
+ConfigService::ConfigService(lcm::LCM& lcm, const Channels& channels, ControlLoop& loop, const ProcessConfig& config,
+                             int64_t instance_id)
+    : lcm_(lcm), channels_(channels), loop_(loop), live_(config), instance_id_(instance_id) {
+  loop_.set_config_hash(live_.sha256());
+  subscription_ = lcm_.subscribe(channels_.config_set, &ConfigService::on_set, this);
+}
+
+ConfigService::~ConfigService() {
+  if (subscription_ != nullptr) lcm_.unsubscribe(subscription_);
+}
+
+void ConfigService::publish() {
+  config_t m;
+  m.utime = wall_clock_us();
+  m.seq = ++published_;
+  m.instance_id = instance_id_;
+  m.source = live_.config().controller.source;
+  m.text = live_.text();
+  m.sha256 = live_.sha256();
+  m.changes = live_.accepted();
+  m.change = live_.last_change();
+  lcm_.publish(channels_.config, &m);
+}
+
+void ConfigService::answer(int64_t seq, bool accepted, const std::string& reason) {
+  config_answer_t m;
+  m.utime = wall_clock_us();
+  m.seq = seq;
+  m.instance_id = instance_id_;
+  m.accepted = accepted ? 1 : 0;
+  m.reason = reason;
+  m.sha256 = live_.sha256();
+  m.accepted_changes = live_.accepted();
+  m.refused_changes = live_.refused();
+  lcm_.publish(channels_.config_answer, &m);
+}
+
+void ConfigService::on_set(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+  if (set_msg_.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
+    live_.count_refused();  // no seq to answer: counted
+    loop_.count_refused_change();
+    return;
+  }
+  const std::string source = channels_.config_set + " seq " + std::to_string(set_msg_.seq);
+  LiveConfig::Proposal proposal = live_.propose(set_msg_.assignments, source);
+  if (proposal.accepted && !loop_.offer_change(*proposal.law, proposal.sha256)) {
+    proposal.accepted = false;
+    proposal.reason = source + ": the previous change has not been taken by a control step yet (no sample has come "
+                               "since): send this one again once samples flow";
+  }
+  if (!proposal.accepted) {
+    live_.count_refused();
+    loop_.count_refused_change();
+    answer(set_msg_.seq, false, proposal.reason);
+    return;
+  }
+  live_.commit(std::move(proposal), set_msg_.assignments);
+  answer(set_msg_.seq, true, "");
+  publish();
 }
 
 ControllerInputs::ControllerInputs(lcm::LCM& lcm, const Channels& channels, Handlers handlers)

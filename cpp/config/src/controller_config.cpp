@@ -10,24 +10,24 @@
 namespace amsmc {
 namespace {
 
-// Where a cross-key condition's message points: the file's line of the key it
-// starts with, when the file gave that key.
-std::string where(const ProcessConfig& p, const std::string& source, const std::string& message) {
+// Where a cross-key condition's message points: the line of the key it starts
+// with, when `source` (the file, or a live change's text: `lines`) gave that key.
+std::string where(const ProcessConfig& p, const std::string& source, Origin lines, const std::string& message) {
   const std::size_t end = message.find_first_of(" [/");
   const int i = controller_schema().index(message.substr(0, end));
   if (i >= 0 && static_cast<std::size_t>(i) < p.provenance.size() && p.provenance[i].line > 0 &&
-      p.provenance[i].origin == Origin::kFile) {
+      p.provenance[i].origin == lines) {
     return source + ":" + std::to_string(p.provenance[i].line) + ":" + std::to_string(p.provenance[i].column) + ": ";
   }
   return source + ": ";
 }
 
 template <typename Build>
-void check(const ProcessConfig& p, const std::string& source, Build build) {
+void check(const ProcessConfig& p, const std::string& source, Origin lines, Build build) {
   try {
     build();
   } catch (const std::invalid_argument& e) {
-    throw ConfigError(where(p, source, e.what()) + e.what());
+    throw ConfigError(where(p, source, lines, e.what()) + e.what());
   }
 }
 
@@ -82,7 +82,7 @@ ProcessConfig read_process_config(const toml::table& root, const std::string& so
 
 }  // namespace
 
-void finish_process_config(ProcessConfig& p, const std::string& source) {
+void finish_process_config(ProcessConfig& p, const std::string& source, Origin lines) {
   controller_schema().apply_derived_defaults(p, p.provenance);
   ControllerConfig& c = p.controller;
   // The settings every law shares come from [controller].
@@ -93,21 +93,21 @@ void finish_process_config(ProcessConfig& p, const std::string& source) {
       c.passivity.common = common;
 
   // The conditions across keys; the constructors are the validation.
-  check(p, source, [&] {
+  check(p, source, lines, [&] {
     if (!(std::abs(c.safe_command_v) <= c.u_max_v)) {
       throw std::invalid_argument("controller.safe_command_v must be within +-controller.u_max_v = " +
                                   format_value(c.u_max_v) + ", got " + format_value(c.safe_command_v));
     }
   });
-  check(p, source, [&] { PneumaticControlModel model(c.model); });
-  check(p, source, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
-  check(p, source, [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "estimator.pressure_filter"); });
-  check(p, source, [&] { c.inertia.validate(); });
-  check(p, source, [&] { c.dead_time.validate(); });
-  check(p, source, [&] { c.backoff.validate(); });
-  for (const std::string& law : law_names()) check(p, source, [&] { (void)make_law(c, law); });
+  check(p, source, lines, [&] { PneumaticControlModel model(c.model); });
+  check(p, source, lines, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
+  check(p, source, lines, [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "estimator.pressure_filter"); });
+  check(p, source, lines, [&] { c.inertia.validate(); });
+  check(p, source, lines, [&] { c.dead_time.validate(); });
+  check(p, source, lines, [&] { c.backoff.validate(); });
+  for (const std::string& law : law_names()) check(p, source, lines, [&] { (void)make_law(c, law); });
   for (const std::string& problem : {loop_settings_problem(p.loop), startup_listen_problem(p.lcm.startup_listen_s)}) {
-    if (!problem.empty()) throw ConfigError(where(p, source, problem) + problem);
+    if (!problem.empty()) throw ConfigError(where(p, source, lines, problem) + problem);
   }
 }
 

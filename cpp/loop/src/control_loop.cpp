@@ -44,7 +44,8 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
       inertia_(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m),
       dead_time_(config.dead_time),
-      backoff_(config.backoff) {
+      backoff_(config.backoff),
+      spare_law_(make_law(config, config.law)) {
   validate_loop_settings(settings, config.source);
   if (config_.inertia.enabled) apply_inertia_ratio(inertia_.ratio());
   if (config_.dead_time.enabled) apply_dead_time(dead_time_.dead_time_s());
@@ -53,6 +54,30 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
   command_.instance_id = instance_id;
   command_.u_v = config_.safe_command_v;
   clear_control_status();
+}
+
+void ControlLoop::set_config_hash(const std::string& sha256) {
+  status_.config_sha256.fill('\0');
+  sha256.copy(status_.config_sha256.data(), status_.config_sha256.size() - 1);
+}
+
+bool ControlLoop::offer_change(const ControlLaw<3>& prepared, const std::string& sha256) {
+  if (change_pending_.load(std::memory_order_acquire) != 0) return false;
+  if (!spare_law_->retune(prepared)) return false;
+  pending_hash_.fill('\0');
+  sha256.copy(pending_hash_.data(), pending_hash_.size() - 1);
+  change_pending_.store(1, std::memory_order_release);
+  return true;
+}
+
+void ControlLoop::take_change() {
+  status_.counters.refused_config_changes = refused_changes_.load(std::memory_order_relaxed);
+  if (change_pending_.load(std::memory_order_acquire) == 0) return;
+  (void)law_->retune(*spare_law_);  // the spare is of the running law's kind: offer_change checked
+  status_.config_sha256 = pending_hash_;
+  ++status_.counters.config_changes;
+  changes_taken_.fetch_add(1, std::memory_order_release);
+  change_pending_.store(0, std::memory_order_release);
 }
 
 void ControlLoop::apply_inertia_ratio(double ratio) {
@@ -152,6 +177,7 @@ void ControlLoop::answer(const SensorSample& s, double u) {
 }
 
 const Command& ControlLoop::on_sensor(const SensorSample& s, int64_t now_us) {
+  take_change();
   check_watchdog(now_us);
   switch (check_sample(s)) {
     case SampleCheck::kOutOfOrder:
@@ -176,6 +202,7 @@ void ControlLoop::on_sample(const SensorSample& s, int64_t now_us) {
 }
 
 const Command& ControlLoop::on_tick(int64_t now_us, int64_t missed) {
+  take_change();
   status_.counters.missed_deadlines += missed;
   overrun_streak_ = missed > 0 ? overrun_streak_ + 1 : 0;
   if (overrun_streak_ >= settings_.overrun_fault_streak && state_ == LoopState::kRunning) {

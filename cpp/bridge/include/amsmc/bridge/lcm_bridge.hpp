@@ -11,7 +11,11 @@
 #include <lcm/lcm-cpp.hpp>
 
 #include "amsmc/command_t.hpp"
+#include "amsmc/config/live_config.hpp"
+#include "amsmc/config_answer_t.hpp"
+#include "amsmc/config_set_t.hpp"
 #include "amsmc/config_t.hpp"
+#include "amsmc/loop/control_loop.hpp"
 #include "amsmc/loop/loop_types.hpp"
 #include "amsmc/request_t.hpp"
 #include "amsmc/sensor_t.hpp"
@@ -23,7 +27,9 @@ namespace amsmc {
 /// Channel names behind an optional prefix.
 struct Channels {
   std::string sensor, command, trajectory, request, status;
-  std::string config;  ///< config_t: the effective configuration
+  std::string config;         ///< config_t: the effective configuration
+  std::string config_set;     ///< config_set_t: live changes to it
+  std::string config_answer;  ///< config_answer_t: the answers
   static Channels with_prefix(const std::string& prefix);
 };
 
@@ -63,6 +69,38 @@ class ForeignSourceWatch {
   int64_t own_id_;
   std::function<void(int64_t)> on_foreign_;
   lcm::Subscription* subscriptions_[2] = {nullptr, nullptr};
+};
+
+/// The controller's configuration on LCM: publishes it (config_t) and takes live changes
+/// (config_set_t), answering each (config_answer_t) and publishing the configuration again
+/// after an accepted one. Its handler runs in the thread that handles LCM (the loop's
+/// own between two steps in sensor-paced mode, the receive thread in internal-clock mode):
+/// a change is checked and the law rebuilt there, and the loop takes it at its next step
+/// (ControlLoop::offer_change). Nothing here runs in a control step.
+class ConfigService {
+ public:
+  ConfigService(lcm::LCM& lcm, const Channels& channels, ControlLoop& loop, const ProcessConfig& config,
+                int64_t instance_id);
+  ~ConfigService();
+  ConfigService(const ConfigService&) = delete;
+  ConfigService& operator=(const ConfigService&) = delete;
+
+  /// config_t of the configuration in force (at start: before the loop reports ready).
+  void publish();
+  [[nodiscard]] const LiveConfig& config() const { return live_; }
+
+ private:
+  void on_set(const lcm::ReceiveBuffer* rbuf, const std::string& channel);
+  void answer(int64_t seq, bool accepted, const std::string& reason);
+
+  lcm::LCM& lcm_;
+  Channels channels_;
+  ControlLoop& loop_;
+  LiveConfig live_;
+  int64_t instance_id_;
+  int64_t published_ = 0;
+  config_set_t set_msg_;
+  lcm::Subscription* subscription_ = nullptr;
 };
 
 /// Receives the controller's inputs; each handler gets the decoded plain struct.

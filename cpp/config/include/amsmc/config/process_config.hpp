@@ -78,8 +78,10 @@ void override_setting(ProcessConfig& config, const std::string& name, const std:
 
 /// What loading does once every value is read: the settings every law shares
 /// (controller.u_max_v, controller.g_min), the surfaces taken from [surface], and
-/// the cross-key conditions. Throws ConfigError naming `source`, the key and the value.
-void finish_process_config(ProcessConfig& config, const std::string& source);
+/// the cross-key conditions. Throws ConfigError naming `source`, the key and the value,
+/// and the line of the key when `source` gave it (`lines`: the origin whose lines are
+/// `source`'s, the file's or a live change's).
+void finish_process_config(ProcessConfig& config, const std::string& source, Origin lines = Origin::kFile);
 
 /// The effective configuration as canonical TOML: every key of the schema with its
 /// value, in the schema's order. Equal values give equal text, whatever the file's

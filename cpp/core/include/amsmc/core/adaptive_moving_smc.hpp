@@ -145,6 +145,37 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     observer_.reset();
   }
 
+  /// A live gain change. c_hat, theta_hat, the integral z, the S' filter and the
+  /// observer's estimates keep their values, and the loop's force-loop bandwidth is
+  /// kept: the new gains act on them from the next step. c_initial and theta_initial
+  /// are the leakage's targets from then on and the estimates' start at the next
+  /// ENABLE. A new integral_gain scales c_0 z at once (z is kept). An observer switched
+  /// on starts afresh at the next step, as at ENABLE. The keys that define the sets
+  /// c_hat and theta_hat are kept in, and the S' filter's, do not change live (the
+  /// schema refuses them), so the estimates stay inside their sets.
+  bool retune(const ControlLaw<N>& prepared) noexcept override {
+    const auto* law = as_law<AdaptiveMovingSmc>(prepared);
+    if (law == nullptr) return false;
+    const bool observer_was_on = p_.disturbance_observer_rad_s > 0.0;
+    p_ = law->p_;
+    damped_ = law->damped_;  // its metric is gamma_c's
+    observer_.retune(law->observer_);
+    if (!observer_was_on && p_.disturbance_observer_rad_s > 0.0) observer_.reset();
+    return true;
+  }
+
+  bool copy_state(const ControlLaw<N>& other) noexcept override {
+    const auto* law = as_law<AdaptiveMovingSmc>(other);
+    if (law == nullptr) return false;
+    c_hat_ = law->c_hat_;
+    theta_hat_ = law->theta_hat_;
+    integral_ = law->integral_;
+    s_dot_.copy_state(law->s_dot_);
+    observer_.copy_state(law->observer_);
+    force_loop_bandwidth_ = law->force_loop_bandwidth_;
+    return true;
+  }
+
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& measured, const Reference<N>& reference,
                                       double dt) override {
     AffineTerms<N> terms = measured;

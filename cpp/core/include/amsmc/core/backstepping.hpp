@@ -72,6 +72,14 @@ class Backstepping final : public ControlLaw<N> {
   }
 
   void reset() override {}
+  bool retune(const ControlLaw<N>& prepared) noexcept override {
+    const auto* law = as_law<Backstepping>(prepared);
+    if (law == nullptr) return false;
+    p_ = law->p_;
+    for (int i = 0; i <= N; ++i) rows_[i] = law->rows_[i];
+    return true;
+  }
+  bool copy_state(const ControlLaw<N>& other) noexcept override { return as_law<Backstepping>(other) != nullptr; }
 
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                       double /*dt*/) override {

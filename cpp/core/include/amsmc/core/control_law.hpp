@@ -62,6 +62,17 @@ class ControlLaw {
   /// Back to the initial internal state (integrators, estimates, filters).
   virtual void reset() = 0;
 
+  /// A live gain change: takes the parameters of `prepared`, a law of the same kind
+  /// built (and so checked) from the new parameters elsewhere, and keeps this law's
+  /// state (estimates, integrators, filters). False, and nothing changed, when
+  /// `prepared` is another kind of law. Allocates and throws nothing.
+  virtual bool retune(const ControlLaw& prepared) noexcept = 0;
+
+  /// The other way round: the state of `other`, a law of the same kind, with this law's
+  /// parameters kept (a run restarted with new gains from another run's state). False,
+  /// and nothing changed, when `other` is another kind of law.
+  virtual bool copy_state(const ControlLaw& other) noexcept = 0;
+
   /// One control step; dt is the measured time since the previous step (s).
   [[nodiscard]] virtual ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                               double dt) = 0;
@@ -86,6 +97,12 @@ class ControlLaw {
     return terms.output - reference.template head<N>();
   }
 };
+
+/// `law` as a `Law`, or null when it is another kind of law (no allocation, no throw).
+template <class Law, int N>
+const Law* as_law(const ControlLaw<N>& law) noexcept {
+  return dynamic_cast<const Law*>(&law);
+}
 
 /// U from the bracket of eq. 9 / 16, with branch choice and saturation.
 /// `equivalent_part` is -f + y_d^(n) - sum c_i e^(i); `robust_term` is U_dis.

@@ -74,6 +74,18 @@ class DisturbanceObserver {
     started_ = false;
     x_hat_ = v_hat_ = d_hat_ = 0.0;
   }
+  /// The bandwidth and limit of `prepared` (checked when it was built); the estimates are kept.
+  void retune(const DisturbanceObserver& prepared) {
+    w_ = prepared.w_;
+    limit_ = prepared.limit_;
+  }
+  /// The estimates of `other`; this observer's bandwidth and limit are kept.
+  void copy_state(const DisturbanceObserver& other) {
+    started_ = other.started_;
+    x_hat_ = other.x_hat_;
+    v_hat_ = other.v_hat_;
+    d_hat_ = other.d_hat_;
+  }
 
   [[nodiscard]] double estimate() const { return d_hat_; }
   [[nodiscard]] double velocity() const { return v_hat_; }

@@ -24,6 +24,13 @@ class FilteredDifferentiator {
   }
 
   void reset() { initialised_ = false; derivative_ = 0.0; smoothed_ = 0.0; }
+  /// The state of `other` (its last input and outputs); this filter's tau and order are kept.
+  void copy_state(const FilteredDifferentiator& other) {
+    initialised_ = other.initialised_;
+    previous_ = other.previous_;
+    derivative_ = other.derivative_;
+    smoothed_ = other.smoothed_;
+  }
 
   /// Feeds one sample x taken dt seconds after the previous one; returns dx/dt.
   double update(double x, double dt) {

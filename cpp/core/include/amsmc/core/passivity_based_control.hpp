@@ -82,6 +82,14 @@ class PassivityBasedControl final : public ControlLaw<N> {
   }
 
   void reset() override {}
+  bool retune(const ControlLaw<N>& prepared) noexcept override {
+    const auto* law = as_law<PassivityBasedControl>(prepared);
+    if (law != nullptr) p_ = law->p_;
+    return law != nullptr;
+  }
+  bool copy_state(const ControlLaw<N>& other) noexcept override {
+    return as_law<PassivityBasedControl>(other) != nullptr;  // no state
+  }
 
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                       double /*dt*/) override {

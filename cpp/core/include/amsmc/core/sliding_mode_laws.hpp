@@ -53,6 +53,12 @@ class ClassicSmc final : public ControlLaw<N> {
   }
 
   void reset() override {}
+  bool retune(const ControlLaw<N>& prepared) noexcept override {
+    const auto* law = as_law<ClassicSmc>(prepared);
+    if (law != nullptr) p_ = law->p_;
+    return law != nullptr;
+  }
+  bool copy_state(const ControlLaw<N>& other) noexcept override { return as_law<ClassicSmc>(other) != nullptr; }
 
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                       double /*dt*/) override {
@@ -85,6 +91,14 @@ class BoundaryLayerSmc final : public ControlLaw<N> {
   }
 
   void reset() override {}
+  bool retune(const ControlLaw<N>& prepared) noexcept override {
+    const auto* law = as_law<BoundaryLayerSmc>(prepared);
+    if (law != nullptr) p_ = law->p_;
+    return law != nullptr;
+  }
+  bool copy_state(const ControlLaw<N>& other) noexcept override {
+    return as_law<BoundaryLayerSmc>(other) != nullptr;  // no state
+  }
 
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                       double /*dt*/) override {
@@ -121,6 +135,17 @@ class SuperTwistingSmc final : public ControlLaw<N> {
   }
 
   void reset() override { w_ = 0.0; }
+  /// The integral term w keeps its value: the new alpha integrates from it.
+  bool retune(const ControlLaw<N>& prepared) noexcept override {
+    const auto* law = as_law<SuperTwistingSmc>(prepared);
+    if (law != nullptr) p_ = law->p_;
+    return law != nullptr;
+  }
+  bool copy_state(const ControlLaw<N>& other) noexcept override {
+    const auto* law = as_law<SuperTwistingSmc>(other);
+    if (law != nullptr) w_ = law->w_;
+    return law != nullptr;
+  }
 
   [[nodiscard]] ControlOutput compute(const AffineTerms<N>& terms, const Reference<N>& reference,
                                       double dt) override {

@@ -15,6 +15,10 @@
 //     used only by the watchdog: no valid sample for loop.watchdog_timeout_s
 //     while RUNNING is a FAULT.
 //  5. Nothing here allocates or throws after construction.
+//  6. A live gain change (offer_change, from the thread that receives it) is
+//     taken at the start of the next step, whole: the law takes the new gains
+//     and keeps its state, and that step's status carries the new hash. It
+//     crosses threads through a law object the loop allocated at construction.
 //
 // States: IDLE (safe command, waits for ENABLE) -> RUNNING (tracks the active
 // trajectory; with none, holds the position it had when enabled; after the last
@@ -30,8 +34,11 @@
 //    channels (on_foreign_source): counted, and a FAULT whatever the state: two
 //    controllers answering one valve is never safe.
 
+#include <array>
+#include <atomic>
 #include <limits>
 #include <memory>
+#include <string>
 
 #include "amsmc/config/process_config.hpp"
 #include "amsmc/core/control_law.hpp"
@@ -65,6 +72,23 @@ class ControlLoop {
   /// The watchdog alone (when no sample arrives); true if it just tripped.
   bool check_watchdog(int64_t now_us);
 
+  /// The hash of the configuration in force (status_t.config_sha256); before the loop runs.
+  void set_config_hash(const std::string& sha256);
+  /// A live change, from one thread (the one that receives the changes; the loop's own
+  /// in sensor-paced mode): `prepared` is the running law rebuilt from the new
+  /// configuration, `sha256` that configuration's hash. Its parameters are copied now
+  /// into the loop's spare law; the next step (on_sensor, on_tick) retunes the running
+  /// law to them, keeping its state, before it computes. False, and nothing handed
+  /// over, while the previous change waits for its step, or for a law of another kind.
+  bool offer_change(const ControlLaw<3>& prepared, const std::string& sha256);
+  /// A change refused before it reached the loop: counted in the status (any thread).
+  void count_refused_change() { refused_changes_.fetch_add(1, std::memory_order_relaxed); }
+  /// Changes the loop has taken since it was built (any thread).
+  [[nodiscard]] int64_t changes_taken() const { return changes_taken_.load(std::memory_order_acquire); }
+  /// The running law (for tests and the bindings: its state, copy_state).
+  [[nodiscard]] const ControlLaw<3>& law() const { return *law_; }
+  [[nodiscard]] ControlLaw<3>& law() { return *law_; }
+
   [[nodiscard]] LoopState state() const { return state_; }
   [[nodiscard]] const StatusReport& status() const { return status_; }
   /// The caller fills what only it can measure: compute time and latency.
@@ -81,6 +105,8 @@ class ControlLoop {
   void set_reason(const char* format, ...) __attribute__((format(printf, 2, 3)));
   void answer(const SensorSample& s, double u);
   void clear_control_status();
+  /// Takes a change offer_change handed over, if one waits (the start of each step).
+  void take_change();
   /// The model's mass from here on: model.mass_kg times min(the inertia estimator's
   /// ratio, the oscillation backoff's factor); status_t.inertia_ratio shows that ratio.
   void apply_inertia_ratio(double ratio);
@@ -116,6 +142,13 @@ class ControlLoop {
   int64_t overrun_streak_ = 0;
 
   // Two trajectory buffers: a new one is checked in the spare and swapped in.
+  // Live changes: the spare holds the offered gains until a step takes them.
+  std::unique_ptr<ControlLaw<3>> spare_law_;
+  std::array<char, 65> pending_hash_{};
+  std::atomic<int> change_pending_{0};  // 1: spare_law_ and pending_hash_ hold a change for the next step
+  std::atomic<int64_t> changes_taken_{0};
+  std::atomic<int64_t> refused_changes_{0};
+
   SepticHermiteTrajectory trajectories_[2];
   int active_ = -1;              // index of the active trajectory, -1 = hold
   int64_t trajectory_t0_us_ = 0;

@@ -60,6 +60,8 @@ struct LoopCounters {
   int64_t watchdog_trips = 0;
   int64_t rejected_trajectories = 0;
   int64_t foreign_messages = 0;  ///< command_t or status_t of another instance on our channels
+  int64_t config_changes = 0;    ///< live configuration changes the loop has taken
+  int64_t refused_config_changes = 0;  ///< live configuration changes refused before they reached it
 };
 
 struct Command {
