@@ -233,3 +233,28 @@ def test_the_tuners_spaces_lie_inside_the_schemas_valid_ranges():
     bad["amsmc"]["saturated_adaptation"] = ("choice", ("freeze", "always"))
     with pytest.raises(ValueError, match="'always'"):
         tuning.check_spaces(bad)
+
+
+@pytest.mark.parametrize("name", ["reference_controller.toml", "candidates/amsmc_robust.toml"])
+def test_a_shipped_controller_files_comments_say_what_each_key_is(build_dir, repo_dir, name):
+    """Each key's comment is its schema's unit and description, so that none holds a figure that can go
+    stale; how the values were found is the README's. The model block is the identification tool's."""
+    import json
+
+    schema = {k["name"]: k for k in json.loads(subprocess.run(
+        [str(build_dir / "cpp" / "amsmc-controller"), "--print-schema", "json"], capture_output=True, text=True,
+        timeout=60, check=True).stdout)}
+    table, in_model, checked = "", False, 0
+    for line in (repo_dir / "config" / name).read_text().splitlines():
+        if line.startswith("# >>> identified model"):
+            in_model = True
+        elif line.startswith("# <<< identified model"):
+            in_model = False
+        elif line.startswith("["):
+            table = line.strip("[]")
+        elif "=" in line and not line.startswith("#") and not in_model:
+            key = f"{table}.{line.split('=')[0].strip()}"
+            unit, description = schema[key]["unit"], schema[key]["description"]
+            assert line.split(" # ", 1)[1] == (f"{unit}: {description}" if unit else description), line
+            checked += 1
+    assert checked > 50  # the candidate leaves the estimators to their defaults

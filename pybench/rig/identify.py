@@ -423,10 +423,9 @@ def render_model_block(rig: RigConfig, model: IdentifiedValveModel, measured: St
         "# phi in kg/s, psi in kg/(s V). Fitted by least squares to the static characteristics of",
         provenance or (f"# the simulated valve ({noise}; u from {measured.u_v.min():g} to {measured.u_v.max():g} V"
                        f" in {len(measured.u_v)} steps, {len(measured.p_pa)} pressures over the working range)."),
-        "# Relative fit error = max over the working range of |fit - measured| / (max over p of",
-        "# |measured flow| at the same u), i.e. relative to the full-scale flow of that opening:",
-        f"# phi {e.phi:.4f}, psi_pos {e.psi_pos:.4f}, psi_neg {e.psi_neg:.4f}, overall {e.overall:.4f}"
-        " (paper: under 0.10).",
+        "# max_relative_fit_error: max over the working range of |fit - measured| / (max over p of",
+        "# |measured flow| at the same u), i.e. relative to the full-scale flow of that opening, the",
+        "# largest of phi's and both psi's (a record of the fit; the controller does not use it).",
         f"pressure_unit_pa = {_toml_float(model.pressure_unit_pa)}",
         f"working_range_pa = {_toml_array(model.working_range_pa)}",
         f"phi_kg_per_s = {_toml_array(model.phi_kg_per_s)}",

@@ -215,7 +215,7 @@ const std::vector<K>& keys() {
 
     // [surface] and the fixed-surface laws: S = c_1 e + c_2 e' + e'' (eq. 42).
     k.push_back(numbers("surface.c", 2, "1/s^2, 1/s", positive(),
-                        "[c_1, c_2]: the surface of a fixed-surface law that has no c of its own",
+                        "the surface [c_1, c_2] of a fixed-surface law that has no c of its own",
                         [](P& c, int i) { return &c.controller.surface_c(i); })
                     .needed()
                     .live()
@@ -234,7 +234,7 @@ const std::vector<K>& keys() {
                     .checked_with(kHurwitzSurface));
     k.push_back(number("smc_boundary.eta", "m/s^3", positive(), "switching gain eta",
                        [](P& c, int) { return &c.controller.smc_boundary.smc.eta; }).needed().live());
-    k.push_back(number("smc_boundary.boundary_width", "m/s^2", positive(), "phi: sat(S / phi) inside |S| < phi",
+    k.push_back(number("smc_boundary.boundary_width", "m/s^2", positive(), "phi of sat(S / phi), the boundary layer |S| < phi",
                        [](P& c, int) { return &c.controller.smc_boundary.boundary_width; }).needed().live());
     k.push_back(numbers("super_twisting.c", 2, "1/s^2, 1/s", positive(), "super-twisting's surface [c_1, c_2]",
                         [](P& c, int i) { return &c.controller.super_twisting.c(i); })
@@ -318,10 +318,10 @@ const std::vector<K>& keys() {
                        "sigma-modification of [k_p, k_d] towards theta_initial (0 = off)",
                        [](P& c, int) { return &c.controller.amsmc.leakage_theta; }).live());
     k.push_back(number("amsmc.theta_normalisation", "units of Psi", non_negative(),
-                       "m: theta's rate over 1 + |Psi|^2 / m^2 (0 = off)",
+                       "m in theta's rate over 1 + |Psi|^2 / m^2 (0 = off)",
                        [](P& c, int) { return &c.controller.amsmc.theta_normalisation; }).live());
     k.push_back(number("amsmc.c_normalisation", "units of (e', e'')", non_negative(),
-                       "m_c: c_hat's rate over 1 + |(e', e'')|^2 / m_c^2 (0 = off)",
+                       "m_c in c_hat's rate over 1 + |(e', e'')|^2 / m_c^2 (0 = off)",
                        [](P& c, int) { return &c.controller.amsmc.c_normalisation; }).live());
     k.push_back(choice_key<P>(
                     "amsmc.saturated_adaptation", {"freeze", "leak", "conditional"},
@@ -338,7 +338,7 @@ const std::vector<K>& keys() {
     k.push_back(number("amsmc.integral_limit", "m/s^2", positive(), "bound on |c_0 int e dt|",
                        [](P& c, int) { return &c.controller.amsmc.integral_limit; }).live());
     k.push_back(number("amsmc.disturbance_observer_rad_s", "rad/s", closed(0.0, 500.0),
-                       "w: the disturbance observer's triple pole at -w (0 = off)",
+                       "w of the disturbance observer's triple pole at -w (0 = off)",
                        [](P& c, int) { return &c.controller.amsmc.disturbance_observer_rad_s; }).live());
     k.push_back(number("amsmc.disturbance_observer_limit", "m/s^2", positive(), "bound on |d_hat|",
                        [](P& c, int) { return &c.controller.amsmc.disturbance_observer_limit; }).live());
