@@ -191,3 +191,27 @@ def test_pybench_ctl_set_changes_a_running_controller_and_says_why_it_refuses(co
     silent = subprocess.run(ctl + ["--timeout", "0.2", "amsmc.dead_zone=0.004"], capture_output=True, text=True,
                             timeout=60)
     assert silent.returncode == 3 and "no controller answered" in silent.stderr
+
+
+def test_with_the_internal_clock_the_receive_thread_hands_the_change_to_the_loop_thread(controller_text, tmp_path):
+    """--clock internal: the change is checked in the receive thread and taken by the loop thread at one of
+    its deadlines; every status after that carries the new hash (nothing here asserts a timing: the loop
+    steps on its own clock, with or without samples)."""
+    path = tmp_path / "controller.toml"
+    path.write_text(controller_text)
+    url, channels = free_udpm_url(), Channels("I_")
+    with ControllerProcess(path, url, ["--channel-prefix", channels.prefix, "--clock", "internal"]), \
+            LockstepLink(url, channels) as link:
+        client = ControllerClient(prefix=channels.prefix, lc=link.lc)
+        link.pump_until(lambda: link.statuses, 5.0, "a status of the internal clock")
+        before = link.statuses[-1].config_sha256
+        answer = client.set(["amsmc.dead_zone=0.004"])
+        assert answer.accepted, answer.reason
+        link.pump_until(lambda: link.statuses[-1].config_changes == 1, 5.0, "the loop taking the change")
+        seen = link.statuses[-1]
+        assert seen.config_sha256 == answer.sha256 != before
+        refused = client.set(["amsmc.dead_zone=-1"])
+        assert not refused.accepted and "amsmc.dead_zone must be >= 0 m/s^2, got -1" in refused.reason
+        link.pump_until(lambda: link.statuses[-1].refused_config_changes == 1, 5.0, "the refusal counted")
+        assert link.statuses[-1].config_sha256 == answer.sha256, "a refused change leaves the configuration"
+        client.close()
