@@ -71,7 +71,8 @@ def test_a_bad_controller_file_raises_config_error_naming_the_file_the_key_and_t
     message = str(error.value)
     assert str(path) in message and key in message and value in message, message
     # The same text, given as text, names the source it is given.
-    with pytest.raises(amsmc_loop.ConfigError, match=f"^mine.toml: .*{key.replace('[', '.').replace(']', '.')}"):
+    with pytest.raises(amsmc_loop.ConfigError,
+                       match=rf"^mine.toml:\d+:\d+: .*{key.replace('[', '.').replace(']', '.')}"):
         amsmc_loop.ControlLoop.from_toml(path.read_text(), "mine.toml")
     assert issubclass(amsmc_loop.ConfigError, ValueError)
 
@@ -83,8 +84,10 @@ def test_syntax_errors_missing_files_and_bad_overrides_are_refused(amsmc_loop, c
         amsmc_loop.ControlLoop.from_file(str(tmp_path / "nowhere.toml"))
     with pytest.raises(ValueError, match='law must be .* got "pid"'):
         amsmc_loop.ControlLoop.from_file(str(controller_file), law="pid")
-    with pytest.raises(amsmc_loop.ConfigError, match="override: loop.watchdog_timeout_s must be > loop.period_s"):
+    with pytest.raises(amsmc_loop.ConfigError, match="override: loop.watchdog_timeout_s must be > 0 s, got 0.0"):
         amsmc_loop.ControlLoop.from_file(str(controller_file), watchdog_timeout_s=0.0)
+    with pytest.raises(amsmc_loop.ConfigError, match="override: loop.watchdog_timeout_s must be > loop.period_s"):
+        amsmc_loop.ControlLoop.from_file(str(controller_file), watchdog_timeout_s=0.0005)
     loop = amsmc_loop.ControlLoop.from_file(str(controller_file), law="smc", watchdog_timeout_s=2.0)
     assert loop.status.law == "smc" and loop.watchdog_timeout_s == 2.0
 
@@ -158,6 +161,8 @@ def test_the_watchdog_runs_on_the_time_the_caller_gives(amsmc_loop, controller_f
 
 STATUS_TIMING = {"compute_time_us", "latency_us"}  # measured around the process's transport; NaN in process
 IDENTITY = {"instance_id"}  # each process and each bound loop draws its own
+# The hash of each one's effective configuration: the process's has its own URL, prefix and real-time settings.
+CONFIGURATION = {"config_sha256"}
 
 
 def _script(sim: RigSimulator, n: int):
@@ -215,6 +220,9 @@ def test_every_status_field_equals_the_process_for_the_same_inputs(amsmc_loop, c
             if name in IDENTITY:
                 assert 0 != getattr(theirs, name) != getattr(mine, name) != 0
                 continue
+            if name in CONFIGURATION:
+                assert getattr(mine, name) == loop.config_sha256 and len(getattr(theirs, name)) == 64
+                continue
             a, b = getattr(theirs, name), getattr(mine, name)
             if isinstance(a, (list, tuple)):
                 np.testing.assert_array_equal(np.asarray(a, float), np.asarray(b, float), err_msg=name)
@@ -223,7 +231,8 @@ def test_every_status_field_equals_the_process_for_the_same_inputs(amsmc_loop, c
             else:
                 assert a == b, (name, a, b)
             compared += 1
-    assert compared == len(rows) * (len(process[0].__slots__) - len(STATUS_TIMING) - len(IDENTITY))
+    assert compared == len(rows) * (len(process[0].__slots__) - len(STATUS_TIMING) - len(IDENTITY) -
+                                    len(CONFIGURATION))
     # The script did reach what it meant to: a refused sample, a fault, a refused request.
     assert ours[-1].rejected_samples == 2 and ours[75].fault_code == 6 and "unknown action 99" in ours[-1].reason
     assert ours[-1].state == amsmc_loop.RUNNING and ours[40].trajectory_seq == 1

@@ -6,17 +6,20 @@
 // of medians of one run; amsmc_dead_time_capped is AMSMC's step with the
 // dead-time estimate's bandwidth set, so that its caps are computed.
 //
-// The loop's own step (ControlLoop::on_sensor: the stop latch polled and the
-// dt bound checked on every sample, with the filters, the estimators and the
-// status around AMSMC's step) runs in the same binary: amsmc_loop on 1 ms
-// samples, amsmc_loop_gap on samples 20 ms apart (every one a gap: re-seeded,
-// one nominal period), and the latch on its own (stop_latch_poll: nothing
-// latched; stop_latch_honour: a DISABLE latched and honoured each time).
+// The loop's own step (ControlLoop::on_sensor: the stop latch polled, a live
+// change checked for and the dt bound checked on every sample, with the
+// filters, the estimators and the status around AMSMC's step) runs in the same
+// binary: amsmc_loop on 1 ms samples, amsmc_loop_gap on samples 20 ms apart
+// (every one a gap: re-seeded, one nominal period), amsmc_loop_live_changes on
+// 1 ms samples with a live gain change taken every 100 steps, and the latch on
+// its own (stop_latch_poll: nothing latched; stop_latch_honour: a DISABLE
+// latched and honoured each time). Loading the controller file, once at start,
+// is measured too (config_load, config_unknown_key_check).
 //
 // Besides Google Benchmark's table it prints one line per benchmark,
-//   bench: <name>_step_median <value> us
-// the median over repetitions, and the loop's step over AMSMC's law step of
-// the same run.
+//   bench: <name>_step_median <value> us   (config_*: <name>_median)
+// the median over repetitions, the loop's steps over AMSMC's law step of the
+// same run, and the step with live changes over the one without.
 
 #include <benchmark/benchmark.h>
 
@@ -30,6 +33,10 @@
 #include <vector>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/live_config.hpp"
+#include "amsmc/config/process_config.hpp"
+#include "amsmc/config/schema.hpp"
+#include "amsmc/config/toml_reader.hpp"
 #include "amsmc/core/dead_time_estimator.hpp"
 #include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
@@ -127,11 +134,16 @@ void inertia_update(benchmark::State& state) {
 
 // The loop on the paper-like trajectory, RUNNING, a sample every `sample_dt_us`
 // (the carriage 0.1 mm off the reference, constant pressures); the trajectory is
-// sent again, untimed, before its end.
-void loop_step(benchmark::State& state, int64_t sample_dt_us) {
+// sent again, untimed, before its end. With `with_changes`, a live gain change is
+// offered every 100 steps (from here, between two steps, as the receiving thread
+// does) and taken by the next step.
+void loop_step(benchmark::State& state, int64_t sample_dt_us, bool with_changes) {
   const amsmc::ProcessConfig config =
       amsmc::load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
   amsmc::ControlLoop loop(config.controller, config.loop);
+  const amsmc::LiveConfig live(config);
+  const amsmc::LiveConfig::Proposal changes[2] = {live.propose("amsmc.dead_zone = 0.02", "a"),
+                                                  live.propose("amsmc.dead_zone = 0.005", "b")};
   const auto knots =
       amsmc::load_trajectory_knots(std::string(AMSMC_SOURCE_DIR) + "/config/trajectories/paper_like.toml");
   const amsmc::SepticHermiteTrajectory& reference = paper_trajectory();
@@ -165,11 +177,17 @@ void loop_step(benchmark::State& state, int64_t sample_dt_us) {
       restart();
       state.ResumeTiming();
     }
+    if (with_changes && k % 100 == 0) {
+      const amsmc::LiveConfig::Proposal& c = changes[(k / 100) % 2];
+      (void)loop.offer_change(*c.law, c.sha256);
+    }
     benchmark::DoNotOptimize(next().u_v);
   }
   if (loop.state() != amsmc::LoopState::kRunning) state.SkipWithError(loop.status().reason.data());
   state.counters["time_gaps_per_step"] =
       static_cast<double>(loop.status().counters.time_gaps) / static_cast<double>(state.iterations());
+  state.counters["changes_per_step"] =
+      static_cast<double>(loop.changes_taken()) / static_cast<double>(state.iterations());
 }
 
 void stop_latch_poll(benchmark::State& state) {
@@ -190,6 +208,21 @@ void stop_latch_honour(benchmark::State& state) {
   }
 }
 
+// Loading the controller file, once at start: the whole load (parse, the unknown-key
+// check, every key read and checked, every law constructed) and the unknown-key check
+// alone on the parsed file, so that the check's share is a ratio of one run. Neither
+// runs in the loop.
+void config_load(benchmark::State& state) {
+  const std::string path = std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml";
+  for (auto _ : state) benchmark::DoNotOptimize(amsmc::load_process_config(path));
+}
+
+void config_unknown_key_check(benchmark::State& state) {
+  const std::string path = std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml";
+  const toml::table root = amsmc::parse_toml_file(path);
+  for (auto _ : state) amsmc::controller_schema().reject_unknown(root, path);
+}
+
 class BenchLineReporter : public benchmark::ConsoleReporter {
  public:
   BenchLineReporter() : ConsoleReporter(OO_Tabular) {}
@@ -202,7 +235,9 @@ class BenchLineReporter : public benchmark::ConsoleReporter {
       // GetAdjustedRealTime is in run.time_unit; the multiplier converts seconds to it.
       const double us = run.GetAdjustedRealTime() / benchmark::GetTimeUnitMultiplier(run.time_unit) * 1e6;
       char line[160];
-      std::snprintf(line, sizeof line, "bench: %s_step_median %.4f us", name.c_str(), us);
+      // A step is <name>_step_median; the configuration's load is <name>_median.
+      const bool load = name.rfind("config_", 0) == 0;
+      std::snprintf(line, sizeof line, "bench: %s%s_median %.4f us", name.c_str(), load ? "" : "_step", us);
       lines_.emplace_back(line);
       medians_us_[name] = us;
     }
@@ -214,6 +249,10 @@ class BenchLineReporter : public benchmark::ConsoleReporter {
       if (medians_us_.count(loop_name) != 0 && medians_us_.count("amsmc") != 0) {
         std::printf("bench: %s_over_amsmc_step_ratio %.2f x\n", loop_name, medians_us_[loop_name] / medians_us_["amsmc"]);
       }
+    }
+    if (medians_us_.count("amsmc_loop_live_changes") != 0 && medians_us_.count("amsmc_loop") != 0) {
+      std::printf("bench: amsmc_loop_live_changes_over_amsmc_loop_ratio %.2f x\n",
+                  medians_us_["amsmc_loop_live_changes"] / medians_us_["amsmc_loop"]);
     }
   }
 
@@ -238,10 +277,21 @@ int main(int argc, char** argv) {
   benchmark::RegisterBenchmark("amsmc_msd", msd_amsmc_step)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("dead_time_estimator", dead_time_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("inertia_estimator", inertia_update)->Repetitions(15)->ReportAggregatesOnly(true);
-  benchmark::RegisterBenchmark("amsmc_loop", loop_step, int64_t{1000})->Repetitions(15)->ReportAggregatesOnly(true);
-  benchmark::RegisterBenchmark("amsmc_loop_gap", loop_step, int64_t{20000})->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("amsmc_loop", loop_step, int64_t{1000}, false)
+      ->Repetitions(15)
+      ->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("amsmc_loop_gap", loop_step, int64_t{20000}, false)
+      ->Repetitions(15)
+      ->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("amsmc_loop_live_changes", loop_step, int64_t{1000}, true)
+      ->Repetitions(15)
+      ->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("stop_latch_poll", stop_latch_poll)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("stop_latch_honour", stop_latch_honour)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("config_load", config_load)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("config_unknown_key_check", config_unknown_key_check)
+      ->Repetitions(15)
+      ->ReportAggregatesOnly(true);
   benchmark::Initialize(&argc, argv);
   BenchLineReporter reporter;
   benchmark::RunSpecifiedBenchmarks(&reporter);

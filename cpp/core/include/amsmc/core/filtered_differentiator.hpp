@@ -25,6 +25,13 @@ class FilteredDifferentiator {
   }
 
   void reset() { initialised_ = false; derivative_ = 0.0; smoothed_ = 0.0; }
+  /// The state of `other` (its last input and outputs); this filter's tau and order are kept.
+  void copy_state(const FilteredDifferentiator& other) {
+    initialised_ = other.initialised_;
+    previous_ = other.previous_;
+    derivative_ = other.derivative_;
+    smoothed_ = other.smoothed_;
+  }
 
   /// After a hole in the samples: the next difference is taken from x; the
   /// estimate is kept (an uninitialised filter is initialised at x). Returns it.
