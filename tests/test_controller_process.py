@@ -191,6 +191,37 @@ def test_sigterm_publishes_the_safe_command_and_prints_a_summary(session, rig):
     assert summary and "after 60 steps" in summary[0] and "decode_failures=0" in summary[0]
 
 
+def test_the_controller_publishes_its_configuration_and_every_status_carries_its_hash(controller_config, rig):
+    """config_t once at start (before ready), its text's SHA-256 in the start line and in every
+    status_t; --check-config with the same options gives the same hash, offline."""
+    import hashlib
+
+    url = free_udpm_url()
+    channels = Channels("P_")
+    options = ["--channel-prefix", channels.prefix, "--watchdog-timeout", "0.5"]
+    with LockstepLink(url, channels) as link:
+        configs = []
+        link.lc.subscribe(channels.config, lambda _c, data: configs.append(link.types.config_t.decode(data)))
+        with ControllerProcess(controller_config, url, options) as proc:
+            link.pump_until(lambda: configs, 5.0, "config_t")
+            plant = running_plant(rig, link, 5, 5)
+            link.pump(0.1)
+            statuses = [link.status_for(c) for c in plant.commands]
+    (config,) = configs
+    assert config.seq == 1 and config.changes == 0 and config.change == ""
+    assert config.source == str(controller_config) and config.instance_id == statuses[0].instance_id
+    assert config.sha256 == hashlib.sha256(config.text.encode()).hexdigest()
+    assert {s.config_sha256 for s in statuses} == {config.sha256}
+    assert f"config {config.sha256}," in proc.stdout_lines[0]
+    assert 'url = "' + url + '"' in config.text and 'channel_prefix = "P_"' in config.text
+    check = subprocess.run([controller_binary(), "--check-config", controller_config, "--lcm-url", url,
+                            "--no-mlock", "--rt-priority", "0"] + options, capture_output=True, text=True, timeout=10)
+    assert check.returncode == 0 and check.stdout.rstrip().endswith(config.sha256)
+    other = subprocess.run([controller_binary(), "--check-config", controller_config], capture_output=True,
+                           text=True, timeout=10)
+    assert not other.stdout.rstrip().endswith(config.sha256), "another URL and prefix: another configuration"
+
+
 def test_the_command_line_overrides_the_config(controller_config, rig):
     url = free_udpm_url()
     with ControllerProcess(controller_config, url, ["--law", "smc"]) as proc, LockstepLink(url) as link:
@@ -203,10 +234,10 @@ def test_the_command_line_overrides_the_config(controller_config, rig):
 @pytest.mark.parametrize(
     "edit, expected",
     [
-        ((r'(\[smc\]\neta = )[^ #\n]*', r'\g<1>-50.0'), "smc.eta must be > 0, got -50"),
+        ((r'(\[smc\]\neta = )[^ #\n]*', r'\g<1>-50.0'), "smc.eta must be > 0 m/s^3, got -50.0"),
         (('clock = "sensor"', 'clock = "wall"'), 'loop.clock must be "sensor" or "internal", got "wall"'),
         (("watchdog_timeout_s = 0.05", "watchdog_timeout_s = 0.0001"), "loop.watchdog_timeout_s must be >"),
-        (("max_dt_periods = 10.0", "max_dt_periods = 0.5"), "loop.max_dt_periods must be >= 1, got 0.5"),
+        (("max_dt_periods = 10.0", "max_dt_periods = 0.5"), "loop.max_dt_periods must be >= 1 periods, got 0.5"),
         (("priority = 80", "priority = 120"), "realtime.priority must be in [0, 99], got 120"),
     ],
 )
@@ -227,15 +258,16 @@ def test_an_invalid_config_exits_nonzero_naming_the_key_and_starts_nothing(tmp_p
 
 
 def test_bad_command_line_values_are_refused(controller_config):
-    for args, expected in [(["--clock", "wall"], "--clock must be sensor or internal"),
-                           (["--max-dt-periods", "0"], "loop.max_dt_periods must be >= 1, got 0"),
-                           (["--rt-priority", "x"], '--rt-priority needs a number, got "x"'),
+    for args, expected in [(["--clock", "wall"], 'command line (--clock): loop.clock must be "sensor" or "internal", got "wall"'),
+                           (["--max-dt-periods", "0"],
+                            "command line (--max-dt-periods): loop.max_dt_periods must be >= 1 periods, got 0"),
+                           (["--rt-priority", "x"], 'command line (--rt-priority): realtime.priority must be an integer in [0, 99], got "x"'),
                            (["--frobnicate"], "unknown option --frobnicate"),
                            ([], None)]:
         cmd = [controller_binary()] + (["--config", controller_config] if args else []) + args
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=10)
         assert out.returncode == 2
-        assert (expected or "--config FILE is required") in out.stderr
+        assert (expected or "--config FILE (or --check-config FILE) is required") in out.stderr
 
 
 def test_help_explains_every_option():

@@ -13,6 +13,9 @@
 //   loop.on_trajectory(t_s, y_m, v_m_s, a_m_s2, j_m_s3, seq=1, start_utime=0, utime=0)
 //       -> (accepted: bool, reason: str)
 //   loop.status -> Status (a read-only snapshot, status_t's field names)
+//   loop.config_text, loop.config_sha256: the effective configuration and its hash
+//   loop.set_config(assignments) -> (accepted, reason): a live change, taken by the next on_sensor
+//   loop.copy_law_state_from(other): the law's state of another loop of the same law
 // Field names follow the lcmtypes (sensor_t, command_t, status_t), so a status
 // from here and one decoded from the process's log compare field by field.
 //
@@ -44,7 +47,9 @@
 #include <string>
 #include <vector>
 
+#include "amsmc/config/live_config.hpp"
 #include "amsmc/config/process_config.hpp"
+#include "amsmc/config/schema.hpp"
 #include "amsmc/loop/control_loop.hpp"
 #include "amsmc/loop/instance_id.hpp"
 
@@ -67,8 +72,8 @@ struct StepRecord {
       dead_time_s, disturbance_m_s2, u_v, u_unsaturated_v, compute_time_us, period_us, latency_us;
   int64_t missed_deadlines, stale_samples, rejected_samples, decode_failures, sequence_gaps, watchdog_trips,
       rejected_trajectories, foreign_messages, foreign_instance_id, rt_memory_locked, rt_priority, rt_cpu,
-      status_drops, fault_code, reason_index, requests_received, dropped_requests,
-      time_gaps;
+      status_drops, fault_code, reason_index, requests_received, dropped_requests, time_gaps, config_index,
+      config_changes, refused_config_changes;
 };
 
 struct RecordField {
@@ -97,10 +102,22 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(foreign_instance_id, 'i', 1), AMSMC_FIELD(rt_memory_locked, 'i', 1),
     AMSMC_FIELD(rt_priority, 'i', 1), AMSMC_FIELD(rt_cpu, 'i', 1), AMSMC_FIELD(status_drops, 'i', 1),
     AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1), AMSMC_FIELD(requests_received, 'i', 1),
-    AMSMC_FIELD(dropped_requests, 'i', 1), AMSMC_FIELD(time_gaps, 'i', 1)};
+    AMSMC_FIELD(dropped_requests, 'i', 1), AMSMC_FIELD(time_gaps, 'i', 1), AMSMC_FIELD(config_index, 'i', 1),
+    AMSMC_FIELD(config_changes, 'i', 1), AMSMC_FIELD(refused_config_changes, 'i', 1)};
 #undef AMSMC_FIELD
 
 std::string reason_of(const StatusReport& s) { return std::string(s.reason.data(), strnlen(s.reason.data(), s.reason.size())); }
+std::string hash_of(const StatusReport& s) {
+  return std::string(s.config_sha256.data(), strnlen(s.config_sha256.data(), s.config_sha256.size()));
+}
+
+/// Appends `text` (length `length`) to `distinct` unless it is the last entry; returns its index.
+int64_t distinct_index(std::vector<std::string>& distinct, const char* text, std::size_t length) {
+  if (distinct.back().size() != length || distinct.back().compare(0, length, text, length) != 0) {
+    distinct.emplace_back(text, length);
+  }
+  return static_cast<int64_t>(distinct.size() - 1);
+}
 
 /// A ControlLoop with its recording: what the Python object owns.
 class BoundLoop {
@@ -109,8 +126,27 @@ class BoundLoop {
       : source_(std::move(source)),
         law_name_(config.controller.law),
         loop_(config.controller, config.loop, draw_instance_id()),
-        watchdog_timeout_s_(config.loop.watchdog_timeout_s) {
+        watchdog_timeout_s_(config.loop.watchdog_timeout_s),
+        live_(config) {
+    loop_.set_config_hash(live_.sha256());
     mark_unmeasured();
+  }
+
+  /// A live change, as the process takes one from config_set_t: checked here, taken by
+  /// the next on_sensor. (accepted, reason).
+  std::pair<bool, std::string> set_config(const std::string& assignments) {
+    LiveConfig::Proposal proposal = live_.propose(assignments, "set_config");
+    if (proposal.accepted && !loop_.offer_change(*proposal.law, proposal.sha256)) {
+      proposal.accepted = false;
+      proposal.reason = "set_config: the previous change has not been taken by a control step yet";
+    }
+    if (!proposal.accepted) {
+      live_.count_refused();
+      loop_.count_refused_change();
+      return {false, proposal.reason};
+    }
+    live_.commit(std::move(proposal), assignments);
+    return {true, std::string()};
   }
 
   const Command& on_sensor(const SensorSample& sample, int64_t now_us) {
@@ -138,6 +174,7 @@ class BoundLoop {
     records_.clear();
     records_.reserve(static_cast<std::size_t>(capacity));
     reasons_.assign(1, std::string());
+    hashes_.assign(1, std::string());
     recording_ = true;
   }
 
@@ -150,6 +187,9 @@ class BoundLoop {
   [[nodiscard]] double watchdog_timeout_s() const { return watchdog_timeout_s_; }
   [[nodiscard]] const std::vector<StepRecord>& records() const { return records_; }
   [[nodiscard]] const std::vector<std::string>& reasons() const { return reasons_; }
+  [[nodiscard]] const std::vector<std::string>& hashes() const { return hashes_; }
+  [[nodiscard]] const std::string& config_text() const { return live_.text(); }
+  [[nodiscard]] const std::string& config_sha256() const { return live_.sha256(); }
   [[nodiscard]] bool recording() const { return recording_; }
   [[nodiscard]] bool record_failed() const { return record_failed_; }
   void mark_record_failed() {
@@ -211,16 +251,15 @@ class BoundLoop {
     r.rt_cpu = s.rt_cpu;
     r.status_drops = s.status_drops;
     r.fault_code = static_cast<int64_t>(s.fault_code);
-    // Reasons change rarely: each distinct run of them is stored once.
-    const char* reason = s.reason.data();
-    const std::size_t length = strnlen(reason, s.reason.size());
-    if (reasons_.back().size() != length || reasons_.back().compare(0, length, reason, length) != 0) {
-      reasons_.emplace_back(reason, length);
-    }
-    r.reason_index = static_cast<int64_t>(reasons_.size() - 1);
     r.requests_received = s.counters.requests_received;
     r.dropped_requests = s.counters.dropped_requests;
     r.time_gaps = s.counters.time_gaps;
+    r.config_changes = s.counters.config_changes;
+    r.refused_config_changes = s.counters.refused_config_changes;
+    // Reasons and hashes change rarely: each distinct run of them is stored once.
+    r.reason_index = distinct_index(reasons_, s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
+    r.config_index =
+        distinct_index(hashes_, s.config_sha256.data(), strnlen(s.config_sha256.data(), s.config_sha256.size()));
     records_.push_back(r);
   }
 
@@ -230,8 +269,10 @@ class BoundLoop {
   double watchdog_timeout_s_;
   bool recording_ = false;
   bool record_failed_ = false;
+  LiveConfig live_;
   std::vector<StepRecord> records_;
   std::vector<std::string> reasons_{std::string()};
+  std::vector<std::string> hashes_{std::string()};
 };
 
 // The C entry point for compiled callers (numba, through ctypes): one sensor
@@ -251,16 +292,10 @@ double fast_on_sensor(uint64_t handle, int64_t utime, int64_t seq, double positi
 
 ProcessConfig with_overrides(ProcessConfig config, const std::optional<std::string>& law,
                              const std::optional<double>& watchdog_timeout_s) {
-  if (law) {
-    const auto& names = law_names();
-    if (std::find(names.begin(), names.end(), *law) == names.end()) {
-      throw nb::value_error(("law must be " + law_list(" or ") + ", got \"" + *law + "\"").c_str());
-    }
-    config.controller.law = *law;
-  }
-  if (watchdog_timeout_s) config.loop.watchdog_timeout_s = *watchdog_timeout_s;
-  // The process checks its command-line overrides the same way.
-  validate_loop_settings(config.loop, "override");
+  // As the process's --law and --watchdog-timeout: checked as the file's values, then the whole again.
+  if (law) override_setting(config, "controller.law", *law, "override");
+  if (watchdog_timeout_s) override_setting(config, "loop.watchdog_timeout_s", toml_float(*watchdog_timeout_s), "override");
+  if (law || watchdog_timeout_s) finish_process_config(config, "override");
   return config;
 }
 
@@ -325,6 +360,36 @@ NB_MODULE(amsmc_loop, m) {
   m.attr("MAX_KNOTS") = SepticHermiteTrajectory::kMaxKnots;
   m.attr("LAWS") = law_names();
   m.attr("on_sensor_address") = reinterpret_cast<uintptr_t>(&fast_on_sensor);
+
+  m.def(
+      "schema",
+      [] {
+        // The controller file's schema, one dict per key (what --print-schema json prints).
+        const Schema<ProcessConfig>& schema = controller_schema();
+        nb::list keys;
+        for (const Key<ProcessConfig>& k : schema.keys()) {
+          nb::dict d;
+          d["name"] = k.name;
+          d["type"] = Schema<ProcessConfig>::kind_text(k.kind);
+          d["count"] = k.count;
+          d["unit"] = k.unit;
+          d["required"] = k.required;
+          d["live"] = k.change == Change::kLive;
+          d["low"] = k.range.lo;
+          d["low_open"] = k.range.lo_open;
+          d["high"] = k.range.hi;
+          d["high_open"] = k.range.hi_open;
+          nb::list choices;
+          for (const char* c : k.choices) choices.append(c);
+          d["choices"] = choices;
+          d["description"] = k.description;
+          d["conditions"] = k.conditions;
+          keys.append(d);
+        }
+        return keys;
+      },
+      "Every key of the controller file: name, type, count, unit, required, live, the valid range (low, high and "
+      "whether each is open) or choices, description and the cross-key conditions it takes part in.");
 
   nb::list fields;
   for (const RecordField& f : kRecordFields) {
@@ -411,6 +476,9 @@ NB_MODULE(amsmc_loop, m) {
       .def_prop_ro("requests_received", [](const StatusReport& s) { return s.counters.requests_received; })
       .def_prop_ro("dropped_requests", [](const StatusReport& s) { return s.counters.dropped_requests; })
       .def_prop_ro("time_gaps", [](const StatusReport& s) { return s.counters.time_gaps; })
+      .def_prop_ro("config_sha256", [](const StatusReport& s) { return hash_of(s); })
+      .def_prop_ro("config_changes", [](const StatusReport& s) { return s.counters.config_changes; })
+      .def_prop_ro("refused_config_changes", [](const StatusReport& s) { return s.counters.refused_config_changes; })
       .def("__repr__", [](const StatusReport& s) {
         return std::string("Status(seq=") + std::to_string(s.seq) + ", state=" + to_string(s.state) + ", law=" + s.law +
                ", fault_code=" + std::to_string(static_cast<int>(s.fault_code)) + ", reason=\"" + reason_of(s) + "\")";
@@ -492,6 +560,23 @@ NB_MODULE(amsmc_loop, m) {
       .def_prop_ro("law", &BoundLoop::law)
       .def_prop_ro("source", &BoundLoop::source)
       .def_prop_ro("watchdog_timeout_s", &BoundLoop::watchdog_timeout_s)
+      .def_prop_ro("config_text", &BoundLoop::config_text,
+                   "The effective configuration as canonical TOML (what amsmc-controller publishes in config_t).")
+      .def_prop_ro("config_sha256", &BoundLoop::config_sha256, "SHA-256 of config_text, as status_t carries it.")
+      .def("set_config", &BoundLoop::set_config, "assignments"_a,
+           "A live change (TOML `table.key = value` lines), checked as the process checks config_set_t; the next "
+           "on_sensor takes it whole. Returns (accepted, reason).")
+      .def(
+          "copy_law_state_from",
+          [](BoundLoop& self, const BoundLoop& other) {
+            if (!self.loop().law().copy_state(other.loop().law())) {
+              throw nb::value_error(("copy_law_state_from: the laws differ (" + self.law() + ", " + other.law() + ")")
+                                        .c_str());
+            }
+          },
+          "other"_a,
+          "The law's state (estimates, integrators, filters) of `other`, a loop of the same law; this loop's "
+          "gains are kept: a run with other gains restarted from another run's state.")
       .def_prop_ro("handle", [](const BoundLoop& self) { return reinterpret_cast<uintptr_t>(&self); },
                    "The address on_sensor_address takes as its first argument; valid while this object lives.")
       .def("start_recording", &BoundLoop::start_recording, "capacity"_a,
@@ -503,9 +588,10 @@ NB_MODULE(amsmc_loop, m) {
             if (self.record_failed()) throw std::runtime_error("the recording ran out of memory and was stopped");
             const auto& records = self.records();
             nb::bytes data(reinterpret_cast<const char*>(records.data()), records.size() * sizeof(StepRecord));
-            return nb::make_tuple(data, self.reasons());
+            return nb::make_tuple(data, self.reasons(), self.hashes());
           },
-          "(bytes of RECORD_SIZE-byte records laid out as RECORD_FIELDS, the distinct reasons by reason_index).")
+          "(bytes of RECORD_SIZE-byte records laid out as RECORD_FIELDS, the distinct reasons by reason_index, the "
+          "distinct configuration hashes by config_index).")
       .def("__repr__", [](const BoundLoop& self) {
         return "ControlLoop(law=" + self.law() + ", source=" + self.source() + ", state=" +
                to_string(self.loop().state()) + ")";

@@ -18,7 +18,8 @@ set(AMSMC_CORE_TESTS
   test_config.cpp
   test_offline_closed_loop.cpp
   test_control_loop.cpp
-  test_evicting_queue.cpp)
+  test_evicting_queue.cpp
+  test_live_change.cpp)
 
 add_executable(amsmc_core_tests ${AMSMC_CORE_TESTS})
 target_link_libraries(amsmc_core_tests PRIVATE amsmc_loop GTest::gtest_main amsmc_warnings)
@@ -43,3 +44,9 @@ add_executable(amsmc_hwio_tests test_hwio.cpp)
 target_link_libraries(amsmc_hwio_tests PRIVATE amsmc_hwio GTest::gtest_main amsmc_warnings)
 target_compile_definitions(amsmc_hwio_tests PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(amsmc_hwio_tests DISCOVERY_TIMEOUT 30)
+
+# The schemas of the controller's and the driver's files against their loaders.
+add_executable(amsmc_config_tests test_config_schema.cpp)
+target_link_libraries(amsmc_config_tests PRIVATE amsmc_hwio GTest::gtest_main amsmc_warnings)
+target_compile_definitions(amsmc_config_tests PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+gtest_discover_tests(amsmc_config_tests DISCOVERY_TIMEOUT 30)

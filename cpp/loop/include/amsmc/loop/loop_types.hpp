@@ -64,6 +64,8 @@ struct LoopCounters {
   int64_t requests_received = 0; ///< request_t received, every action (stops included)
   int64_t dropped_requests = 0;  ///< ordinary requests dropped, the oldest first, by a full queue (never a stop)
   int64_t time_gaps = 0;         ///< samples after a gap in time (filters re-seeded, see ControlLoop)
+  int64_t config_changes = 0;    ///< live configuration changes the loop has taken
+  int64_t refused_config_changes = 0;  ///< live configuration changes refused before they reached it
 };
 
 struct Command {
@@ -110,6 +112,7 @@ struct StatusReport {
   int64_t status_drops = 0;
   FaultCode fault_code = FaultCode::kNone;
   std::array<char, 192> reason{};  ///< last fault or rejection, NUL-terminated
+  std::array<char, 65> config_sha256{};  ///< of the effective configuration in force, NUL-terminated hex
 };
 
 }  // namespace amsmc
