@@ -133,12 +133,20 @@ def test_a_segment_the_valve_did_not_see_as_logged_is_left_out_and_named():
     delay[:100] = 2e-3  # 100 of 2000 commands after the next read: 5 % > 2 %
     late, seg = _segments_data(t, delay)
     assert "100 of 2000 commands reached the driver after its next read" in late.problem(seg)
+    late_dropped = late.dropped(("cruise",))
     delay[:100] = -8e-4
     delay[:30] = 2e-3  # 1.5 %: kept
     assert _segments_data(t, delay)[0].usable(seg)
     tripped, seg = _segments_data(t, watchdog=[(1.2, 1.3)])
     assert "watchdog" in tripped.problem(seg)
     assert tripped.dropped(("cruise",))[0]["reason"] == tripped.problem(seg)
+    # what a fit refusal says of them: a count by cause, the stalls' range
+    from pybench.commissioning.gates import dropped_summary
+
+    left_out = stalled.dropped(("cruise",)) * 2 + tripped.dropped(("cruise",)) + late_dropped
+    assert dropped_summary("friction", left_out, 9) == (
+        "4 of 9 friction segments were left out (2 with a stall of 5.0-5.0 ms, 1 with a watchdog trip, "
+        "1 with commands that reached the driver late)")
 
 
 class _OverlappedValve(ChainIO):

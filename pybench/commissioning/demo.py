@@ -368,10 +368,15 @@ def _true_friction(rig: RigConfig):
 
 
 def demo_command(args: argparse.Namespace) -> int:
+    from pybench.commissioning.gates import FitRefused
+
     try:
         report = run_demo(Path(args.rig), Path(args.commissioning), Path(args.out), args.tracking_runs, args.logger)
     except CommissioningAborted as error:
         print(f"commission-demo: {error}", file=sys.stderr)
+        return 1
+    except FitRefused as error:  # no steady cruise, a branch without bins: nothing to gate
+        print(f"commission-demo: the identification refused the data: {error}", file=sys.stderr)
         return 1
     if not report["targets"]["gates"]["met"]:
         for gate in report["gates"]:

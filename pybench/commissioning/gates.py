@@ -61,7 +61,8 @@ import numpy as np
 from pybench.commissioning.config import GateLimits
 from pybench.commissioning.valve_fit import BIN_PA, FlowPoints, phi_floor_kg_per_s
 
-__all__ = ["GATE_DEFAULTS", "Gate", "GateLimits", "evaluate_gates", "failed_gates_header"]
+__all__ = ["GATE_DEFAULTS", "FitRefused", "Gate", "GateLimits", "assess", "dropped_summary", "evaluate_gates",
+           "failed_gates_header"]
 
 
 GATE_DEFAULTS = GateLimits()
@@ -230,6 +231,23 @@ def evaluate_gates(ident, validation: dict | None, limits: GateLimits = GATE_DEF
     return gates
 
 
+class FitRefused(ValueError):
+    """The data cannot give a fit at all (before any gate): the message says why and what to do."""
+
+
+def dropped_summary(step: str, dropped: list[dict], total: int) -> str:
+    """One line for a step's left-out segments, by cause: ``"15 of 16 friction segments were left out
+    (13 with a stall of 4.3-7.2 ms, 2 with a watchdog trip)"``."""
+    stalls = [float(d["reason"].split("for ")[1].split(" ms")[0]) for d in dropped
+              if d["reason"].startswith("a stall: no sample for ")]
+    trips = sum(d["reason"].startswith("the driver's command watchdog") for d in dropped)
+    late = len(dropped) - len(stalls) - trips
+    parts = [f"{len(stalls)} with a stall of {min(stalls):.1f}-{max(stalls):.1f} ms"] if stalls else []
+    parts += [f"{trips} with a watchdog trip"] if trips else []
+    parts += [f"{late} with commands that reached the driver late"] if late else []
+    return f"{len(dropped)} of {total} {step} segments were left out ({', '.join(parts)})"
+
+
 def failed_gates_header(gates: list[Gate]) -> str:
     """The comment stamped at the top of files written with ``--accept-failed-gates``."""
     failed = [g for g in gates if not g.passed]
@@ -277,18 +295,25 @@ def assess(steps: dict, out_dir=None, intervals: bool = True) -> Assessment:
 
     Raises
     ------
-    ValueError
-        What the fit itself refuses (a branch without bins, a non-positive psi, no steady cruise).
+    FitRefused
+        What the fit itself refuses (a branch without bins, a non-positive psi, no steady cruise),
+        with the segments left out by cause when there are any.
     """
     from pybench.commissioning.fit import identify
     from pybench.commissioning.report import validate
 
-    ident = identify(steps, intervals=intervals)
-    validation = validate(ident, steps["validation"], out_dir) if "validation" in steps else None
     dropped, counts = {}, {}
     for step, kinds in (("flow", ("flow_step",)), ("friction", ("cruise",))):
         data = steps[step]
         dropped[step] = data.dropped(kinds)
         counts[step] = (len(dropped[step]), data.count(kinds))
+    try:
+        ident = identify(steps, intervals=intervals)
+    except ValueError as error:
+        left_out = [dropped_summary(step, dropped[step], counts[step][1]) for step in dropped if dropped[step]]
+        advice = f"; {'; '.join(left_out)}: run again on a quieter machine, with the bench at a real-time " \
+                 "priority (--rt-priority)" if left_out else ""
+        raise FitRefused(f"{error}{advice}") from error
+    validation = validate(ident, steps["validation"], out_dir) if "validation" in steps else None
     gates = evaluate_gates(ident, validation, ident.config.gates, counts)
     return Assessment(ident, validation, tuple(gates), dropped)
