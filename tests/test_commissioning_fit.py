@@ -238,3 +238,34 @@ def test_in_process_data_read_back_from_its_logs_is_the_same(tmp_path):
         assert np.array_equal(getattr(back, name), getattr(made, name)), name
     assert repr(back.segments) == repr(made.segments)  # repr: NaN fields compare equal, floats to the bit
 
+
+
+@pytest.mark.parametrize("speed_m_per_s, rests", [(0.0, True), (1.5e-3, True), (3e-3, True), (2e-2, False)])
+def test_the_probe_starts_on_a_resting_or_creeping_carriage_and_waits_out_a_moving_one(speed_m_per_s, rests):
+    """A leaky valve creeps at the safe voltage (1.5-3 mm/s on 16 % of the campaign's drawn rigs,
+    for longer than the wait): that carriage is steady, the probe takes its noise and flows about
+    the creep, and it starts after REST_SAMPLES samples. One still on its way to a stop at 20 mm/s
+    is waited for, and after REST_WAIT_S the step aborts saying how it moved."""
+    from pybench.commissioning.programme import REST_SAMPLES, REST_WAIT_S, AbortRun, Sample, StepProgramme, \
+        _await_rest
+
+    config = load_commissioning(REPO / "config" / "commissioning" / "reference_rig.toml")
+    prog = StepProgramme(config, "flow")
+    rng = np.random.default_rng(7)
+    noise = 2e-5  # m RMS: twice the reference sensor's, within the line's 0.1 mm
+
+    def sample(k):
+        t = 1e-3 * k
+        return Sample(t, k + 1, -0.1 + speed_m_per_s * t + noise * rng.standard_normal(), 3e5, 3e5)
+
+    gen = _await_rest(prog, sample(0))
+    assert next(gen) == 0.0 and prog.settling
+    k = 0
+    try:
+        while True:
+            k += 1
+            assert gen.send(sample(k)) == 0.0
+    except StopIteration as done:
+        assert rests and done.value.seq == REST_SAMPLES and not prog.settling
+    except AbortRun as error:
+        assert not rests and k > REST_WAIT_S / 1e-3 and "+20.0 mm/s" in str(error)

@@ -107,8 +107,9 @@ NOMINAL_CRITICAL_RATIO = 0.3  # the ISO 6358 shape the loop's scheduling assumes
 SOURCE_BAND = 0.03  # of the pressure ratio, next to 1, over which the scheduled gain of a path falls to 0
 
 # The probe (see probe()).
-REST_SAMPLES = 200  # samples: the carriage rests when these are within...
-REST_SPREAD_M = 2e-4  # m: ...this of each other (a few LSB of a 16-bit sensor over a metre)
+REST_SAMPLES = 200  # samples: the carriage rests when these lie within...
+REST_SPREAD_M = 2e-4  # m: ...this of a line (a few LSB of a 16-bit sensor over a metre)...
+REST_CREEP_M_PER_S = 5e-3  # m/s: ...whose slope is below this (a leaky valve creeps at the safe voltage)
 REST_WAIT_S = 15.0  # s: the longest wait for the rest
 PROBE_REST_S = 0.3  # s: at rest before the doublets: the sensors' noise
 PROBE_SKIP_S = 0.008  # s: of each pulse, before the flow is read (transport, spool)
@@ -622,22 +623,35 @@ def _response_time(pulse: np.ndarray) -> float:
     return float(min(max((pulse[0, col] - intercept) / slope, 0.0), PROBE_SKIP_S + t[-1]))
 
 
+def _rest_line(recent: deque) -> tuple[float, float]:
+    """(slope, largest distance from the line) of the (t, y) pairs in ``recent``."""
+    a = np.asarray(recent)
+    t = a[:, 0] - a[:, 0].mean()
+    slope, intercept = np.polyfit(t, a[:, 1], 1)
+    return float(slope), float(np.max(np.abs(a[:, 1] - (slope * t + intercept))))
+
+
 def _await_rest(prog: StepProgramme, s: Sample) -> Gen:
-    """The safe voltage until the carriage rests: REST_SAMPLES samples within REST_SPREAD_M of each
-    other (a rig just powered, or a simulated one started with its pressures at the leakage
-    equilibrium, may still be on its way to a stop); AbortRun after REST_WAIT_S."""
-    recent: deque[float] = deque(maxlen=REST_SAMPLES)
+    """The safe voltage until the carriage rests or creeps steadily: REST_SAMPLES samples within
+    REST_SPREAD_M of a line slower than REST_CREEP_M_PER_S (a rig just powered, or a simulated one
+    started with its pressures at the leakage equilibrium, may still be on its way to a stop; a
+    leaky valve creeps at the safe voltage, often for longer than the wait, and the probe's
+    noise and flows are taken about that creep); AbortRun after REST_WAIT_S."""
+    recent: deque[tuple[float, float]] = deque(maxlen=REST_SAMPLES)
     t0 = s.t_s
     prog.settling = True
     while True:
-        recent.append(s.y_m)
-        if len(recent) == recent.maxlen and max(recent) - min(recent) < REST_SPREAD_M:
-            break
-        if s.t_s - t0 > REST_WAIT_S:
-            prog.settling = False
-            raise AbortRun(f"the carriage did not come to rest at the safe voltage within {REST_WAIT_S:g} s: "
-                           f"it moved {1e3 * (max(recent) - min(recent)):.1f} mm over the last "
-                           f"{REST_SAMPLES} samples (a leak, or a load that moves it?)")
+        recent.append((s.t_s, s.y_m))
+        if len(recent) == recent.maxlen:
+            slope, off_line = _rest_line(recent)
+            if abs(slope) < REST_CREEP_M_PER_S and off_line < 0.5 * REST_SPREAD_M:
+                break
+            if s.t_s - t0 > REST_WAIT_S:
+                prog.settling = False
+                raise AbortRun(f"the carriage did not come to rest at the safe voltage within {REST_WAIT_S:g} s: "
+                               f"over the last {REST_SAMPLES} samples it moved at {1e3 * slope:+.1f} mm/s, "
+                               f"{1e3 * off_line:.2f} mm off a steady motion (a load that moves it, or a "
+                               "carriage that bounces at a stop?)")
         s = yield 0.0
     prog.settling = False
     return s
@@ -1118,7 +1132,8 @@ class StepRunner:
         lat = 2.0 * self.worst_latency_s
         lo, hi = prog.allowed_stroke_m
         stopping = v * lat + math.copysign(v * v / (2.0 * self._braking_m_per_s2), v)
-        ahead = s.y_m + stopping
+        # the end stops stop the carriage: nothing is ahead beyond them (a reading there is a breach)
+        ahead = min(max(s.y_m + stopping, prog.stop_position_m(-1)), prog.stop_position_m(1))
         if band is not None:
             lo, hi = min(lo, band[0]), max(hi, band[1])
         if not prog.held_at_stop and not lo <= ahead <= hi:
