@@ -269,3 +269,23 @@ def test_the_probe_starts_on_a_resting_or_creeping_carriage_and_waits_out_a_movi
         assert rests and done.value.seq == REST_SAMPLES and not prog.settling
     except AbortRun as error:
         assert not rests and k > REST_WAIT_S / 1e-3 and "+20.0 mm/s" in str(error)
+
+
+def test_a_predicted_limit_stops_at_the_end_stops_and_names_a_stall():
+    """The prediction looks a stopping distance ahead, with twice the worst latency seen. A carriage
+    heading into the stop that the step is approaching cannot be ahead of that stop: no abort, however
+    late the samples came (a 0.1 s gap made a flow step abort 0.2 mm short of its stop). Heading
+    for the soft stroke instead, it aborts, and the reason names the stall."""
+    from pybench.commissioning.programme import AbortRun, Sample, StepRunner
+
+    config = load_commissioning(REPO / "config" / "commissioning" / "reference_rig.toml")
+    runner = StepRunner(config, "flow")
+    runner.worst_latency_s = 0.15
+    half, tol = config.geometry.half_stroke_m, config.limits.end_stop_tolerance_m
+    lo = config.limits.soft_stroke_m[0]
+    runner.prog.allowed_stroke_m = (lo, half + tol)  # approaching the +y stop
+    # 12 mm ahead in 0.3 s: 8 mm beyond the stop, 4 mm beyond the stop's tolerance, had it no stop
+    runner._predict(Sample(0.0, 1, half - 0.0044, 3e5, 3e5), 0.041, None)
+    runner.prog.allowed_stroke_m = config.limits.soft_stroke_m
+    with pytest.raises(AbortRun, match="stopped before the stroke limit.*worst gap between two samples was 150 ms"):
+        runner._predict(Sample(0.0, 1, config.limits.soft_stroke_m[1] - 0.0044, 3e5, 3e5), 0.041, None)

@@ -148,6 +148,7 @@ HOLDING_MARGIN_FRACTION = 0.1  # the holding margin is at most this fraction of 
 # Predicted breaches (see StepRunner).
 BRAKING_FORCE_FRACTION = 0.5  # of the weaker side's largest force: what braking can count on
 LATENCY_FLOOR_S = 0.003  # s: the latency assumed until a worse one is seen
+STALL_NOTE_S = 0.02  # s: a worst latency above this is named in a predicted limit's abort (a stalled chain)
 
 
 class AbortRun(RuntimeError):
@@ -1130,6 +1131,9 @@ class StepRunner:
         a braking distance (see the module docstring)."""
         lim, prog = self.config.limits, self.prog
         lat = 2.0 * self.worst_latency_s
+        # a latency far above the period is a stall of the chain, which the operator must hear of
+        stall = (f"; the worst gap between two samples was {1e3 * self.worst_latency_s:.0f} ms: run on a quieter "
+                 "machine, the chain at a real-time priority") if self.worst_latency_s > STALL_NOTE_S else ""
         lo, hi = prog.allowed_stroke_m
         stopping = v * lat + math.copysign(v * v / (2.0 * self._braking_m_per_s2), v)
         # the end stops stop the carriage: nothing is ahead beyond them (a reading there is a breach)
@@ -1139,12 +1143,12 @@ class StepRunner:
         if not prog.held_at_stop and not lo <= ahead <= hi:
             raise AbortRun(f"stopped before the stroke limit: at {s.y_m:+.4f} m and {v:+.3f} m/s the carriage "
                            f"would reach {ahead:+.4f} m (latency {lat * 1e3:.1f} ms, braking "
-                           f"{self._braking_m_per_s2:.2f} m/s^2), outside [{lo:+.4f}, {hi:+.4f}] m")
+                           f"{self._braking_m_per_s2:.2f} m/s^2), outside [{lo:+.4f}, {hi:+.4f}] m{stall}")
         v_ahead = v + self._accel * lat
         if abs(v_ahead) > lim.max_speed_m_per_s:
             raise AbortRun(f"stopped before the speed limit: {v:+.3f} m/s accelerating at {self._accel:+.2f} m/s^2 "
                            f"would reach {v_ahead:+.3f} m/s within {lat * 1e3:.1f} ms, above "
-                           f"limits.max_speed_m_per_s = {lim.max_speed_m_per_s}")
+                           f"limits.max_speed_m_per_s = {lim.max_speed_m_per_s}{stall}")
         plo, phi = lim.pressure_range_pa
         g = self.config.geometry
         for name, p, rate in (("p_P", s.p_p_pa, self._p_rate[0]), ("p_N", s.p_n_pa, self._p_rate[1])):
@@ -1153,7 +1157,7 @@ class StepRunner:
             if not plo <= ahead <= phi:
                 raise AbortRun(f"stopped before the pressure limit: {name} = {p:.6g} Pa changing at {rate:.3g} Pa/s "
                                f"would leave limits.pressure_range_pa = [{plo:.6g}, {phi:.6g}] Pa within "
-                               f"{lat * 1e3:.1f} ms")
+                               f"{lat * 1e3:.1f} ms{stall}")
 
     def on_sample(self, s: Sample) -> float:
         if self.done:
