@@ -38,7 +38,7 @@ build: $(VENV_STAMP)
 
 test: build
 	ctest --test-dir $(BUILD) --output-on-failure --no-tests=error -j $(JOBS)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=20
 
 # The main job: every law on the paper-like scenario on the simulated rig, our
 # Table 1 beside the paper's (out/demo). First, in a second, the offline check
