@@ -167,6 +167,10 @@ def _cmd_virtual_rig(args: argparse.Namespace) -> int:
     return virtual_rig_main(args)
 
 
+CTL_HELP = ("the operator's console for a running controller over LCM: status, enable, disable, estop, reset, "
+            "hold, move, play, set (live gain changes)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m pybench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -297,7 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_virtual_rig_arguments(p)
     p.set_defaults(func=_cmd_virtual_rig)
 
-    p = sub.add_parser("ctl", help="talk to a running controller over LCM: set (live gain changes)")
+    p = sub.add_parser("ctl", help=CTL_HELP)
     from pybench.ctl.cli import add_ctl_arguments
 
     add_ctl_arguments(p)
@@ -314,5 +318,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    if words[:1] == ["ctl"]:
+        # The operator's console: its own parser, without importing the simulator and
+        # the rest (seconds on a loaded host, before an e-stop is sent).
+        from pybench.ctl.cli import add_ctl_arguments
+
+        parser = argparse.ArgumentParser(prog="python -m pybench ctl", description=CTL_HELP)
+        add_ctl_arguments(parser)
+        args = parser.parse_args(words[1:])
+    else:
+        args = build_parser().parse_args(words)
     return int(args.func(args))

@@ -4,6 +4,11 @@
 carries; :class:`ControllerClient` sends it and waits for the answer. The
 controller checks a change exactly as it checks its file at load, and only
 keys the schema marks live may change (docs/reference/configuration.md).
+
+After :meth:`ControllerClient.follow` the client also keeps the controller's
+newest ``status_t``, the newest ``sensor_t`` and the driver's newest
+``hwio_status_t``, and sends requests and trajectories
+(:mod:`pybench.ctl.operator` builds the operator's commands on it).
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from dataclasses import dataclass
 
 import lcm
 
-from pybench.hil.lcm_link import Channels, import_lcmtypes
+from pybench.hil.lcm_link import Channels, encode_request, encode_trajectory, import_lcmtypes
 
 __all__ = ["Answer", "ControllerClient", "CtlError", "assignments_text"]
 
@@ -90,12 +95,77 @@ class ControllerClient:
         self._answers: dict[int, object] = {}
         self._subscription = self.lc.subscribe(self.channels.config_answer, self._on_answer)
         self._seq = int(time.time() * 1e6)
+        self._follows: list = []
+        self.status = None  # newest status_t, after follow()
+        self.statuses_seen = 0
+        self.sensor = None  # newest sensor_t
+        self.hwio = None  # newest hwio_status_t
+
+    def follow(self) -> "ControllerClient":
+        """Keep the newest status_t, sensor_t and hwio_status_t from now on (see :meth:`pump`)."""
+        if not self._follows:
+            def on(kind, attr):
+                def handler(_channel: str, data: bytes) -> None:
+                    setattr(self, attr, getattr(self.types, kind).decode(data))
+                    if attr == "status":
+                        self.statuses_seen += 1
+                return handler
+            self._follows = [self.lc.subscribe(self.channels.status, on("status_t", "status")),
+                             self.lc.subscribe(self.channels.sensor, on("sensor_t", "sensor")),
+                             self.lc.subscribe(self.channels.hwio_status, on("hwio_status_t", "hwio"))]
+        return self
+
+    def pump(self, timeout_ms: int = 20) -> None:
+        """Handle what arrives within ``timeout_ms`` (at least one message waited for).
+
+        A signal (Ctrl-C, whose handler only counts it) interrupts LCM's wait, which
+        then reports -1: that wait is over, nothing is lost; the caller's deadline
+        bounds any other failure."""
+        try:
+            self.lc.handle_timeout(max(1, int(timeout_ms)))
+        except OSError:
+            pass
+
+    def drain(self, limit: int = 100_000) -> None:
+        """Handle what is already queued (LCM keeps up to 30 messages a channel), waiting for nothing."""
+        for _ in range(limit):
+            if self.lc.handle_timeout(0) <= 0:
+                return
+
+    def wait_status(self, condition=lambda status: True, timeout_s: float = 2.0, after: int = 0):
+        """The first status_t (the ``after``-th seen or later) for which ``condition`` holds;
+        CtlError after ``timeout_s`` of wall time."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self.status is not None and self.statuses_seen > after and condition(self.status):
+                return self.status
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise CtlError(f"no controller status on {self.channels.status} within {timeout_s} s"
+                               if self.status is None else
+                               f"the controller's status did not show the answer within {timeout_s} s")
+            self.pump(min(20, max(1, int(remaining * 1000))))
+
+    def send_request(self, action: int) -> int:
+        """Publish a request_t (``types.request_t.ENABLE`` and so on); returns its seq."""
+        self._seq += 1
+        self.lc.publish(self.channels.request, encode_request(self.types, self._seq, action))
+        return self._seq
+
+    def send_trajectory(self, knots, start_utime_us: int = 0) -> int:
+        """Publish knots ``[(t, y, v, a, j), ...]`` (at most 256) as a trajectory_t; returns its seq."""
+        self._seq += 1
+        self.lc.publish(self.channels.trajectory, encode_trajectory(self.types, self._seq, knots, start_utime_us))
+        return self._seq
 
     def _on_answer(self, _channel: str, data: bytes) -> None:
         msg = self.types.config_answer_t.decode(data)
         self._answers[msg.seq] = msg
 
     def close(self) -> None:
+        for sub in self._follows:
+            self.lc.unsubscribe(sub)
+        self._follows = []
         if self._subscription is not None:
             self.lc.unsubscribe(self._subscription)
             self._subscription = None

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import lcm
 
-__all__ = ["Channels", "LockstepLink", "build_dir", "free_udpm_url", "import_lcmtypes"]
+__all__ = ["Channels", "LockstepLink", "build_dir", "encode_request", "encode_trajectory", "free_udpm_url",
+           "import_lcmtypes"]
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -92,6 +93,29 @@ class Channels:
     @property
     def config_answer(self) -> str:
         return self.prefix + "AMSMC_CONFIG_ANSWER"
+
+    @property
+    def hwio_status(self) -> str:
+        return self.prefix + "AMSMC_HWIO_STATUS"
+
+
+def encode_request(types, seq: int, action: int) -> bytes:
+    """A request_t (``types.request_t.ENABLE`` and so on), stamped with the wall clock."""
+    msg = types.request_t()
+    msg.utime, msg.seq, msg.action = int(time.time() * 1e6), int(seq), int(action)
+    return msg.encode()
+
+
+def encode_trajectory(types, seq: int, knots, start_utime_us: int = 0, num_knots: int | None = None) -> bytes:
+    """A trajectory_t of knots ``[(t, y, v, a, j), ...]`` (the first 256; ``num_knots`` as
+    given, else their count), stamped with the wall clock."""
+    msg = types.trajectory_t()
+    msg.utime, msg.seq, msg.start_utime = int(time.time() * 1e6), int(seq), int(start_utime_us)
+    knots = [tuple(float(x) for x in k) for k in knots]
+    msg.num_knots = len(knots) if num_knots is None else int(num_knots)
+    for i, (t, y, v, a, j) in enumerate(knots[:256]):
+        msg.t_s[i], msg.y_m[i], msg.v_m_s[i], msg.a_m_s2[i], msg.j_m_s3[i] = t, y, v, a, j
+    return msg.encode()
 
 
 class LockstepLink:
@@ -193,19 +217,12 @@ class LockstepLink:
 
     def request(self, action: int) -> None:
         """Publish a request_t (``types.request_t.ENABLE`` and so on)."""
-        msg = self.types.request_t()
         self._request_seq += 1
-        msg.utime, msg.seq, msg.action = int(time.time() * 1e6), self._request_seq, int(action)
-        self.lc.publish(self.channels.request, msg.encode())
+        self.lc.publish(self.channels.request, encode_request(self.types, self._request_seq, action))
 
     def send_trajectory(self, knots, start_utime_us: int = 0, num_knots: int | None = None) -> int:
         """Publish knots ``[(t, y, v, a, j), ...]`` as a trajectory_t; returns its seq."""
-        msg = self.types.trajectory_t()
         self._trajectory_seq += 1
-        msg.utime, msg.seq, msg.start_utime = int(time.time() * 1e6), self._trajectory_seq, int(start_utime_us)
-        knots = list(knots)
-        msg.num_knots = len(knots) if num_knots is None else num_knots
-        for i, (t, y, v, a, j) in enumerate(knots[:256]):
-            msg.t_s[i], msg.y_m[i], msg.v_m_s[i], msg.a_m_s2[i], msg.j_m_s3[i] = t, y, v, a, j
-        self.lc.publish(self.channels.trajectory, msg.encode())
-        return msg.seq
+        self.lc.publish(self.channels.trajectory,
+                        encode_trajectory(self.types, self._trajectory_seq, knots, start_utime_us, num_knots))
+        return self._trajectory_seq
