@@ -35,7 +35,7 @@ import numpy as np
 from pybench.rig.rig_config import RigConfig, load_rig_config
 from pybench.rig.simulator import RigSimulator
 
-__all__ = ["bench_main", "campaign_bench", "inproc_bench", "lockstep_bench", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
+__all__ = ["bench_main", "campaign_bench", "ctl_move_bench", "inproc_bench", "lockstep_bench", "paper_like_feedforward_v", "paper_like_reference", "time_plant"]
 
 SAMPLE_PERIOD_S = 1.0e-3
 MOVES_M = ((0.0, 0.125), (0.125, -0.125), (-0.125, 0.0))
@@ -143,7 +143,54 @@ def bench_main(args: argparse.Namespace) -> int:
         modbus_bench()
         modbus_transaction_bench()
         chain_bench()
+        ctl_move_bench()
     return 0
+
+
+def ctl_move_bench(runs: int = 5, move_s: float = 0.5, distance_m: float = 0.05) -> dict[str, float]:
+    """``pybench ctl move`` against the hardware chain on the wall clock (the virtual rig,
+    amsmc-hwio, the controller, LCM): ``runs`` moves of ``distance_m`` in ``move_s``,
+    back and forth, each its own process as an operator runs it. The median wall time
+    of the whole command (start to exit) and of its part from sending the move to
+    "done" (the last knot played on the sample clock: at least ``move_s``).
+    ``tests/test_ctl.py`` asserts what the commands do, in lockstep, never their time."""
+    import json
+    import subprocess
+
+    from pybench.ctl.client import ControllerClient
+    from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
+    from pybench.hil.lcm_link import free_udpm_url
+    from pybench.hil.processes import ControllerProcess
+
+    repo = Path(__file__).resolve().parents[1]
+    port, url = free_tcp_port(), free_udpm_url()
+    ctl = [sys.executable, "-m", "pybench", "ctl"]
+    whole, sent = [], []
+    with VirtualRigProcess(port), \
+            ControllerProcess(repo / "config" / "reference_controller.toml", url, ["--watchdog-timeout", "0.2"]), \
+            HwioProcess(port, url), ControllerClient(url) as client:
+        client.follow().wait_status(lambda st: st.sensor_seq > 200, 20)
+        subprocess.run(ctl + ["enable", "--lcm-url", url], cwd=repo, check=True, capture_output=True, timeout=60)
+        y0 = client.wait_status(lambda st: st.state == 1, 5).reference[0]
+        step = distance_m if y0 < 0 else -distance_m
+        for i in range(runs):
+            to = y0 + (step if i % 2 == 0 else 0.0)
+            start = time.perf_counter()
+            done = subprocess.run(ctl + ["move", "--to", repr(to), "--in", repr(move_s), "--lcm-url", url, "--json"],
+                                  cwd=repo, capture_output=True, text=True, timeout=120)
+            whole.append(time.perf_counter() - start)
+            out = json.loads(done.stdout.splitlines()[-1])
+            if out["outcome"] != "done":
+                raise RuntimeError(f"ctl move {i + 1}: {out['outcome']}: {out['reason']}")
+            sent.append(out["wall_s"])
+            print(f"ctl move {i + 1}/{runs}: {whole[-1]:.3f} s the whole command, {sent[-1]:.3f} s from sending "
+                  f"to done, final error {1e3 * out['final_error_m']:.2f} mm", file=sys.stderr, flush=True)
+    figures = {"ctl_move_wall_s": statistics.median(whole), "ctl_move_sent_to_done_s": statistics.median(sent)}
+    print(f"bench: ctl_move_wall_median {figures['ctl_move_wall_s']:.3f} s "
+          f"({distance_m * 1e3:g} mm in {move_s:g} s, the whole command)")
+    print(f"bench: ctl_move_sent_to_done_median {figures['ctl_move_sent_to_done_s']:.3f} s "
+          f"(the move itself: {move_s:g} s)")
+    return figures
 
 
 def chain_bench(runs: int = 3) -> dict[str, float]:

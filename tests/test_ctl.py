@@ -75,6 +75,16 @@ def test_status_enable_move_hold_disable_and_the_refusals_before_anything_is_sen
     assert out["status"]["law"] == s.law == "amsmc"
     assert out["driver"]["connected"] == 1  # the driver's hwio_status_t is heard and its link is up
 
+    # The readout an operator reads: the same status, as text.
+    text = subprocess.run([sys.executable, "-m", "pybench", "ctl", "status", "--lcm-url", url], cwd=repo,
+                          capture_output=True, text=True, timeout=60)
+    assert text.returncode == 0, text.stderr
+    assert f"controller {out['instance_id']}  law amsmc" in text.stdout
+    assert "state      IDLE  fault none (0)" in text.stdout and "driver     link up" in text.stdout, text.stdout
+    watch = subprocess.run([sys.executable, "-m", "pybench", "ctl", "status", "--watch", "--count", "2",
+                            "--lcm-url", url], cwd=repo, capture_output=True, text=True, timeout=60)
+    assert watch.returncode == 0 and watch.stdout.count("state      IDLE") == 2, watch.stdout + watch.stderr
+
     # The watch view: one JSON line per refresh, each a live status (its seq moves on).
     code, out, err, lines = ctl(url, repo, "status", "--watch", "--count", "3", "--interval", "0.05")
     assert code == 0, err
