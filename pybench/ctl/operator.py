@@ -398,7 +398,7 @@ class Operator:
         except CtlError as error:
             return self._outcome("hold", "no answer", EXIT_NO_ANSWER, str(error))
         knots, start = stop_knots(s, self.limits, y)
-        return self._follow("hold", knots, start, interruptible=False)
+        return self._follow("hold", knots, start)
 
     def move(self, to: float, in_s: float | None = None, speed: float | None = None) -> Outcome:
         try:
@@ -443,9 +443,11 @@ class Operator:
             return seq, s, ""
         return seq, s, s.reason
 
-    def _follow(self, command: str, knots, start_utime_us: int, interruptible: bool = True, **detail) -> Outcome:
+    def _follow(self, command: str, knots, start_utime_us: int, **detail) -> Outcome:
         t_command = time.monotonic()
         duration_s = float(knots[-1][0])
+        if self.interrupts:
+            return self._outcome(command, "not sent", EXIT_INTERRUPTED, "interrupted before it was sent", **detail)
         try:
             seq, s, refused = self._send_and_answer(knots, start_utime_us)
         except CtlError as error:
@@ -458,7 +460,7 @@ class Operator:
         handled = 0
         stopping = False
         while True:
-            if interruptible and self.interrupts > handled:
+            if self.interrupts > handled:
                 handled = self.interrupts
                 if handled == 1:
                     self.on_event(f"{command}: interrupted: stopping and holding (Ctrl-C again for an e-stop)")
