@@ -887,7 +887,8 @@ def _leave_stop(prog: StepProgramme, s: Sample, y1: float) -> Gen:
     prog.begin("leave", s)
     while not lo + margin < s.y_m < hi - margin:
         if s.t_s - t0 > LEAVE_WAIT_S:
-            raise AbortRun(f"the carriage did not come back inside the soft stroke [{lo:+.4f}, {hi:+.4f}] m within "
+            raise AbortRun(f"the carriage did not come back inside the soft stroke by the end-stop tolerance "
+                           f"([{lo + margin:+.4f}, {hi - margin:+.4f}] m) within "
                            f"{LEAVE_WAIT_S:g} s of leaving the stop: at {s.y_m:+.4f} m (is its friction close to "
                            f"what the air can push, {largest_holding_force_n(prog.config.geometry):.0f} N?)")
         u = prog.loop.command(s, y1, 0.0, 0.0, s.t_s - t_prev)
