@@ -16,6 +16,8 @@ from pathlib import Path
 
 import lcm
 
+from pybench.hil.auth import Signer
+
 __all__ = ["Channels", "LockstepLink", "build_dir", "free_udpm_url", "import_lcmtypes"]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -108,12 +110,16 @@ class LockstepLink:
         Channel names.
     timeout_s : float
         How long to wait for an answer before :class:`TimeoutError` (wall seconds).
+    signer : Signer, optional
+        Signs every message this link publishes (:mod:`pybench.hil.auth`); unsigned by default.
     """
 
-    def __init__(self, url: str, channels: Channels = Channels(), timeout_s: float = 2.0) -> None:
+    def __init__(self, url: str, channels: Channels = Channels(), timeout_s: float = 2.0,
+                 signer: Signer | None = None) -> None:
         self.types = import_lcmtypes()
         self.lc = lcm.LCM(url)
         self.channels = channels
+        self.signer = signer if signer is not None else Signer(None)
         self.timeout_s = timeout_s
         self.commands: dict[int, object] = {}
         self.statuses: list[object] = []
@@ -134,6 +140,12 @@ class LockstepLink:
     def _on_status(self, _channel: str, data: bytes) -> None:
         self.statuses.append(self.types.status_t.decode(data))
 
+    def publish(self, channel: str, msg) -> bytes:
+        """Publish an lcmtype, signed by this link's signer; returns the bytes sent."""
+        data = self.signer.sign(channel, msg.encode())
+        self.lc.publish(channel, data)
+        return data
+
     def close(self) -> None:
         for sub in self._subs:
             self.lc.unsubscribe(sub)
@@ -152,7 +164,7 @@ class LockstepLink:
         msg.utime, msg.seq = int(utime_us), int(seq)
         msg.position_m, msg.velocity_m_s = float(position_m), float(velocity_m_s)
         msg.pressure_p_pa, msg.pressure_n_pa = float(pressure_p_pa), float(pressure_n_pa)
-        self.lc.publish(self.channels.sensor, msg.encode())
+        self.publish(self.channels.sensor, msg)
         return self.wait_for_command(seq)
 
     def wait_for_command(self, seq: int):
@@ -196,7 +208,7 @@ class LockstepLink:
         msg = self.types.request_t()
         self._request_seq += 1
         msg.utime, msg.seq, msg.action = int(time.time() * 1e6), self._request_seq, int(action)
-        self.lc.publish(self.channels.request, msg.encode())
+        self.publish(self.channels.request, msg)
 
     def send_trajectory(self, knots, start_utime_us: int = 0, num_knots: int | None = None) -> int:
         """Publish knots ``[(t, y, v, a, j), ...]`` as a trajectory_t; returns its seq."""
@@ -207,5 +219,5 @@ class LockstepLink:
         msg.num_knots = len(knots) if num_knots is None else num_knots
         for i, (t, y, v, a, j) in enumerate(knots[:256]):
             msg.t_s[i], msg.y_m[i], msg.v_m_s[i], msg.a_m_s2[i], msg.j_m_s3[i] = t, y, v, a, j
-        self.lc.publish(self.channels.trajectory, msg.encode())
+        self.publish(self.channels.trajectory, msg)
         return msg.seq
