@@ -340,6 +340,32 @@ def test_the_driver_ignores_and_counts_a_forged_command(signed_driver, forgery):
     assert status.commands_written == ctl.valid_before[status.utime]
 
 
+# --- the bench's tools ----------------------------------------------------------------------------
+
+def test_a_live_change_is_taken_signed_and_dropped_unsigned(signed_session, rig):
+    from pybench.ctl.client import ControllerClient
+
+    _, link, _, key = signed_session
+    plant = Plant(rig, link)
+    plant.run(5)
+    with ControllerClient(lc=link.lc, prefix=link.channels.prefix) as unsigned, \
+            ControllerClient(lc=link.lc, prefix=link.channels.prefix, signer=Signer(key)) as signed:
+        unsigned.send_set("amsmc.dead_zone = 0.02\n")
+        plant.run(5)  # read after the change: the one socket keeps the order
+        status = plant.last_status()
+        assert status.auth_unsigned == 1 and status.config_changes == 0 and status.refused_config_changes == 0
+        answer = signed.set(["amsmc.dead_zone=0.02"])
+    assert answer.accepted, answer.reason
+    plant.run(5)
+    assert plant.last_status().config_changes == 1
+
+
+def test_ctl_refuses_a_url_off_the_host_without_a_key(capsys):
+    assert pybench_main(["ctl", "set", "amsmc.dead_zone=0.02", "--lcm-url", OFF_HOST_URL]) == 2
+    err = capsys.readouterr().err
+    assert "leaves this host" in err and "pybench keygen" in err
+
+
 def test_a_signed_run_commands_bit_for_bit_what_the_unsigned_run_commands(controller_config, key_file, rig):
     """The same lockstep session (seeded plant, ENABLE after sample 10, a 10 mm move) against a
     controller with a key and one without: signing changes the messages' trailers, never a command."""

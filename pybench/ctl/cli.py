@@ -12,13 +12,18 @@ __all__ = ["add_ctl_arguments"]
 
 def _cmd_set(args: argparse.Namespace) -> int:
     from pybench.ctl.client import ControllerClient, CtlError, assignments_text
+    from pybench.hil.auth import KEYGEN_HINT, KeyFileError, Signer, leaves_host
 
     try:
         text = assignments_text(args.assignments)
-    except CtlError as error:
+        if leaves_host(args.lcm_url) and not args.key_file:
+            raise CtlError(f"{args.lcm_url} leaves this host (ttl > 0): a change must be signed there (--key-file); "
+                           f"{KEYGEN_HINT}")
+        signer = Signer.from_file(args.key_file)
+    except (CtlError, KeyFileError) as error:
         print(f"pybench ctl set: {error}", file=sys.stderr)
         return 2
-    with ControllerClient(args.lcm_url, args.channel_prefix) as client:
+    with ControllerClient(args.lcm_url, args.channel_prefix, signer=signer) as client:
         try:
             answer = client.wait_answer(client.send_set(text), args.timeout)
         except CtlError as error:
@@ -46,4 +51,6 @@ def add_ctl_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--lcm-url", default=DEFAULT_URL, help=f"the controller's LCM URL (default {DEFAULT_URL})")
     p.add_argument("--channel-prefix", default="", help="its channel prefix (default none)")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the answer (default 2)")
+    p.add_argument("--key-file", help="the shared key (pybench keygen): sign the change, as a controller with a "
+                                      "key requires; required on a URL that leaves this host")
     p.set_defaults(func=_cmd_set)

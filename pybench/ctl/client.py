@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import lcm
 
+from pybench.hil.auth import Signer
 from pybench.hil.lcm_link import Channels, import_lcmtypes
 
 __all__ = ["Answer", "ControllerClient", "CtlError", "assignments_text"]
@@ -78,12 +79,15 @@ class ControllerClient:
 
     ``lc`` shares an existing ``lcm.LCM`` (a lockstep test's, whose other
     subscriptions keep being dispatched while this waits); by default the
-    client opens its own on ``url``.
+    client opens its own on ``url``. ``signer`` signs each change (a controller
+    with a key drops an unsigned one); unsigned by default.
     """
 
-    def __init__(self, url: str | None = None, prefix: str = "", lc: lcm.LCM | None = None) -> None:
+    def __init__(self, url: str | None = None, prefix: str = "", lc: lcm.LCM | None = None,
+                 signer: Signer | None = None) -> None:
         if (url is None) == (lc is None):
             raise ValueError("give either url or lc")
+        self.signer = signer if signer is not None else Signer(None)
         self.types = import_lcmtypes()
         self.lc = lc if lc is not None else lcm.LCM(url)
         self.channels = Channels(prefix)
@@ -111,7 +115,7 @@ class ControllerClient:
         msg = self.types.config_set_t()
         self._seq += 1
         msg.utime, msg.seq, msg.assignments = int(time.time() * 1e6), self._seq, assignments
-        self.lc.publish(self.channels.config_set, msg.encode())
+        self.lc.publish(self.channels.config_set, self.signer.sign(self.channels.config_set, msg.encode()))
         return msg.seq
 
     def wait_answer(self, seq: int, timeout_s: float = 2.0) -> Answer:
