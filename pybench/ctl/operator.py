@@ -60,8 +60,7 @@ STOP_DURATIONS_S = (0.5, 0.25, 0.1)
 
 
 def _plain(value):
-    """A JSON-safe value: NaN and infinities as None, arrays as lists, a nested lcmtype (the
-    signature's auth_t) as a dict."""
+    """A JSON-safe value: NaN and infinities as None, arrays as lists, a nested lcmtype as a dict."""
     if hasattr(value, "__slots__") and hasattr(value, "encode"):
         return _fields(value)
     if isinstance(value, (list, tuple)):
