@@ -30,7 +30,7 @@ velocity, acceleration and jerk; the time before the first knot and from the
 last knot on is static too (the reference is held there). Everything else is
 *dynamic* (a move).
 
-Generators: :func:`paper_like` (the paper's trajectory, RIG.md),
+Generators: :func:`paper_like` (the paper's trajectory),
 :func:`point_to_point`, :func:`multi_step`, :func:`sinusoid`, plus
 :func:`from_knots` and :func:`load_trajectory_file` for user knots.
 """
@@ -493,7 +493,7 @@ def point_to_point(positions: Sequence[float], move_s: float, rest_s: float,
 
 
 def paper_like(start_m: float = 0.0) -> Trajectory:
-    """The paper's trajectory as RIG.md reads it: 0 -> +125 mm -> -125 mm -> 0.
+    """The paper's trajectory as this project reads it: 0 -> +125 mm -> -125 mm -> 0.
 
     Three 1.5 s moves, each followed by a 1.5 s rest: 9 s, 7 knots, identical
     to ``config/trajectories/paper_like.toml``. The whole pattern is shifted by

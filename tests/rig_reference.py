@@ -1,6 +1,6 @@
 """An independent reference model of the simulated rig, for the tests only.
 
-It is written again from ``shared/design/RIG.md`` and the paper's eqs. 31-36
+It is written again from the reference rig's equations (README) and the paper's eqs. 31-36
 in plain Python/numpy, sharing nothing with the compiled kernels of
 ``pybench.rig.simulator`` and ``pybench.rig.valve`` but the parameter values, and is
 integrated with scipy's ``solve_ivp`` (Radau, rtol 1e-9), restarted at every
@@ -21,7 +21,7 @@ __all__ = ["ReferenceRig", "reference_flow"]
 
 
 def reference_flow(conductance, p_up, p_down, b, laminar_ratio, rho0, t0, temperature):
-    """ISO 6358 mass flow p_up -> p_down, kg/s, negative when p_down > p_up (RIG.md)."""
+    """ISO 6358 mass flow p_up -> p_down, kg/s, negative when p_down > p_up."""
     if p_down > p_up:
         return -reference_flow(conductance, p_down, p_up, b, laminar_ratio, rho0, t0, temperature)
     r = p_down / p_up

@@ -56,7 +56,7 @@ ROBUSTNESS = list(itertools.product((17.0, 47.0), (0.85, 1.15), (0.95, 1.05)))
 
 @pytest.mark.parametrize("mass_kg, phi_scale, psi_scale", ROBUSTNESS)
 def test_amsmc_meets_the_robustness_set(scenario_path, tmp_path, mass_kg, phi_scale, psi_scale):
-    """RIG.md's robustness set: the true mass 17 to 47 kg while the controller
+    """The project's robustness set: the true mass 17 to 47 kg while the controller
     believes 17 kg, and the controller's phi off by +-15 %, psi by +-5 %. The
     bound is 2.5 mm: the tuned gains (issue 11) give 1.65-1.74 mm at 17 kg and
     2.11-2.16 mm at 47 kg in process; the grid-tuned gains before them held 2 mm

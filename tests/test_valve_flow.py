@@ -1,6 +1,6 @@
-"""ISO 6358 flow of the simulated servovalve (pybench.rig.valve) against RIG.md.
+"""ISO 6358 flow of the simulated servovalve (pybench.rig.valve) against its closed form.
 
-The expected values come from the closed-form expressions of RIG.md, written
+The expected values come from the closed-form ISO 6358 expressions, written
 again here and in ``rig_reference.reference_flow``, never from the module
 under test.
 """

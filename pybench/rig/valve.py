@@ -8,7 +8,7 @@ Each chamber has a three-way servovalve with two flow paths: supply -> chamber
 
 Chamber P gets u, chamber N gets -u. The mass flow through one path, from the
 upstream pressure p_u to the downstream pressure p_d (r = p_d / p_u), is ISO
-6358 with a laminar end region (``RIG.md``)::
+6358 with a laminar end region::
 
     q = C rho0 p_u sqrt(T0 / T) * 1                               r <= b   (choked)
     q = C rho0 p_u sqrt(T0 / T) * sqrt(1 - ((r - b) / (1 - b))^2)  b < r <= r_lam

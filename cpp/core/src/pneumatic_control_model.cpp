@@ -31,7 +31,7 @@ PneumaticControlModel::PneumaticControlModel(const PneumaticParameters& p) : par
   psi_negative_ = ScaledPolynomial<5>(v.psi_negative_kg_per_s_per_v, v.pressure_unit_pa,
                                       "model.valve.psi_neg_kg_per_s_per_v");
   // g > 0 is what lets a law pick the branch by the sign of its numerator
-  // (ARCHITECTURE.md), so psi must be positive over the whole working range.
+  // so psi must be positive over the whole working range.
   constexpr int kSamples = 200;
   for (int i = 0; i <= kSamples; ++i) {
     const double pressure =

@@ -9,7 +9,7 @@
 //   c_hat_i' = gamma_c_i S e^(i)                           (eq. 17)
 //   theta_hat' = Gamma_k S Psi                             (eq. 18)
 //
-// Where the paper is loose, and what this class adds (ARCHITECTURE.md):
+// Where the paper is loose, and what this class adds:
 // - the adaptive laws are integrated by forward Euler over the MEASURED step
 //   dt, after computing U with the current estimates;
 // - eq. 29 keeps |c_hat_i| <= M_c_i and eq. 28/30 keeps ||theta_hat|| <= M_theta;

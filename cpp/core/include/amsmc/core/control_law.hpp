@@ -3,7 +3,7 @@
 //     U = g^-1(x) [ -f(x) + y_d^(n) - sum_i c_i e^(i) - U_dis ]
 // where only the robust term U_dis differs between laws. g > 0 on both
 // branches, so sign(U) is the sign of the bracket: compute it first, then
-// divide by the g of that branch (ARCHITECTURE.md). The command is then
+// divide by the g of that branch. The command is then
 // saturated to [-u_max, u_max].
 //
 // Laws allocate nothing and throw nothing in compute(); a degenerate g or a

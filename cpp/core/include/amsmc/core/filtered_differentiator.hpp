@@ -4,7 +4,7 @@
 //     order 1:  D(s) = s / (tau s + 1)
 //     order 2:  D(s) = s / (tau s + 1)^2  (a further first-order low-pass)
 // Used for the velocity from position and for S' in AMSMC. Jerk is never
-// differentiated twice from position (ARCHITECTURE.md). The first sample after
+// differentiated twice from position. The first sample after
 // reset() initialises the filter and yields 0; dt <= 0 (a repeated sample)
 // leaves the estimate unchanged; reseed(x) restarts the difference from x (a
 // hole in the samples) and keeps the estimate.

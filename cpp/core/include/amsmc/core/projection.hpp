@@ -1,6 +1,6 @@
 #pragma once
 // Keeping adaptive estimates in their sets (Remark 5, eqs. 28-30, and the box
-// bounds ARCHITECTURE.md adds).
+// bounds this project adds).
 //
 // project_ball_rate: eq. 28/30. Inside the ball ||x|| < M, or on its boundary
 // with the rate pointing inwards, the rate is unchanged; on or outside the
