@@ -36,8 +36,11 @@ def chain(repo_dir, build_dir):
     procs = {}
     try:
         procs["rig"] = VirtualRigProcess(port, lockstep=True).start()
+        # The watchdog counts wall time, and each ctl command is a Python process starting
+        # beside the chain on a shared machine's two cores: stalls of a few hundred ms are
+        # seen, so it is 2 s here (the chain itself runs on the rig's simulation time).
         procs["controller"] = ControllerProcess(repo_dir / "config" / "reference_controller.toml", url,
-                                                ["--watchdog-timeout", "0.2"]).start()
+                                                ["--watchdog-timeout", "2.0"]).start()
         procs["hwio"] = HwioProcess(port, url, lockstep=True).start()
         client = ControllerClient(url).follow()
         client.wait_status(lambda s: s.sensor_seq > 50, 20)  # samples flow through the driver
@@ -49,9 +52,15 @@ def chain(repo_dir, build_dir):
                 procs[name].stop()
 
 
+# How long a ctl command waits for the controller's status (its --timeout, 2 s by default):
+# long enough here for a loaded shared machine, where the chain can stall for seconds.
+ANSWER = ["--timeout", "30"]
+
+
 def ctl(url, repo_dir, *args, timeout=120):
     """Run ``pybench ctl ARGS --json``; (exit code, the JSON outcome, stderr)."""
-    cmd = [sys.executable, "-m", "pybench", "ctl", *args, "--lcm-url", url, "--json"]
+    answer = [] if "--timeout" in args else ANSWER
+    cmd = [sys.executable, "-m", "pybench", "ctl", *args, "--lcm-url", url, "--json", *answer]
     done = subprocess.run(cmd, cwd=repo_dir, capture_output=True, text=True, timeout=timeout)
     lines = [line for line in done.stdout.splitlines() if line.strip()]
     assert lines, f"pybench ctl {' '.join(args)} printed no outcome (exit {done.returncode}): {done.stderr}"
@@ -76,13 +85,13 @@ def test_status_enable_move_hold_disable_and_the_refusals_before_anything_is_sen
     assert out["driver"]["connected"] == 1  # the driver's hwio_status_t is heard and its link is up
 
     # The readout an operator reads: the same status, as text.
-    text = subprocess.run([sys.executable, "-m", "pybench", "ctl", "status", "--lcm-url", url], cwd=repo,
+    text = subprocess.run([sys.executable, "-m", "pybench", "ctl", "status", "--lcm-url", url, *ANSWER], cwd=repo,
                           capture_output=True, text=True, timeout=60)
     assert text.returncode == 0, text.stderr
     assert f"controller {out['instance_id']}  law amsmc" in text.stdout
     assert "state      IDLE  fault none (0)" in text.stdout and "driver     link up" in text.stdout, text.stdout
     watch = subprocess.run([sys.executable, "-m", "pybench", "ctl", "status", "--watch", "--count", "2",
-                            "--lcm-url", url], cwd=repo, capture_output=True, text=True, timeout=60)
+                            "--lcm-url", url, *ANSWER], cwd=repo, capture_output=True, text=True, timeout=120)
     assert watch.returncode == 0 and watch.stdout.count("state      IDLE") == 2, watch.stdout + watch.stderr
 
     # The watch view: one JSON line per refresh, each a live status (its seq moves on).
@@ -128,8 +137,10 @@ def test_status_enable_move_hold_disable_and_the_refusals_before_anything_is_sen
     assert (code, out["outcome"]) == (0, "done"), (out, err)
     s = fresh(client)
     assert s.trajectory_seq == out["trajectory_seq"] and s.state == 1
-    # After its last knot the controller holds the final point exactly, at rest.
+    # After its last knot the controller holds the final point exactly, at rest; the time it
+    # reports on the trajectory is past the last knot's, as ctl read it.
     assert s.reference[0] == target and s.reference[1] == 0.0
+    assert s.trajectory_time_s >= 1.0
     # The chain holds a rest to well under 1 mm (test_hwio_chain: < 1 mm static on the
     # paper-like scenario); 3 mm, a fifth of the 50 mm move, only says it arrived.
     assert abs(s.error[0]) < 3e-3, s.error[0]
@@ -221,7 +232,7 @@ def _start_move(url, repo, client, duration_s):
     y0 = fresh(client).reference[0]
     target = y0 + (0.1 if y0 < 0 else -0.1)
     proc = subprocess.Popen([sys.executable, "-m", "pybench", "ctl", "move", "--to", repr(target), "--in",
-                             repr(duration_s), "--lcm-url", url], cwd=repo, stdout=subprocess.PIPE,
+                             repr(duration_s), "--lcm-url", url, *ANSWER], cwd=repo, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     line = proc.stderr.readline()  # "move: accepted as trajectory N; ..."
     assert "accepted as trajectory" in line, line + proc.stderr.read()

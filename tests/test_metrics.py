@@ -261,9 +261,12 @@ CH = Channels("M_")
 
 
 def write_controller_like_log(path: Path, trajectory, y_true, u, hold_steps: int = 30, drop_status=(),
-                              start_utime: int = 0):
+                              start_utime: int = 0, gap_at: int = 0, gap_us: int = 0, count_gap: bool = True):
     """sensor/command/status as the controller publishes them in lockstep: RUNNING from step 1, the
-    trajectory arriving after step `hold_steps` and starting at that step's time (or `start_utime`)."""
+    trajectory arriving after step `hold_steps` and starting at that step's time (or `start_utime`).
+    From step `gap_at` on, the sample clock is `gap_us` further on: the controller's rule for a gap
+    (more than 10 periods) pauses the trajectory by all of it but one period, and counts it in
+    time_gaps (unless `count_gap` is False: a log the rule cannot explain)."""
     log = lcm.EventLog(str(path), "w", overwrite=True)
     t0_us = 5_000_000
     trajectory_origin = start_utime or t0_us + 1000 * hold_steps
@@ -272,7 +275,9 @@ def write_controller_like_log(path: Path, trajectory, y_true, u, hold_steps: int
         msg.seq, msg.start_utime, msg.num_knots = 1, start_utime, len(trajectory)
         log.write_event(0, CH.trajectory, msg.encode())
     for k in range(1, len(u) + 1):
-        utime = t0_us + 1000 * k
+        gapped = bool(gap_at) and k >= gap_at
+        utime = t0_us + 1000 * k + (gap_us if gapped else 0)
+        paused = gap_us if gapped else 0  # the pause is the gap less the one period it plays on
         s = TYPES.sensor_t()
         s.utime, s.seq, s.position_m, s.velocity_m_s = utime, k, y_true[k - 1], math.nan
         s.pressure_p_pa, s.pressure_n_pa = 4e5 + 10 * k, 3e5 - 10 * k
@@ -282,7 +287,9 @@ def write_controller_like_log(path: Path, trajectory, y_true, u, hold_steps: int
         st.utime, st.seq, st.sensor_seq, st.state, st.law, st.order = utime, k, k, 1, "amsmc", 3
         active = k > hold_steps
         st.trajectory_seq = 1 if active else -1
-        ref = trajectory.evaluate((utime - trajectory_origin) * 1e-6)[0] if active else [y_true[0], 0, 0, 0, 0]
+        st.trajectory_time_s = (utime - paused - trajectory_origin) * 1e-6 if active else math.nan
+        st.time_gaps = int(gapped and count_gap)
+        ref = trajectory.evaluate(st.trajectory_time_s)[0] if active else [y_true[0], 0, 0, 0, 0]
         st.reference = list(ref)
         st.c_hat, st.theta_hat, st.sliding_surface = [1600.0 + k, 80.0, math.nan], [100.0, 0.1 * k], 0.01 * k
         st.latency_us, st.compute_time_us = 40.0 + k % 7, 2.0
@@ -341,7 +348,7 @@ def test_the_wrong_trajectory_or_origin_is_refused(logged_run):
     contents, tr, *_ = logged_run
     with pytest.raises(ValueError, match="the logged reference differs from trajectory"):
         run_arrays_from_log(contents, point_to_point([0.0, 0.06], 0.5, 0.3))
-    with pytest.raises(ValueError, match="the logged reference differs"):
+    with pytest.raises(ValueError, match="departs from the sample clock by up to 0.001 s"):
         run_arrays_from_log(contents, tr, trajectory_start_utime=5_000_000 + 31_000)
 
 
@@ -354,6 +361,36 @@ def test_a_logged_start_utime_is_the_origin(tmp_path):
     arrays = run_arrays_from_log(read_log(path), tr)
     assert_allclose(arrays.t_s[99], 0.0, atol=1e-15)  # step 100 is at the logged start time
     assert not arrays.static_mask[150] and arrays.static_mask[650]  # in the move, then held
+
+
+def test_a_counted_gap_pauses_the_trajectory_and_the_metrics_follow_the_reported_time(tmp_path):
+    """A 30 ms jump of the sample clock at step 400 (in the move): the controller's trajectory
+    plays on one period, so from there its clock lags the sample clock by 30 ms. The stage
+    split and the reference come from that time; by hand, the same metrics. The same pause
+    without a counted gap is no rule of the controller's, and is refused."""
+    tr = point_to_point([0.0, 0.05, 0.05], 0.5, 0.3)
+    n = 1200
+    k = np.arange(1, n + 1)
+    t_said = (k * 1000 - 30_000) * 1e-6  # the trajectory's time: one period a step, the gap's too
+    t_sample = t_said + np.where(k >= 400, 0.030, 0.0)  # the sample clock, from the trajectory's origin
+    y_true = tr.evaluate(t_said)[:, 0] + 1e-4 * np.sin(2 * np.pi * 3 * t_said)
+    u = np.full(n, 0.5)
+    path, origin = write_controller_like_log(tmp_path / "gap.lcmlog", tr, y_true, u, gap_at=400, gap_us=30_000)
+    contents = read_log(path)
+    m = metrics_from_log(contents, tr)
+    on = k > 30
+    expected = compute_metrics(t_sample[on], y_true[on], tr.evaluate(t_said[on])[:, 0], u[on], tr.stages(t_said[on]),
+                               p_p_pa=4e5 + 10.0 * k[on], p_n_pa=3e5 - 10.0 * k[on],
+                               statuses=contents.of_kind("status"))
+    assert m == expected  # same samples, same arithmetic
+    assert m.max_dynamic_error_mm == pytest.approx(0.1, rel=1e-3)  # the 0.1 mm sine, nothing of the trajectory
+    # The stages on the sample clock instead would put 30 ms of the move in the rest.
+    assert np.count_nonzero(tr.stages(t_sample[on]) != tr.stages(t_said[on])) == 30
+
+    path, _ = write_controller_like_log(tmp_path / "uncounted.lcmlog", tr, y_true, u, gap_at=400, gap_us=30_000,
+                                        count_gap=False)
+    with pytest.raises(ValueError, match="departs from the sample clock by up to 0.03 s"):
+        run_arrays_from_log(read_log(path), tr)
 
 
 def test_run_arrays_refuse_inconsistent_shapes():

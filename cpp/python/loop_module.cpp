@@ -69,7 +69,7 @@ struct StepRecord {
   int64_t command_state;
   int64_t utime, seq, instance_id, sensor_seq, trajectory_seq, state, order;
   double reference[5], error[4], sliding_surface, sliding_surface_dot, c_hat[3], theta_hat[2], f, g, inertia_ratio,
-      dead_time_s, disturbance_m_s2, u_v, u_unsaturated_v, compute_time_us, period_us, latency_us;
+      dead_time_s, disturbance_m_s2, u_v, u_unsaturated_v, compute_time_us, period_us, latency_us, trajectory_time_s;
   int64_t missed_deadlines, stale_samples, rejected_samples, decode_failures, sequence_gaps, watchdog_trips,
       rejected_trajectories, foreign_messages, foreign_instance_id, rt_memory_locked, rt_priority, rt_cpu,
       status_drops, fault_code, reason_index, requests_received, dropped_requests, time_gaps, config_index,
@@ -96,6 +96,7 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(disturbance_m_s2, 'f', 1),
     AMSMC_FIELD(u_v, 'f', 1), AMSMC_FIELD(u_unsaturated_v, 'f', 1),
     AMSMC_FIELD(compute_time_us, 'f', 1), AMSMC_FIELD(period_us, 'f', 1), AMSMC_FIELD(latency_us, 'f', 1),
+    AMSMC_FIELD(trajectory_time_s, 'f', 1),
     AMSMC_FIELD(missed_deadlines, 'i', 1), AMSMC_FIELD(stale_samples, 'i', 1), AMSMC_FIELD(rejected_samples, 'i', 1),
     AMSMC_FIELD(decode_failures, 'i', 1), AMSMC_FIELD(sequence_gaps, 'i', 1), AMSMC_FIELD(watchdog_trips, 'i', 1),
     AMSMC_FIELD(rejected_trajectories, 'i', 1), AMSMC_FIELD(foreign_messages, 'i', 1),
@@ -237,6 +238,7 @@ class BoundLoop {
     r.compute_time_us = s.compute_time_us;
     r.period_us = s.period_us;
     r.latency_us = s.latency_us;
+    r.trajectory_time_s = s.trajectory_time_s;
     r.missed_deadlines = s.counters.missed_deadlines;
     r.stale_samples = s.counters.stale_samples;
     r.rejected_samples = s.counters.rejected_samples;
@@ -458,6 +460,7 @@ NB_MODULE(amsmc_loop, m) {
       .def_ro("compute_time_us", &StatusReport::compute_time_us)
       .def_ro("period_us", &StatusReport::period_us)
       .def_ro("latency_us", &StatusReport::latency_us)
+      .def_ro("trajectory_time_s", &StatusReport::trajectory_time_s)
       .def_prop_ro("missed_deadlines", [](const StatusReport& s) { return s.counters.missed_deadlines; })
       .def_prop_ro("stale_samples", [](const StatusReport& s) { return s.counters.stale_samples; })
       .def_prop_ro("rejected_samples", [](const StatusReport& s) { return s.counters.rejected_samples; })

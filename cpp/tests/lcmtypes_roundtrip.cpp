@@ -49,7 +49,8 @@ template <typename V> void visit(amsmc::request_t& m, V& v) {
 }
 template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("sensor_seq", m.sensor_seq);
-  v("trajectory_seq", m.trajectory_seq); v("state", m.state); v("law", m.law); v("order", m.order);
+  v("trajectory_seq", m.trajectory_seq); v("trajectory_time_s", m.trajectory_time_s);
+  v("state", m.state); v("law", m.law); v("order", m.order);
   v.array("reference", m.reference, 5); v.array("error", m.error, 4);
   v("sliding_surface", m.sliding_surface); v("sliding_surface_dot", m.sliding_surface_dot);
   v.array("c_hat", m.c_hat, 3); v.array("theta_hat", m.theta_hat, 2);

@@ -96,6 +96,10 @@ TEST_F(ControlLoopTest, AcceptsAValidTrajectoryAndTracksItOnSensorTime) {
   // Every sample in between is fed, or the watchdog would rightly trip.
   for (int64_t k = 3; k <= 2 + 750; ++k) feed(k);
   EXPECT_NEAR(loop_.status().reference[0], 0.05, 1e-12);
+  EXPECT_DOUBLE_EQ(loop_.status().trajectory_time_s, 0.75) << "the time it evaluated, in its status";
+  request(RequestAction::kDisable);
+  feed(753);
+  EXPECT_TRUE(std::isnan(loop_.status().trajectory_time_s)) << "none when no trajectory plays";
 }
 
 TEST_F(ControlLoopTest, AnAbsoluteStartTimeHoldsTheFirstKnotUntilThen) {
@@ -107,6 +111,7 @@ TEST_F(ControlLoopTest, AnAbsoluteStartTimeHoldsTheFirstKnotUntilThen) {
   loop_.on_trajectory(t);
   for (int64_t k = 3; k <= 50; ++k) feed(k);
   EXPECT_EQ(loop_.status().reference[0], 0.0);
+  EXPECT_DOUBLE_EQ(loop_.status().trajectory_time_s, -0.05) << "50 samples before its start";
   for (int64_t k = 51; k <= 100 + 750; ++k) feed(k);
   EXPECT_NEAR(loop_.status().reference[0], 0.05, 1e-12);
 }
@@ -388,6 +393,10 @@ TEST_F(ControlLoopTest, AUtimeGapIntegratesOneNominalPeriodAndIsCounted) {
   EXPECT_EQ(run.nominal_status.counters.time_gaps, 0);
   EXPECT_EQ(run.jumped_status.state, LoopState::kRunning);
   EXPECT_EQ(run.jumped_status.trajectory_seq, 1);
+  // The trajectory's clock took one period over the gap: it reports the nominal run's time,
+  // 30 ms behind the jumped samples' utime.
+  EXPECT_EQ(run.jumped_status.trajectory_time_s, run.nominal_status.trajectory_time_s);
+  EXPECT_DOUBLE_EQ(run.nominal_status.trajectory_time_s, 0.271);  // from sample 29 (taken on receipt) to 300
   // No command beyond what the nominal period gives: the same commands, sample by
   // sample, the gap's answer included (the laws, the filters' seeds and the
   // trajectory's clock all took one period).

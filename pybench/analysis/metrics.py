@@ -441,7 +441,10 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
         "start on receipt": the time of the sample of the last step before the
         trajectory became active (when that step is not in the log, the 50
         samples before are tried). The origin must reproduce the logged
-        reference.
+        reference, and the trajectory time each status reports
+        (``status_t.trajectory_time_s``) must be the sample's time less the
+        origin, less the pauses of the counted gaps in sample time
+        (``time_gaps``): the trajectory's stages are taken at that time.
     name : str, optional
         Label; default: the law in the statuses.
 
@@ -449,8 +452,11 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
     ------
     ValueError
         No status; several trajectories and no ``trajectory_seq``; or no
-        time origin under which the logged reference is the trajectory's
-        (tolerance 1e-9 m): the wrong trajectory, or pass ``trajectory_start_utime``.
+        logged reference other than the trajectory's at the reported trajectory
+        times (tolerance 1e-9 m: the wrong trajectory); or no time origin
+        under which the reported trajectory time follows the sample clock but
+        for the pauses of counted gaps (tolerance 1e-9 s): pass
+        ``trajectory_start_utime``.
     """
     sensors = contents.of_kind("sensor", prefix)
     commands = contents.of_kind("command", prefix)
@@ -479,10 +485,23 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
         active = (st["trajectory_seq"] == trajectory_seq) & (st["state"] == RUNNING)
         if not np.any(active):
             raise ValueError(f"no RUNNING step has trajectory {trajectory_seq} active")
+        # The controller evaluates the trajectory at the time it reports, the sample's
+        # time less the origin; a counted gap in sample time (time_gaps) pauses it.
+        t_said = st["trajectory_time_s"][active]
+        gaps = st["time_gaps"][active]
+        said_error = float(np.max(np.abs(trajectory.evaluate(t_said)[:, 0] - st["reference"][active, 0])))
+        if not said_error <= 1e-9:  # the same interpolation in C++ and numpy: rounding only
+            raise ValueError(f"the logged reference differs from trajectory {trajectory.name!r} by up to "
+                             f"{said_error:.3g} m at the trajectory times the controller reported: the wrong "
+                             "trajectory")
 
-        def mismatch(origin: int) -> float:
-            t_ref = (se["utime"][active] - origin) * 1e-6  # the controller evaluates at the sample's time
-            return float(np.max(np.abs(trajectory.evaluate(t_ref)[:, 0] - st["reference"][active, 0])))
+        def clock_error(origin: int) -> float:
+            lag = (se["utime"][active] - origin) * 1e-6 - t_said  # 0 exactly while no gap has paused it
+            step = np.diff(lag)
+            # A lag only from a counted gap, and only ever a pause (the clock never runs ahead).
+            unexplained = np.abs(step[np.diff(gaps) == 0])
+            ahead = np.maximum(-step, 0.0)
+            return max(abs(float(lag[0])), float(unexplained.max(initial=0.0)), float(ahead.max(initial=0.0)))
 
         if trajectory_start_utime is not None:
             candidates = [int(trajectory_start_utime)]
@@ -490,15 +509,16 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
             candidates = _origin_candidates(contents, prefix, statuses, sensors, trajectory_seq)
         worst = math.inf
         for t_origin in candidates:
-            worst = mismatch(t_origin)
-            if worst <= 1e-9:  # the same interpolation in C++ and numpy: rounding only
+            worst = clock_error(t_origin)
+            if worst <= 1e-9:  # integer microseconds scaled alike in C++ and numpy: rounding only
                 break
         else:
-            raise ValueError(f"the logged reference differs from trajectory {trajectory.name!r} by up to "
-                             f"{worst:.3g} m for every start time tried ({len(candidates)}, last utime "
-                             f"{candidates[-1] if candidates else None} us): wrong trajectory, or pass "
-                             "trajectory_start_utime")
+            raise ValueError(f"the trajectory time the controller reported departs from the sample clock by up to "
+                             f"{worst:.3g} s (beyond the pauses of counted gaps) for every start time tried "
+                             f"({len(candidates)}, last utime {candidates[-1] if candidates else None} us): the "
+                             "wrong origin, pass trajectory_start_utime")
         t_reference = (se["utime"] - t_origin) * 1e-6
+        t_reference[active] = t_said
         static_mask = trajectory.stages(t_reference)
         tracking = active
     return RunArrays(

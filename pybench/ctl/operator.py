@@ -109,7 +109,8 @@ def status_text(snap: dict) -> str:
     order = max(1, int(s["order"]))
     lines = [
         f"controller {snap['instance_id']}  law {s['law']}  config {s['config_sha256'][:12]}",
-        f"state      {snap['state']}  fault {snap['fault']} ({s['fault_code']})  trajectory {s['trajectory_seq']}",
+        f"state      {snap['state']}  fault {snap['fault']} ({s['fault_code']})  trajectory {s['trajectory_seq']}"
+        + ("" if s["trajectory_time_s"] is None else f" at t = {s['trajectory_time_s']:.3f} s"),
         f"reason     {s['reason'] or '-'}",
         f"position   {mm(snap['position_m'])}   reference {mm(s['reference'][0])}  "
         f"v {num(s['reference'][1])} m/s  a {num(s['reference'][2])} m/s^2",
@@ -456,8 +457,7 @@ class Operator:
             return self._outcome(command, "no answer", EXIT_NO_ANSWER, str(error), **detail)
         if refused:
             return self._outcome(command, "refused", EXIT_REFUSED, refused, trajectory_seq=seq, **detail)
-        t0 = start_utime_us if start_utime_us > 0 else s.utime
-        end_us = t0 + int(round(duration_s * 1e6))
+        end_s = duration_s  # the last knot's time, on the trajectory's clock the controller reports
         self.on_event(f"{command}: accepted as trajectory {seq}; {duration_s:.3g} s")
         handled = 0
         stopping = False
@@ -476,8 +476,7 @@ class Operator:
                         self.on_event(f"{command}: the stop was refused ({refused}): e-stop")
                         return self._estop(command, f"the stop was refused: {refused}", **detail)
                     stopping = True
-                    t0 = start_stop if start_stop > 0 else s.utime
-                    end_us = t0 + int(round(float(knots_stop[-1][0]) * 1e6))
+                    end_s = float(knots_stop[-1][0])
                 else:
                     return self._estop(command, "a second interrupt", **detail)
             try:
@@ -491,7 +490,7 @@ class Operator:
             if s.trajectory_seq != seq:
                 return self._outcome(command, "replaced", EXIT_ENDED_EARLY,
                                      f"the controller took trajectory {s.trajectory_seq} instead", **detail)
-            if s.utime >= end_us:
+            if s.trajectory_time_s >= end_s:  # played to its last knot (a gap in sample time pauses it)
                 wall = time.monotonic() - t_command
                 if stopping:
                     return self._outcome(command, "stopped", EXIT_INTERRUPTED, "interrupted: holding",

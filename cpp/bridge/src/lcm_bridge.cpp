@@ -54,6 +54,7 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.state = static_cast<int8_t>(s.state);
   m.law.assign(s.law);
   m.order = s.order;
+  m.trajectory_time_s = s.trajectory_time_s;
   std::copy(s.reference.begin(), s.reference.end(), m.reference);
   std::copy(s.error.begin(), s.error.end(), m.error);
   m.sliding_surface = s.sliding_surface;

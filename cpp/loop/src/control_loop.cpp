@@ -119,6 +119,7 @@ void ControlLoop::fault(FaultCode code) {
 
 void ControlLoop::clear_control_status() {
   status_.reference.fill(kNaN);
+  status_.trajectory_time_s = kNaN;
   status_.error.fill(kNaN);
   status_.c_hat.fill(kNaN);
   status_.theta_hat.fill(kNaN);
@@ -349,8 +350,10 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
 
   SepticHermiteTrajectory::Sample r = SepticHermiteTrajectory::Sample::Zero();
   if (active_ >= 0) {
-    r = trajectories_[active_].evaluate(1e-6 * elapsed_us(trajectory_t0_us_, s.utime_us));
+    status_.trajectory_time_s = 1e-6 * elapsed_us(trajectory_t0_us_, s.utime_us);
+    r = trajectories_[active_].evaluate(status_.trajectory_time_s);
   } else {
+    status_.trajectory_time_s = kNaN;
     r(0) = hold_position_m_;
   }
   PneumaticControlModel::State x;
@@ -501,11 +504,17 @@ bool ControlLoop::on_trajectory(const TrajectoryRequest& t) {
     ++status_.counters.rejected_trajectories;
     set_reason("trajectory %lld refused: %s", static_cast<long long>(t.seq), why);
   };
+  char why[160];
   if (state_ != LoopState::kRunning) {
-    refuse(state_ == LoopState::kIdle ? "controller is IDLE; enable first" : "controller is in FAULT");
+    if (state_ == LoopState::kIdle) {
+      refuse("controller is IDLE; enable first");
+    } else {
+      std::snprintf(why, sizeof why, "controller is in FAULT (%s, code %d); reset first",
+                    to_string(status_.fault_code), static_cast<int>(status_.fault_code));
+      refuse(why);
+    }
     return false;
   }
-  char why[160];
   if (t.num_knots < 1 || t.num_knots > SepticHermiteTrajectory::kMaxKnots) {
     std::snprintf(why, sizeof why, "num_knots = %d is outside [1, %d]", t.num_knots, SepticHermiteTrajectory::kMaxKnots);
     refuse(why);

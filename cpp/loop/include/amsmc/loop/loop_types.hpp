@@ -4,6 +4,7 @@
 
 #include <array>
 #include <cstdint>
+#include <limits>
 
 #include "amsmc/core/septic_hermite_trajectory.hpp"
 
@@ -89,6 +90,10 @@ struct StatusReport {
   const char* law = "";
   int8_t order = 3;
   std::array<double, 5> reference{};
+  /// s: the time on the active trajectory this step evaluated, sample time less
+  /// the trajectory's origin (negative before an absolute start; a gap in sample
+  /// time pauses it, see ControlLoop::step); NaN with no trajectory active
+  double trajectory_time_s = std::numeric_limits<double>::quiet_NaN();
   std::array<double, 4> error{};
   double sliding_surface = 0.0;
   double sliding_surface_dot = 0.0;
