@@ -12,7 +12,7 @@ target_link_libraries(amsmc_core PUBLIC Eigen3::Eigen PRIVATE amsmc_warnings)
 # SHA-256 of the effective configuration: OpenSSL's libcrypto (Debian's libssl-dev).
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)
 add_library(amsmc_config config/src/controller_config.cpp config/src/controller_schema.cpp config/src/schema.cpp
-            config/src/live_config.cpp)
+            config/src/live_config.cpp config/src/lcm_key.cpp)
 target_include_directories(amsmc_config PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config/include)
 target_link_libraries(amsmc_config PUBLIC amsmc_core tomlplusplus::tomlplusplus PRIVATE OpenSSL::Crypto amsmc_warnings)
 
@@ -25,9 +25,12 @@ target_link_libraries(amsmc_loop PUBLIC amsmc_config PRIVATE amsmc_warnings)
 # for both (the executables themselves stay non-PIE).
 set_target_properties(amsmc_core amsmc_config amsmc_loop PROPERTIES POSITION_INDEPENDENT_CODE ON)
 
-add_library(amsmc_bridge bridge/src/lcm_bridge.cpp)
+add_library(amsmc_bridge bridge/src/lcm_bridge.cpp bridge/src/message_auth.cpp)
 target_include_directories(amsmc_bridge PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/bridge/include)
-target_link_libraries(amsmc_bridge PUBLIC amsmc_loop amsmc_lcmtypes lcm PRIVATE amsmc_warnings)
+# The messages' HMAC-SHA-256: libsodium (Debian's libsodium-dev).
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBSODIUM REQUIRED IMPORTED_TARGET libsodium)
+target_link_libraries(amsmc_bridge PUBLIC amsmc_loop amsmc_lcmtypes lcm PRIVATE PkgConfig::LIBSODIUM amsmc_warnings)
 
 find_package(Threads REQUIRED)
 add_executable(amsmc-controller apps/controller_main.cpp)

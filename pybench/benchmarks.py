@@ -16,6 +16,8 @@ the median over the repetitions, after a warm-up run that excludes numba's
 compilation (or cache loading) time; ``plant_compiled_realtime_factor`` is the
 same input through :meth:`RigSimulator.simulate` (one compiled loop, the
 plant's own floor). Unless ``--plant-only``, the same run then measures the
+lockstep round trip with signed messages against without (:func:`auth_bench`,
+``auth_roundtrip_ratio``; ``--auth-only`` runs only that), the
 lockstep closed loop through the processes (:func:`lockstep_bench`), the
 in-process engine (:func:`inproc_bench`) and their ratios
 (``inproc_vs_plant_ratio``, ``inproc_vs_plant_compiled_ratio``,
@@ -87,8 +89,55 @@ def _default_rig_path() -> Path:
     return Path(__file__).resolve().parent.parent / "config" / "reference_rig.toml"
 
 
+def auth_bench(samples: int = 2000, repeats: int = 7) -> dict[str, float]:
+    """The lockstep round trip with signed messages against without, in one run.
+
+    A Python lockstep plant (:class:`pybench.hil.lockstep_plant.LockstepPlant`) exchanges
+    ``samples`` samples with ``amsmc-controller``, enabled, alternately with a key (the
+    plant signs each sample and the controller verifies it, and signs its command and
+    status) and without; ``repeats`` sessions each, in alternating order, the medians of
+    their wall times compared.
+    """
+    import tempfile
+
+    from pybench.hil.auth import Signer, keygen, read_key
+    from pybench.hil.lcm_link import LockstepLink, free_udpm_url
+    from pybench.hil.lockstep_plant import LockstepPlant
+    from pybench.hil.processes import ControllerProcess
+
+    repo = Path(__file__).resolve().parents[1]
+    rig = load_rig_config(repo / "config" / "reference_rig.toml")
+    walls = {"signed": [], "unsigned": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        key_file = keygen(Path(tmp) / "lcm.key")
+        key = read_key(key_file)
+        for i in range(repeats):
+            for kind in ("signed", "unsigned") if i % 2 == 0 else ("unsigned", "signed"):
+                url = free_udpm_url()
+                extra = ["--watchdog-timeout", "5"] + (["--key-file", str(key_file)] if kind == "signed" else [])
+                with ControllerProcess(repo / "config" / "reference_controller.toml", url, extra), \
+                        LockstepLink(url, signer=Signer(key if kind == "signed" else None)) as link:
+                    plant = LockstepPlant(rig, link).run_enabled(10, 10)
+                    start = time.perf_counter()
+                    plant.run(samples)
+                    walls[kind].append(time.perf_counter() - start)
+                print(f"auth run {i + 1}/{repeats} {kind}: {walls[kind][-1] * 1e6 / samples:.1f} us per round trip",
+                      file=sys.stderr, flush=True)
+    signed, unsigned = statistics.median(walls["signed"]), statistics.median(walls["unsigned"])
+    figures = {"auth_roundtrip_signed_us": signed * 1e6 / samples,
+               "auth_roundtrip_unsigned_us": unsigned * 1e6 / samples,
+               "auth_roundtrip_ratio": signed / unsigned}
+    print(f"auth: lockstep round trip, Python plant <-> amsmc-controller, {samples} samples, median of {repeats}: "
+          f"signed {figures['auth_roundtrip_signed_us']:.1f} us, unsigned {figures['auth_roundtrip_unsigned_us']:.1f} us")
+    print(f"bench: auth_roundtrip_ratio {figures['auth_roundtrip_ratio']:.3f} x")
+    return figures
+
+
 def bench_main(args: argparse.Namespace) -> int:
     """``python -m pybench bench``: the plant real-time factor. Returns 0."""
+    if getattr(args, "auth_only", False):
+        auth_bench()
+        return 0
     rig_path = Path(getattr(args, "rig", None) or _default_rig_path())
     repeats = max(1, int(getattr(args, "repeats", 5) or 5))
     rig = load_rig_config(rig_path)
@@ -130,6 +179,7 @@ def bench_main(args: argparse.Namespace) -> int:
     compiled_factor = simulated_s / statistics.median(compiled)
     print(f"bench: plant_compiled_realtime_factor {compiled_factor:.1f} x")
     if not getattr(args, "plant_only", False):
+        auth_bench()
         lockstep = lockstep_bench()
         inproc = inproc_bench(repeats)
         print(f"bench: inproc_vs_plant_ratio {inproc['inproc_realtime_factor'] / plant_factor:.2f} x")

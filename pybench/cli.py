@@ -32,6 +32,20 @@ def _cmd_commission_campaign(args: argparse.Namespace) -> int:
     return commission_campaign_main(args)
 
 
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from pybench.hil.auth import keygen
+
+    try:
+        path = keygen(args.path)
+    except FileExistsError:
+        print(f"pybench keygen: {args.path} exists: not overwritten (a key in use would stop matching)",
+              file=sys.stderr)
+        return 2
+    print(f"pybench keygen: wrote a 32-byte key to {path} (mode 0600); copy it to every host of the rig and give "
+          f"it to every process (lcm.key_file = \"{path}\", or --key-file {path})")
+    return 0
+
+
 def _cmd_identify(args: argparse.Namespace) -> int:
     if (args.rig is None) == (not args.from_log):
         print("pybench identify: give either --rig (the simulated valve) or --from-log LOG... (a commissioning run)",
@@ -224,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=5,
                    help="timed repetitions of the 9 s trajectory; the median is reported (default 5)")
     p.add_argument("--plant-only", action="store_true", help="only the plant benchmark (no lockstep loop)")
+    p.add_argument("--auth-only", action="store_true",
+                   help="only the signed-against-unsigned lockstep round trip (auth_roundtrip_ratio)")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("run", help="run one scenario end to end: controller, plant, logger, metrics, figures")
     p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_like.toml")
@@ -305,6 +321,10 @@ def build_parser() -> argparse.ArgumentParser:
     from pybench.ctl.cli import add_ctl_arguments
 
     add_ctl_arguments(p)
+
+    p = sub.add_parser("keygen", help="write a fresh shared key for signed LCM messages (mode 0600)")
+    p.add_argument("path", help="the key file to create (it must not exist)")
+    p.set_defaults(func=_cmd_keygen)
 
     p = sub.add_parser("plant", help="run the simulated rig as an LCM plant node for one scenario")
     p.add_argument("--scenario", required=True, help="scenario TOML file")

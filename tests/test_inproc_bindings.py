@@ -223,6 +223,11 @@ def test_every_status_field_equals_the_process_for_the_same_inputs(amsmc_loop, c
             if name in CONFIGURATION:
                 assert getattr(mine, name) == loop.config_sha256 and len(getattr(theirs, name)) == 64
                 continue
+            if name.startswith("auth"):  # the LCM bridge's: signatures and what verification dropped, no key here
+                signature = getattr(theirs, name)
+                assert (signature.sender, signature.counter, list(signature.mac)) == (0, 0, [0] * 16) if name == "auth" \
+                    else signature == 0, name
+                continue
             a, b = getattr(theirs, name), getattr(mine, name)
             if isinstance(a, (list, tuple)):
                 np.testing.assert_array_equal(np.asarray(a, float), np.asarray(b, float), err_msg=name)
@@ -231,8 +236,10 @@ def test_every_status_field_equals_the_process_for_the_same_inputs(amsmc_loop, c
             else:
                 assert a == b, (name, a, b)
             compared += 1
+    bridge_only = [name for name in process[0].__slots__ if name.startswith("auth")]
+    assert len(bridge_only) == 4  # auth, auth_unsigned, auth_bad_mac, auth_replays
     assert compared == len(rows) * (len(process[0].__slots__) - len(STATUS_TIMING) - len(IDENTITY) -
-                                    len(CONFIGURATION))
+                                    len(CONFIGURATION) - len(bridge_only))
     # The script did reach what it meant to: a refused sample, a fault, a refused request.
     assert ours[-1].rejected_samples == 2 and ours[75].fault_code == 6 and "unknown action 99" in ours[-1].reason
     assert ours[-1].state == amsmc_loop.RUNNING and ours[40].trajectory_seq == 1

@@ -30,6 +30,18 @@ def _same(a, b) -> bool:
     return a == b
 
 
+def _assert_same_fields(msg, fields: dict, where: str) -> None:
+    for name in msg.__slots__:
+        ours, theirs = getattr(msg, name), fields[name]
+        if hasattr(ours, "__slots__"):  # a nested type: the auth_t signature
+            assert set(theirs) == set(ours.__slots__), f"{where}.{name}: field lists differ"
+            _assert_same_fields(ours, theirs, f"{where}.{name}")
+        elif isinstance(ours, (list, tuple)):
+            assert all(_same(a, b) for a, b in zip(ours, theirs)) and len(ours) == len(theirs), f"{where}.{name}"
+        else:
+            assert _same(ours, theirs), f"{where}.{name}: python {ours!r} java {theirs!r}"
+
+
 @pytest.fixture(scope="module")
 def java_decoder(build_dir, tmp_path_factory):
     javac = shutil.which("javac")
@@ -68,12 +80,7 @@ def test_java_classes_decode_the_controllers_messages_with_equal_fields(java_dec
     for j, (channel, msg) in zip(decoded, python):
         assert j["channel"] == channel
         assert set(j) - {"channel", "type"} == set(msg.__slots__), f"{j['type']}: field lists differ"
-        for name in msg.__slots__:
-            ours, theirs = getattr(msg, name), j[name]
-            if isinstance(ours, (list, tuple)):
-                assert all(_same(a, b) for a, b in zip(ours, theirs)) and len(ours) == len(theirs), name
-            else:
-                assert _same(ours, theirs), f"{j['type']}.{name}: python {ours!r} java {theirs!r}"
+        _assert_same_fields(msg, j, j["type"])
         statuses += j["type"] == "status_t"
     assert statuses > 900
     # The configuration the controller published at start decodes in lcm-spy's classes too, and

@@ -37,7 +37,9 @@ def _assert_fields_equal(msg, fields: dict, type_name: str) -> None:
     assert set(fields) == set(msg.__slots__), f"{type_name}: the C++ tool and the Python type list different fields"
     for name in msg.__slots__:
         ours, theirs = getattr(msg, name), fields[name]
-        if isinstance(ours, (list, tuple)):
+        if hasattr(ours, "__slots__"):  # a nested type (the auth_t signature every type ends with)
+            _assert_fields_equal(ours, theirs, f"{type_name}.{name}")
+        elif isinstance(ours, (list, tuple)):
             assert len(ours) == len(theirs), f"{type_name}.{name}: length"
             bad = [i for i, (a, b) in enumerate(zip(ours, theirs)) if not _same(a, b)]
             assert not bad, f"{type_name}.{name}[{bad[0]}]: python {ours[bad[0]]!r} != c++ {theirs[bad[0]]!r}"
@@ -53,7 +55,19 @@ def _random_value(rng: random.Random, typename: str):
         return rng.choice([math.nan, -0.0, 5e-324, rng.uniform(-1e6, 1e6), rng.uniform(-1, 1)])
     if typename == "string":
         return "".join(rng.choice(["α", "fault", " ", '"', "\\", "\n", "7"]) for _ in range(8))
+    if typename.startswith("amsmc."):
+        return _random_message(_lcm_class(typename.split(".", 1)[1]), rng)
     raise AssertionError(f"no generator for {typename}")
+
+
+def _random_message(cls, rng: random.Random):
+    msg = cls()
+    for name, typename, dims in zip(cls.__slots__, cls.__typenames__, cls.__dimensions__):
+        if dims and dims[0] is not None:
+            setattr(msg, name, [_random_value(rng, typename) for _ in range(int(dims[0]))])
+        else:
+            setattr(msg, name, _random_value(rng, typename))
+    return msg
 
 
 @pytest.fixture(scope="module")
@@ -76,14 +90,7 @@ def test_cpp_encodes_python_decodes(tool, tmp_path, type_name, seed):
 @pytest.mark.parametrize("type_name", TYPES)
 @pytest.mark.parametrize("seed", [11, 12, 13])
 def test_python_encodes_cpp_decodes(tool, tmp_path, type_name, seed):
-    cls = _lcm_class(type_name)
-    rng = random.Random(seed)
-    msg = cls()
-    for name, typename, dims in zip(cls.__slots__, cls.__typenames__, cls.__dimensions__):
-        if dims and dims[0] is not None:
-            setattr(msg, name, [_random_value(rng, typename) for _ in range(int(dims[0]))])
-        else:
-            setattr(msg, name, _random_value(rng, typename))
+    msg = _random_message(_lcm_class(type_name), random.Random(seed))
     blob = tmp_path / f"{type_name}.bin"
     blob.write_bytes(msg.encode())
     out = subprocess.run([tool, "decode", type_name, blob], check=True, capture_output=True, text=True)

@@ -93,8 +93,16 @@ def request(seq: int):
 def assert_rows_equal(array: np.ndarray, messages: list, label: str) -> None:
     """Every field of every row equals the message's (exact: see the module docstring)."""
     assert array.shape == (len(messages),), f"{label}: {array.shape[0]} rows, {len(messages)} messages"
+    columns = []  # (column, the value's getter); a nested type (the auth_t signature) as <field>_<its field>
     for name in messages[0].__slots__:
-        expected = [getattr(m, name) for m in messages]
+        if hasattr(getattr(messages[0], name), "__slots__"):
+            columns += [(f"{name}_{sub}", lambda m, n=name, s=sub: getattr(getattr(m, n), s))
+                        for sub in getattr(messages[0], name).__slots__]
+        else:
+            columns.append((name, lambda m, n=name: getattr(m, n)))
+    assert {c for c, _ in columns} | {"log_utime"} == set(array.dtype.names), f"{label}: columns"
+    for name, get in columns:
+        expected = [get(m) for m in messages]
         if array.dtype[name] == object:
             assert list(array[name]) == expected, f"{label}.{name}"
         else:

@@ -5,7 +5,7 @@
 set -euo pipefail
 
 packages=(cmake g++ make pkg-config python3-venv libeigen3-dev libgtest-dev
-          libbenchmark-dev libtomlplusplus-dev libmodbus-dev libssl-dev)
+          libbenchmark-dev libtomlplusplus-dev libmodbus-dev libssl-dev libsodium-dev)
 # Java builds the types jar for lcm-spy; any JDK will do, so only ask for one
 # when there is no javac at all.
 command -v javac >/dev/null 2>&1 || packages+=(default-jdk-headless)

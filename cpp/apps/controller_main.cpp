@@ -59,6 +59,9 @@ below also exists in the TOML config (key in brackets); the command line wins.
                          passivity   [controller.law]
   --lcm-url URL          LCM provider URL, e.g. udpm://239.255.76.67:7667?ttl=0   [lcm.url]
   --channel-prefix P     prefix for AMSMC_SENSOR, AMSMC_COMMAND, ...   [lcm.channel_prefix]
+  --key-file PATH        shared key (mode 0600, `python -m pybench keygen PATH`): sign every message,
+                         drop every input that is not signed with it   [lcm.key_file]; required
+                         when lcm.url leaves this host (ttl > 0)
   --clock MODE           sensor: one step per sensor_t, time from its utime (default);
                          internal: own CLOCK_MONOTONIC deadlines, newest sample   [loop.clock]
   --period S             internal-clock period in seconds (default 0.001)   [loop.period_s]
@@ -123,6 +126,7 @@ ProcessConfig parse_command_line(int argc, char** argv) {
       {{"--law", "controller.law"},
        {"--lcm-url", "lcm.url"},
        {"--channel-prefix", "lcm.channel_prefix"},
+       {"--key-file", "lcm.key_file"},
        {"--clock", "loop.clock"},
        {"--period", "loop.period_s"},
        {"--watchdog-timeout", "loop.watchdog_timeout_s"},
@@ -139,7 +143,8 @@ ProcessConfig parse_command_line(int argc, char** argv) {
 // Publishes status_t from its own thread: the loop only enqueues.
 class StatusPublisher {
  public:
-  StatusPublisher(lcm::LCM& lcm, std::string channel) : lcm_(lcm), channel_(std::move(channel)) {
+  StatusPublisher(lcm::LCM& lcm, std::string channel, MessageAuth& auth)
+      : auth_(auth), publisher_(lcm, auth, 4096), channel_(std::move(channel)) {
     message_.law.reserve(32);
     message_.reason.reserve(256);
     message_.config_sha256.reserve(64);
@@ -168,7 +173,8 @@ class StatusPublisher {
       bool any = false;
       while (queue_.try_pop(report)) {
         to_lcm(report, message_);
-        lcm_.publish(channel_, &message_);
+        to_lcm(auth_, message_);
+        publisher_.publish(channel_, message_);
         any = true;
       }
       if (!any) {
@@ -178,7 +184,8 @@ class StatusPublisher {
     }
   }
 
-  lcm::LCM& lcm_;
+  MessageAuth& auth_;
+  SignedPublisher publisher_;
   std::string channel_;
   status_t message_;
   SpscQueue<StatusReport, 1024> queue_;
@@ -275,6 +282,14 @@ int main(int argc, char** argv) {
     return 2;
   }
 
+  // The key before any socket opens (the configuration's check read it already).
+  std::unique_ptr<MessageAuth> auth;
+  try {
+    auth = make_message_auth(config.lcm, instance_id);
+  } catch (const std::exception& e) {
+    std::cerr << "amsmc-controller: " << e.what() << "\n";
+    return 2;
+  }
   lcm::LCM lcm(config.lcm.url);
   if (!lcm.good()) {
     std::cerr << "amsmc-controller: cannot start LCM on \"" << config.lcm.url << "\"\n";
@@ -296,7 +311,7 @@ int main(int argc, char** argv) {
   }
   // What runs: the effective configuration, once now on AMSMC_CONFIG and by its hash in every
   // status_t; live changes come in on AMSMC_CONFIG_SET (handled with the other LCM input).
-  ConfigService config_service(lcm, channels, *loop, config, instance_id);
+  ConfigService config_service(lcm, channels, *loop, config, instance_id, *auth);
   config_service.publish();
 
   install_stop_signals();
@@ -304,7 +319,7 @@ int main(int argc, char** argv) {
 
   // Real time for the thread that runs the loop (this one); helper threads
   // start first so that they do not inherit SCHED_FIFO.
-  StatusPublisher publisher(lcm, channels.status);
+  StatusPublisher publisher(lcm, channels.status, *auth);
   const RealtimeReport rt = apply_realtime(config.realtime);
   for (const std::string& w : rt.warnings) std::cerr << "amsmc-controller: warning: " << w << "\n";
   if (config.realtime.require && !rt.warnings.empty()) {
@@ -316,21 +331,22 @@ int main(int argc, char** argv) {
   loop->status().rt_cpu = static_cast<int16_t>(rt.cpu);
   const bool internal = config.loop.clock == ClockMode::kInternal;
   std::printf("amsmc-controller: instance %016llx, config %s, law %s, clock %s%s, lcm %s, channels %s*, watchdog %.0f ms, "
-              "rt: %s\n",
+              "signed: %s, rt: %s\n",
               static_cast<unsigned long long>(instance_id), config_service.config().sha256().c_str(),
               config.controller.law.c_str(),
               internal ? "internal" : "sensor",
               internal ? (" (" + std::to_string(static_cast<int>(std::lround(config.loop.period_s * 1e6))) + " us)").c_str()
                        : "",
               config.lcm.url.c_str(), prefix.c_str(),
-              config.loop.watchdog_timeout_s * 1e3, rt.summary().c_str());
+              config.loop.watchdog_timeout_s * 1e3, auth->enabled() ? "yes" : "no", rt.summary().c_str());
   std::fflush(stdout);
 
   command_t command_msg;
+  SignedPublisher command_publisher(lcm, *auth, 256);
   int64_t steps = 0;
   auto publish_step = [&](const Command& command, int64_t receipt_us, int64_t started_us, int64_t computed_us) {
     to_lcm(command, command_msg);
-    lcm.publish(channels.command, &command_msg);
+    command_publisher.publish(channels.command, command_msg);
     StatusReport& status = loop->status();
     status.compute_time_us = static_cast<double>(computed_us - started_us);
     status.latency_us = static_cast<double>(monotonic_us() - receipt_us);
@@ -349,7 +365,8 @@ int main(int argc, char** argv) {
          },
          [&](const Request& r) { loop->on_request(r); },
          [&](const TrajectoryRequest& t) { loop->on_trajectory(t); },
-         [&](const std::string&) { loop->on_decode_failure(); }});
+         [&](const std::string&) { loop->on_decode_failure(); }},
+        *auth, config.lcm.unsigned_estop);
     ForeignSourceWatch watch(lcm, channels, instance_id, [&](int64_t id) {
       const bool was_faulted = loop->state() == LoopState::kFault;
       loop->on_foreign_source(id);
@@ -387,7 +404,8 @@ int main(int argc, char** argv) {
          [&](const TrajectoryRequest& t) {
            if (!trajectories->try_push(t)) dropped_inputs.fetch_add(1);
          },
-         [&](const std::string&) { decode_failures.fetch_add(1); }});
+         [&](const std::string&) { decode_failures.fetch_add(1); }},
+        *auth, config.lcm.unsigned_estop);
     std::atomic<int64_t> foreign_messages{0}, foreign_id{0};
     ForeignSourceWatch watch(lcm, channels, instance_id, [&](int64_t id) {
       foreign_id.store(id);
@@ -455,7 +473,7 @@ int main(int argc, char** argv) {
   safe.u_v = loop->safe_command();
   safe.seq += 1;
   to_lcm(safe, command_msg);
-  lcm.publish(channels.command, &command_msg);
+  command_publisher.publish(channels.command, command_msg);
   publisher.stop();
   if (internal) histogram.print(stdout);
   print_summary(*loop, steps, publisher.drops());

@@ -14,6 +14,7 @@
 #include <cmath>
 #include <cstdio>
 #include <iostream>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -22,6 +23,7 @@
 #include "amsmc/hwio/hwio_loop.hpp"
 #include "amsmc/hwio/modbus_backend.hpp"
 #include "amsmc/hwio_status_t.hpp"
+#include "amsmc/loop/instance_id.hpp"
 #include "amsmc/loop/realtime.hpp"
 
 namespace {
@@ -44,6 +46,9 @@ Every option also exists in the TOML config (key in brackets).
   --host H / --port N     Modbus/TCP server   [modbus.host, modbus.port]
   --lcm-url URL           LCM provider URL   [lcm.url]
   --channel-prefix P      prefix for AMSMC_SENSOR, AMSMC_COMMAND, ...   [lcm.channel_prefix]
+  --key-file PATH         shared key (mode 0600, `python -m pybench keygen PATH`): sign every message,
+                          drop every command not signed with it   [lcm.key_file]; required when
+                          lcm.url leaves this host (ttl > 0)
   --period S              sample period in seconds   [sampling.period_s]
   --clock C               wall: read at each deadline of the monotonic clock; lockstep: for a module
                           that samples per read, wait for each sample's command too   [sampling.clock]
@@ -177,6 +182,7 @@ int main(int argc, char** argv) {
        {"--port", "modbus.port"},
        {"--lcm-url", "lcm.url"},
        {"--channel-prefix", "lcm.channel_prefix"},
+       {"--key-file", "lcm.key_file"},
        {"--period", "sampling.period_s"},
        {"--clock", "sampling.clock"},
        {"--rt-priority", "realtime.priority"},
@@ -196,6 +202,14 @@ int main(int argc, char** argv) {
   if (bench_n > 0) return bench_transactions(config, bench_n);
   if (bench_seconds > 0) return bench_rates(config, bench_seconds);
 
+  // The key before any socket opens (the configuration's check read it already).
+  std::unique_ptr<MessageAuth> auth;
+  try {
+    auth = make_message_auth(config.lcm, draw_instance_id());
+  } catch (const std::exception& e) {
+    std::cerr << "amsmc-hwio: " << e.what() << "\n";
+    return 2;
+  }
   lcm::LCM lcm(config.lcm.url);
   if (!lcm.good()) {
     std::cerr << "amsmc-hwio: cannot start LCM on \"" << config.lcm.url << "\"\n";
@@ -206,17 +220,21 @@ int main(int argc, char** argv) {
   ModbusTcpBackend backend(config);
   HwioLoop loop(config, backend);
 
+  // A command that is not validly signed (with a key) is dropped before it is decoded,
+  // and counted by kind in hwio_status_t: it never reaches the valve nor the watchdog.
   struct CommandHandler {
     HwioLoop* loop;
+    MessageAuth* auth;
     command_t msg;
-    void on(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+    void on(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+      if (auth->check(channel, 0, rbuf->data, rbuf->data_size) != MessageAuth::Verdict::kValid) return;
       if (msg.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) >= 0) {
         loop->on_command(msg.u_v, msg.instance_id, msg.sensor_seq);
       } else {
         loop->on_undecodable_command();
       }
     }
-  } handler{&loop, {}};
+  } handler{&loop, auth.get(), {}};
   // Every command is written or counted, a burst of them too (LCM's default queue is 30).
   lcm.subscribe(channels.command, &CommandHandler::on, &handler)->setQueueCapacity(kCommandQueueCapacity);
 
@@ -230,14 +248,15 @@ int main(int argc, char** argv) {
     return 3;
   }
   std::printf("amsmc-hwio: modbus %s:%d unit %d, %.0f Hz on the %s clock, command watchdog %d periods "
-              "(safe %.3f V), lcm %s, rt: %s\n",
+              "(safe %.3f V), lcm %s, signed: %s, rt: %s\n",
               config.host.c_str(), config.port, config.unit_id, 1.0 / config.period_s,
               config.clock == SampleClock::Lockstep ? "lockstep" : "wall", config.command_timeout_periods,
-              config.safe_voltage_v, config.lcm.url.c_str(), rt.summary().c_str());
+              config.safe_voltage_v, config.lcm.url.c_str(), auth->enabled() ? "yes" : "no", rt.summary().c_str());
   std::printf("amsmc-hwio: ready\n");
   std::fflush(stdout);
 
   sensor_t sensor_msg;
+  SignedPublisher sensor_publisher(lcm, *auth, 256), status_publisher(lcm, *auth, 4096);
   hwio_status_t status{};
   status.last_error.reserve(256);
   auto publish_status = [&](int64_t now_us) {
@@ -261,7 +280,10 @@ int main(int argc, char** argv) {
     status.last_error = loop.last_error();
     status.undecodable_commands = c.undecodable_commands;
     status.invalid_commands = c.invalid_commands;
-    lcm.publish(status_channel, &status);
+    status.auth_unsigned = auth->unsigned_drops();
+    status.auth_bad_mac = auth->bad_mac_drops();
+    status.auth_replays = auth->replay_drops();
+    status_publisher.publish(status_channel, status);
   };
 
   const int64_t period_ns = static_cast<int64_t>(std::llround(config.period_s * 1e9));
@@ -320,7 +342,7 @@ int main(int argc, char** argv) {
     SensorSample s;
     if (loop.on_tick(now / 1000, missed, s)) {
       to_lcm(s, sensor_msg);
-      lcm.publish(channels.sensor, &sensor_msg);
+      sensor_publisher.publish(channels.sensor, sensor_msg);
       published_ns = now_ns();
       sample_clock_us = s.utime_us;
     }

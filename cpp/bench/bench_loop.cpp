@@ -11,6 +11,9 @@
 //    with a plant publishing at 1 kHz on its own absolute clock: the
 //    controller's wake-up latency histogram and missed deadlines.
 //
+// 3. Signed messages: the time to verify (and to sign) one signed sensor_t and
+//    one signed status_t, the median of 9 batches (auth_verify_us, auth_sign_us).
+//
 // Prints human lines and `bench: <name> <value> <unit>` lines.
 
 #include <fcntl.h>
@@ -132,6 +135,50 @@ double percentile(std::vector<double> v, double q) {
 
 void bench_line(const char* name, double value, const char* unit) {
   std::printf("bench: %s %.3f %s\n", name, value, unit);
+}
+
+// The cost of signed messages: sign and verify a sensor_t (the 1 kHz input) and a
+// status_t (the largest per-step message), each a fresh counter, timed in batches.
+void run_auth() {
+  LcmKey key{};
+  for (std::size_t i = 0; i < key.size(); ++i) key[i] = static_cast<uint8_t>(i * 37 + 11);
+  MessageAuth sender(key, 1), receiver(key, 2);
+  sensor_t sensor{};
+  status_t status{};
+  status.law = "amsmc";
+  status.reason = "";
+  status.config_sha256 = std::string(64, '0');
+  constexpr int kBatch = 20000, kBatches = 9;
+  for (const auto& [name, size] : {std::pair<const char*, int>{"sensor_t", sensor.getEncodedSize()},
+                                   std::pair<const char*, int>{"status_t", status.getEncodedSize()}}) {
+    std::vector<uint8_t> buf(static_cast<std::size_t>(size));
+    if (std::string(name) == "sensor_t") sensor.encode(buf.data(), 0, size);
+    else status.encode(buf.data(), 0, size);
+    std::vector<std::vector<uint8_t>> signed_msgs(kBatch, buf);
+    std::vector<double> sign_us, verify_us;
+    int valid = 0;
+    for (int b = 0; b < kBatches; ++b) {
+      int64_t t0 = monotonic_us();
+      for (auto& m : signed_msgs) sender.sign("AMSMC_SENSOR", m.data(), m.size());
+      int64_t t1 = monotonic_us();
+      for (auto& m : signed_msgs) {
+        valid += receiver.verify("AMSMC_SENSOR", 0, m.data(), m.size(), MessageAuth::wall_clock_us()) ==
+                 MessageAuth::Verdict::kValid;
+      }
+      int64_t t2 = monotonic_us();
+      sign_us.push_back(static_cast<double>(t1 - t0) / kBatch);
+      verify_us.push_back(static_cast<double>(t2 - t1) / kBatch);
+    }
+    std::printf("auth: %s (%d bytes): sign median %.3f us, verify median %.3f us (%d batches of %d, %d valid)\n",
+                name, size, percentile(sign_us, 0.5), percentile(verify_us, 0.5), kBatches, kBatch, valid);
+    if (std::string(name) == "sensor_t") {
+      bench_line("auth_verify_us", percentile(verify_us, 0.5), "us");
+      bench_line("auth_sign_us", percentile(sign_us, 0.5), "us");
+    } else {
+      bench_line("auth_verify_status_us", percentile(verify_us, 0.5), "us");
+    }
+  }
+  std::fflush(stdout);
 }
 
 // --echo: the physical floor. sensor_t in, command_t out, nothing else.
@@ -420,6 +467,7 @@ int main(int argc, char** argv) {
   std::string controller = dir + "amsmc-controller";
   std::string config = std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml";
   int samples = 9000, priority = 80;
+  bool auth_only = false;
   double internal_seconds = 60.0;
   std::string echo_url;
   for (int i = 1; i < argc; ++i) {
@@ -431,12 +479,15 @@ int main(int argc, char** argv) {
     else if (a == "--samples") samples = std::stoi(next());
     else if (a == "--internal-seconds") internal_seconds = std::stod(next());
     else if (a == "--rt-priority") priority = std::stoi(next());
+    else if (a == "--auth-only") auth_only = true;
     else {
-      std::cerr << "usage: amsmc-bench-loop [--samples N] [--internal-seconds S] [--rt-priority P] [--controller PATH] [--config FILE]\n";
+      std::cerr << "usage: amsmc-bench-loop [--samples N] [--internal-seconds S] [--rt-priority P] [--controller PATH] [--config FILE] [--auth-only]\n";
       return 2;
     }
   }
   if (!echo_url.empty()) return run_echo(echo_url, priority);
+  run_auth();
+  if (auth_only) return 0;
   signal(SIGPIPE, SIG_IGN);
   int rc = run_lockstep(self, controller, config, samples, priority);
   if (rc == 0 && internal_seconds > 0) rc = run_internal(controller, config, internal_seconds, priority);

@@ -50,3 +50,8 @@ add_executable(amsmc_config_tests test_config_schema.cpp)
 target_link_libraries(amsmc_config_tests PRIVATE amsmc_hwio GTest::gtest_main amsmc_warnings)
 target_compile_definitions(amsmc_config_tests PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(amsmc_config_tests DISCOVERY_TIMEOUT 30)
+
+# Signed messages; its own binary: it counts OpenSSL's allocations and the global operator new's.
+add_executable(amsmc_auth_tests test_message_auth.cpp)
+target_link_libraries(amsmc_auth_tests PRIVATE amsmc_bridge OpenSSL::Crypto GTest::gtest_main amsmc_warnings)
+gtest_discover_tests(amsmc_auth_tests DISCOVERY_TIMEOUT 30)

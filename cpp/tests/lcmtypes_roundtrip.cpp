@@ -18,6 +18,7 @@
 #include <string>
 #include <vector>
 
+#include "amsmc/auth_t.hpp"
 #include "amsmc/command_t.hpp"
 #include "amsmc/config_answer_t.hpp"
 #include "amsmc/config_set_t.hpp"
@@ -31,21 +32,28 @@
 namespace {
 
 // Every field of every type, once: the same list drives filling and printing.
+template <typename V> void visit(amsmc::auth_t& m, V& v) {
+  v("sender", m.sender); v("counter", m.counter); v.array("mac", m.mac, 16);
+}
 template <typename V> void visit(amsmc::sensor_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("position_m", m.position_m); v("velocity_m_s", m.velocity_m_s);
   v("pressure_p_pa", m.pressure_p_pa); v("pressure_n_pa", m.pressure_n_pa);
+  v.object("auth", m.auth);
 }
 template <typename V> void visit(amsmc::command_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("sensor_seq", m.sensor_seq);
   v("sensor_utime", m.sensor_utime); v("u_v", m.u_v); v("state", m.state);
+  v.object("auth", m.auth);
 }
 template <typename V> void visit(amsmc::trajectory_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("start_utime", m.start_utime); v("num_knots", m.num_knots);
   v.array("t_s", m.t_s, 256); v.array("y_m", m.y_m, 256); v.array("v_m_s", m.v_m_s, 256);
   v.array("a_m_s2", m.a_m_s2, 256); v.array("j_m_s3", m.j_m_s3, 256);
+  v.object("auth", m.auth);
 }
 template <typename V> void visit(amsmc::request_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("action", m.action);
+  v.object("auth", m.auth);
 }
 template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("sensor_seq", m.sensor_seq);
@@ -67,21 +75,26 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("requests_received", m.requests_received); v("dropped_requests", m.dropped_requests);
   v("time_gaps", m.time_gaps); v("config_sha256", m.config_sha256);
   v("config_changes", m.config_changes); v("refused_config_changes", m.refused_config_changes);
+  v("auth_unsigned", m.auth_unsigned); v("auth_bad_mac", m.auth_bad_mac); v("auth_replays", m.auth_replays);
+  v.object("auth", m.auth);
 }
 
 template <typename V> void visit(amsmc::config_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("source", m.source); v("text", m.text);
   v("sha256", m.sha256); v("changes", m.changes); v("change", m.change);
+  v.object("auth", m.auth);
 }
 
 template <typename V> void visit(amsmc::config_set_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("assignments", m.assignments);
+  v.object("auth", m.auth);
 }
 
 template <typename V> void visit(amsmc::config_answer_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("accepted", m.accepted);
   v("reason", m.reason); v("sha256", m.sha256); v("accepted_changes", m.accepted_changes);
   v("refused_changes", m.refused_changes);
+  v.object("auth", m.auth);
 }
 
 template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {
@@ -92,6 +105,8 @@ template <typename V> void visit(amsmc::hwio_status_t& m, V& v) {
   v("latched_source_id", m.latched_source_id); v("foreign_fault", m.foreign_fault);
   v("foreign_commands", m.foreign_commands); v("foreign_source_id", m.foreign_source_id); v("last_error", m.last_error);
   v("undecodable_commands", m.undecodable_commands); v("invalid_commands", m.invalid_commands);
+  v("auth_unsigned", m.auth_unsigned); v("auth_bad_mac", m.auth_bad_mac); v("auth_replays", m.auth_replays);
+  v.object("auth", m.auth);
 }
 
 class Filler {
@@ -114,6 +129,10 @@ class Filler {
   void array(const char*, double* x, int n) {
     for (int i = 0; i < n; ++i) x[i] = value();
   }
+  void array(const char* name, int8_t* x, int n) {
+    for (int i = 0; i < n; ++i) (*this)(name, x[i]);
+  }
+  template <typename T> void object(const char*, T& x) { visit(x, *this); }
 
  private:
   double value() {
@@ -149,6 +168,18 @@ class JsonPrinter {
     out_ << '[';
     for (int i = 0; i < n; ++i) { if (i) out_ << ", "; number(x[i]); }
     out_ << ']';
+  }
+  void array(const char* name, int8_t* x, int n) {
+    key(name);
+    out_ << '[';
+    for (int i = 0; i < n; ++i) out_ << (i ? ", " : "") << static_cast<int>(x[i]);
+    out_ << ']';
+  }
+  template <typename T> void object(const char* name, T& x) {
+    key(name);
+    JsonPrinter inner;
+    visit(x, inner);
+    out_ << inner.str();
   }
   std::string str() const { return "{" + out_.str() + "}"; }
 

@@ -28,7 +28,8 @@ class LcmBridgeTest : public ::testing::Test {
                 {[this](const SensorSample& s) { got_.samples.push_back(s); },
                  [this](const Request& r) { got_.requests.push_back(r); },
                  [this](const TrajectoryRequest& t) { got_.trajectories.push_back(t); },
-                 [this](const std::string& c) { got_.failures.push_back(c); }}) {}
+                 [this](const std::string& c) { got_.failures.push_back(c); }},
+                auth_) {}
 
   void drain() {
     while (lcm_.handleTimeout(0) > 0) {
@@ -38,6 +39,7 @@ class LcmBridgeTest : public ::testing::Test {
   lcm::LCM lcm_;
   Channels channels_;
   Received got_;
+  MessageAuth auth_;  // unsigned: every message passes, as without a key
   ControllerInputs inputs_;
 };
 

@@ -43,7 +43,7 @@ import numpy as np
 from numba import njit
 
 from pybench.hil.lcm_link import Channels, build_dir, import_lcmtypes
-from pybench.hil.logs import KIND_SUFFIXES, LogContents, channel_kind, message_dtype, message_row
+from pybench.hil.logs import KIND_SUFFIXES, LogContents, channel_kind, message_dtype, message_from_row, message_row
 from pybench.hil.plant_node import PlantRun, request_message, trajectory_message
 from pybench.scenario import Scenario
 from pybench.hil.schedule import EventSchedule, RunError
@@ -314,16 +314,8 @@ def write_event_log(contents: LogContents, path: str | Path) -> Path:
     for channel, rows in contents.channels.items():
         kind = channel_kind(channel)
         cls = getattr(types, KIND_SUFFIXES[kind][1])
-        names = tuple(cls.__slots__)
         for i, row in enumerate(rows):
-            msg = cls()
-            for name in names:
-                value = row[name]
-                if isinstance(value, np.ndarray):
-                    value = value.tolist()
-                elif isinstance(value, np.generic):
-                    value = value.item()
-                setattr(msg, name, value)
+            msg = message_from_row(cls, row)
             entries.append((int(row["log_utime"]), rank[kind], i, channel, msg.encode()))
     entries.sort(key=lambda e: e[:3])
     path = Path(path)

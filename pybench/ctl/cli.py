@@ -15,15 +15,33 @@ DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "reference_con
 __all__ = ["add_ctl_arguments"]
 
 
+def _signer(args: argparse.Namespace):
+    """The signer of ``--key-file`` (none: unsigned, on this host only); CtlError or KeyFileError."""
+    from pybench.ctl.client import CtlError
+    from pybench.hil.auth import KEYGEN_HINT, Signer, leaves_host
+
+    if leaves_host(args.lcm_url) and not args.key_file:
+        raise CtlError(f"{args.lcm_url} leaves this host (ttl > 0): what ctl sends must be signed there "
+                       f"(--key-file); {KEYGEN_HINT}")
+    return Signer.from_file(args.key_file)
+
+
+def _key_file_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--key-file", help="the shared key (pybench keygen): sign what is sent, as a controller with a "
+                                      "key requires; required on a URL that leaves this host")
+
+
 def _cmd_set(args: argparse.Namespace) -> int:
     from pybench.ctl.client import ControllerClient, CtlError, assignments_text
+    from pybench.hil.auth import KeyFileError
 
     try:
         text = assignments_text(args.assignments)
-    except CtlError as error:
+        signer = _signer(args)
+    except (CtlError, KeyFileError) as error:
         print(f"pybench ctl set: {error}", file=sys.stderr)
         return 2
-    with ControllerClient(args.lcm_url, args.channel_prefix) as client:
+    with ControllerClient(args.lcm_url, args.channel_prefix, signer=signer) as client:
         try:
             answer = client.wait_answer(client.send_set(text), args.timeout)
         except CtlError as error:
@@ -61,11 +79,16 @@ def _operator_run(args: argparse.Namespace, body, printer=None) -> int:
     t_command = time.monotonic()
     config = Path(args.controller_config)
     try:
+        signer = _signer(args)
+    except (CtlError, ValueError) as error:  # KeyFileError is a ValueError
+        print(f"pybench ctl {args.ctl_command}: {error}", file=sys.stderr)
+        return EXIT_NOT_SENT
+    try:
         limits = TrajectoryLimits.from_controller_config(config)
     except (OSError, ValueError) as error:
         print(f"pybench ctl {args.ctl_command}: the controller's limits: {error}", file=sys.stderr)
         return EXIT_NOT_SENT
-    with ControllerClient(args.lcm_url, args.channel_prefix) as client:
+    with ControllerClient(args.lcm_url, args.channel_prefix, signer=signer) as client:
         operator = Operator(client, limits, f"limits of {config}", args.timeout)
         if not args.json:
             operator.on_event = lambda text: print(text, file=sys.stderr, flush=True)
@@ -130,6 +153,7 @@ def add_ctl_arguments(parser: argparse.ArgumentParser) -> None:
     def common(p: argparse.ArgumentParser, limits: bool = False) -> None:
         p.add_argument("--lcm-url", default=DEFAULT_URL, help=f"the controller's LCM URL (default {DEFAULT_URL})")
         p.add_argument("--channel-prefix", default="", help="its channel prefix (default none)")
+        _key_file_argument(p)
         p.add_argument("--timeout", type=float, default=2.0,
                        help="seconds to wait for the controller's status to answer (default 2)")
         p.add_argument("--json", action="store_true", help="print the outcome as one JSON object (a line per "
@@ -211,4 +235,5 @@ def add_ctl_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--lcm-url", default=DEFAULT_URL, help=f"the controller's LCM URL (default {DEFAULT_URL})")
     p.add_argument("--channel-prefix", default="", help="its channel prefix (default none)")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the answer (default 2)")
+    _key_file_argument(p)
     p.set_defaults(func=_cmd_set)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import lcm
 
+from pybench.hil.auth import Signer
 from pybench.hil.lcm_link import Channels, encode_request, encode_trajectory, import_lcmtypes
 
 __all__ = ["Answer", "ControllerClient", "CtlError", "assignments_text"]
@@ -83,12 +84,15 @@ class ControllerClient:
 
     ``lc`` shares an existing ``lcm.LCM`` (a lockstep test's, whose other
     subscriptions keep being dispatched while this waits); by default the
-    client opens its own on ``url``.
+    client opens its own on ``url``. ``signer`` signs each change (a controller
+    with a key drops an unsigned one); unsigned by default.
     """
 
-    def __init__(self, url: str | None = None, prefix: str = "", lc: lcm.LCM | None = None) -> None:
+    def __init__(self, url: str | None = None, prefix: str = "", lc: lcm.LCM | None = None,
+                 signer: Signer | None = None) -> None:
         if (url is None) == (lc is None):
             raise ValueError("give either url or lc")
+        self.signer = signer if signer is not None else Signer(None)
         self.types = import_lcmtypes()
         self.lc = lc if lc is not None else lcm.LCM(url)
         self.channels = Channels(prefix)
@@ -149,13 +153,15 @@ class ControllerClient:
     def send_request(self, action: int) -> int:
         """Publish a request_t (``types.request_t.ENABLE`` and so on); returns its seq."""
         self._seq += 1
-        self.lc.publish(self.channels.request, encode_request(self.types, self._seq, action))
+        self.lc.publish(self.channels.request,
+                        self.signer.sign(self.channels.request, encode_request(self.types, self._seq, action)))
         return self._seq
 
     def send_trajectory(self, knots, start_utime_us: int = 0) -> int:
         """Publish knots ``[(t, y, v, a, j), ...]`` (at most 256) as a trajectory_t; returns its seq."""
         self._seq += 1
-        self.lc.publish(self.channels.trajectory, encode_trajectory(self.types, self._seq, knots, start_utime_us))
+        self.lc.publish(self.channels.trajectory, self.signer.sign(
+            self.channels.trajectory, encode_trajectory(self.types, self._seq, knots, start_utime_us)))
         return self._seq
 
     def _on_answer(self, _channel: str, data: bytes) -> None:
@@ -181,7 +187,7 @@ class ControllerClient:
         msg = self.types.config_set_t()
         self._seq += 1
         msg.utime, msg.seq, msg.assignments = int(time.time() * 1e6), self._seq, assignments
-        self.lc.publish(self.channels.config_set, msg.encode())
+        self.lc.publish(self.channels.config_set, self.signer.sign(self.channels.config_set, msg.encode()))
         return msg.seq
 
     def wait_answer(self, seq: int, timeout_s: float = 2.0) -> Answer:

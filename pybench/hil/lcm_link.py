@@ -16,6 +16,8 @@ from pathlib import Path
 
 import lcm
 
+from pybench.hil.auth import Signer
+
 __all__ = ["Channels", "LockstepLink", "build_dir", "encode_request", "encode_trajectory", "free_udpm_url",
            "import_lcmtypes"]
 
@@ -132,12 +134,16 @@ class LockstepLink:
         Channel names.
     timeout_s : float
         How long to wait for an answer before :class:`TimeoutError` (wall seconds).
+    signer : Signer, optional
+        Signs every message this link publishes (:mod:`pybench.hil.auth`); unsigned by default.
     """
 
-    def __init__(self, url: str, channels: Channels = Channels(), timeout_s: float = 2.0) -> None:
+    def __init__(self, url: str, channels: Channels = Channels(), timeout_s: float = 2.0,
+                 signer: Signer | None = None) -> None:
         self.types = import_lcmtypes()
         self.lc = lcm.LCM(url)
         self.channels = channels
+        self.signer = signer if signer is not None else Signer(None)
         self.timeout_s = timeout_s
         self.commands: dict[int, object] = {}
         self.statuses: list[object] = []
@@ -158,6 +164,16 @@ class LockstepLink:
     def _on_status(self, _channel: str, data: bytes) -> None:
         self.statuses.append(self.types.status_t.decode(data))
 
+    def publish(self, channel: str, msg) -> bytes:
+        """Publish an lcmtype, signed by this link's signer; returns the bytes sent."""
+        return self.publish_encoded(channel, msg.encode())
+
+    def publish_encoded(self, channel: str, data: bytes) -> bytes:
+        """Publish an encoded lcmtype, signed by this link's signer; returns the bytes sent."""
+        data = self.signer.sign(channel, data)
+        self.lc.publish(channel, data)
+        return data
+
     def close(self) -> None:
         for sub in self._subs:
             self.lc.unsubscribe(sub)
@@ -176,7 +192,7 @@ class LockstepLink:
         msg.utime, msg.seq = int(utime_us), int(seq)
         msg.position_m, msg.velocity_m_s = float(position_m), float(velocity_m_s)
         msg.pressure_p_pa, msg.pressure_n_pa = float(pressure_p_pa), float(pressure_n_pa)
-        self.lc.publish(self.channels.sensor, msg.encode())
+        self.publish(self.channels.sensor, msg)
         return self.wait_for_command(seq)
 
     def wait_for_command(self, seq: int):
@@ -218,11 +234,11 @@ class LockstepLink:
     def request(self, action: int) -> None:
         """Publish a request_t (``types.request_t.ENABLE`` and so on)."""
         self._request_seq += 1
-        self.lc.publish(self.channels.request, encode_request(self.types, self._request_seq, action))
+        self.publish_encoded(self.channels.request, encode_request(self.types, self._request_seq, action))
 
     def send_trajectory(self, knots, start_utime_us: int = 0, num_knots: int | None = None) -> int:
         """Publish knots ``[(t, y, v, a, j), ...]`` as a trajectory_t; returns its seq."""
         self._trajectory_seq += 1
-        self.lc.publish(self.channels.trajectory,
-                        encode_trajectory(self.types, self._trajectory_seq, knots, start_utime_us, num_knots))
+        self.publish_encoded(self.channels.trajectory,
+                             encode_trajectory(self.types, self._trajectory_seq, knots, start_utime_us, num_knots))
         return self._trajectory_seq

@@ -66,7 +66,7 @@ class LockstepPlant:
         msg.utime, msg.seq = self.utime(self.seq), self.seq
         for name, value in self.values().items():
             setattr(msg, name, value)
-        self.link.lc.publish(self.link.channels.sensor, msg.encode())
+        self.link.publish(self.link.channels.sensor, msg)
 
     def tick_step(self, timeout_s: float = 5.0) -> None:
         """Internal clock: send the next sample, wait for the first status that stepped on it,

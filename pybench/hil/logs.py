@@ -39,6 +39,7 @@ __all__ = [
     "channel_kind",
     "check_complete",
     "message_dtype",
+    "message_from_row",
     "message_row",
     "read_log",
     "seq_ranges",
@@ -77,20 +78,54 @@ def message_dtype(kind: str) -> np.dtype:
 
     One field per message field, in message order (``int64_t`` -> ``i8``,
     ``double`` -> ``f8``, ``string`` -> object, fixed-size arrays as
-    sub-arrays), then ``log_utime`` (``i8``, microseconds).
+    sub-arrays; a nested type's fields as ``<field>_<its field>``: the
+    signature ``auth`` as ``auth_sender``, ``auth_counter``, ``auth_mac``),
+    then ``log_utime`` (``i8``, microseconds).
     """
-    cls = _lcm_type(kind)
-    fields: list[tuple] = []
-    for name, typename, dims in zip(cls.__slots__, cls.__typenames__, cls.__dimensions__):
-        base = _NUMPY_TYPES.get(typename, "O")
-        if dims is None:
-            fields.append((name, base))
-        elif all(isinstance(d, int) for d in dims):
-            fields.append((name, base, tuple(dims)))
-        else:  # variable-length array: kept as a Python object
-            fields.append((name, "O"))
+    fields = _columns(_lcm_type(kind))
     fields.append(("log_utime", "i8"))
     return np.dtype(fields)
+
+
+def _nested_class(typename: str):
+    """The class of a nested amsmc type (``amsmc.auth_t``), or None for a primitive."""
+    if not typename.startswith("amsmc."):
+        return None
+    return getattr(import_lcmtypes(), typename.split(".", 1)[1])
+
+
+def _columns(cls, prefix: str = "") -> list[tuple]:
+    fields: list[tuple] = []
+    for name, typename, dims in zip(cls.__slots__, cls.__typenames__, cls.__dimensions__):
+        nested = _nested_class(typename)
+        if nested is not None and dims is None:
+            fields.extend(_columns(nested, f"{prefix}{name}_"))
+            continue
+        base = _NUMPY_TYPES.get(typename, "O")
+        if dims is None:
+            fields.append((prefix + name, base))
+        elif all(isinstance(d, int) for d in dims):
+            fields.append((prefix + name, base, tuple(dims)))
+        else:  # variable-length array: kept as a Python object
+            fields.append((prefix + name, "O"))
+    return fields
+
+
+def message_from_row(cls, row, prefix: str = ""):
+    """A message of type ``cls`` from a row of :func:`message_dtype` (the inverse of :func:`message_row`)."""
+    msg = cls()
+    for name, typename in zip(cls.__slots__, cls.__typenames__):
+        nested = _nested_class(typename)
+        if nested is not None:
+            setattr(msg, name, message_from_row(nested, row, f"{prefix}{name}_"))
+            continue
+        value = row[prefix + name]
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        elif isinstance(value, np.generic):
+            value = value.item()
+        setattr(msg, name, value)
+    return msg
 
 
 @dataclass(frozen=True)
@@ -154,12 +189,20 @@ class LogContents:
 
 def message_row(msg, names: tuple[str, ...], log_utime: int) -> tuple:
     """One decoded message as a row of :func:`message_dtype` (its fields ``names``, then ``log_utime``)."""
+    values = _row_values(msg, names)
+    values.append(log_utime)
+    return tuple(values)
+
+
+def _row_values(msg, names) -> list:
     values = []
     for name in names:
         v = getattr(msg, name)
-        values.append(list(v) if isinstance(v, (list, tuple)) else v)
-    values.append(log_utime)
-    return tuple(values)
+        if hasattr(v, "__slots__"):  # a nested type: its fields in turn
+            values.extend(_row_values(v, v.__slots__))
+        else:
+            values.append(list(v) if isinstance(v, (list, tuple)) else v)
+    return values
 
 
 def read_log(path: str | Path, channels: Iterable[str] | Channels | None = None) -> LogContents:

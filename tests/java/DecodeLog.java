@@ -5,10 +5,11 @@
 import java.io.IOException;
 import java.lang.reflect.Field;
 import java.lang.reflect.Modifier;
+import lcm.lcm.LCMEncodable;
 import lcm.logging.Log;
 
 public class DecodeLog {
-  private static String json(Object v) {
+  private static String json(Object v) throws IllegalAccessException {
     if (v == null) return "null";
     if (v instanceof String) {
       StringBuilder b = new StringBuilder("\"");
@@ -31,7 +32,24 @@ public class DecodeLog {
       for (int i = 0; i < a.length; i++) b.append(i > 0 ? ", " : "").append(json(a[i]));
       return b.append(']').toString();
     }
+    if (v instanceof byte[]) {
+      StringBuilder b = new StringBuilder("[");
+      byte[] a = (byte[]) v;
+      for (int i = 0; i < a.length; i++) b.append(i > 0 ? ", " : "").append(a[i]);
+      return b.append(']').toString();
+    }
+    if (v instanceof LCMEncodable) return "{" + fields(v) + "}";  // a nested type: auth_t
     return v.toString();
+  }
+
+  // Every public instance field of an lcmtype as "name": value pairs.
+  private static String fields(Object msg) throws IllegalAccessException {
+    StringBuilder b = new StringBuilder();
+    for (Field f : msg.getClass().getFields()) {
+      if (Modifier.isStatic(f.getModifiers())) continue;
+      b.append(b.length() > 0 ? ", " : "").append('"').append(f.getName()).append("\": ").append(json(f.get(msg)));
+    }
+    return b.toString();
   }
 
   public static void main(String[] args) throws Exception {
@@ -52,10 +70,7 @@ public class DecodeLog {
       if (type == null) continue;
       Object msg = Class.forName("amsmc." + type).getConstructor(byte[].class).newInstance((Object) ev.data);
       StringBuilder b = new StringBuilder("{\"channel\": " + json(ev.channel) + ", \"type\": \"" + type + "\"");
-      for (Field f : msg.getClass().getFields()) {
-        if (Modifier.isStatic(f.getModifiers())) continue;
-        b.append(", \"").append(f.getName()).append("\": ").append(json(f.get(msg)));
-      }
+      b.append(", ").append(fields(msg));
       System.out.println(b.append('}'));
     }
   }

@@ -94,6 +94,12 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.refused_config_changes = s.counters.refused_config_changes;
 }
 
+void to_lcm(const MessageAuth& auth, status_t& m) {
+  m.auth_unsigned = auth.unsigned_drops();
+  m.auth_bad_mac = auth.bad_mac_drops();
+  m.auth_replays = auth.replay_drops();
+}
+
 namespace {
 
 int64_t read_big_endian_int64(const uint8_t* p) {
@@ -155,8 +161,14 @@ int64_t wall_clock_us() {
 }  // namespace
 
 ConfigService::ConfigService(lcm::LCM& lcm, const Channels& channels, ControlLoop& loop, const ProcessConfig& config,
-                             int64_t instance_id)
-    : lcm_(lcm), channels_(channels), loop_(loop), live_(config), instance_id_(instance_id) {
+                             int64_t instance_id, MessageAuth& auth)
+    : lcm_(lcm),
+      channels_(channels),
+      loop_(loop),
+      live_(config),
+      instance_id_(instance_id),
+      auth_(auth),
+      publisher_(lcm, auth, 65536) {
   loop_.set_config_hash(live_.sha256());
   subscription_ = lcm_.subscribe(channels_.config_set, &ConfigService::on_set, this);
 }
@@ -175,7 +187,7 @@ void ConfigService::publish() {
   m.sha256 = live_.sha256();
   m.changes = live_.accepted();
   m.change = live_.last_change();
-  lcm_.publish(channels_.config, &m);
+  publisher_.publish(channels_.config, m);
 }
 
 void ConfigService::answer(int64_t seq, bool accepted, const std::string& reason) {
@@ -188,10 +200,11 @@ void ConfigService::answer(int64_t seq, bool accepted, const std::string& reason
   m.sha256 = live_.sha256();
   m.accepted_changes = live_.accepted();
   m.refused_changes = live_.refused();
-  lcm_.publish(channels_.config_answer, &m);
+  publisher_.publish(channels_.config_answer, m);
 }
 
-void ConfigService::on_set(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+void ConfigService::on_set(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+  if (auth_.check(channel, 0, rbuf->data, rbuf->data_size) != MessageAuth::Verdict::kValid) return;  // counted there
   if (set_msg_.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
     live_.count_refused();  // no seq to answer: counted
     loop_.count_refused_change();
@@ -215,9 +228,12 @@ void ConfigService::on_set(const lcm::ReceiveBuffer* rbuf, const std::string&) {
   publish();
 }
 
-ControllerInputs::ControllerInputs(lcm::LCM& lcm, const Channels& channels, Handlers handlers)
+ControllerInputs::ControllerInputs(lcm::LCM& lcm, const Channels& channels, Handlers handlers, MessageAuth& auth,
+                                   bool unsigned_estop)
     : lcm_(lcm),
       handlers_(std::move(handlers)),
+      auth_(auth),
+      unsigned_estop_(unsigned_estop),
       trajectory_msg_(std::make_unique<trajectory_t>()),
       trajectory_(std::make_unique<TrajectoryRequest>()) {
   subscriptions_[0] = lcm_.subscribe(channels.sensor, &ControllerInputs::on_sensor, this);
@@ -238,7 +254,14 @@ ControllerInputs::~ControllerInputs() {
   }
 }
 
+// Channel slots of the controller's verified inputs (ConfigService's config_set_t is slot 0
+// of the same MessageAuth: a sender's counters are tracked per slot).
+namespace {
+constexpr int kSensorSlot = 1, kRequestSlot = 2, kTrajectorySlot = 3;
+}  // namespace
+
 void ControllerInputs::on_sensor(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+  if (auth_.check(channel, kSensorSlot, rbuf->data, rbuf->data_size) != MessageAuth::Verdict::kValid) return;
   // sensor_t is fixed-size: decoding into the member allocates nothing.
   if (sensor_msg_.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
     handlers_.decode_failure(channel);
@@ -248,14 +271,25 @@ void ControllerInputs::on_sensor(const lcm::ReceiveBuffer* rbuf, const std::stri
 }
 
 void ControllerInputs::on_request(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+  const MessageAuth::Verdict verdict = auth_.verify(channel, kRequestSlot, static_cast<const uint8_t*>(rbuf->data),
+                                                    rbuf->data_size, MessageAuth::wall_clock_us());
+  if (verdict != MessageAuth::Verdict::kValid && !(verdict == MessageAuth::Verdict::kUnsigned && unsigned_estop_)) {
+    auth_.count(verdict);
+    return;
+  }
   if (request_msg_.decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
     handlers_.decode_failure(channel);
+    return;
+  }
+  if (verdict != MessageAuth::Verdict::kValid && request_msg_.action != request_t::ESTOP) {
+    auth_.count(verdict);  // unsigned, and not the ESTOP the configuration lets through
     return;
   }
   handlers_.request(from_lcm(request_msg_));
 }
 
 void ControllerInputs::on_trajectory(const lcm::ReceiveBuffer* rbuf, const std::string& channel) {
+  if (auth_.check(channel, kTrajectorySlot, rbuf->data, rbuf->data_size) != MessageAuth::Verdict::kValid) return;
   if (trajectory_msg_->decode(rbuf->data, 0, static_cast<int>(rbuf->data_size)) < 0) {
     handlers_.decode_failure(channel);
     return;

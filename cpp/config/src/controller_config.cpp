@@ -1,4 +1,5 @@
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/lcm_key.hpp"
 #include "amsmc/config/process_config.hpp"
 
 #include <algorithm>
@@ -110,6 +111,12 @@ void finish_process_config(ProcessConfig& p, const std::string& source, Origin l
   for (const std::string& law : law_names()) check(p, source, lines, [&] { (void)make_law(c, law); });
   for (const std::string& problem : {loop_settings_problem(p.loop), startup_listen_problem(p.lcm.startup_listen_s)}) {
     if (!problem.empty()) throw ConfigError(where(p, source, lines, problem) + problem);
+  }
+  // The [lcm] keys are not live: the key is checked once, before any socket opens.
+  if (lines != Origin::kLive) {
+    if (const std::string problem = lcm_key_problem(p.lcm); !problem.empty()) {
+      throw ConfigError(where(p, source, lines, problem) + problem);
+    }
   }
 }
 

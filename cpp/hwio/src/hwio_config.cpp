@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "amsmc/config/lcm_key.hpp"
 #include "amsmc/config/process_keys.hpp"
 #include "amsmc/config/toml_reader.hpp"
 
@@ -122,6 +123,10 @@ void finish_hwio_config(HwioConfig& c, const std::string& source) {
   if (!(c.safe_voltage_v >= lo && c.safe_voltage_v <= hi)) {
     throw ConfigError(at("watchdog.safe_voltage_v") + "watchdog.safe_voltage_v must be within the valve's range [" +
                       format_value(lo) + ", " + format_value(hi) + "] V, got " + format_value(c.safe_voltage_v));
+  }
+  // Before any socket opens: off the host, no start without a key.
+  if (const std::string problem = lcm_key_problem(c.lcm); !problem.empty()) {
+    throw ConfigError(at(c.lcm.key_file.empty() ? "lcm.url" : "lcm.key_file") + problem);
   }
 }
 

@@ -10,6 +10,7 @@
 
 #include <lcm/lcm-cpp.hpp>
 
+#include "amsmc/bridge/message_auth.hpp"
 #include "amsmc/command_t.hpp"
 #include "amsmc/config/live_config.hpp"
 #include "amsmc/config_answer_t.hpp"
@@ -41,6 +42,8 @@ void to_lcm(const SensorSample& s, sensor_t& m);
 void to_lcm(const Command& c, command_t& m);
 /// Assigns the law, reason and hash strings: give `m` reserved capacity to avoid allocating.
 void to_lcm(const StatusReport& s, status_t& m);
+/// The messages `auth` dropped, by kind, into the status.
+void to_lcm(const MessageAuth& auth, status_t& m);
 
 /// The sender's instance id of an encoded message of the type whose fingerprint is
 /// `fingerprint` (command_t::getHash(), status_t::getHash()), read in place: their
@@ -80,8 +83,10 @@ class ForeignSourceWatch {
 /// (ControlLoop::offer_change). Nothing here runs in a control step.
 class ConfigService {
  public:
+  /// A config_set_t is verified by `auth` (and dropped, counted there, unless valid);
+  /// config_t and config_answer_t go out signed by it.
   ConfigService(lcm::LCM& lcm, const Channels& channels, ControlLoop& loop, const ProcessConfig& config,
-                int64_t instance_id);
+                int64_t instance_id, MessageAuth& auth);
   ~ConfigService();
   ConfigService(const ConfigService&) = delete;
   ConfigService& operator=(const ConfigService&) = delete;
@@ -99,6 +104,8 @@ class ConfigService {
   ControlLoop& loop_;
   LiveConfig live_;
   int64_t instance_id_;
+  MessageAuth& auth_;
+  SignedPublisher publisher_;
   int64_t published_ = 0;
   config_set_t set_msg_;
   lcm::Subscription* subscription_ = nullptr;
@@ -108,6 +115,9 @@ class ConfigService {
 /// LCM queues at most kRequestQueueCapacity request_t for the handler (LCM's
 /// default is 30), so that a flood of requests does not crowd out a stop, and
 /// kTrajectoryQueueCapacity trajectory_t; sensor_t only the newest 4.
+/// Every message is verified by `auth` before it is decoded: one that is not valid
+/// (unsigned, a wrong tag, a replay) is dropped and counted there, and reaches no
+/// handler; with `unsigned_estop`, an unsigned ESTOP request is the one exception.
 class ControllerInputs {
  public:
   static constexpr int kRequestQueueCapacity = 65536;
@@ -119,7 +129,8 @@ class ControllerInputs {
     std::function<void(const std::string& channel)> decode_failure;
   };
 
-  ControllerInputs(lcm::LCM& lcm, const Channels& channels, Handlers handlers);
+  ControllerInputs(lcm::LCM& lcm, const Channels& channels, Handlers handlers, MessageAuth& auth,
+                   bool unsigned_estop = false);
   ~ControllerInputs();
   ControllerInputs(const ControllerInputs&) = delete;
   ControllerInputs& operator=(const ControllerInputs&) = delete;
@@ -131,6 +142,8 @@ class ControllerInputs {
 
   lcm::LCM& lcm_;
   Handlers handlers_;
+  MessageAuth& auth_;
+  bool unsigned_estop_;
   sensor_t sensor_msg_;
   request_t request_msg_;
   std::unique_ptr<trajectory_t> trajectory_msg_;     // 10 kB: not on the stack

@@ -42,6 +42,11 @@ struct LcmSettings {
   /// The controller listens this long before it reports ready, and refuses to
   /// start if another controller publishes on its channels (0 = do not listen).
   double startup_listen_s = 0.2;
+  /// The shared key that signs and verifies every message (a file of mode 0600 written by
+  /// `python -m pybench keygen`); "" = unsigned, allowed only on a URL that stays on this host.
+  std::string key_file;
+  /// With a key: an unsigned ESTOP request is honoured too (every other unsigned message is dropped).
+  bool unsigned_estop = false;
 };
 
 struct RealtimeSettings {

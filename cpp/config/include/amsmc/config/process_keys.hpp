@@ -10,19 +10,31 @@
 
 namespace amsmc {
 
+/// `controller`: also the keys only the controller has (it listens for another controller
+/// before it starts, and takes requests).
 template <class Root>
-void append_process_keys(std::vector<Key<Root>>& k, bool with_startup_listen) {
+void append_process_keys(std::vector<Key<Root>>& k, bool controller) {
   k.push_back(string_key<Root>("lcm.url", "the LCM provider URL (udpm with ttl=0 keeps the traffic on this host)",
                                [](Root& c) { return &lcm_of(c).url; })
                   .text_check(check_lcm_url));
   k.push_back(string_key<Root>("lcm.channel_prefix", "prepended to AMSMC_SENSOR, AMSMC_COMMAND, ...",
                                [](Root& c) { return &lcm_of(c).channel_prefix; })
                   .text_check(check_channel_prefix));
-  if (with_startup_listen) {
+  if (controller) {
     k.push_back(number_key<Root>(
         "lcm.startup_listen_s", "s", closed(0.0, 60.0),
         "before ready, listen this long for another controller on these channels (exit 5); 0 = off",
         [](Root& c, int) { return &lcm_of(c).startup_listen_s; }));
+  }
+  k.push_back(string_key<Root>("lcm.key_file",
+                               "the shared key file (mode 0600, `python -m pybench keygen PATH`): every message is "
+                               "signed and verified; \"\" = unsigned, refused on a URL that leaves this host",
+                               [](Root& c) { return &lcm_of(c).key_file; }));
+  if (controller) {
+    k.push_back(boolean_key<Root>("lcm.unsigned_estop",
+                                  "with a key: honour an unsigned ESTOP request too (anyone on the network can then "
+                                  "stop the rig, no one can move it)",
+                                  [](Root& c) { return &lcm_of(c).unsigned_estop; }));
   }
   k.push_back(integer_key<Root>("realtime.priority", "", closed(0, 99),
                                 "SCHED_FIFO priority of the loop's thread, 0 = leave the scheduler alone",

@@ -1,0 +1,142 @@
+"""Signed LCM messages, the bench's side (the controller's and the driver's is
+cpp/bridge/src/message_auth.cpp; the format is in lcmtypes/auth_t.lcm).
+
+Every amsmc lcmtype ends with an ``auth_t``: sender (int64), counter (int64) and
+a 16-byte tag, so an encoding's last 32 bytes are its signature and::
+
+    tag = HMAC-SHA-256(key, channel || b"\\0" || encoding[:-16])[:16]
+
+The counter is the sender's wall clock in microseconds, made strictly
+increasing. The key is 32 random bytes, stored as 64 hex digits in a file of
+mode 0600 (``python -m pybench keygen PATH``). HMAC and SHA-256 are Python's
+``hmac`` and ``hashlib`` (OpenSSL's).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import os
+import secrets
+import stat
+import struct
+import threading
+import time
+from pathlib import Path
+
+__all__ = ["KeyFileError", "Signer", "keygen", "leaves_host", "read_key", "tag", "TAG_BYTES", "TRAILER_BYTES"]
+
+TAG_BYTES = 16
+TRAILER_BYTES = 32
+KEY_BYTES = 32
+KEYGEN_HINT = ("make a key with `python -m pybench keygen /etc/amsmc/lcm.key` (32 random bytes, mode 0600), "
+               "copy it to every host of the rig, and give it to every process (lcm.key_file, --key-file)")
+
+
+class KeyFileError(ValueError):
+    """A key file that cannot be used; the message names the file and why."""
+
+
+def keygen(path: str | Path) -> Path:
+    """Write a fresh key to ``path`` (mode 0600); refuses to overwrite a file."""
+    path = Path(path)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_bytes(KEY_BYTES).hex() + "\n")
+    os.chmod(path, 0o600)  # whatever the umask
+    return path
+
+
+def read_key(path: str | Path) -> bytes:
+    """The key in ``path``, refused (:class:`KeyFileError`) as the C++ processes refuse it."""
+    path = Path(path)
+    try:
+        st = path.stat()
+    except OSError as error:
+        raise KeyFileError(f"key file {str(path)!r} cannot be read ({error.strerror}): {KEYGEN_HINT}") from None
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o077:
+        raise KeyFileError(f"key file {str(path)!r} has mode {mode:04o}: group and others may read or write it; "
+                        f"a key must be mode 0600 (chmod 600 {path})")
+    text = path.read_text().strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != KEY_BYTES or len(text) != 2 * KEY_BYTES:
+        raise KeyFileError(f"key file {str(path)!r} must hold 64 hex digits (a 32-byte key): {KEYGEN_HINT}")
+    return key
+
+
+def leaves_host(url: str) -> bool:
+    """True when traffic on ``url`` can leave this host: udpm with ttl > 0."""
+    if not url.startswith("udpm://") or "?" not in url:
+        return False
+    for option in url.split("?", 1)[1].split("&"):
+        name, _, value = option.partition("=")
+        if name == "ttl" and value.isdigit():
+            return int(value) > 0
+    return False
+
+
+def tag(key: bytes, channel: str, data: bytes) -> bytes:
+    """The 16-byte tag of ``data`` (an encoding without its last 16 bytes) on ``channel``."""
+    return hmac.new(key, channel.encode() + b"\0" + data, hashlib.sha256).digest()[:TAG_BYTES]
+
+
+class Signer:
+    """Signs (and verifies) encodings as one sender; without a key, writes the zero trailer.
+
+    Parameters
+    ----------
+    key : bytes or None
+        The shared key (:func:`read_key`); None: unsigned, as on a host without a key.
+    sender : int, optional
+        This sender's id (non-zero); a random 63-bit one by default.
+    """
+
+    def __init__(self, key: bytes | None, sender: int | None = None) -> None:
+        self.key = key
+        self.sender = sender if sender is not None else secrets.randbits(62) + 1
+        self._last = 0
+        self._lock = threading.Lock()
+        self._seen: dict[tuple[int, str], int] = {}
+
+    @classmethod
+    def from_file(cls, path: str | Path | None, sender: int | None = None) -> "Signer":
+        return cls(read_key(path) if path else None, sender)
+
+    @property
+    def enabled(self) -> bool:
+        return self.key is not None
+
+    def next_counter(self) -> int:
+        with self._lock:
+            now = time.time_ns() // 1000
+            self._last = now if now > self._last else self._last + 1
+            return self._last
+
+    def sign(self, channel: str, data: bytes, counter: int | None = None) -> bytes:
+        """``data`` (an encoded amsmc message) with its trailer written."""
+        if len(data) < 8 + TRAILER_BYTES:
+            raise ValueError(f"{len(data)} bytes on {channel}: not an amsmc message")
+        body = data[:-TRAILER_BYTES]
+        if self.key is None:
+            return body + bytes(TRAILER_BYTES)
+        head = body + struct.pack(">qq", self.sender, self.next_counter() if counter is None else counter)
+        return head + tag(self.key, channel, head)
+
+    def verify(self, channel: str, data: bytes) -> str:
+        """'valid', 'unsigned', 'bad_mac' or 'replay' (counters tracked per sender and channel)."""
+        if self.key is None:
+            return "valid"
+        trailer = data[-TRAILER_BYTES:]
+        if len(data) < 8 + TRAILER_BYTES or not any(trailer):
+            return "unsigned"
+        if not hmac.compare_digest(tag(self.key, channel, data[:-TAG_BYTES]), data[-TAG_BYTES:]):
+            return "bad_mac"
+        sender, counter = struct.unpack(">qq", trailer[:16])
+        if counter <= self._seen.get((sender, channel), 0):
+            return "replay"
+        self._seen[(sender, channel)] = counter
+        return "valid"
