@@ -88,6 +88,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pybench.hil.runner import run_scenario
     from pybench.scenario import ScenarioError, load_scenario
 
+    from pybench.hil.auth import KeyFileError, read_key
     from pybench.hil.schedule import RunError
 
     try:
@@ -99,11 +100,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                 "runs lockstep scenarios only (use --engine lcm)")
         if args.log and args.engine != "inproc":
             raise ScenarioError("--log is for --engine inproc: the lcm engine always writes run.lcmlog")
-    except ScenarioError as error:
+        if args.key_file and args.engine != "lcm":
+            raise ScenarioError("--key-file is for --engine lcm: the inproc engine sends nothing over a network")
+        if args.key_file:
+            read_key(args.key_file)
+    except (ScenarioError, KeyFileError) as error:
         print(f"pybench run: {error}", file=sys.stderr)
         return 2
     try:
-        result = run_scenario(scenario, args.out, progress=not args.no_progress, engine=args.engine, log=args.log)
+        result = run_scenario(scenario, args.out, progress=not args.no_progress, engine=args.engine, log=args.log,
+                              key_file=args.key_file)
     except RunError as error:
         print(f"pybench run: {error}", file=sys.stderr)
         return 3
@@ -251,6 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "ControlLoop in this process, no transport, the same commands bit for bit (lockstep only)")
     p.add_argument("--log", action="store_true",
                    help="inproc: also write run.lcmlog (lcm-logger format) of every message")
+    p.add_argument("--key-file", help="lcm: a signed run with this shared key (mode 0600, `pybench keygen`): the "
+                                      "controller gets it, the plant signs what it sends and applies only "
+                                      "commands signed with it")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("compare", help="every law on one scenario: our Table 1 beside the paper's (make demo)")

@@ -11,7 +11,9 @@ from __future__ import annotations
 import os
 import stat
 import subprocess
+import sys
 
+import numpy as np
 import pytest
 
 from pybench.cli import main as pybench_main
@@ -19,6 +21,7 @@ from pybench.hil.auth import KeyFileError, Signer, leaves_host, read_key, tag
 from pybench.hil.hwio_chain import HWIO_CONFIG, HwioProcess, VirtualRigProcess, free_tcp_port, hwio_binary
 from pybench.hil.lcm_link import Channels, LockstepLink, free_udpm_url
 from pybench.hil.lockstep_plant import LockstepPlant as Plant
+from pybench.hil.logs import read_log
 from pybench.hil.processes import ControllerProcess, controller_binary
 from pybench.rig.rig_config import load_rig_config
 
@@ -385,3 +388,55 @@ def test_a_signed_run_commands_bit_for_bit_what_the_unsigned_run_commands(contro
             runs[kind] = [struct.pack("<d", c.u_v) for c in plant.commands]
     assert len(runs["signed"]) == 320 and len(set(runs["signed"])) > 100, "the controller really commanded"
     assert runs["signed"] == runs["unsigned"]
+
+
+# --- pybench run ----------------------------------------------------------------------------------
+
+def test_a_signed_scenario_run_logs_only_signed_messages_and_commands_what_the_unsigned_run_does(repo_dir, key_file,
+                                                                                                 tmp_path):
+    """``pybench run --key-file``: the controller gets the key, the plant signs what it sends
+    and applies only commands signed with it. In the log, every sample, request, trajectory,
+    command and status verifies with the key (each sender's counter increasing); the commands
+    are the unsigned run's, bit for bit (lockstep is deterministic; signing touches only the
+    trailer)."""
+    import lcm
+    from numpy.lib.recfunctions import repack_fields
+
+    from pybench.hil.runner import run_scenario
+    from pybench.scenario import load_scenario
+
+    scenario = load_scenario(repo_dir / "scenarios" / "paper_like.toml", duration_s=1.2,
+                             trajectory={"kind": "points", "positions": [0.0, 0.01], "move_s": 0.5, "rest_s": 0.3,
+                                         "start_s": 0.2})
+    signed = run_scenario(scenario, tmp_path / "signed", progress=False, figures=False, verbose=False,
+                          key_file=key_file)
+    plain = run_scenario(scenario, tmp_path / "plain", progress=False, figures=False, verbose=False)
+    assert signed.metrics["signed"] and not plain.metrics["signed"]
+    assert signed.metrics["refused_commands"] == 0 and signed.metrics["faults"] == 0, signed.failures
+
+    verifier = Signer(read_key(key_file))
+    verdicts: dict[str, dict[str, int]] = {}
+    for event in lcm.EventLog(str(signed.out_dir / "run.lcmlog"), "r"):
+        kinds = verdicts.setdefault(event.channel, {})
+        verdict = verifier.verify(event.channel, event.data)
+        kinds[verdict] = kinds.get(verdict, 0) + 1
+    for channel in ("AMSMC_SENSOR", "AMSMC_COMMAND", "AMSMC_STATUS", "AMSMC_REQUEST", "AMSMC_TRAJECTORY"):
+        assert set(verdicts[channel]) == {"valid"}, (channel, verdicts[channel])
+    assert verdicts["AMSMC_SENSOR"]["valid"] == 1200
+
+    def commands(result):
+        c = read_log(result.out_dir / "run.lcmlog").of_kind("command")
+        c = c[np.argsort(c["seq"], kind="stable")]
+        return repack_fields(c[["utime", "seq", "sensor_seq", "sensor_utime", "u_v", "state"]])
+
+    a, b = commands(signed), commands(plain)
+    assert a.size > 1000 and a.tobytes() == b.tobytes()
+
+
+def test_pybench_run_refuses_a_key_file_others_can_read_before_anything_starts(repo_dir, key_file, tmp_path):
+    os.chmod(key_file, 0o644)
+    out = subprocess.run([sys.executable, "-m", "pybench", "run", "scenarios/paper_like.toml", "--out",
+                          str(tmp_path / "run"), "--key-file", str(key_file)], cwd=repo_dir, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2 and "mode 0644" in out.stderr, out.stderr
+    assert not (tmp_path / "run").exists(), "nothing started"

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pybench.hil.auth import Signer
 from pybench.hil.lcm_link import Channels, import_lcmtypes
 from pybench.scenario import Scenario, load_scenario
 from pybench.hil.schedule import T0_US, EventSchedule, RunError
@@ -63,6 +64,9 @@ class PlantRun:
         (never applied: the valve is held at 0 V from the first on).
     foreign_sources : tuple of int
         Their instance ids.
+    refused_commands : int
+        Signed runs: commands not validly signed with the run's key (unsigned,
+        a wrong tag, or a replay), never applied, as amsmc-hwio refuses them.
     """
 
     t_s: np.ndarray
@@ -76,11 +80,12 @@ class PlantRun:
     late_commands: int = 0
     foreign_commands: int = 0
     foreign_sources: tuple = ()
+    refused_commands: int = 0
 
     def save(self, path: Path) -> None:
         np.savez(path, t_s=self.t_s, y_m=self.y_m, v_m_s=self.v_m_s, p_p_pa=self.p_p_pa, p_n_pa=self.p_n_pa,
                  u_v=self.u_v, sent=self.sent, wall_s=self.wall_s, late_commands=self.late_commands,
-                 foreign_commands=self.foreign_commands,
+                 foreign_commands=self.foreign_commands, refused_commands=self.refused_commands,
                  foreign_sources=np.asarray(self.foreign_sources, dtype=np.int64))
 
 
@@ -103,7 +108,8 @@ def trajectory_message(types, schedule: EventSchedule, scenario: Scenario, k: in
 
 
 def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), progress=None,
-              answer_timeout_s: float = 5.0, pace_realtime_factor: float | None = None) -> PlantRun:
+              answer_timeout_s: float = 5.0, pace_realtime_factor: float | None = None,
+              signer: Signer | None = None) -> PlantRun:
     """Run the scenario's plant side against a controller listening on ``url``.
 
     Parameters
@@ -115,6 +121,10 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     pace_realtime_factor : float or None
         Lockstep: run no faster than this many times real time (None: as fast
         as the controller answers). The commands do not depend on it.
+    signer : pybench.hil.auth.Signer, optional
+        With a key: every sample, request and trajectory is signed, and a
+        command is applied only when validly signed (the others are counted in
+        ``refused_commands``), as amsmc-hwio does. None: unsigned.
 
     Raises
     ------
@@ -130,16 +140,25 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     n = scenario.samples
     schedule = EventSchedule(scenario)
     sim = RigSimulator(rig, seed=scenario.seed)
+    # The first step of a fresh process compiles the plant (numba, seconds): done on a twin
+    # before the first sample goes out, so that no run waits on it between two samples (a
+    # silence beyond the controller's watchdog would make its next sample a new stream).
+    RigSimulator(rig, seed=scenario.seed).advance(0.0, period)
     lc = lcm.LCM(url)
 
     answer = {"seq": -1, "u": 0.0}
     command_t = types.command_t
+    signer = signer if signer is not None else Signer(None)
+    refused = {"commands": 0}
     # One controller per valve, as amsmc-hwio: latch to the first source; a command
     # from any other is never applied, it is counted, and the valve is held at
     # 0 V for the rest of the run (a run has no watchdog to unlatch on).
     sources = {"latched": None, "foreign": 0, "ids": set()}
 
-    def on_command(_channel: str, data: bytes) -> None:
+    def on_command(channel: str, data: bytes) -> None:
+        if signer.enabled and signer.verify(channel, data) != "valid":
+            refused["commands"] += 1
+            return
         msg = command_t.decode(data)
         if sources["latched"] is None:
             sources["latched"] = msg.instance_id
@@ -167,7 +186,8 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
             for event in schedule.events_at(k):
                 msg = (trajectory_message(types, schedule, scenario, k) if event.kind == "trajectory"
                        else request_message(types, schedule, event, k))
-                lc.publish(channels.trajectory if event.kind == "trajectory" else channels.request, msg.encode())
+                channel = channels.trajectory if event.kind == "trajectory" else channels.request
+                lc.publish(channel, signer.sign(channel, msg.encode()))
             rows[k] = (k * period, state.y_m, state.v_m_per_s, state.p_p_pa, state.p_n_pa, 0.0)
             if schedule.dropped[k]:
                 sent[k] = False
@@ -176,14 +196,17 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
                 sensor.position_m = math.nan if schedule.nan_position[k] else sample.position_m
                 sensor.velocity_m_s = sample.velocity_m_s
                 sensor.pressure_p_pa, sensor.pressure_n_pa = sample.pressure_p_pa, sample.pressure_n_pa
-                lc.publish(channels.sensor, sensor.encode())
+                lc.publish(channels.sensor, signer.sign(channels.sensor, sensor.encode()))
                 if lockstep:
                     deadline = time.monotonic() + answer_timeout_s
                     while answer["seq"] != k + 1:
                         remaining = deadline - time.monotonic()
                         if remaining <= 0:
+                            unsigned = (f" ({refused['commands']} commands refused as not signed with the run's "
+                                        "key: does the controller have it?)" if refused["commands"] else "")
                             raise TimeoutError(f"no command answered sensor seq {k + 1} (t = {k * period:.3f} s) "
-                                               f"within {answer_timeout_s} s: is the controller running on {url}?")
+                                               f"within {answer_timeout_s} s: is the controller running on {url}?"
+                                               + unsigned)
                         lc.handle_timeout(max(1, int(remaining * 1000)))
                     u = answer["u"]
             if sources["foreign"]:
@@ -214,7 +237,7 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     if progress is not None:
         progress(n, n)
     return PlantRun(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5], sent, wall, late,
-                    sources["foreign"], tuple(sorted(sources["ids"])))
+                    sources["foreign"], tuple(sorted(sources["ids"])), refused["commands"])
 
 
 def plant_main(args: argparse.Namespace) -> int:

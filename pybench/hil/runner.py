@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pybench.hil.auth import Signer
 from pybench.hil.lcm_link import Channels, build_dir, free_udpm_url, import_lcmtypes
 from pybench.hil.plant_node import run_plant
 from pybench.hil.processes import ControllerProcess, ManagedProcess
@@ -146,7 +147,8 @@ ENGINES = ("lcm", "inproc")
 
 
 def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True, figures: bool = True,
-                 verbose: bool = True, engine: str = "lcm", log: bool = False) -> RunResult:
+                 verbose: bool = True, engine: str = "lcm", log: bool = False,
+                 key_file: str | Path | None = None) -> RunResult:
     """Run ``scenario`` end to end into ``out_dir`` (created; its log and results replaced).
 
     Parameters
@@ -159,11 +161,17 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     log : bool
         inproc: also write ``run.lcmlog`` (lcm-logger format) of every message.
         The lcm engine always writes it.
+    key_file : path, optional
+        lcm: a signed run. The controller gets the key (``--key-file``), the
+        plant signs every sample, request and trajectory and applies only the
+        commands signed with it; the log holds the signed messages. The
+        commands are the unsigned run's, bit for bit.
 
     Raises
     ------
     ValueError
-        An unknown engine, or a real-time scenario for the inproc engine
+        An unknown engine, a real-time scenario or a key for the inproc engine
+        (nothing to sign in one process), or a key file that cannot be used
         (before anything starts).
     RunError
         The run raised: the message names the scenario, the engine and the sample.
@@ -177,6 +185,10 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     if engine == "inproc" and scenario.mode != "lockstep":
         raise ValueError(f"{scenario.name}: the inproc engine runs lockstep scenarios only, got mode = "
                          f"{scenario.mode!r} (a real-time run needs the processes: engine lcm)")
+    if engine == "inproc" and key_file is not None:
+        raise ValueError(f"{scenario.name}: a key file is for the lcm engine: the inproc engine sends nothing "
+                         "over a network")
+    signer = Signer.from_file(key_file)  # KeyFileError (a ValueError) names the file and why
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "run.lcmlog"
@@ -189,7 +201,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     start = time.perf_counter()
     if engine == "lcm":
         plant, contents, completeness, incomplete_attempts, summary, logger_realtime = _run_lcm(
-            scenario, controller_file, log_path, progress, schedule.unsent_sensor_seqs)
+            scenario, controller_file, log_path, progress, schedule.unsent_sensor_seqs, signer, key_file)
         written_log: Path | None = log_path
     else:
         from pybench.campaign.inproc import run_inproc, write_event_log
@@ -220,6 +232,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     metrics["log_complete"] = bool(completeness.complete)
     metrics["logger_realtime"] = logger_realtime
     metrics["foreign_commands"] = plant.foreign_commands
+    metrics["signed"] = signer.enabled
+    metrics["refused_commands"] = plant.refused_commands
     metrics.update(config_provenance(contents))  # which configuration ran: the hash every status carries
 
     failures = [] if metrics_error is None else [metrics_error]
@@ -227,6 +241,9 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
         ids = ", ".join(f"{i & 0xFFFFFFFFFFFFFFFF:016x}" for i in plant.foreign_sources)
         failures.append(f"{plant.foreign_commands} commands from another controller (instance {ids}) on this run's "
                         "channels: the plant held the valve at 0 V from the first one")
+    if plant.refused_commands:
+        failures.append(f"{plant.refused_commands} commands not signed with the run's key were refused (never "
+                        "applied)")
     for criterion in scenario.criteria:
         value = metrics.get(criterion.metric)
         if not criterion.check(value):
@@ -258,7 +275,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     return result
 
 
-def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool, unsent):
+def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool, unsent, signer: Signer,
+             key_file):
     """The lcm engine: the processes, with the deterministic repeat of a lockstep run whose log is incomplete."""
     from pybench.hil.logs import check_complete, read_log
 
@@ -277,7 +295,8 @@ def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress
     attempts = LOCKSTEP_LOG_ATTEMPTS if scenario.mode == "lockstep" else 1
     incomplete_attempts: list[str] = []
     for attempt in range(1, attempts + 1):
-        plant, logger, controller, code = _run_processes(scenario, controller_file, log_path, progress)
+        plant, logger, controller, code = _run_processes(scenario, controller_file, log_path, progress, signer,
+                                                         key_file)
         summary = next((line for line in controller.stdout_lines if "stopped in" in line), "")
         if code != 0:
             raise RunError(scenario.name, "lcm", None, f"amsmc-controller exited with {code}: "
@@ -295,7 +314,8 @@ def _run_lcm(scenario: Scenario, controller_file: Path, log_path: Path, progress
     return plant, contents, completeness, incomplete_attempts, summary, logger.realtime
 
 
-def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool):
+def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, progress: bool, signer: Signer,
+                   key_file):
     """Logger, controller and plant on a fresh udpm URL into ``log_path`` (a file there is
     removed first: the logger refuses to overwrite); everything stopped whatever happens."""
     log_path.unlink(missing_ok=True)
@@ -306,12 +326,13 @@ def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, pr
     bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
     logger = ManagedProcess([str(logger_binary()), "--lcm-url", url, "--channel", LOGGED_CHANNELS, "--quiet",
                              "--flush-interval", "50", str(log_path)], fifo_priority=LOGGER_FIFO_PRIORITY)
-    controller = ControllerProcess(controller_file, url, ["--watchdog-timeout", repr(scenario.watchdog_s)])
+    controller = ControllerProcess(controller_file, url, ["--watchdog-timeout", repr(scenario.watchdog_s)]
+                                   + (["--key-file", str(key_file)] if key_file is not None else []))
     try:
         logger.start()
         _wait_for_logger(logger, url, log_path)
         controller.start()
-        plant = run_plant(scenario, url, channels, progress=bar)
+        plant = run_plant(scenario, url, channels, progress=bar, signer=signer)
         plant.save(log_path.with_name("truth.npz"))
         time.sleep(0.2)  # the last statuses leave the controller's publisher thread
     finally:
