@@ -12,6 +12,7 @@ import os
 import stat
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ from pybench.hil.logs import read_log
 from pybench.hil.processes import ControllerProcess, controller_binary
 from pybench.rig.rig_config import load_rig_config
 
-OFF_HOST_URL = "udpm://239.255.76.67:7667?ttl=1"  # only ever given to --check-config
+OFF_HOST_URL = "udpm://239.255.76.67:7667?ttl=1"  # only given to what refuses it before a socket opens
 
 
 @pytest.fixture
@@ -440,3 +441,47 @@ def test_pybench_run_refuses_a_key_file_others_can_read_before_anything_starts(r
                          text=True, timeout=60)
     assert out.returncode == 2 and "mode 0644" in out.stderr, out.stderr
     assert not (tmp_path / "run").exists(), "nothing started"
+
+
+# --- pybench commission ---------------------------------------------------------------------------
+
+def test_the_commissioning_link_signs_its_commands_and_uses_only_signed_samples(key_file, tmp_path):
+    """The bench's end of ``pybench commission --key-file`` against a driver with the key, in
+    lockstep: every answered sample's command is written (none refused); a link with another
+    key refuses every sample the driver signs, and the driver refuses the commands it sends."""
+    from pybench.commissioning.chain import _Link
+
+    other_key = tmp_path / "other.key"
+    assert pybench_main(["keygen", str(other_key)]) == 0
+    port, url = free_tcp_port(), free_udpm_url()
+    with VirtualRigProcess(port, lockstep=True), \
+            HwioProcess(port, url, ["--key-file", str(key_file)], lockstep=True):
+        link = _Link(url, Channels(), Signer.from_file(key_file))
+        stranger = _Link(url, Channels(), Signer.from_file(other_key))
+        try:
+            def answer(s, utime):  # ours, and the stranger's 3 V beside it (signed with its own key)
+                link.command(0.5, s.seq, utime)
+                stranger.command(3.0, s.seq, utime)
+
+            link.on_sample = answer
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and (link.hwio is None or link.hwio.commands_written < 300
+                                                   or link.hwio.auth_bad_mac < 50):
+                link.handle(5)
+                stranger.handle(0)
+            status = link.hwio
+            assert status is not None and status.commands_written >= 300 and link.refused_samples == 0
+            assert abs(status.last_u_v - 0.5) < 1e-3, "only the signed 0.5 V commands reach the valve"
+            assert status.auth_unsigned == 0 and status.auth_bad_mac >= 50  # the stranger's, each refused
+            assert stranger.sample_count == 0 and stranger.refused_samples > 300
+        finally:
+            link.close()
+            stranger.close()
+
+
+def test_pybench_commission_refuses_a_url_off_the_host_without_a_key_before_anything_opens(repo_dir, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "pybench", "commission", "config/commissioning/reference_rig.toml",
+                          "--out", str(tmp_path / "c"), "--lcm-url", OFF_HOST_URL], cwd=repo_dir,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "leaves this host" in out.stderr and "pybench keygen" in out.stderr, out.stderr
+    assert not (tmp_path / "c").exists()

@@ -60,6 +60,7 @@ import lcm
 
 from pybench.commissioning.config import CommissioningConfig
 from pybench.commissioning.programme import STEPS, AbortRun, Sample, Segment, StepRunner
+from pybench.hil.auth import Signer
 from pybench.hil.lcm_link import Channels, import_lcmtypes
 from pybench.hil.processes import ManagedProcess
 from pybench.hil.runner import LOGGED_CHANNELS, RECV_BUF, _wait_for_logger, lcm_logger_binary, logger_binary
@@ -180,12 +181,18 @@ class _HoldSafe:
 
 
 class _Link:
-    """The bench's end of LCM: samples in, commands and commissioning records out."""
+    """The bench's end of LCM: samples in, commands and commissioning records out.
 
-    def __init__(self, url: str, channels: Channels) -> None:
+    With a key (``signer``), everything it publishes is signed and a sample is used
+    only when validly signed (the others are counted in ``refused_samples``), as the
+    controller does; without one, unsigned, on this host only."""
+
+    def __init__(self, url: str, channels: Channels, signer: Signer | None = None) -> None:
         self.types = import_lcmtypes()
         self.lc = lcm.LCM(url)
         self.channels = channels
+        self.signer = signer if signer is not None else Signer(None)
+        self.refused_samples = 0
         self.instance_id = 0
         while self.instance_id == 0:
             self.instance_id = random.SystemRandom().getrandbits(63)
@@ -220,7 +227,10 @@ class _Link:
             self.lc.unsubscribe(sub)
         self._subs = []
 
-    def _sensor(self, _channel: str, data: bytes) -> None:
+    def _sensor(self, channel: str, data: bytes) -> None:
+        if self.signer.enabled and self.signer.verify(channel, data) != "valid":
+            self.refused_samples += 1
+            return
         m = self.types.sensor_t.decode(data)
         s = Sample(m.utime * 1e-6, m.seq, m.position_m, m.pressure_p_pa, m.pressure_n_pa)
         self.sample_count += 1
@@ -247,13 +257,16 @@ class _Link:
         self._command_seq += 1
         m.utime, m.seq, m.instance_id = sample_utime, self._command_seq, self.instance_id
         m.sensor_seq, m.sensor_utime, m.u_v, m.state = sample_seq, sample_utime, float(u_v), 1
-        self.lc.publish(self.channels.command, m.encode())
+        self._publish(self.channels.command, m)
+
+    def _publish(self, channel: str, message) -> None:
+        self.lc.publish(channel, self.signer.sign(channel, message.encode()))
 
     def setup(self, step: str, config: CommissioningConfig, seq: int) -> None:
         m = self.types.commission_setup_t()
         m.utime, m.seq, m.step = int(time.time() * 1e6), seq, step
         m.commissioning_toml, m.source_path = config.text, config.source
-        self.lc.publish(self.channels.prefix + SETUP_CHANNEL, m.encode())
+        self._publish(self.channels.prefix + SETUP_CHANNEL, m)
 
     def segment(self, seg: Segment, utimes: dict[int, int]) -> None:
         m = self.types.commission_segment_t()
@@ -264,7 +277,7 @@ class _Link:
         m.last_sensor_utime = int(round(seg.last_t_s * 1e6))
         m.u_v, m.end_stop, m.velocity_m_s, m.ended_by = seg.u_v, seg.end_stop, seg.velocity_m_per_s, seg.ended_by
         m.detail = seg.detail
-        self.lc.publish(self.channels.prefix + SEGMENT_CHANNEL, m.encode())
+        self._publish(self.channels.prefix + SEGMENT_CHANNEL, m)
 
 
 class _StopFlag:
@@ -362,13 +375,16 @@ def _send_safe(link: _Link, safe_voltage_v: float) -> None:
 def run_commissioning(config: CommissioningConfig, out_dir: str | Path, url: str, channel_prefix: str = "",
                       steps: tuple[str, ...] = STEPS, logger: str = "amsmc-logger", link_timeout_s: float = 0.2,
                       safe_voltage_v: float = 0.0, step_timeout_s: float = 900.0,
-                      rt_priority: int = 0, caution: float = 1.0) -> CommissioningResult:
+                      rt_priority: int = 0, caution: float = 1.0,
+                      signer: Signer | None = None) -> CommissioningResult:
     """Run the programme's steps through the chain on ``url``, one log per step in ``out_dir``.
 
     The driver (``amsmc-hwio``) must be running on ``url``; nothing else may
     command the valve. Returns when every step has finished or one aborted;
     the logs of every step run so far are kept either way. ``caution`` (<= 1)
     scales the programme's speeds and loop down (a retry after a limit abort).
+    ``signer``: with the driver's key, every command and record is signed and
+    only signed samples are used (a URL off the host needs one).
     """
     from pybench.hil.logs import check_complete, read_log
 
@@ -386,7 +402,7 @@ def run_commissioning(config: CommissioningConfig, out_dir: str | Path, url: str
                   file=sys.stderr)
     _STOP.reason = ""
     previous = {signum: signal.signal(signum, _STOP) for signum in (signal.SIGINT, signal.SIGTERM)}
-    link = _Link(url, Channels(channel_prefix))
+    link = _Link(url, Channels(channel_prefix), signer)
     outcomes: list[StepOutcome] = []
     reason = ""
     try:
@@ -409,8 +425,11 @@ def run_commissioning(config: CommissioningConfig, out_dir: str | Path, url: str
         if _STOP.reason:
             raise AbortRun(_STOP.reason)
         if link.sample_count - steady_from < STEADY_SAMPLES:
+            unsigned = (f"; {link.refused_samples} samples refused as not signed with the key: does the driver "
+                        "have it (--key-file)?" if link.refused_samples else "")
             raise AbortRun(f"no steady samples from the driver on {url} within {FOREIGN_LISTEN_S + FIRST_SAMPLE_S:.1f} "
-                           f"s ({link.sample_count} samples): is amsmc-hwio running and connected to the I/O module?")
+                           f"s ({link.sample_count} samples): is amsmc-hwio running and connected to the I/O module?"
+                           + unsigned)
         for i, step in enumerate(steps, start=1):
             log_path = out / f"{step}.lcmlog"
             with _HoldSafe(link, safe_voltage_v):

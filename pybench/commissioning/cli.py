@@ -29,6 +29,8 @@ def add_commission_arguments(p: argparse.ArgumentParser) -> None:
                    help="what the bench sends on an abort (default 0 V; the driver's own is in its config)")
     p.add_argument("--rt-priority", type=int, default=0,
                    help="SCHED_FIFO priority of the bench loop (0: none; on a rig, below the driver's)")
+    p.add_argument("--key-file", help="the driver's shared key (pybench keygen): sign every command and record, use "
+                                      "only signed samples; required on a URL that leaves this host")
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,13 +48,19 @@ def commission_command(args: argparse.Namespace) -> int:
     from pybench.commissioning.chain import run_commissioning
     from pybench.commissioning.config import CommissioningError, load_commissioning
 
+    from pybench.hil.auth import KEYGEN_HINT, KeyFileError, Signer, leaves_host
+
     try:
         config = load_commissioning(args.commissioning)
-    except CommissioningError as error:
+        if leaves_host(args.lcm_url) and not args.key_file:
+            raise CommissioningError(f"{args.lcm_url} leaves this host (ttl > 0): the driver there takes only signed "
+                                     f"commands (--key-file); {KEYGEN_HINT}")
+        signer = Signer.from_file(args.key_file)
+    except (CommissioningError, KeyFileError) as error:
         print(f"pybench commission: {error}", file=sys.stderr)
         return 2
     result = run_commissioning(config, args.out, args.lcm_url, args.channel_prefix, tuple(args.steps), args.logger,
-                               args.link_timeout, args.safe_voltage, rt_priority=args.rt_priority)
+                               args.link_timeout, args.safe_voltage, rt_priority=args.rt_priority, signer=signer)
     if result.aborted:
         print(f"pybench commission: aborted: {result.abort_reason}; logs kept: {', '.join(result.logs)}",
               file=sys.stderr)
