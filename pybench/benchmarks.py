@@ -89,15 +89,19 @@ def _default_rig_path() -> Path:
     return Path(__file__).resolve().parent.parent / "config" / "reference_rig.toml"
 
 
-def auth_bench(samples: int = 2000, repeats: int = 7) -> dict[str, float]:
-    """The lockstep round trip with signed messages against without, in one run.
+def auth_bench(samples: int = 2000, repeats: int = 7, chunk: int = 25) -> dict[str, float]:
+    """The lockstep round trip with signed messages against without, side by side in one run.
 
-    A Python lockstep plant (:class:`pybench.hil.lockstep_plant.LockstepPlant`) exchanges
-    ``samples`` samples with ``amsmc-controller``, enabled, alternately with a key (the
-    plant signs each sample and the controller verifies it, and signs its command and
-    status) and without; ``repeats`` sessions each, in alternating order, the medians of
-    their wall times compared.
+    Two ``amsmc-controller`` processes run at once, one with a key and one without,
+    each enabled behind its own Python lockstep plant
+    (:class:`pybench.hil.lockstep_plant.LockstepPlant`): with the key the plant signs
+    each sample and the controller verifies it, and signs its command and status. The
+    two take turns, ``chunk`` round trips at a time (the order swapped every turn),
+    ``samples * repeats`` round trips each; each turn is timed, and the medians of the
+    turns are compared. Turns a few milliseconds apart see the same machine, so a
+    load that comes and goes lands on both alike.
     """
+    import contextlib
     import tempfile
 
     from pybench.hil.auth import Signer, keygen, read_key
@@ -107,28 +111,33 @@ def auth_bench(samples: int = 2000, repeats: int = 7) -> dict[str, float]:
 
     repo = Path(__file__).resolve().parents[1]
     rig = load_rig_config(repo / "config" / "reference_rig.toml")
-    walls = {"signed": [], "unsigned": []}
-    with tempfile.TemporaryDirectory() as tmp:
+    turns = {"signed": [], "unsigned": []}
+    rounds = max(1, samples * repeats // chunk)
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         key_file = keygen(Path(tmp) / "lcm.key")
         key = read_key(key_file)
-        for i in range(repeats):
+        plants = {}
+        for kind in ("signed", "unsigned"):
+            url = free_udpm_url()
+            extra = ["--watchdog-timeout", "5"] + (["--key-file", str(key_file)] if kind == "signed" else [])
+            stack.enter_context(ControllerProcess(repo / "config" / "reference_controller.toml", url, extra))
+            link = stack.enter_context(LockstepLink(url, signer=Signer(key if kind == "signed" else None)))
+            plants[kind] = LockstepPlant(rig, link).run_enabled(10, 10)
+            plants[kind].run(200)  # both warm before anything is timed
+        for i in range(rounds):
             for kind in ("signed", "unsigned") if i % 2 == 0 else ("unsigned", "signed"):
-                url = free_udpm_url()
-                extra = ["--watchdog-timeout", "5"] + (["--key-file", str(key_file)] if kind == "signed" else [])
-                with ControllerProcess(repo / "config" / "reference_controller.toml", url, extra), \
-                        LockstepLink(url, signer=Signer(key if kind == "signed" else None)) as link:
-                    plant = LockstepPlant(rig, link).run_enabled(10, 10)
-                    start = time.perf_counter()
-                    plant.run(samples)
-                    walls[kind].append(time.perf_counter() - start)
-                print(f"auth run {i + 1}/{repeats} {kind}: {walls[kind][-1] * 1e6 / samples:.1f} us per round trip",
-                      file=sys.stderr, flush=True)
-    signed, unsigned = statistics.median(walls["signed"]), statistics.median(walls["unsigned"])
-    figures = {"auth_roundtrip_signed_us": signed * 1e6 / samples,
-               "auth_roundtrip_unsigned_us": unsigned * 1e6 / samples,
+                start = time.perf_counter()
+                plants[kind].run(chunk)
+                turns[kind].append(time.perf_counter() - start)
+            if (i + 1) % max(1, rounds // 5) == 0:
+                print(f"auth: {i + 1}/{rounds} turns of {chunk} round trips each", file=sys.stderr, flush=True)
+    signed, unsigned = statistics.median(turns["signed"]), statistics.median(turns["unsigned"])
+    figures = {"auth_roundtrip_signed_us": signed * 1e6 / chunk,
+               "auth_roundtrip_unsigned_us": unsigned * 1e6 / chunk,
                "auth_roundtrip_ratio": signed / unsigned}
-    print(f"auth: lockstep round trip, Python plant <-> amsmc-controller, {samples} samples, median of {repeats}: "
-          f"signed {figures['auth_roundtrip_signed_us']:.1f} us, unsigned {figures['auth_roundtrip_unsigned_us']:.1f} us")
+    print(f"auth: lockstep round trip, Python plant <-> amsmc-controller, two at once, {rounds} turns of {chunk} "
+          f"each, medians: signed {figures['auth_roundtrip_signed_us']:.1f} us, unsigned "
+          f"{figures['auth_roundtrip_unsigned_us']:.1f} us")
     print(f"bench: auth_roundtrip_ratio {figures['auth_roundtrip_ratio']:.3f} x")
     return figures
 

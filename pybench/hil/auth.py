@@ -101,6 +101,7 @@ class Signer:
         self._last = 0
         self._lock = threading.Lock()
         self._seen: dict[tuple[int, str], int] = {}
+        self._keyed: dict[str, "hmac.HMAC"] = {}  # per channel: the HMAC keyed and fed "channel\0", copied per message
 
     @classmethod
     def from_file(cls, path: str | Path | None, sender: int | None = None) -> "Signer":
@@ -124,7 +125,16 @@ class Signer:
         if self.key is None:
             return body + bytes(TRAILER_BYTES)
         head = body + struct.pack(">qq", self.sender, self.next_counter() if counter is None else counter)
-        return head + tag(self.key, channel, head)
+        return head + self._tag(channel, head)
+
+    def _tag(self, channel: str, data: bytes) -> bytes:
+        """:func:`tag`, from an HMAC keyed once per channel (the C++ side keys once and copies, too)."""
+        keyed = self._keyed.get(channel)
+        if keyed is None:
+            keyed = self._keyed[channel] = hmac.new(self.key, channel.encode() + b"\0", hashlib.sha256)
+        mac = keyed.copy()
+        mac.update(data)
+        return mac.digest()[:TAG_BYTES]
 
     def verify(self, channel: str, data: bytes) -> str:
         """'valid', 'unsigned', 'bad_mac' or 'replay' (counters tracked per sender and channel)."""
@@ -133,7 +143,7 @@ class Signer:
         trailer = data[-TRAILER_BYTES:]
         if len(data) < 8 + TRAILER_BYTES or not any(trailer):
             return "unsigned"
-        if not hmac.compare_digest(tag(self.key, channel, data[:-TAG_BYTES]), data[-TAG_BYTES:]):
+        if not hmac.compare_digest(self._tag(channel, data[:-TAG_BYTES]), data[-TAG_BYTES:]):
             return "bad_mac"
         sender, counter = struct.unpack(">qq", trailer[:16])
         if counter <= self._seen.get((sender, channel), 0):
