@@ -202,8 +202,8 @@ def add_ctl_arguments(parser: argparse.ArgumentParser) -> None:
                                     "controller's limits first",
                        description="A septic smoothstep from the measured position to Y (at rest at both ends), "
                                    "in T seconds or at peak speed V. Checked against the controller's limits "
-                                   "(--controller-config) before anything is sent; waits until its end on the "
-                                   "sample clock. Ctrl-C sends a stop that holds position; a second Ctrl-C an "
+                                   "(--controller-config) before anything is sent; waits until the controller "
+                                   "reports its end (status_t.trajectory_time_s). Ctrl-C sends a stop that holds position; a second Ctrl-C an "
                                    "e-stop. " + exits)
     common(p, limits=True)
     p.add_argument("--to", type=float, required=True, metavar="Y", help="target position, m")

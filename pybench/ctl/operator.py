@@ -13,7 +13,8 @@ A move or a play is checked against the controller's trajectory limits
 (:class:`pybench.trajectories.TrajectoryLimits`, read from the controller's
 file) and the measured position before anything is sent, with the checks the
 controller applies (:func:`pybench.trajectories.validate`), and then followed
-until its last knot has played on the sample clock. A first interrupt
+until the time the controller reports on it (``status_t.trajectory_time_s``)
+reaches its last knot. A first interrupt
 (:meth:`Operator.interrupt`, Ctrl-C on the command line) sends a stop: a
 trajectory from the reference the controller was following, with its
 velocity, acceleration and jerk, to rest, that then holds; a second one sends
