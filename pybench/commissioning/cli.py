@@ -48,14 +48,11 @@ def commission_command(args: argparse.Namespace) -> int:
     from pybench.commissioning.chain import run_commissioning
     from pybench.commissioning.config import CommissioningError, load_commissioning
 
-    from pybench.hil.auth import KEYGEN_HINT, KeyFileError, Signer, leaves_host
+    from pybench.hil.auth import KeyFileError, signer_for
 
     try:
         config = load_commissioning(args.commissioning)
-        if leaves_host(args.lcm_url) and not args.key_file:
-            raise CommissioningError(f"{args.lcm_url} leaves this host (ttl > 0): the driver there takes only signed "
-                                     f"commands (--key-file); {KEYGEN_HINT}")
-        signer = Signer.from_file(args.key_file)
+        signer = signer_for(args.lcm_url, args.key_file, "the commands to the driver")
     except (CommissioningError, KeyFileError) as error:
         print(f"pybench commission: {error}", file=sys.stderr)
         return 2

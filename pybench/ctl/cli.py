@@ -16,14 +16,10 @@ __all__ = ["add_ctl_arguments"]
 
 
 def _signer(args: argparse.Namespace):
-    """The signer of ``--key-file`` (none: unsigned, on this host only); CtlError or KeyFileError."""
-    from pybench.ctl.client import CtlError
-    from pybench.hil.auth import KEYGEN_HINT, Signer, leaves_host
+    """The signer of ``--key-file`` (none: unsigned, on this host only); KeyFileError."""
+    from pybench.hil.auth import signer_for
 
-    if leaves_host(args.lcm_url) and not args.key_file:
-        raise CtlError(f"{args.lcm_url} leaves this host (ttl > 0): what ctl sends must be signed there "
-                       f"(--key-file); {KEYGEN_HINT}")
-    return Signer.from_file(args.key_file)
+    return signer_for(args.lcm_url, args.key_file, "what ctl sends")
 
 
 def _key_file_argument(p: argparse.ArgumentParser) -> None:

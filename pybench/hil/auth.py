@@ -24,7 +24,7 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["KeyFileError", "Signer", "keygen", "leaves_host", "read_key", "tag", "TAG_BYTES", "TRAILER_BYTES"]
+__all__ = ["KeyFileError", "Signer", "keygen", "leaves_host", "read_key", "signer_for", "tag", "TAG_BYTES", "TRAILER_BYTES"]
 
 TAG_BYTES = 16
 TRAILER_BYTES = 32
@@ -77,6 +77,18 @@ def leaves_host(url: str) -> bool:
         if name == "ttl" and value.isdigit():
             return int(value) > 0
     return False
+
+
+def signer_for(url: str, key_file: str | Path | None, what: str) -> "Signer":
+    """The signer of ``key_file`` for a tool on ``url`` (none: unsigned, on this host only).
+
+    Raises :class:`KeyFileError` when ``url`` leaves the host and no key is given
+    (``what`` names what must be signed there), or when the key file cannot be used.
+    """
+    if leaves_host(url) and not key_file:
+        raise KeyFileError(f"{url} leaves this host (ttl > 0): {what} must be signed there (--key-file); "
+                           f"{KEYGEN_HINT}")
+    return Signer.from_file(key_file)
 
 
 def tag(key: bytes, channel: str, data: bytes) -> bytes:
