@@ -88,7 +88,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pybench.hil.runner import run_scenario
     from pybench.scenario import ScenarioError, load_scenario
 
-    from pybench.hil.auth import KeyFileError, read_key
+    from pybench.hil.auth import KeyFileError
     from pybench.hil.schedule import RunError
 
     try:
@@ -102,14 +102,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise ScenarioError("--log is for --engine inproc: the lcm engine always writes run.lcmlog")
         if args.key_file and args.engine != "lcm":
             raise ScenarioError("--key-file is for --engine lcm: the inproc engine sends nothing over a network")
-        if args.key_file:
-            read_key(args.key_file)
-    except (ScenarioError, KeyFileError) as error:
+    except ScenarioError as error:
         print(f"pybench run: {error}", file=sys.stderr)
         return 2
     try:
         result = run_scenario(scenario, args.out, progress=not args.no_progress, engine=args.engine, log=args.log,
                               key_file=args.key_file)
+    except KeyFileError as error:  # refused before anything starts
+        print(f"pybench run: {error}", file=sys.stderr)
+        return 2
     except RunError as error:
         print(f"pybench run: {error}", file=sys.stderr)
         return 3
