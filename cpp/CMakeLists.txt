@@ -5,7 +5,8 @@
 #   amsmc_bridge  LCM <-> plain structs, and the subscriptions
 add_library(amsmc_core
   core/src/pneumatic_control_model.cpp
-  core/src/septic_hermite_trajectory.cpp)
+  core/src/septic_hermite_trajectory.cpp
+  core/src/trajectory_queue.cpp)
 target_include_directories(amsmc_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/core/include)
 target_link_libraries(amsmc_core PUBLIC Eigen3::Eigen PRIVATE amsmc_warnings)
 

@@ -10,7 +10,7 @@
 //   ControlLoop.from_toml(text, source="<toml>", law=None, watchdog_timeout_s=None)
 //   loop.on_sensor(sample: SensorSample, now_us: int) -> Command
 //   loop.on_request(action, seq=0, utime=0)   action: int (request_t) or "enable"/...
-//   loop.on_trajectory(t_s, y_m, v_m_s, a_m_s2, j_m_s3, seq=1, start_utime=0, utime=0)
+//   loop.on_trajectory(t_s, y_m, v_m_s, a_m_s2, j_m_s3, seq=1, start_utime=0, utime=0, mode=0)
 //       -> (accepted: bool, reason: str)
 //   loop.status -> Status (a read-only snapshot, status_t's field names)
 //   loop.config_text, loop.config_sha256: the effective configuration and its hash
@@ -73,7 +73,8 @@ struct StepRecord {
   int64_t missed_deadlines, stale_samples, rejected_samples, decode_failures, sequence_gaps, watchdog_trips,
       rejected_trajectories, foreign_messages, foreign_instance_id, rt_memory_locked, rt_priority, rt_cpu,
       status_drops, fault_code, reason_index, requests_received, dropped_requests, time_gaps, config_index,
-      config_changes, refused_config_changes;
+      config_changes, refused_config_changes, trajectory_queue_depth, trajectory_tail_seq, trajectory_underruns;
+  double trajectory_queued_s;
 };
 
 struct RecordField {
@@ -104,7 +105,9 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(rt_priority, 'i', 1), AMSMC_FIELD(rt_cpu, 'i', 1), AMSMC_FIELD(status_drops, 'i', 1),
     AMSMC_FIELD(fault_code, 'i', 1), AMSMC_FIELD(reason_index, 'i', 1), AMSMC_FIELD(requests_received, 'i', 1),
     AMSMC_FIELD(dropped_requests, 'i', 1), AMSMC_FIELD(time_gaps, 'i', 1), AMSMC_FIELD(config_index, 'i', 1),
-    AMSMC_FIELD(config_changes, 'i', 1), AMSMC_FIELD(refused_config_changes, 'i', 1)};
+    AMSMC_FIELD(config_changes, 'i', 1), AMSMC_FIELD(refused_config_changes, 'i', 1),
+    AMSMC_FIELD(trajectory_queue_depth, 'i', 1), AMSMC_FIELD(trajectory_tail_seq, 'i', 1),
+    AMSMC_FIELD(trajectory_underruns, 'i', 1), AMSMC_FIELD(trajectory_queued_s, 'f', 1)};
 #undef AMSMC_FIELD
 
 std::string reason_of(const StatusReport& s) { return std::string(s.reason.data(), strnlen(s.reason.data(), s.reason.size())); }
@@ -258,6 +261,10 @@ class BoundLoop {
     r.time_gaps = s.counters.time_gaps;
     r.config_changes = s.counters.config_changes;
     r.refused_config_changes = s.counters.refused_config_changes;
+    r.trajectory_queue_depth = s.trajectory_queue_depth;
+    r.trajectory_tail_seq = s.trajectory_tail_seq;
+    r.trajectory_underruns = s.counters.trajectory_underruns;
+    r.trajectory_queued_s = s.trajectory_queued_s;
     // Reasons and hashes change rarely: each distinct run of them is stored once.
     r.reason_index = distinct_index(reasons_, s.reason.data(), strnlen(s.reason.data(), s.reason.size()));
     r.config_index =
@@ -461,6 +468,10 @@ NB_MODULE(amsmc_loop, m) {
       .def_ro("period_us", &StatusReport::period_us)
       .def_ro("latency_us", &StatusReport::latency_us)
       .def_ro("trajectory_time_s", &StatusReport::trajectory_time_s)
+      .def_prop_ro("trajectory_queue_depth", [](const StatusReport& s) { return static_cast<int>(s.trajectory_queue_depth); })
+      .def_ro("trajectory_tail_seq", &StatusReport::trajectory_tail_seq)
+      .def_ro("trajectory_queued_s", &StatusReport::trajectory_queued_s)
+      .def_prop_ro("trajectory_underruns", [](const StatusReport& s) { return s.counters.trajectory_underruns; })
       .def_prop_ro("missed_deadlines", [](const StatusReport& s) { return s.counters.missed_deadlines; })
       .def_prop_ro("stale_samples", [](const StatusReport& s) { return s.counters.stale_samples; })
       .def_prop_ro("rejected_samples", [](const StatusReport& s) { return s.counters.rejected_samples; })
@@ -522,7 +533,7 @@ NB_MODULE(amsmc_loop, m) {
       .def(
           "on_trajectory",
           [](BoundLoop& self, nb::handle t_s, nb::handle y_m, nb::handle v_m_s, nb::handle a_m_s2, nb::handle j_m_s3,
-             int64_t seq, int64_t start_utime, int64_t utime) {
+             int64_t seq, int64_t start_utime, int64_t utime, int mode) {
             const char* names[5] = {"t_s", "y_m", "v_m_s", "a_m_s2", "j_m_s3"};
             const nb::handle values[5] = {t_s, y_m, v_m_s, a_m_s2, j_m_s3};
             std::vector<double> columns[5];
@@ -538,6 +549,9 @@ NB_MODULE(amsmc_loop, m) {
             request->utime_us = utime;
             request->seq = seq;
             request->start_utime_us = start_utime;
+            // As the LCM bridge: any int8 reaches the loop, which refuses a mode it does not know.
+            if (mode < INT8_MIN || mode > INT8_MAX) throw nb::value_error(("mode must fit an int8, got " + std::to_string(mode)).c_str());
+            request->mode = static_cast<TrajectoryMode>(mode);
             // As the LCM bridge: the count is kept as given, at most MAX_KNOTS knots are copied, and the
             // loop refuses a bad count with the process's message.
             request->num_knots = static_cast<int32_t>(std::min<std::size_t>(columns[0].size(), INT32_MAX));
@@ -547,9 +561,10 @@ NB_MODULE(amsmc_loop, m) {
             }
             return self.on_trajectory(*request);
           },
-          "t_s"_a.none(), "y_m"_a.none(), "v_m_s"_a.none(), "a_m_s2"_a.none(), "j_m_s3"_a.none(), "seq"_a = 1, "start_utime"_a = 0, "utime"_a = 0,
-          "A trajectory_t from knot arrays (s, m, m/s, m/s^2, m/s^3); start_utime = 0 starts on receipt. Returns "
-          "(accepted, reason): a refused trajectory leaves the old one active, as in the process.")
+          "t_s"_a.none(), "y_m"_a.none(), "v_m_s"_a.none(), "a_m_s2"_a.none(), "j_m_s3"_a.none(), "seq"_a = 1, "start_utime"_a = 0, "utime"_a = 0, "mode"_a = 0,
+          "A trajectory_t from knot arrays (s, m, m/s, m/s^2, m/s^3); start_utime = 0 starts on receipt; mode 0 "
+          "replaces the queue, 1 appends the segment to it (trajectory_t.MODE_*). Returns (accepted, reason): a "
+          "refused trajectory leaves the queue as it was, as in the process.")
       .def("on_foreign_source", [](BoundLoop& self, int64_t instance_id) { self.loop().on_foreign_source(instance_id); },
            "instance_id"_a, "What the process does when another controller publishes on its channels: a FAULT.")
       .def("check_watchdog", [](BoundLoop& self, int64_t now_us) { return self.loop().check_watchdog(now_us); },

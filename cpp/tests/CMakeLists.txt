@@ -6,6 +6,7 @@ set(AMSMC_CORE_TESTS
   test_control_laws.cpp
   test_projection.cpp
   test_trajectory.cpp
+  test_trajectory_queue.cpp
   test_pneumatic_model.cpp
   test_differentiator.cpp
   test_inertia_estimator.cpp

@@ -46,7 +46,8 @@ template <typename V> void visit(amsmc::command_t& m, V& v) {
   v.object("auth", m.auth);
 }
 template <typename V> void visit(amsmc::trajectory_t& m, V& v) {
-  v("utime", m.utime); v("seq", m.seq); v("start_utime", m.start_utime); v("num_knots", m.num_knots);
+  v("utime", m.utime); v("seq", m.seq); v("start_utime", m.start_utime); v("mode", m.mode);
+  v("num_knots", m.num_knots);
   v.array("t_s", m.t_s, 256); v.array("y_m", m.y_m, 256); v.array("v_m_s", m.v_m_s, 256);
   v.array("a_m_s2", m.a_m_s2, 256); v.array("j_m_s3", m.j_m_s3, 256);
   v.object("auth", m.auth);
@@ -58,6 +59,8 @@ template <typename V> void visit(amsmc::request_t& m, V& v) {
 template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("utime", m.utime); v("seq", m.seq); v("instance_id", m.instance_id); v("sensor_seq", m.sensor_seq);
   v("trajectory_seq", m.trajectory_seq); v("trajectory_time_s", m.trajectory_time_s);
+  v("trajectory_queue_depth", m.trajectory_queue_depth); v("trajectory_tail_seq", m.trajectory_tail_seq);
+  v("trajectory_queued_s", m.trajectory_queued_s);
   v("state", m.state); v("law", m.law); v("order", m.order);
   v.array("reference", m.reference, 5); v.array("error", m.error, 4);
   v("sliding_surface", m.sliding_surface); v("sliding_surface_dot", m.sliding_surface_dot);
@@ -68,7 +71,8 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v("missed_deadlines", m.missed_deadlines); v("stale_samples", m.stale_samples);
   v("rejected_samples", m.rejected_samples); v("decode_failures", m.decode_failures);
   v("sequence_gaps", m.sequence_gaps); v("watchdog_trips", m.watchdog_trips);
-  v("rejected_trajectories", m.rejected_trajectories); v("foreign_messages", m.foreign_messages);
+  v("rejected_trajectories", m.rejected_trajectories); v("trajectory_underruns", m.trajectory_underruns);
+  v("foreign_messages", m.foreign_messages);
   v("foreign_instance_id", m.foreign_instance_id); v("rt_memory_locked", m.rt_memory_locked);
   v("rt_priority", m.rt_priority); v("rt_cpu", m.rt_cpu); v("status_drops", m.status_drops);
   v("fault_code", m.fault_code); v("reason", m.reason);

@@ -160,6 +160,72 @@ INSTANTIATE_TEST_SUITE_P(
       return n;
     });
 
+TEST_F(ControlLoopTest, AnAppendedSegmentPlaysAfterTheActiveOneAndTheStatusShowsTheQueue) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  // 0 -> 50 mm in 1 s ending at 0.05 m/s, then 50 -> 100 mm in 1 s from 0.05 m/s to rest;
+  // the second segment's own times start at 0, so the queue shifts them by 1 s.
+  TrajectoryRequest first = move(1, 0.0, 0.05, 1.0);
+  first.knots[1].v_m_s = 0.05;
+  TrajectoryRequest second = move(2, 0.05, 0.1, 1.0);
+  second.knots[0].v_m_s = 0.05;
+  second.mode = TrajectoryMode::kAppend;
+  ASSERT_TRUE(loop_.on_trajectory(first)) << reason();
+  ASSERT_TRUE(loop_.on_trajectory(second)) << reason();
+  EXPECT_EQ(loop_.status().trajectory_queue_depth, 2);
+  EXPECT_EQ(loop_.status().trajectory_tail_seq, 2);
+  EXPECT_EQ(loop_.status().trajectory_seq, 1);
+  for (int64_t k = 3; k <= 2 + 500; ++k) feed(k);
+  EXPECT_DOUBLE_EQ(loop_.status().trajectory_queued_s, 1.5) << "2 s queued, 0.5 s played";
+  for (int64_t k = 503; k <= 2 + 1500; ++k) feed(k);
+  EXPECT_EQ(loop_.status().trajectory_seq, 2) << "the second segment plays";
+  EXPECT_EQ(loop_.status().trajectory_queue_depth, 1);
+  SepticHermiteTrajectory reference;
+  reference.assign(second.knots.data(), 2);
+  EXPECT_NEAR(loop_.status().reference[0], reference.evaluate(0.5)(0), 1e-12);
+  for (int64_t k = 1503; k <= 2 + 2500; ++k) feed(k);
+  EXPECT_DOUBLE_EQ(loop_.status().reference[0], 0.1);
+  EXPECT_EQ(loop_.status().counters.trajectory_underruns, 0) << "it ends at rest";
+  EXPECT_EQ(loop_.status().counters.rejected_trajectories, 0);
+  request(RequestAction::kDisable);
+  feed(2503);
+  EXPECT_EQ(loop_.status().trajectory_queue_depth, 0) << "a stop empties the queue";
+}
+
+TEST_F(ControlLoopTest, AQueueThatRunsDryMidMoveStopsSmoothlyCountsAndSaysWhy) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  TrajectoryRequest first = move(4, 0.0, 0.05, 1.0);
+  first.knots[1].v_m_s = 0.05;  // ends moving: more was meant to follow
+  ASSERT_TRUE(loop_.on_trajectory(first)) << reason();
+  for (int64_t k = 3; k <= 2 + 1400; ++k) feed(k);
+  EXPECT_EQ(loop_.status().counters.trajectory_underruns, 1);
+  EXPECT_NE(reason().find("trajectory 4: the queue ran dry at t = 1.001 s while moving; stopping at 0.052500 m"),
+            std::string::npos)
+      << reason();
+  EXPECT_DOUBLE_EQ(loop_.status().reference[0], 0.0525) << "at rest 0.05 m/s x 0.1 s / 2 further on";
+  EXPECT_EQ(loop_.status().reference[1], 0.0);
+  TrajectoryRequest late = move(5, 0.05, 0.1, 1.0);
+  late.knots[0].v_m_s = 0.05;
+  late.mode = TrajectoryMode::kAppend;
+  EXPECT_FALSE(loop_.on_trajectory(late));
+  EXPECT_NE(reason().find("trajectory 5 refused: append with no segment to follow"), std::string::npos) << reason();
+  EXPECT_EQ(loop_.state(), LoopState::kRunning) << "an underrun does not fault";
+}
+
+TEST_F(ControlLoopTest, AnUnknownTrajectoryModeIsRefusedByItsValue) {
+  feed(1);
+  request(RequestAction::kEnable);
+  feed(2);
+  TrajectoryRequest t = move(6, 0.0, 0.05);
+  t.mode = static_cast<TrajectoryMode>(7);
+  EXPECT_FALSE(loop_.on_trajectory(t));
+  EXPECT_NE(reason().find("trajectory 6 refused: unknown mode 7 (0 replace, 1 append)"), std::string::npos) << reason();
+  EXPECT_EQ(loop_.status().counters.rejected_trajectories, 1);
+}
+
 TEST_F(ControlLoopTest, RefusesATrajectoryWhenNotRunning) {
   feed(1);
   loop_.on_trajectory(move(3, 0.0, 0.1));

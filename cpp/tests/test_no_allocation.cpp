@@ -197,5 +197,37 @@ TEST(NoAllocation, TheLoopsStopLatchQueueGapsAndNewStreamsAllocateNothing) {
   EXPECT_GT(loop.status().counters.requests_received, 200);
 }
 
+TEST(NoAllocation, TheTrajectoryQueueItsAppendsAndItsStopAllocateNothing) {
+  const ProcessConfig config = load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  ControlLoop loop(config.controller, config.loop);
+  auto segment = std::make_unique<TrajectoryRequest>();
+  SensorSample s;
+  s.velocity_m_s = 0.0 / 0.0;
+  s.pressure_p_pa = 4.0e5;
+  s.pressure_n_pa = 4.2e5;
+  s.position_m = 0.0;
+  CountAllocations counter;
+  for (int64_t k = 1; k <= 6000; ++k) {
+    s.seq = k;
+    s.utime_us = 1000000 + 1000 * k;
+    (void)loop.on_sensor(s, s.utime_us);
+    if (k == 2) loop.on_request({0, k, static_cast<int8_t>(RequestAction::kEnable)});
+    // Segments of 0.5 s at 0.01 m/s, each continuing the last: replace, then appends
+    // until the queue is full (a refusal), then none after 3 s: an underrun and its stop.
+    if (k >= 3 && k <= 3000 && k % 100 == 3) {
+      const double t0 = 0.0, y0 = 0.005 * static_cast<double>((k - 3) / 100);
+      segment->seq = k;
+      segment->mode = k == 3 ? TrajectoryMode::kReplace : TrajectoryMode::kAppend;
+      segment->num_knots = 2;
+      segment->knots[0] = {t0, y0, 0.01, 0, 0};
+      segment->knots[1] = {t0 + 0.5, y0 + 0.005, 0.01, 0, 0};
+      (void)loop.on_trajectory(*segment);
+    }
+  }
+  EXPECT_EQ(counter.count(), 0);
+  EXPECT_EQ(loop.status().counters.trajectory_underruns, 1) << "the queue ran dry and stopped";
+  EXPECT_GT(loop.status().counters.rejected_trajectories, 0) << "the full queue refused";
+}
+
 }  // namespace
 }  // namespace amsmc

@@ -21,6 +21,7 @@ void from_lcm(const trajectory_t& m, TrajectoryRequest& out) {
   out.utime_us = m.utime;
   out.seq = m.seq;
   out.start_utime_us = m.start_utime;
+  out.mode = static_cast<TrajectoryMode>(m.mode);  // the loop refuses a value it does not know
   out.num_knots = m.num_knots;
   const int n = std::clamp(m.num_knots, 0, SepticHermiteTrajectory::kMaxKnots);
   for (int i = 0; i < n; ++i) out.knots[i] = {m.t_s[i], m.y_m[i], m.v_m_s[i], m.a_m_s2[i], m.j_m_s3[i]};
@@ -55,6 +56,9 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.law.assign(s.law);
   m.order = s.order;
   m.trajectory_time_s = s.trajectory_time_s;
+  m.trajectory_queue_depth = s.trajectory_queue_depth;
+  m.trajectory_tail_seq = s.trajectory_tail_seq;
+  m.trajectory_queued_s = s.trajectory_queued_s;
   std::copy(s.reference.begin(), s.reference.end(), m.reference);
   std::copy(s.error.begin(), s.error.end(), m.error);
   m.sliding_surface = s.sliding_surface;
@@ -78,6 +82,7 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.sequence_gaps = s.counters.sequence_gaps;
   m.watchdog_trips = s.counters.watchdog_trips;
   m.rejected_trajectories = s.counters.rejected_trajectories;
+  m.trajectory_underruns = s.counters.trajectory_underruns;
   m.foreign_messages = s.counters.foreign_messages;
   m.foreign_instance_id = s.foreign_instance_id;
   m.rt_memory_locked = s.rt_memory_locked;

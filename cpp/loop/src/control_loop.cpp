@@ -55,7 +55,8 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       inertia_(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m),
       dead_time_(config.dead_time),
       backoff_(config.backoff),
-      spare_law_(make_law(config, config.law)) {
+      spare_law_(make_law(config, config.law)),
+      queue_(trajectory_limits(settings)) {
   validate_loop_settings(settings, config.source);
   if (config_.inertia.enabled) apply_inertia_ratio(inertia_.ratio());
   if (config_.dead_time.enabled) apply_dead_time(dead_time_.dead_time_s());
@@ -114,7 +115,14 @@ void ControlLoop::fault(FaultCode code) {
   state_ = LoopState::kFault;
   status_.state = state_;
   status_.fault_code = code;
-  active_ = -1;
+  stop_trajectory();
+}
+
+void ControlLoop::stop_trajectory() {
+  queue_.clear();
+  status_.trajectory_queue_depth = 0;
+  status_.trajectory_tail_seq = -1;
+  status_.trajectory_queued_s = 0.0;
 }
 
 void ControlLoop::clear_control_status() {
@@ -300,7 +308,7 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
       set_reason("sample seq %lld: utime jumped %llu us (%.6g s) ahead in one step, beyond the watchdog's %.1f ms",
                  static_cast<long long>(s.seq), static_cast<unsigned long long>(advance_us), 1e-6 * advance,
                  1e3 * settings_.watchdog_timeout_s);
-    } else if (active_ >= 0) {
+    } else if (!queue_.empty()) {
       // Within the watchdog's time, so the excess fits an int64 by far.
       const auto excess = static_cast<int64_t>(advance_us) - std::llround(settings_.period_s * 1e6);
       if (__builtin_add_overflow(trajectory_t0_us_, excess, &trajectory_t0_us_)) {
@@ -349,9 +357,25 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   }
 
   SepticHermiteTrajectory::Sample r = SepticHermiteTrajectory::Sample::Zero();
-  if (active_ >= 0) {
+  if (!queue_.empty()) {
     status_.trajectory_time_s = 1e-6 * elapsed_us(trajectory_t0_us_, s.utime_us);
-    r = trajectories_[active_].evaluate(status_.trajectory_time_s);
+    const int64_t underruns = queue_.underruns();
+    r = queue_.evaluate(status_.trajectory_time_s);
+    if (queue_.underruns() != underruns) {
+      status_.counters.trajectory_underruns = queue_.underruns();
+      if (queue_.stop_duration_s() > 0.0) {
+        set_reason("trajectory %lld: the queue ran dry at t = %.6g s while moving; stopping at %.6f m over %.3g s",
+                   static_cast<long long>(queue_.active_seq()), status_.trajectory_time_s, queue_.stop_position_m(),
+                   queue_.stop_duration_s());
+      } else {
+        set_reason("trajectory %lld: the queue ran dry at t = %.6g s while moving; no stop within the limits, "
+                   "holding %.6f m", static_cast<long long>(queue_.active_seq()), status_.trajectory_time_s,
+                   queue_.stop_position_m());
+      }
+    }
+    status_.trajectory_seq = queue_.active_seq();
+    status_.trajectory_queue_depth = static_cast<int16_t>(queue_.depth());
+    status_.trajectory_queued_s = std::max(0.0, queue_.end_time() - status_.trajectory_time_s);
   } else {
     status_.trajectory_time_s = kNaN;
     r(0) = hold_position_m_;
@@ -440,7 +464,7 @@ void ControlLoop::honour_stops() {
     }
     if (state_ == LoopState::kRunning) {
       state_ = LoopState::kIdle;
-      active_ = -1;
+      stop_trajectory();
     }
   }
   status_.state = state_;
@@ -474,7 +498,7 @@ void ControlLoop::apply_request(const Request& request) {
       } else if (state_ == LoopState::kIdle) {
         state_ = LoopState::kRunning;
         law_->reset();
-        active_ = -1;
+        stop_trajectory();
         hold_position_m_ = last_position_m_;
         status_.trajectory_seq = -1;
       }
@@ -520,26 +544,38 @@ bool ControlLoop::on_trajectory(const TrajectoryRequest& t) {
     refuse(why);
     return false;
   }
-  const int spare = active_ == 0 ? 1 : 0;
-  KnotCheck check = trajectories_[spare].assign(t.knots.data(), t.num_knots);
-  if (check.ok()) {
-    TrajectoryLimits limits;
-    limits.position_min_m = settings_.soft_stroke_min_m;
-    limits.position_max_m = settings_.soft_stroke_max_m;
-    limits.velocity_max_m_s = settings_.velocity_max_m_s;
-    limits.acceleration_max_m_s2 = settings_.acceleration_max_m_s2;
-    limits.start_tolerance_m = settings_.start_tolerance_m;
-    check = trajectories_[spare].check_limits(limits, last_position_m_);
+  QueueCheck check;
+  if (t.mode == TrajectoryMode::kAppend) {
+    check = queue_.append(t.knots.data(), t.num_knots, t.seq);
+  } else if (t.mode == TrajectoryMode::kReplace) {
+    check = queue_.replace(t.knots.data(), t.num_knots, t.seq, last_position_m_);
+  } else {
+    std::snprintf(why, sizeof why, "unknown mode %d (0 replace, 1 append)", static_cast<int>(t.mode));
+    refuse(why);
+    return false;
   }
   if (!check.ok()) {
     check.describe(why, sizeof why);
     refuse(why);
     return false;
   }
-  active_ = spare;
-  trajectory_t0_us_ = t.start_utime_us > 0 ? t.start_utime_us : last_utime_us_;
-  status_.trajectory_seq = t.seq;
+  if (t.mode == TrajectoryMode::kReplace) {
+    trajectory_t0_us_ = t.start_utime_us > 0 ? t.start_utime_us : last_utime_us_;
+    status_.trajectory_seq = t.seq;
+  }
+  status_.trajectory_tail_seq = queue_.tail_seq();
+  status_.trajectory_queue_depth = static_cast<int16_t>(queue_.depth());
   return true;
+}
+
+TrajectoryLimits trajectory_limits(const LoopSettings& settings) {
+  TrajectoryLimits limits;
+  limits.position_min_m = settings.soft_stroke_min_m;
+  limits.position_max_m = settings.soft_stroke_max_m;
+  limits.velocity_max_m_s = settings.velocity_max_m_s;
+  limits.acceleration_max_m_s2 = settings.acceleration_max_m_s2;
+  limits.start_tolerance_m = settings.start_tolerance_m;
+  return limits;
 }
 
 }  // namespace amsmc

@@ -20,11 +20,13 @@
 //     and keeps its state, and that step's status carries the new hash. It
 //     crosses threads through a law object the loop allocated at construction.
 //
-// States: IDLE (safe command, waits for ENABLE) -> RUNNING (tracks the active
-// trajectory; with none, holds the position it had when enabled; after the last
-// knot holds the final point) -> FAULT (latched, safe command, needs RESET).
-// E-stop goes to FAULT at once. A refused trajectory does not fault: the old
-// one stays active and the status says why.
+// States: IDLE (safe command, waits for ENABLE) -> RUNNING (tracks the
+// trajectory's segments, TrajectoryQueue: a replacing one starts a programme, an
+// appended one is queued after it; with none, holds the position it had when
+// enabled; after the last knot holds the final point, or stops smoothly if the
+// queue ran dry mid-move) -> FAULT (latched, safe command, needs RESET). E-stop
+// goes to FAULT at once. A refused trajectory does not fault: the queue stays as
+// it was and the status says why.
 //
 // Stops (ESTOP, DISABLE) bypass every queue: latch_request(), safe from any
 // thread and lock-free, latches them, and the loop honours them at the start of
@@ -61,6 +63,7 @@
 #include "amsmc/core/control_law.hpp"
 #include "amsmc/core/filtered_differentiator.hpp"
 #include "amsmc/core/pneumatic_control_model.hpp"
+#include "amsmc/core/trajectory_queue.hpp"
 #include "amsmc/loop/loop_types.hpp"
 
 namespace amsmc {
@@ -138,6 +141,8 @@ class ControlLoop {
   void set_reason(const char* format, ...) __attribute__((format(printf, 2, 3)));
   void answer(const SensorSample& s, double u);
   void clear_control_status();
+  /// Empties the trajectory queue (a stop, a fault, an enable): the loop holds.
+  void stop_trajectory();
   /// Takes a change offer_change handed over, if one waits (the start of each step).
   void take_change();
   /// The model's mass from here on: model.mass_kg times min(the inertia estimator's
@@ -186,7 +191,6 @@ class ControlLoop {
   int64_t newest_receipt_us_ = 0;
   int64_t overrun_streak_ = 0;
 
-  // Two trajectory buffers: a new one is checked in the spare and swapped in.
   // Live changes: the spare holds the offered gains until a step takes them.
   std::unique_ptr<ControlLaw<3>> spare_law_;
   std::array<char, 65> pending_hash_{};
@@ -194,10 +198,13 @@ class ControlLoop {
   std::atomic<int64_t> changes_taken_{0};
   std::atomic<int64_t> refused_changes_{0};
 
-  SepticHermiteTrajectory trajectories_[2];
-  int active_ = -1;              // index of the active trajectory, -1 = hold
-  int64_t trajectory_t0_us_ = 0;
+  // The trajectory's segments (TrajectoryQueue); empty = hold hold_position_m_.
+  TrajectoryQueue queue_;
+  int64_t trajectory_t0_us_ = 0;  // sensor time of the programme's t = 0
   double hold_position_m_ = 0.0;
 };
+
+/// The limits every trajectory segment is checked against, from the loop's settings.
+TrajectoryLimits trajectory_limits(const LoopSettings& settings);
 
 }  // namespace amsmc

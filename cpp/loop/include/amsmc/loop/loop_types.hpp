@@ -27,10 +27,14 @@ struct Request {
   int8_t action = 0;  ///< a RequestAction; anything else is refused
 };
 
+/// trajectory_t.mode: what a trajectory does to the queue (TrajectoryQueue).
+enum class TrajectoryMode : int8_t { kReplace = 0, kAppend = 1 };
+
 struct TrajectoryRequest {
   int64_t utime_us = 0;
   int64_t seq = 0;
-  int64_t start_utime_us = 0;  ///< sensor time of t = 0; 0 = on receipt
+  int64_t start_utime_us = 0;  ///< sensor time of t = 0 (replace only); 0 = on receipt
+  TrajectoryMode mode = TrajectoryMode::kReplace;  ///< any other value is refused
   int32_t num_knots = 0;
   std::array<TrajectoryKnot, SepticHermiteTrajectory::kMaxKnots> knots{};
 };
@@ -67,6 +71,7 @@ struct LoopCounters {
   int64_t time_gaps = 0;         ///< samples after a gap in time (filters re-seeded, see ControlLoop)
   int64_t config_changes = 0;    ///< live configuration changes the loop has taken
   int64_t refused_config_changes = 0;  ///< live configuration changes refused before they reached it
+  int64_t trajectory_underruns = 0;    ///< the trajectory queue ran dry mid-move (TrajectoryQueue)
 };
 
 struct Command {
@@ -94,6 +99,9 @@ struct StatusReport {
   /// the trajectory's origin (negative before an absolute start; a gap in sample
   /// time pauses it, see ControlLoop::step); NaN with no trajectory active
   double trajectory_time_s = std::numeric_limits<double>::quiet_NaN();
+  int16_t trajectory_queue_depth = 0;  ///< segments queued, the playing one included
+  int64_t trajectory_tail_seq = -1;    ///< seq of the last segment accepted (-1: none)
+  double trajectory_queued_s = 0.0;    ///< s of trajectory left queued after this step's time
   std::array<double, 4> error{};
   double sliding_surface = 0.0;
   double sliding_surface_dot = 0.0;
