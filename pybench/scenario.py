@@ -63,6 +63,7 @@ from typing import Any, Mapping
 
 from pybench.rig.rig_config import RigConfig, load_rig_config
 from pybench.trajectories import (
+    MAX_KNOTS,
     Trajectory,
     TrajectoryError,
     TrajectoryLimits,
@@ -71,6 +72,7 @@ from pybench.trajectories import (
     multi_step,
     paper_like,
     point_to_point,
+    segments,
     sinusoid,
     validate,
 )
@@ -286,11 +288,17 @@ def _build(raw: Mapping[str, Any], path: Path | None) -> Scenario:
     start_s = _number(source, spec, "start_s", 0.5, "trajectory.", non_negative=True)
     limits = TrajectoryLimits.from_controller_config(controller_path)
     try:
-        validate(trajectory, limits, start_position_m=rig.initial.position_m)
+        validate(trajectory, limits, start_position_m=rig.initial.position_m, segmented=True)
     except TrajectoryError as error:
         _fail(source, "trajectory", f"would be refused by the controller: {error}")
 
     period = rig.sampling.period_s
+    # Beyond 256 knots the trajectory goes as queued segments, each sent while the ones
+    # before it play (pybench.hil.schedule): a segment must outlast the samples that takes.
+    for i, segment in enumerate(segments(trajectory)[:-1]):
+        if segment.duration_s < 2.0 * period:
+            _fail(source, "trajectory", f"segment {i} of its {MAX_KNOTS}-knot segments lasts {segment.duration_s:.6g} s, "
+                  f"less than two sample periods ({2.0 * period:.6g} s): its knots are too dense to stream")
     duration = _number(source, raw, "duration_s", start_s + trajectory.duration_s + 1.0, positive=True)
     seed = raw.get("seed", 1)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:

@@ -47,6 +47,7 @@ import numpy as np
 
 __all__ = [
     "MAX_KNOTS",
+    "MAX_SEGMENTS",
     "SAMPLES_PER_INTERVAL",
     "Trajectory",
     "TrajectoryError",
@@ -56,12 +57,15 @@ __all__ = [
     "multi_step",
     "paper_like",
     "point_to_point",
+    "segments",
     "sinusoid",
     "validate",
 ]
 
 #: Bound of the knot arrays of ``trajectory_t`` (``trajectory_t.MAX_KNOTS``).
 MAX_KNOTS = 256
+#: Segments the controller queues, the playing one included (``trajectory_t.MAX_SEGMENTS``).
+MAX_SEGMENTS = 8
 #: Dense check of the interpolant: equal steps per interval (both ends included).
 SAMPLES_PER_INTERVAL = 64
 
@@ -341,13 +345,14 @@ def _is_number(x: object) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def _check_structure(knots: np.ndarray, max_knots: int = MAX_KNOTS) -> None:
-    """Count, finiteness and time order, knot by knot (check_knot_structure)."""
+def _check_structure(knots: np.ndarray, max_knots: int | None = MAX_KNOTS) -> None:
+    """Count, finiteness and time order, knot by knot (check_knot_structure); ``max_knots``
+    None: no upper bound (a programme that :func:`segments` cuts into messages)."""
     n = knots.shape[0]
     if n < 1:
         raise TrajectoryError("trajectory has no knot (num_knots must be in [1, "
-                              f"{max_knots}])", "count", value=float(n), limit=1.0)
-    if n > max_knots:
+                              f"{max_knots or MAX_KNOTS}])", "count", value=float(n), limit=1.0)
+    if max_knots is not None and n > max_knots:
         raise TrajectoryError(f"trajectory has {n} knots, more than the bound of {max_knots}", "count",
                               value=float(n), limit=float(max_knots))
     for i in range(n):
@@ -364,8 +369,14 @@ def _check_structure(knots: np.ndarray, max_knots: int = MAX_KNOTS) -> None:
 
 
 def validate(trajectory: Trajectory, limits: TrajectoryLimits = TrajectoryLimits(),
-             start_position_m: float | None = None) -> None:
+             start_position_m: float | None = None, segmented: bool = False) -> None:
     """Apply the controller's acceptance checks; return quietly when it would accept.
+
+    With ``segmented``, the trajectory is a programme of any length, sent as the
+    segments of :func:`segments`: the knot count is not bounded, and the other
+    checks are those of its segments together (they share their boundary knots,
+    so the intervals, and the dense check on each, are the same; each appended
+    segment continues the last exactly; the start check is the first's).
 
     Parameters
     ----------
@@ -384,7 +395,7 @@ def validate(trajectory: Trajectory, limits: TrajectoryLimits = TrajectoryLimits
         interval, the value and the limit.
     """
     knots = trajectory.knots
-    _check_structure(knots, limits.max_knots)
+    _check_structure(knots, None if segmented else limits.max_knots)
     if start_position_m is not None and math.isfinite(start_position_m):
         distance = abs(knots[0, 1] - start_position_m)
         if distance > limits.start_tolerance_m:
@@ -563,8 +574,8 @@ def sinusoid(amplitude_m: float, frequency_hz: float, duration_s: float, center_
     Raises
     ------
     ValueError
-        A bad argument, or more than 256 knots (the message bound): lower
-        ``knots_per_period`` or the duration.
+        A bad argument. Beyond 256 knots (one message) the trajectory is sent
+        as queued segments (:func:`segments`).
     """
     _require(math.isfinite(amplitude_m), f"amplitude_m must be finite, got {amplitude_m!r}")
     _require(math.isfinite(frequency_hz) and frequency_hz > 0, f"frequency_hz must be finite and > 0, got "
@@ -575,9 +586,6 @@ def sinusoid(amplitude_m: float, frequency_hz: float, duration_s: float, center_
              f"knots_per_period must be an integer >= 4, got {knots_per_period!r}")
     # The small slack keeps an exact number of periods from gaining an interval to rounding.
     intervals = max(1, math.ceil(duration_s * frequency_hz * knots_per_period - 1e-9))
-    _require(intervals + 1 <= MAX_KNOTS,
-             f"sinusoid needs {intervals + 1} knots, more than the bound of {MAX_KNOTS}: lower knots_per_period "
-             f"({knots_per_period}) or duration_s ({duration_s})")
     t = duration_s * np.arange(intervals + 1) / intervals
     omega = 2.0 * math.pi * frequency_hz
     ramp = min(1.0 / frequency_hz, duration_s / 2.0)
@@ -624,7 +632,38 @@ def load_trajectory_file(path: str | Path) -> Trajectory:
             raise ValueError(f"{path}: knots[{i}] must be [t_s, y_m, v_m_s, a_m_s2, j_m_s3], got {row!r}")
     knots = np.array(rows, dtype=float).reshape(len(rows), 5)
     try:
-        _check_structure(knots)
+        _check_structure(knots, None)  # any length: sent as queued segments
     except TrajectoryError as error:
         raise TrajectoryError(f"{path}: {error}", error.check, error.index, error.value, error.limit) from None
     return Trajectory(knots, path.stem)
+
+
+def segments(trajectory: Trajectory, max_knots: int = MAX_KNOTS) -> list[Trajectory]:
+    """Cut a trajectory into segments of at most ``max_knots`` knots for the controller's queue.
+
+    Consecutive segments share their boundary knot: segment i ends on the knot
+    segment i + 1 starts with, so each appended segment continues the last
+    exactly (the controller's continuity check is then met with a difference of
+    0) and the segments together have the whole trajectory's intervals, so the
+    controller's piecewise reference equals :meth:`Trajectory.evaluate` of the
+    whole. Knot times stay the programme's: the controller shifts an appended
+    segment by its last segment's final time less the segment's first, 0 here.
+    A trajectory of at most ``max_knots`` knots is one segment.
+
+    Raises
+    ------
+    ValueError
+        ``max_knots`` below 2 or above :data:`MAX_KNOTS`.
+    """
+    if not (isinstance(max_knots, int) and 2 <= max_knots <= MAX_KNOTS):
+        raise ValueError(f"max_knots must be an integer in [2, {MAX_KNOTS}], got {max_knots!r}")
+    knots = trajectory.knots
+    if len(knots) <= max_knots:
+        return [trajectory]
+    pieces = []
+    first = 0
+    while first < len(knots) - 1:
+        last = min(len(knots) - 1, first + max_knots - 1)
+        pieces.append(Trajectory(knots[first:last + 1], f"{trajectory.name}[{len(pieces)}]"))
+        first = last
+    return pieces

@@ -167,6 +167,24 @@ def test_each_law_gives_the_lcm_engines_commands_statuses_and_metrics_bit_for_bi
     assert inproc_run.passed == lcm_run.passed
 
 
+def test_a_streamed_120_s_sinusoid_gives_the_same_run_in_both_engines_with_every_segment_in_time(repo_dir, tmp_path):
+    """scenarios/long_sine.toml: 2401 knots as ten queued segments (one replacing, nine
+    appended while the ones before them play). Both engines take every segment, never run
+    the queue dry, and give the same run bit for bit; the metrics are read over the whole
+    programme (its ten segment seqs) and pass the scenario's criteria."""
+    scenario = load_scenario(repo_dir / "scenarios" / "long_sine.toml")
+    lcm_run, inproc_run = _pair(scenario, tmp_path)
+    _assert_identical(lcm_run, inproc_run, scenario)
+    for run in (lcm_run, inproc_run):
+        assert run.metrics["rejected_trajectories"] == 0 and run.metrics["trajectory_underruns"] == 0
+        assert run.passed, run.metrics["failures"]
+    statuses = read_log(inproc_run.out_dir / "run.lcmlog").of_kind("status")
+    assert sorted(set(statuses["trajectory_seq"]) - {-1}) == list(range(1, 11)), "every segment played"
+    assert statuses["trajectory_queue_depth"].max() <= 3, "the schedule keeps three segments queued at most"
+    logged = read_log(lcm_run.out_dir / "run.lcmlog").of_kind("trajectory")
+    assert list(logged["mode"]) == [0] + [1] * 9 and logged["num_knots"].max() == 256
+
+
 def test_faults_a_load_and_sensor_delay_give_the_same_run_in_both_engines(paper, tmp_path):
     scenario = faulty(paper)
     lcm_run, inproc_run = _pair(scenario, tmp_path)

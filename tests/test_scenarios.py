@@ -94,3 +94,35 @@ def test_a_sensor_delay_lags_every_channel_and_keeps_the_other_overrides(write_s
     assert lagged.name == "t-lag3"
     with pytest.raises(ScenarioError, match="-1"):
         s.with_sensor_delay(-1)
+
+
+def test_a_long_trajectory_is_scheduled_as_segments_that_stay_ahead_of_the_programme(repo_dir):
+    """The 120 s sinusoid of scenarios/long_sine.toml (2401 knots): ten segments, the first
+    replacing and the others appended, each sent before the programme reaches it, with at
+    most LEAD_SEGMENTS not yet played to their end when it goes (the controller queues 8)."""
+    from pybench.hil.schedule import LEAD_SEGMENTS, EventSchedule
+    from pybench.trajectories import MAX_SEGMENTS
+
+    scenario = load_scenario(repo_dir / "scenarios" / "long_sine.toml")
+    schedule = EventSchedule(scenario)
+    assert len(scenario.trajectory) == 2401 and len(schedule.segments) == 10  # 2400 intervals, 255 a segment
+    sends = [(k, e) for k in schedule.event_samples for e in schedule.events_at(k) if e.kind == "trajectory"]
+    assert [e.seq for _, e in sends] == list(range(1, 11))
+    period, start_k = schedule.period_s, round(scenario.trajectory_start_s / schedule.period_s)
+    for k, event in sends:
+        segment, mode, start_utime = schedule.segment(event)
+        assert (mode, start_utime > 0) == ((0, True) if event.seq == 1 else (1, False))
+        t = (k - start_k) * period  # the programme's time at the sample it goes before
+        # Needed from its first knot on: sent at least one segment's length before that.
+        assert t <= segment.start_time_s - schedule.segments[event.seq - 2].duration_s if event.seq > 1 else True
+        unplayed = sum(1 for s in schedule.segments[:event.seq] if s.end_time_s >= t)
+        assert unplayed <= LEAD_SEGMENTS < MAX_SEGMENTS
+    assert sends[-1][0] < schedule.samples, "every segment goes within the run"
+
+
+def test_knots_too_dense_to_stream_are_refused_naming_the_segment(write_scenario):
+    knots = ", ".join(f"[{i * 1e-6:.6f}, 0.0, 0.0, 0.0, 0.0]" for i in range(300))  # 256 knots in 0.255 ms
+    with pytest.raises(ScenarioError, match=r"segment 0 of its 256-knot segments lasts 0.000255 s, less than two "
+                                            r"sample periods \(0.002 s\)"):
+        load_scenario(write_scenario(replace=('kind = "points"\npositions = [0.0, 0.02]\nmove_s = 0.5\nrest_s = 0.5',
+                                              f'kind = "knots"\nknots = [{knots}]')))

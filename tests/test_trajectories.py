@@ -26,6 +26,7 @@ from pybench.trajectories import (
     multi_step,
     paper_like,
     point_to_point,
+    segments,
     sinusoid,
     validate,
 )
@@ -220,10 +221,32 @@ def test_sinusoid_starts_and_ends_at_rest_at_the_center(center):
     validate(tr, LIMITS, start_position_m=center)
 
 
-def test_sinusoid_refuses_more_knots_than_the_message_holds():
-    with pytest.raises(ValueError, match="knots, more than the bound of 256"):
-        sinusoid(0.05, 1.0, 10.0, knots_per_period=40)  # 401 knots
-    assert len(sinusoid(0.05, 1.0, 6.375, knots_per_period=40)) == MAX_KNOTS  # 255 intervals: fits
+def test_a_long_trajectory_goes_as_segments_that_share_their_boundary_knots():
+    whole = sinusoid(0.05, 1.0, 25.0, knots_per_period=40)  # 1001 knots
+    pieces = segments(whole)
+    assert [len(p) for p in pieces] == [256, 256, 256, 236]  # 255 + 255 + 255 + 235 intervals = 1000
+    for a, b in zip(pieces, pieces[1:]):
+        assert_array_equal(a.knots[-1], b.knots[0])  # continuity exact: the controller's check sees 0
+    assert_array_equal(np.concatenate([pieces[0].knots] + [p.knots[1:] for p in pieces[1:]]), whole.knots)
+    # The pieces have the whole's intervals, so piece by piece the reference is the whole's.
+    for p in pieces:
+        t = np.linspace(p.start_time_s, p.end_time_s, 2001)[:-1]  # at its last knot the whole is in the next interval
+        assert_array_equal(p.evaluate(t), whole.evaluate(t))
+    short = sinusoid(0.05, 1.0, 6.375, knots_per_period=40)  # 256 knots: one message
+    assert segments(short) == [short]
+    with pytest.raises(ValueError, match="max_knots must be an integer in \\[2, 256\\], got 1"):
+        segments(whole, max_knots=1)
+
+
+def test_a_segmented_trajectory_is_checked_whole_and_a_single_message_is_bounded():
+    whole = sinusoid(0.05, 1.0, 25.0, knots_per_period=40)
+    with pytest.raises(TrajectoryError, match="trajectory has 1001 knots, more than the bound of 256"):
+        validate(whole, LIMITS, start_position_m=0.0)
+    validate(whole, LIMITS, start_position_m=0.0, segmented=True)
+    knots = np.array(whole.knots)
+    knots[900:, 1] += 0.3  # a jump in the fourth segment: named by the whole's interval
+    with pytest.raises(TrajectoryError, match="^interval 899: "):
+        validate(from_knots(knots), LIMITS, start_position_m=0.0, segmented=True)
 
 
 @pytest.mark.parametrize(

@@ -390,7 +390,7 @@ int main(int argc, char** argv) {
     };
     auto samples = std::make_unique<SpscQueue<Stamped, 64>>();
     auto requests = std::make_unique<EvictingQueue<Request, 16>>();
-    auto trajectories = std::make_unique<SpscQueue<TrajectoryRequest, 4>>();
+    auto trajectories = std::make_unique<SpscQueue<TrajectoryRequest, 8>>();  // a queue's worth of segments
     std::atomic<int64_t> decode_failures{0}, dropped_inputs{0};
     std::thread receiver;
     ControllerInputs inputs(

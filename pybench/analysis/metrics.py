@@ -41,8 +41,9 @@ Definitions (n = samples in the window, T = t_last - t_first of the window):
   statuses given, not only the window); a first status already in FAULT
   counts as one.
 - ``sequence_gaps``, ``missed_deadlines``, ``stale_samples``,
-  ``rejected_samples``, ``decode_failures``: the controller's own counters in
-  the **last** status (cumulative since the controller started).
+  ``rejected_samples``, ``decode_failures``, ``rejected_trajectories``,
+  ``trajectory_underruns``: the controller's own counters in the **last**
+  status (cumulative since the controller started).
 - ``latency_median_us``, ``latency_p99_us``: median and 99th percentile of
   ``status_t.latency_us`` (sensor receipt to command publish, µs);
   ``compute_median_us``, ``compute_p99_us``: the same of
@@ -233,6 +234,8 @@ class RunMetrics:
     stale_samples: int | None
     rejected_samples: int | None
     decode_failures: int | None
+    rejected_trajectories: int | None
+    trajectory_underruns: int | None
     latency_median_us: float | None
     latency_p99_us: float | None
     compute_median_us: float | None
@@ -310,7 +313,8 @@ def compute_metrics(t_s, y_m, y_ref_m, u_v, static_mask, p_p_pa=None, p_n_pa=Non
     statuses : structured array or mapping of arrays, optional
         ``status_t`` fields ``state``, ``sequence_gaps``, ``missed_deadlines``,
         ``stale_samples``, ``rejected_samples``, ``decode_failures``,
-        ``latency_us``, ``compute_time_us`` (e.g. ``LogContents.of_kind("status")``),
+        ``latency_us``, ``compute_time_us``, and when present
+        ``rejected_trajectories``, ``trajectory_underruns`` (e.g. ``LogContents.of_kind("status")``),
         in time order.
     cutoff_hz : float
         High-pass cut-off of the HF RMS measures (Hz).
@@ -357,11 +361,14 @@ def compute_metrics(t_s, y_m, y_ref_m, u_v, static_mask, p_p_pa=None, p_n_pa=Non
 
     counters: dict[str, int | float | None] = dict.fromkeys(
         ("faults", "sequence_gaps", "missed_deadlines", "stale_samples", "rejected_samples", "decode_failures",
-         "latency_median_us", "latency_p99_us", "compute_median_us", "compute_p99_us"))
+         "rejected_trajectories", "trajectory_underruns", "latency_median_us", "latency_p99_us", "compute_median_us", "compute_p99_us"))
     if statuses is not None and len(statuses["state"]):
         counters["faults"] = count_faults(statuses["state"])
-        for key in ("sequence_gaps", "missed_deadlines", "stale_samples", "rejected_samples", "decode_failures"):
-            counters[key] = int(np.asarray(statuses[key])[-1])
+        for key in ("sequence_gaps", "missed_deadlines", "stale_samples", "rejected_samples", "decode_failures",
+                    "rejected_trajectories", "trajectory_underruns"):
+            present = key in (statuses.dtype.names or ()) if hasattr(statuses, "dtype") else key in statuses
+            if present:
+                counters[key] = int(np.asarray(statuses[key])[-1])
         counters["latency_median_us"] = _finite_percentile(statuses["latency_us"], 50)
         counters["latency_p99_us"] = _finite_percentile(statuses["latency_us"], 99)
         counters["compute_median_us"] = _finite_percentile(statuses["compute_time_us"], 50)
@@ -410,7 +417,7 @@ def _lookup(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     return np.where(keys[order][pos] == wanted, order[pos], -1)
 
 
-def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, trajectory_seq: int | None = None,
+def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, trajectory_seq=None,
                         trajectory_start_utime: int | None = None, name: str | None = None) -> RunArrays:
     """The signals of a logged run, one sample per control step.
 
@@ -432,9 +439,12 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
         Without it, ``t_s`` starts at 0 at the first step and both masks are None.
     prefix : str, optional
         Channel prefix (see :meth:`pybench.hil.logs.LogContents.of_kind`).
-    trajectory_seq : int, optional
-        Which trajectory (``status_t.trajectory_seq``); default: the only one
-        the statuses show.
+    trajectory_seq : int or sequence of int, optional
+        Which trajectory (``status_t.trajectory_seq``), or the seqs of the
+        segments of one programme (a replacing trajectory and the segments
+        appended to it); default: the seqs the statuses show, when they are one
+        trajectory, or one programme: the logged trajectory_t of every seq but
+        the first is ``MODE_APPEND``.
     trajectory_start_utime : int, optional
         Sensor time (µs) of the trajectory's t = 0. Default: the logged
         ``trajectory_t.start_utime`` when > 0, else the controller's rule for
@@ -451,7 +461,8 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
     Raises
     ------
     ValueError
-        No status; several trajectories and no ``trajectory_seq``; or no
+        No status; several trajectories (not one programme) and no
+        ``trajectory_seq``; or no
         logged reference other than the trajectory's at the reported trajectory
         times (tolerance 1e-9 m: the wrong trajectory); or no time origin
         under which the reported trajectory time follows the sample clock but
@@ -479,12 +490,14 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
     if trajectory is not None:
         if trajectory_seq is None:
             seqs = sorted(int(s) for s in np.unique(st["trajectory_seq"]) if s >= 0)
-            if len(seqs) != 1:
+            if len(seqs) != 1 and not _one_programme(contents, prefix, seqs):
                 raise ValueError(f"the statuses show trajectories {seqs}: pass trajectory_seq")
-            trajectory_seq = seqs[0]
-        active = (st["trajectory_seq"] == trajectory_seq) & (st["state"] == RUNNING)
+        else:
+            seqs = sorted({int(trajectory_seq)} if np.isscalar(trajectory_seq) else {int(q) for q in trajectory_seq})
+        active = np.isin(st["trajectory_seq"], seqs) & (st["state"] == RUNNING)
         if not np.any(active):
-            raise ValueError(f"no RUNNING step has trajectory {trajectory_seq} active")
+            raise ValueError(f"no RUNNING step has trajectory {seqs[0] if len(seqs) == 1 else seqs} active")
+        trajectory_seq = seqs[0]  # the programme's first segment: its arrival starts the clock
         # The controller evaluates the trajectory at the time it reports, the sample's
         # time less the origin; a counted gap in sample time (time_gaps) pauses it.
         t_said = st["trajectory_time_s"][active]
@@ -541,6 +554,16 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
     )
 
 
+def _one_programme(contents, prefix, seqs: list[int]) -> bool:
+    """True when every seq after the first is a logged trajectory_t appended to the queue
+    (``MODE_APPEND``): the segments of one programme."""
+    logged = contents.of_kind("trajectory", prefix)
+    if not seqs or logged.size == 0 or "mode" not in (logged.dtype.names or ()):
+        return False
+    appended = {int(q) for q in logged["seq"][logged["mode"] == 1]}
+    return all(q in appended for q in seqs[1:])
+
+
 def _origin_candidates(contents, prefix, statuses: np.ndarray, sensors: np.ndarray,
                        trajectory_seq: int) -> list[int]:
     """Possible t = 0 of a trajectory in sensor time (µs), the controller's rule first.
@@ -570,7 +593,7 @@ def _origin_candidates(contents, prefix, statuses: np.ndarray, sensors: np.ndarr
     return candidates
 
 
-def metrics_from_log(contents, trajectory, prefix: str | None = None, trajectory_seq: int | None = None,
+def metrics_from_log(contents, trajectory, prefix: str | None = None, trajectory_seq=None,
                      trajectory_start_utime: int | None = None, cutoff_hz: float = 20.0,
                      skip_s: float = 0.0) -> RunMetrics:
     """The metrics of a logged run (see :func:`run_arrays_from_log` for the join).

@@ -191,7 +191,6 @@ def run_inproc(scenario: Scenario, controller_text: str, controller_source: str,
     schedule = EventSchedule(scenario)
     n = schedule.samples
     sim = RigSimulator(scenario.rig, seed=scenario.seed)
-    knots = np.asarray(scenario.trajectory.knots, dtype=float).reshape(-1, 5)
     truth = np.zeros((n, 6))
     readings = np.full((n, 4), np.nan)
     work = sim.workspace
@@ -217,9 +216,12 @@ def run_inproc(scenario: Scenario, controller_text: str, controller_source: str,
                 break
             for event in schedule.events_at(boundary):
                 if event.kind == "trajectory":
-                    loop.on_trajectory(knots[:, 0], knots[:, 1], knots[:, 2], knots[:, 3], knots[:, 4], seq=1,
-                                       start_utime=schedule.trajectory_start_utime, utime=schedule.utime(boundary))
-                    msg = trajectory_message(types, schedule, scenario, boundary)
+                    segment, mode, start_utime = schedule.segment(event)
+                    knots = segment.knots
+                    loop.on_trajectory(knots[:, 0], knots[:, 1], knots[:, 2], knots[:, 3], knots[:, 4],
+                                       seq=event.seq, start_utime=start_utime, utime=schedule.utime(boundary),
+                                       mode=mode)
+                    msg = trajectory_message(types, schedule, event, boundary)
                 else:
                     loop.on_request(event.action, event.seq, schedule.utime(boundary))
                     msg = request_message(types, schedule, event, boundary)

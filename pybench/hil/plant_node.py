@@ -37,7 +37,7 @@ import numpy as np
 from pybench.hil.auth import Signer
 from pybench.hil.lcm_link import Channels, import_lcmtypes
 from pybench.scenario import Scenario, load_scenario
-from pybench.hil.schedule import T0_US, EventSchedule, RunError
+from pybench.hil.schedule import T0_US, Event, EventSchedule, RunError
 from pybench.rig.simulator import RigSimulator
 
 __all__ = ["PlantRun", "T0_US", "plant_main", "request_message", "run_plant", "trajectory_message"]
@@ -96,11 +96,13 @@ def request_message(types, schedule: EventSchedule, event, k: int):
     return msg
 
 
-def trajectory_message(types, schedule: EventSchedule, scenario: Scenario, k: int):
-    """The trajectory_t of the scenario, sent before sample k."""
+def trajectory_message(types, schedule: EventSchedule, event: Event, k: int):
+    """The trajectory_t of a trajectory event (the scenario's trajectory, or one of its
+    segments: :meth:`EventSchedule.segment`), sent before sample k."""
     msg = types.trajectory_t()
-    knots = scenario.trajectory.knots
-    msg.utime, msg.seq, msg.start_utime = schedule.utime(k), 1, schedule.trajectory_start_utime
+    segment, mode, start_utime = schedule.segment(event)
+    knots = segment.knots
+    msg.utime, msg.seq, msg.start_utime, msg.mode = schedule.utime(k), event.seq, start_utime, mode
     msg.num_knots = len(knots)
     for i, (t, y, v, a, j) in enumerate(knots):
         msg.t_s[i], msg.y_m[i], msg.v_m_s[i], msg.a_m_s2[i], msg.j_m_s3[i] = t, y, v, a, j
@@ -184,7 +186,7 @@ def run_plant(scenario: Scenario, url: str, channels: Channels = Channels(), pro
     try:
         for k in range(n):
             for event in schedule.events_at(k):
-                msg = (trajectory_message(types, schedule, scenario, k) if event.kind == "trajectory"
+                msg = (trajectory_message(types, schedule, event, k) if event.kind == "trajectory"
                        else request_message(types, schedule, event, k))
                 channel = channels.trajectory if event.kind == "trajectory" else channels.request
                 lc.publish(channel, signer.sign(channel, msg.encode()))
