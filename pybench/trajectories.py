@@ -52,6 +52,7 @@ __all__ = [
     "Trajectory",
     "TrajectoryError",
     "TrajectoryLimits",
+    "from_function",
     "from_knots",
     "load_trajectory_file",
     "multi_step",
@@ -458,6 +459,42 @@ def from_knots(knots: Iterable[Sequence[float]] | np.ndarray, name: str = "from_
     if array.size == 0:
         array = array.reshape(0, 5)
     return Trajectory(array, name)
+
+
+def from_function(f, duration_s: float, knots_per_s: float = 50.0, name: str = "from_function") -> Trajectory:
+    """A trajectory of any function of time, sampled at equally spaced knots.
+
+    Parameters
+    ----------
+    f : callable
+        ``f(t)`` for an array ``t`` (s) returns ``(y, v, a, j)`` there: the position
+        (m) and its first three time derivatives (m/s, m/s^2, m/s^3), each an
+        array like ``t`` (a tuple, or an array of shape (4, n) or (n, 4)). Between
+        the knots the controller's degree-7 Hermite interpolation reproduces any
+        polynomial of degree <= 7; its error on a smooth ``f`` falls as h^8.
+    duration_s : float
+        The last knot's time (s), > 0; the first is at 0.
+    knots_per_s : float
+        Knot density (1/s), > 0: ``ceil(duration_s knots_per_s)`` intervals.
+
+    Raises
+    ------
+    ValueError
+        A bad argument, or ``f`` returning another shape, naming it. Whether the
+        controller accepts the result is :func:`validate`'s (``segmented=True``
+        beyond 256 knots).
+    """
+    _require(math.isfinite(duration_s) and duration_s > 0, f"duration_s must be finite and > 0, got {duration_s!r}")
+    _require(math.isfinite(knots_per_s) and knots_per_s > 0, f"knots_per_s must be finite and > 0, got "
+             f"{knots_per_s!r}")
+    intervals = max(1, math.ceil(duration_s * knots_per_s - 1e-9))
+    t = duration_s * np.arange(intervals + 1) / intervals
+    values = np.asarray(f(t), dtype=float)
+    if values.shape == (t.size, 4) and t.size != 4:
+        values = values.T
+    _require(values.shape == (4, t.size), f"f(t) must return (y, v, a, j) for the {t.size} knot times, got an "
+             f"array of shape {values.shape}")
+    return Trajectory(np.column_stack([t, values.T]), name)
 
 
 def point_to_point(positions: Sequence[float], move_s: float, rest_s: float,

@@ -200,11 +200,13 @@ def test_play_a_csv_and_a_toml_file_and_refuse_what_the_controller_would(chain, 
     assert abs(s.error[0]) < 3e-3, s.error[0]  # as for the move: arrived, well inside the stroke
     out_seq, rejected = s.trajectory_seq, s.rejected_trajectories
 
-    # More knots than one trajectory_t holds: refused by ctl, naming the count.
+    # More knots than one trajectory_t holds: streamed, in two segments (256 + 45 knots).
     long_path = tmp_path / "long.csv"
     long_path.write_text("".join(f"{0.01 * i!r},{rows[-1][1]!r}\n" for i in range(300)))
     code, out, err, _ = ctl(url, repo, "play", str(long_path))
-    assert code == 2 and "has 300 knots, more than the bound of 256" in out["reason"], out
+    assert (code, out["outcome"], out["segments"], out["knot_count"]) == (0, "done", 2, 300), (out, err)
+    s = fresh(client)
+    assert s.trajectory_seq == out["trajectory_seq"] + 1 and s.rejected_trajectories == rejected
     # A file whose first knot is not where the carriage is: ctl says where to move first.
     far = rows[-1][1] - 2 * step
     far_path = tmp_path / "far.toml"
@@ -217,7 +219,7 @@ def test_play_a_csv_and_a_toml_file_and_refuse_what_the_controller_would(chain, 
     code, out, err, _ = ctl(url, repo, "play", str(bad))
     assert code == 2 and "bad.csv:2:" in out["reason"], out
     s = fresh(client)
-    assert s.trajectory_seq == out_seq and s.rejected_trajectories == rejected  # none of those reached it
+    assert s.rejected_trajectories == rejected  # none of those reached it
 
     # The checklist's first move: to the start of the shipped paper-like file, then the file.
     assert ctl(url, repo, "move", "--to", "0", "--in", "1")[0] == 0
@@ -239,6 +241,46 @@ def _start_move(url, repo, client, duration_s):
     seq = int(line.split("accepted as trajectory ")[1].split(";")[0])
     client.wait_status(lambda s: s.trajectory_seq == seq and abs(s.reference[1]) > 1e-3, 30)  # moving
     return proc, y0, target, seq
+
+
+def test_play_streams_a_long_programme_and_the_queue_refuses_and_runs_dry_by_name(chain, tmp_path):
+    """A 20 s sinusoid of 1001 knots streamed through the chain in four segments: every one
+    taken, no underrun, tracked. Then, by hand: an appended segment whose velocity jumps is
+    refused naming the velocity, and the segment it should have followed ends mid-move, so
+    the queue runs dry: counted, and the controller stops the reference smoothly."""
+    from pybench.trajectories import segments, sinusoid
+
+    url, client, repo = chain
+    assert ctl(url, repo, "enable")[0] == 0
+    y0 = fresh(client).reference[0]
+    centre = y0 + (0.03 if y0 < 0 else -0.03)
+    assert ctl(url, repo, "move", "--to", repr(centre), "--in", "1")[0] == 0
+    programme = sinusoid(0.03, 0.5, 20.0, center_m=centre, knots_per_period=100)
+    assert len(programme) == 1001 and len(segments(programme)) == 4
+    path = tmp_path / "sine.toml"
+    path.write_text("knots = [\n" + "".join(f"  [{', '.join(repr(float(x)) for x in k)}],\n"
+                                            for k in programme.knots) + "]\n")
+    code, out, err, _ = ctl(url, repo, "play", str(path), timeout=300)
+    assert (code, out["outcome"], out["segments"]) == (0, "done", 4), (out, err)
+    s = fresh(client)
+    assert s.trajectory_seq == out["trajectory_seq"] + 3 and s.trajectory_tail_seq == s.trajectory_seq
+    assert s.rejected_trajectories == 0 and s.trajectory_underruns == 0
+    # 60 mm peak to peak at 0.5 Hz (94 mm/s): AMSMC ends it within a few mm of the reference.
+    assert abs(s.error[0]) < 3e-3, s.error[0]
+
+    moving = [(0.0, centre, 0.0, 0.0, 0.0), (1.0, centre + 0.005, 0.01, 0.0, 0.0)]  # ends at 10 mm/s
+    first = client.send_trajectory(moving)
+    client.wait_status(lambda s: s.trajectory_seq == first, 30)
+    jump = [(0.0, centre + 0.005, 0.02, 0.0, 0.0), (1.0, centre + 0.02, 0.0, 0.0, 0.0)]
+    client.send_trajectory(jump, mode=client.types.trajectory_t.MODE_APPEND)
+    s = client.wait_status(lambda s: s.rejected_trajectories == 1, 30)
+    assert "first knot does not continue the queued segment's final knot: velocity differs by 0.01 m/s" \
+        in s.reason, s.reason
+    s = client.wait_status(lambda s: s.trajectory_underruns == 1, 30)
+    assert f"trajectory {first}: the queue ran dry" in s.reason and "stopping at" in s.reason, s.reason
+    s = client.wait_status(lambda s: s.reference[1] == 0.0, 30)
+    assert s.reference[0] == pytest.approx(centre + 0.005 + 0.01 * 0.1 / 2, abs=1e-12)  # v0 T / 2, T = 0.1 s
+    assert s.state == 1  # an underrun is no fault
 
 
 def test_ctrl_c_stops_and_holds_a_second_one_e_stops(chain):

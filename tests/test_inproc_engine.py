@@ -185,6 +185,26 @@ def test_a_streamed_120_s_sinusoid_gives_the_same_run_in_both_engines_with_every
     assert list(logged["mode"]) == [0] + [1] * 9 and logged["num_knots"].max() == 256
 
 
+def test_a_ten_minute_streamed_programme_plays_in_process_with_every_segment_in_time(repo_dir):
+    """The long sinusoid for 600 s (12001 knots, 48 segments) in process: every segment
+    taken and played, the queue never dry, and AMSMC within the scenario's criteria."""
+    from pybench.campaign.inproc import run_inproc
+    from pybench.scenario import scaled_controller_text
+
+    scenario = load_scenario(repo_dir / "scenarios" / "long_sine.toml", duration_s=601.5,
+                             trajectory={"kind": "sinusoid", "amplitude_m": 0.1, "frequency_hz": 0.5,
+                                         "duration_s": 600.0, "start_s": 0.5})
+    run = run_inproc(scenario, scaled_controller_text(scenario.controller_path, scenario.law, 1.0, 1.0), "c.toml")
+    statuses = run.contents.of_kind("status")
+    assert sorted(set(statuses["trajectory_seq"]) - {-1}) == list(range(1, 49)), "every segment played"
+    assert statuses["trajectory_queue_depth"].max() <= 3 and statuses["trajectory_queued_s"].min() >= 0.0
+    start = T0_US + int(round(scenario.trajectory_start_s * 1000)) * 1000
+    metrics = metrics_from_log(run.contents, scenario.trajectory, trajectory_start_utime=start).to_dict()
+    assert metrics["rejected_trajectories"] == 0 and metrics["trajectory_underruns"] == 0 and metrics["faults"] == 0
+    failed = [c.describe() for c in scenario.criteria if not c.check(metrics[c.metric])]
+    assert not failed, (failed, metrics)
+
+
 def test_faults_a_load_and_sensor_delay_give_the_same_run_in_both_engines(paper, tmp_path):
     scenario = faulty(paper)
     lcm_run, inproc_run = _pair(scenario, tmp_path)

@@ -21,6 +21,7 @@ from pybench.trajectories import (
     Trajectory,
     TrajectoryError,
     TrajectoryLimits,
+    from_function,
     from_knots,
     load_trajectory_file,
     multi_step,
@@ -236,6 +237,22 @@ def test_a_long_trajectory_goes_as_segments_that_share_their_boundary_knots():
     assert segments(short) == [short]
     with pytest.raises(ValueError, match="max_knots must be an integer in \\[2, 256\\], got 1"):
         segments(whole, max_knots=1)
+
+
+def test_from_function_samples_y_and_its_derivatives_and_reproduces_a_degree_7_polynomial():
+    poly = np.polynomial.Polynomial([0.01, -0.02, 0.03, 0.0, -0.004, 0.0005, 0.0, -1e-6])  # degree 7
+    trajectory = from_function(lambda t: [poly.deriv(m)(t) for m in range(4)], 12.0, knots_per_s=25.0)
+    assert len(trajectory) == 301 and trajectory.knots[-1, 0] == 12.0
+    t = np.linspace(0.0, 12.0, 5001)
+    # Exact for degree <= 7 up to rounding: the coefficients' scale ~1e-6 t^7 ~ 36 at t = 12.
+    assert_allclose(trajectory.evaluate(t)[:, 0], poly(t), rtol=0, atol=1e-11)
+    rows = from_function(lambda t: np.column_stack([np.sin(t), np.cos(t), -np.sin(t), -np.cos(t)]), 3.0, 10.0)
+    assert_array_equal(rows.knots[:, 1:3], np.column_stack([np.sin(rows.knots[:, 0]), np.cos(rows.knots[:, 0])]))
+    with pytest.raises(ValueError, match=r"f\(t\) must return \(y, v, a, j\) for the 31 knot times, got an array of "
+                                         r"shape \(31,\)"):
+        from_function(np.sin, 3.0, 10.0)
+    with pytest.raises(ValueError, match="knots_per_s must be finite and > 0, got 0"):
+        from_function(np.sin, 3.0, 0)
 
 
 def test_a_segmented_trajectory_is_checked_whole_and_a_single_message_is_bounded():

@@ -13,7 +13,9 @@
 // (every one a gap: re-seeded, one nominal period), amsmc_loop_live_changes on
 // 1 ms samples with a live gain change taken every 100 steps, and the latch on
 // its own (stop_latch_poll: nothing latched; stop_latch_honour: a DISABLE
-// latched and honoured each time). Loading the controller file, once at start,
+// latched and honoured each time). amsmc_loop_sine and amsmc_loop_streamed
+// track one sine, as one 256-knot trajectory and as four queued segments: their
+// ratio is the trajectory queue's cost per step. Loading the controller file, once at start,
 // is measured too (config_load, config_unknown_key_check).
 //
 // Besides Google Benchmark's table it prints one line per benchmark,
@@ -132,6 +134,15 @@ void inertia_update(benchmark::State& state) {
   }
 }
 
+// A sample for the loop's benchmarks: constant pressures, no velocity channel (the loop estimates it).
+amsmc::SensorSample loop_sample() {
+  amsmc::SensorSample s;
+  s.velocity_m_s = std::numeric_limits<double>::quiet_NaN();
+  s.pressure_p_pa = 4.0e5;
+  s.pressure_n_pa = 4.3e5;
+  return s;
+}
+
 // The loop on the paper-like trajectory, RUNNING, a sample every `sample_dt_us`
 // (the carriage 0.1 mm off the reference, constant pressures); the trajectory is
 // sent again, untimed, before its end. With `with_changes`, a live gain change is
@@ -150,10 +161,7 @@ void loop_step(benchmark::State& state, int64_t sample_dt_us, bool with_changes)
   auto request = std::make_unique<amsmc::TrajectoryRequest>();
   request->num_knots = static_cast<int32_t>(knots.size());
   std::copy(knots.begin(), knots.end(), request->knots.begin());
-  amsmc::SensorSample s;
-  s.velocity_m_s = std::numeric_limits<double>::quiet_NaN();
-  s.pressure_p_pa = 4.0e5;
-  s.pressure_n_pa = 4.3e5;
+  amsmc::SensorSample s = loop_sample();
   int64_t k = 0, since_start = 0;
   auto next = [&] {
     ++k;
@@ -188,6 +196,70 @@ void loop_step(benchmark::State& state, int64_t sample_dt_us, bool with_changes)
       static_cast<double>(loop.status().counters.time_gaps) / static_cast<double>(state.iterations());
   state.counters["changes_per_step"] =
       static_cast<double>(loop.changes_taken()) / static_cast<double>(state.iterations());
+}
+
+// The loop tracking a 10 s, 50 mm, 0.5 Hz sine (the carriage 0.1 mm off it), sent as one
+// trajectory of `knots` knots (at most 256), or with `knots` above 256 as the segments of
+// 256 a streaming sender makes (sharing their boundary knots): the first replacing, each
+// next appended (untimed) while fewer than 3 are queued. The same reference either way,
+// so the ratio of the two is what the queue's segments add to a step: the switch from
+// one segment to the next and the programme's offsets.
+void loop_sine(benchmark::State& state, int knots) {
+  const amsmc::ProcessConfig config =
+      amsmc::load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
+  amsmc::ControlLoop loop(config.controller, config.loop);
+  constexpr double kDuration = 10.0, kAmplitude = 0.05, kOmega = 2.0 * M_PI * 0.5;
+  std::vector<amsmc::TrajectoryKnot> sine;
+  for (int i = 0; i < knots; ++i) {
+    const double t = kDuration * i / (knots - 1);
+    // It starts at y = 0 with the sine's own velocity: the loop checks the start's position only.
+    sine.push_back({t, kAmplitude * std::sin(kOmega * t), kAmplitude * kOmega * std::cos(kOmega * t),
+                    -kAmplitude * kOmega * kOmega * std::sin(kOmega * t),
+                    -kAmplitude * kOmega * kOmega * kOmega * std::cos(kOmega * t)});
+  }
+  std::vector<std::vector<amsmc::TrajectoryKnot>> pieces;
+  for (std::size_t first = 0; first + 1 < sine.size(); first += amsmc::SepticHermiteTrajectory::kMaxKnots - 1) {
+    const std::size_t last = std::min(sine.size() - 1, first + amsmc::SepticHermiteTrajectory::kMaxKnots - 1);
+    pieces.emplace_back(sine.begin() + static_cast<long>(first), sine.begin() + static_cast<long>(last) + 1);
+  }
+  auto request = std::make_unique<amsmc::TrajectoryRequest>();
+  auto send = [&](std::size_t piece) {
+    request->seq = static_cast<int64_t>(piece) + 1;
+    request->mode = piece == 0 ? amsmc::TrajectoryMode::kReplace : amsmc::TrajectoryMode::kAppend;
+    request->num_knots = static_cast<int32_t>(pieces[piece].size());
+    std::copy(pieces[piece].begin(), pieces[piece].end(), request->knots.begin());
+    if (!loop.on_trajectory(*request)) state.SkipWithError(loop.status().reason.data());
+  };
+  amsmc::SensorSample s = loop_sample();
+  int64_t k = 0, since_start = 0;
+  auto next = [&] {
+    ++k;
+    s.seq = k;
+    s.utime_us = 1000000 + 1000 * k;
+    s.position_m = kAmplitude * std::sin(kOmega * 1e-3 * static_cast<double>(since_start++)) + 1.0e-4;
+    return loop.on_sensor(s, s.utime_us);
+  };
+  next();
+  loop.on_request({0, 1, static_cast<int8_t>(amsmc::RequestAction::kEnable)});
+  next();
+  std::size_t sent = 0;
+  auto restart = [&] {
+    since_start = 0;
+    sent = 0;
+    send(sent++);
+  };
+  restart();
+  for (auto _ : state) {
+    if (since_start >= 9990 || (sent < pieces.size() && loop.status().trajectory_queue_depth < 3)) {
+      state.PauseTiming();
+      if (since_start >= 9990) restart();  // five whole periods: back where it started
+      while (sent < pieces.size() && loop.status().trajectory_queue_depth < 3) send(sent++);
+      state.ResumeTiming();
+    }
+    benchmark::DoNotOptimize(next().u_v);
+  }
+  if (loop.state() != amsmc::LoopState::kRunning) state.SkipWithError(loop.status().reason.data());
+  state.counters["underruns"] = static_cast<double>(loop.status().counters.trajectory_underruns);
 }
 
 void stop_latch_poll(benchmark::State& state) {
@@ -250,6 +322,10 @@ class BenchLineReporter : public benchmark::ConsoleReporter {
         std::printf("bench: %s_over_amsmc_step_ratio %.2f x\n", loop_name, medians_us_[loop_name] / medians_us_["amsmc"]);
       }
     }
+    if (medians_us_.count("amsmc_loop_streamed") != 0 && medians_us_.count("amsmc_loop_sine") != 0) {
+      std::printf("bench: trajectory_queue_streamed_over_single_step_ratio %.3f x\n",
+                  medians_us_["amsmc_loop_streamed"] / medians_us_["amsmc_loop_sine"]);
+    }
     if (medians_us_.count("amsmc_loop_live_changes") != 0 && medians_us_.count("amsmc_loop") != 0) {
       std::printf("bench: amsmc_loop_live_changes_over_amsmc_loop_ratio %.2f x\n",
                   medians_us_["amsmc_loop_live_changes"] / medians_us_["amsmc_loop"]);
@@ -286,6 +362,8 @@ int main(int argc, char** argv) {
   benchmark::RegisterBenchmark("amsmc_loop_live_changes", loop_step, int64_t{1000}, true)
       ->Repetitions(15)
       ->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("amsmc_loop_sine", loop_sine, 256)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("amsmc_loop_streamed", loop_sine, 1021)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("stop_latch_poll", stop_latch_poll)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("stop_latch_honour", stop_latch_honour)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("config_load", config_load)->Repetitions(15)->ReportAggregatesOnly(true);

@@ -69,7 +69,7 @@ def _print(outcome, as_json: bool) -> int:
 def _operator_run(args: argparse.Namespace, body, printer=None) -> int:
     """Open the client and the operator, run ``body(operator)``, print its outcome."""
     from pybench.ctl.client import ControllerClient, CtlError
-    from pybench.ctl.operator import EXIT_NOT_SENT, Operator
+    from pybench.ctl.operator import EXIT_NOT_SENT, Operator, ProgressBar
     from pybench.trajectories import TrajectoryLimits
 
     t_command = time.monotonic()
@@ -86,8 +86,10 @@ def _operator_run(args: argparse.Namespace, body, printer=None) -> int:
         return EXIT_NOT_SENT
     with ControllerClient(args.lcm_url, args.channel_prefix, signer=signer) as client:
         operator = Operator(client, limits, f"limits of {config}", args.timeout)
+        bar = ProgressBar(args.ctl_command)
         if not args.json:
             operator.on_event = lambda text: print(text, file=sys.stderr, flush=True)
+            operator.on_progress = bar.update
         previous = signal.signal(signal.SIGINT, lambda *_: operator.interrupt())
         try:
             outcome = body(operator)
@@ -96,6 +98,7 @@ def _operator_run(args: argparse.Namespace, body, printer=None) -> int:
             return EXIT_NOT_SENT
         finally:
             signal.signal(signal.SIGINT, previous)
+            bar.close()
     if "wall_s" in outcome.detail:
         outcome.detail["command_wall_s"] = time.monotonic() - t_command
     return (printer or _print)(outcome, args.json)
@@ -212,10 +215,12 @@ def add_ctl_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("play", help="play a trajectory file (config/trajectories/ TOML, or CSV of t, y)",
                        description="Plays FILE: TOML knots = [[t, y, v, a, j], ...] as config/trajectories/, "
                                    "or CSV rows t, y (velocity, acceleration and jerk from finite differences, "
-                                   "zero at both ends) or t, y, v, a, j. At most 256 knots (one trajectory_t; "
-                                   "the controller does not queue them). Its first knot must be where the "
-                                   "carriage is (move there first). Checked against the controller's limits "
-                                   "before anything is sent; waits until its last knot. Ctrl-C sends a stop "
+                                   "zero at both ends) or t, y, v, a, j, of any length: beyond 256 knots (one "
+                                   "trajectory_t) it is streamed into the controller's queue in segments, with "
+                                   "a progress bar; a refused segment stops it (holding) and says why. Its "
+                                   "first knot must be where the carriage is (move there first). Checked "
+                                   "against the controller's limits before anything is sent; waits until its "
+                                   "last knot. Ctrl-C sends a stop "
                                    "that holds position; a second Ctrl-C an e-stop. " + exits)
     common(p, limits=True)
     p.add_argument("file", metavar="FILE")

@@ -157,11 +157,12 @@ class ControllerClient:
                         self.signer.sign(self.channels.request, encode_request(self.types, self._seq, action)))
         return self._seq
 
-    def send_trajectory(self, knots, start_utime_us: int = 0) -> int:
-        """Publish knots ``[(t, y, v, a, j), ...]`` (at most 256) as a trajectory_t; returns its seq."""
+    def send_trajectory(self, knots, start_utime_us: int = 0, mode: int = 0) -> int:
+        """Publish knots ``[(t, y, v, a, j), ...]`` (at most 256) as a trajectory_t; returns its seq.
+        ``mode`` 0 replaces the controller's queue, 1 appends the segment to it."""
         self._seq += 1
         self.lc.publish(self.channels.trajectory, self.signer.sign(
-            self.channels.trajectory, encode_trajectory(self.types, self._seq, knots, start_utime_us)))
+            self.channels.trajectory, encode_trajectory(self.types, self._seq, knots, start_utime_us, mode=mode)))
         return self._seq
 
     def _on_answer(self, _channel: str, data: bytes) -> None:

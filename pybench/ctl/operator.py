@@ -14,7 +14,13 @@ A move or a play is checked against the controller's trajectory limits
 file) and the measured position before anything is sent, with the checks the
 controller applies (:func:`pybench.trajectories.validate`), and then followed
 until the time the controller reports on it (``status_t.trajectory_time_s``)
-reaches its last knot. A first interrupt
+reaches its last knot. A programme of more than 256 knots is streamed: its
+segments (:func:`pybench.trajectories.segments`) go one after another into the
+controller's queue, the first replacing whatever played and each next one
+appended once the last is acknowledged (``status_t.trajectory_tail_seq``) while
+fewer than :data:`STREAM_LEAD` are queued (``trajectory_queue_depth``); a
+refused segment stops the programme (a stop that holds) and says why, and a
+queue that ran dry (``trajectory_underruns``) ends it early. A first interrupt
 (:meth:`Operator.interrupt`, Ctrl-C on the command line) sends a stop: a
 trajectory from the reference the controller was following, with its
 velocity, acceleration and jerk, to rest, that then holds; a second one sends
@@ -25,17 +31,20 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from pybench.ctl.client import ControllerClient, CtlError
 from pybench.trajectories import (MAX_KNOTS, Trajectory, TrajectoryError, TrajectoryLimits, from_knots,
-                                  load_trajectory_file, point_to_point, validate)
+                                  load_trajectory_file, point_to_point, segments, validate)
 
-__all__ = ["EXIT_CODES", "Operator", "Outcome", "load_programme", "move_knots", "snapshot", "stop_knots"]
+__all__ = ["EXIT_CODES", "STREAM_LEAD", "Operator", "Outcome", "load_programme", "move_knots", "snapshot",
+           "ProgressBar", "stop_knots", "stream"]
 
 STATES = {0: "IDLE", 1: "RUNNING", 2: "FAULT"}
 #: status_t.fault_code, as the controller names them (README, the reaction table).
@@ -51,10 +60,14 @@ EXIT_CODES = {
     EXIT_REFUSED: "refused by the controller (the reason is its own)",
     EXIT_NOT_SENT: "nothing sent: bad arguments, or a move or file the controller's limits would refuse",
     EXIT_NO_ANSWER: "no status from the controller in time",
-    EXIT_ENDED_EARLY: "a move or play ended before its end: the controller faulted, went IDLE or took "
-                      "another trajectory",
+    EXIT_ENDED_EARLY: "a move or play ended before its end: the controller faulted, went IDLE, took "
+                      "another trajectory or ran out of streamed segments",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C): stopped and holding, or e-stopped after a second Ctrl-C",
 }
+
+#: Segments of a streamed programme kept in the controller's queue, the playing one included
+#: (it queues trajectory_t.MAX_SEGMENTS = 8): each next one goes a whole segment ahead.
+STREAM_LEAD = 3
 
 #: Durations tried for a stop, longest first (s): the gentlest that the limits allow.
 STOP_DURATIONS_S = (0.5, 0.25, 0.1)
@@ -236,8 +249,8 @@ def load_programme(path: str | Path) -> Trajectory:
     Raises
     ------
     CtlError
-        An unreadable file, a malformed row, or more knots than one trajectory_t
-        holds, naming the file, the row or the count.
+        An unreadable file or a malformed row, naming the file and the row. A
+        file of any length is played: beyond 256 knots it is streamed.
     """
     path = Path(path)
     if not path.is_file():
@@ -250,10 +263,6 @@ def load_programme(path: str | Path) -> Trajectory:
         else:
             raise CtlError(f"{path}: expected a .toml trajectory file or a .csv of t, y; got {path.suffix!r}")
     except TrajectoryError as error:
-        if error.check == "count":
-            raise CtlError(f"{error}: one trajectory_t holds at most {MAX_KNOTS} knots "
-                           f"(trajectory_t.MAX_KNOTS), and the controller does not queue trajectories; "
-                           f"split it, or resample it to {MAX_KNOTS} knots or fewer") from None
         raise CtlError(str(error)) from None
     except ValueError as error:
         raise CtlError(str(error)) from None
@@ -284,9 +293,6 @@ def _load_csv(path: Path) -> Trajectory:
     if not rows:
         raise CtlError(f"{path}: no rows")
     array = np.array(rows, dtype=float)
-    if array.shape[0] > MAX_KNOTS:
-        raise TrajectoryError(f"{path}: trajectory has {array.shape[0]} knots, more than the bound of {MAX_KNOTS}",
-                              "count", value=float(array.shape[0]), limit=float(MAX_KNOTS))
     if array.shape[1] == 2:
         t, y = array[:, 0], array[:, 1]
         if array.shape[0] >= 2 and np.all(np.diff(t) > 0) and np.all(np.isfinite(array)):
@@ -325,6 +331,8 @@ class Operator:
         self.timeout_s = timeout_s
         self.interrupts = 0
         self.on_event = lambda text: None  # progress lines (the command line prints them)
+        self.on_progress = lambda t, end: None  # a streamed programme's time and its end (s)
+        self._rejected = 0
 
     def interrupt(self) -> None:
         """Ctrl-C: the first stops a move or play, the second e-stops."""
@@ -425,19 +433,36 @@ class Operator:
         except CtlError as error:
             return self._outcome("play", "no answer", EXIT_NO_ANSWER, str(error))
         try:
-            validate(trajectory, self.limits, y0)
+            validate(trajectory, self.limits, y0, segmented=True)
         except TrajectoryError as error:
             hint = (f"; move there first: pybench ctl move --to {trajectory.knots[0, 1]:.6g}"
                     if error.check == "start" else "")
             return self._outcome("play", "not sent", EXIT_NOT_SENT,
                                  f"{path}: {error} ({self.limits_source}){hint}")
-        return self._follow("play", trajectory.as_tuples(), 0, file=str(path), knot_count=len(trajectory),
-                            duration_s=trajectory.duration_s)
+        return self.stream(trajectory, command="play", file=str(path))
+
+    def stream(self, trajectory: Trajectory, command: str = "stream", **detail) -> Outcome:
+        """Play ``trajectory`` (any length, its first knot on receipt) from the measured
+        position: checked as the controller checks it, then sent, streamed in segments
+        beyond 256 knots, and followed to its last knot (see the module docstring)."""
+        knots = np.array(trajectory.knots)
+        knots[:, 0] -= knots[0, 0]
+        trajectory = Trajectory(knots, trajectory.name)
+        try:
+            _, y0 = self._where()
+        except CtlError as error:
+            return self._outcome(command, "no answer", EXIT_NO_ANSWER, str(error), **detail)
+        try:
+            validate(trajectory, self.limits, y0, segmented=True)
+        except TrajectoryError as error:
+            return self._outcome(command, "not sent", EXIT_NOT_SENT, f"{error} ({self.limits_source})", **detail)
+        return self._follow(command, trajectory.as_tuples(), 0, knot_count=len(trajectory),
+                            duration_s=trajectory.duration_s, **detail)
 
     # ------------------------------------------------------------------ following a trajectory
 
     def _send_and_answer(self, knots, start_utime_us: int):
-        """Send a trajectory; (seq, status that answers it, refusal reason or '')."""
+        """Send a trajectory that replaces; (seq, status that answers it, refusal reason or '')."""
         before = self._first_status()
         rejected = before.rejected_trajectories
         seq = self.client.send_trajectory(knots, start_utime_us)
@@ -447,19 +472,41 @@ class Operator:
             return seq, s, ""
         return seq, s, s.reason
 
+    def _send_more(self, s, pieces, sent: list[int]) -> tuple[bool, str]:
+        """Streaming: append the next piece when the controller has taken the last one sent
+        (its tail) and holds fewer than STREAM_LEAD. (whether one went, refusal reason or '')."""
+        if len(sent) >= len(pieces):
+            return False, ""
+        if s.trajectory_tail_seq != sent[-1]:
+            if s.rejected_trajectories > self._rejected:
+                return False, s.reason
+            return False, ""
+        if s.trajectory_queue_depth >= STREAM_LEAD:
+            return False, ""
+        self._rejected = s.rejected_trajectories
+        sent.append(self.client.send_trajectory(pieces[len(sent)], 0, mode=self.types.trajectory_t.MODE_APPEND))
+        return True, ""
+
     def _follow(self, command: str, knots, start_utime_us: int, **detail) -> Outcome:
         t_command = time.monotonic()
         duration_s = float(knots[-1][0])
+        pieces = [p.as_tuples() for p in segments(from_knots(knots))] if len(knots) > MAX_KNOTS else [knots]
         if self.interrupts:
             return self._outcome(command, "not sent", EXIT_INTERRUPTED, "interrupted before it was sent", **detail)
         try:
-            seq, s, refused = self._send_and_answer(knots, start_utime_us)
+            seq, s, refused = self._send_and_answer(pieces[0], start_utime_us)
         except CtlError as error:
             return self._outcome(command, "no answer", EXIT_NO_ANSWER, str(error), **detail)
         if refused:
             return self._outcome(command, "refused", EXIT_REFUSED, refused, trajectory_seq=seq, **detail)
         end_s = duration_s  # the last knot's time, on the trajectory's clock the controller reports
-        self.on_event(f"{command}: accepted as trajectory {seq}; {duration_s:.3g} s")
+        sent = [seq]
+        self._rejected = s.rejected_trajectories
+        underruns = s.trajectory_underruns
+        if len(pieces) > 1:
+            detail["segments"] = len(pieces)
+        self.on_event(f"{command}: accepted as trajectory {seq}; {duration_s:.3g} s"
+                      + (f", streamed in {len(pieces)} segments" if len(pieces) > 1 else ""))
         handled = 0
         stopping = False
         while True:
@@ -488,16 +535,38 @@ class Operator:
                 state = STATES.get(s.state)
                 return self._outcome(command, "faulted" if state == "FAULT" else "idle", EXIT_ENDED_EARLY,
                                      s.reason, **detail)
-            if s.trajectory_seq != seq:
+            if stopping and s.trajectory_seq != seq or not stopping and s.trajectory_seq not in sent:
                 return self._outcome(command, "replaced", EXIT_ENDED_EARLY,
                                      f"the controller took trajectory {s.trajectory_seq} instead", **detail)
-            if s.trajectory_time_s >= end_s:  # played to its last knot (a gap in sample time pauses it)
+            if not stopping:
+                went, refused = self._send_more(s, pieces, sent)
+                if refused:
+                    self.on_event(f"{command}: segment {len(sent) + 1} of {len(pieces)} was refused ({refused}): "
+                                  "stopping and holding")
+                    self._stop_after(s)
+                    return self._outcome(command, "refused", EXIT_REFUSED, refused, trajectory_seq=sent[-1],
+                                         **detail)
+                if s.trajectory_underruns > underruns:
+                    return self._outcome(command, "ran dry", EXIT_ENDED_EARLY, s.reason, **detail)
+                if len(pieces) > 1 and math.isfinite(s.trajectory_time_s):
+                    self.on_progress(min(s.trajectory_time_s, end_s), end_s)
+            if s.trajectory_time_s >= end_s and s.trajectory_seq == (seq if stopping else sent[-1]):
+                # played to its last knot (a gap in sample time pauses it)
                 wall = time.monotonic() - t_command
                 if stopping:
                     return self._outcome(command, "stopped", EXIT_INTERRUPTED, "interrupted: holding",
                                          trajectory_seq=seq, **detail)
                 return self._outcome(command, "done", EXIT_OK, trajectory_seq=seq, wall_s=wall,
                                      final_error_m=float(s.error[0]), **detail)
+
+    def _stop_after(self, status) -> None:
+        """A stop that holds (as the first Ctrl-C sends), after a refused segment: the
+        programme cannot go on, and the segments queued would end it mid-move."""
+        knots, start = stop_knots(status, self.limits, measured_position(self.client))
+        try:
+            self._send_and_answer(knots, start)
+        except CtlError:
+            pass  # no answer: the queue's own stop at its end still brings the reference to rest
 
     def _estop(self, command: str, why: str, **detail) -> Outcome:
         try:
@@ -506,3 +575,74 @@ class Operator:
             return self._outcome(command, "no answer", EXIT_NO_ANSWER, f"e-stop sent ({why}): {error}", **detail)
         outcome = "e-stopped" if s.state == self.types.status_t.FAULT else "interrupted"
         return self._outcome(command, outcome, EXIT_INTERRUPTED, f"{why}: {s.reason}", request_seq=seq, **detail)
+
+
+class ProgressBar:
+    """A streamed programme's progress on stderr (tqdm), in seconds of the programme played."""
+
+    def __init__(self, what: str) -> None:
+        self.what, self.bar, self.shown = what, None, 0.0
+
+    def update(self, t: float, end: float) -> None:
+        if self.bar is None:
+            self.bar = tqdm(total=round(end, 1), desc=self.what, unit="s", file=sys.stderr,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+        if t - self.shown >= 0.1 or t >= end:
+            self.bar.update(round(t - self.shown, 1))
+            self.shown = round(t, 1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def stream(trajectory: Trajectory, url: str, prefix: str = "",
+           controller_config: str | Path = "config/reference_controller.toml", key_file: str | Path | None = None,
+           timeout_s: float = 2.0, progress: bool = True) -> Outcome:
+    """Play a trajectory of any length on a running controller, from Python.
+
+    The library side of ``pybench ctl play``: ``trajectory`` (e.g. from
+    :func:`pybench.trajectories.from_function`, :func:`~pybench.trajectories.sinusoid`
+    or :func:`load_programme`) plays from its first knot on receipt, which must be
+    within the start tolerance of the measured position. It is checked against
+    ``controller_config``'s limits, streamed in segments beyond 256 knots, and
+    followed to its last knot; Ctrl-C stops it (holding), a second e-stops.
+
+    Parameters
+    ----------
+    url, prefix : str
+        The controller's LCM URL and channel prefix.
+    controller_config : path
+        The controller's file, for its trajectory limits.
+    key_file : path, optional
+        The shared key when the controller verifies signatures (required on a URL
+        that leaves the host).
+    timeout_s : float
+        Wall seconds to wait for each answer.
+    progress : bool
+        A progress bar on stderr while a streamed programme plays.
+
+    Returns
+    -------
+    Outcome
+        ``outcome`` "done" (``exit_code`` 0), or why not: refused (the controller's
+        reason), not sent, no answer, ended early (a fault, underrun or another
+        trajectory), interrupted.
+    """
+    import signal
+
+    from pybench.hil.auth import signer_for
+
+    limits = TrajectoryLimits.from_controller_config(Path(controller_config))
+    signer = signer_for(url, key_file, "trajectories")
+    with ControllerClient(url, prefix, signer=signer) as client:
+        operator = Operator(client, limits, f"limits of {controller_config}", timeout_s)
+        bar = ProgressBar("stream")
+        if progress:
+            operator.on_progress = bar.update
+        previous = signal.signal(signal.SIGINT, lambda *_: operator.interrupt())
+        try:
+            return operator.stream(trajectory)
+        finally:
+            signal.signal(signal.SIGINT, previous)
+            bar.close()

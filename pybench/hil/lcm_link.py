@@ -108,11 +108,14 @@ def encode_request(types, seq: int, action: int) -> bytes:
     return msg.encode()
 
 
-def encode_trajectory(types, seq: int, knots, start_utime_us: int = 0, num_knots: int | None = None) -> bytes:
+def encode_trajectory(types, seq: int, knots, start_utime_us: int = 0, num_knots: int | None = None,
+                      mode: int = 0) -> bytes:
     """A trajectory_t of knots ``[(t, y, v, a, j), ...]`` (the first 256; ``num_knots`` as
-    given, else their count), stamped with the wall clock."""
+    given, else their count), stamped with the wall clock; ``mode`` 0 replaces the
+    controller's queue, 1 appends to it (``trajectory_t.MODE_*``)."""
     msg = types.trajectory_t()
     msg.utime, msg.seq, msg.start_utime = int(time.time() * 1e6), int(seq), int(start_utime_us)
+    msg.mode = int(mode)
     knots = [tuple(float(x) for x in k) for k in knots]
     msg.num_knots = len(knots) if num_knots is None else int(num_knots)
     for i, (t, y, v, a, j) in enumerate(knots[:256]):
@@ -236,9 +239,10 @@ class LockstepLink:
         self._request_seq += 1
         self.publish_encoded(self.channels.request, encode_request(self.types, self._request_seq, action))
 
-    def send_trajectory(self, knots, start_utime_us: int = 0, num_knots: int | None = None) -> int:
-        """Publish knots ``[(t, y, v, a, j), ...]`` as a trajectory_t; returns its seq."""
+    def send_trajectory(self, knots, start_utime_us: int = 0, num_knots: int | None = None, mode: int = 0) -> int:
+        """Publish knots ``[(t, y, v, a, j), ...]`` as a trajectory_t (``mode`` 1: appended to
+        the controller's queue); returns its seq."""
         self._trajectory_seq += 1
-        self.publish_encoded(self.channels.trajectory,
-                             encode_trajectory(self.types, self._trajectory_seq, knots, start_utime_us, num_knots))
+        self.publish_encoded(self.channels.trajectory, encode_trajectory(
+            self.types, self._trajectory_seq, knots, start_utime_us, num_knots, mode=mode))
         return self._trajectory_seq
