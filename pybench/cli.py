@@ -102,9 +102,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise ScenarioError("--log is for --engine inproc: the lcm engine always writes run.lcmlog")
         if args.key_file and args.engine != "lcm":
             raise ScenarioError("--key-file is for --engine lcm: the inproc engine sends nothing over a network")
+        if args.target and (args.engine != "lcm" or args.log):
+            raise ScenarioError("--target runs on the live rig: no --engine inproc, no --log (the run is logged)")
     except ScenarioError as error:
         print(f"pybench run: {error}", file=sys.stderr)
         return 2
+    if args.target:
+        from pybench.ctl.target import TargetError, run_on_target
+
+        try:
+            result = run_on_target(scenario, args.target, args.out, args.channel_prefix, args.key_file,
+                                   progress=not args.no_progress, timeout_s=args.timeout)
+        except (TargetError, KeyFileError) as error:  # refused before anything was sent
+            print(f"pybench run: {error}", file=sys.stderr)
+            return 2
+        return 0 if result.passed else 1
     try:
         result = run_scenario(scenario, args.out, progress=not args.no_progress, engine=args.engine, log=args.log,
                               key_file=args.key_file)
@@ -260,7 +272,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inproc: also write run.lcmlog (lcm-logger format) of every message")
     p.add_argument("--key-file", help="lcm: a signed run with this shared key (mode 0600, `pybench keygen`): the "
                                       "controller gets it, the plant signs what it sends and applies only "
-                                      "commands signed with it")
+                                      "commands signed with it; --target: the key the running controller verifies")
+    p.add_argument("--target", metavar="URL",
+                   help="run against a controller and amsmc-hwio already running on this LCM URL, on the live rig: "
+                        "no simulated plant; refused unless the controller is IDLE and healthy and the driver's link "
+                        "is up, and for scenario parts only a simulator plays (loads, rig overrides, sensor faults); "
+                        "logged by amsmc-logger, metrics from the measured position, DISABLE at the end")
+    p.add_argument("--channel-prefix", default="", help="--target: the running controller's channel prefix")
+    p.add_argument("--timeout", type=float, default=5.0,
+                   help="--target: wall seconds to wait for the controller's and the driver's status (default 5)")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("compare", help="every law on one scenario: our Table 1 beside the paper's (make demo)")

@@ -152,3 +152,33 @@ def write_scenario(tmp_path):
         return path
 
     return write
+
+
+@pytest.fixture
+def chain(repo_dir, build_dir):
+    """The real chain on fresh ports: the virtual rig (Modbus/TCP, lockstep), amsmc-hwio and
+    amsmc-controller, each its own process; yields (URL, a client watching the controller,
+    the repository)."""
+    from pybench.ctl.client import ControllerClient
+    from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
+    from pybench.hil.lcm_link import free_udpm_url
+    from pybench.hil.processes import ControllerProcess
+
+    port, url = free_tcp_port(), free_udpm_url()
+    procs = {}
+    try:
+        procs["rig"] = VirtualRigProcess(port, lockstep=True).start()
+        # The watchdog counts wall time, and each ctl command is a Python process starting
+        # beside the chain on a shared machine's two cores: stalls of a few hundred ms are
+        # seen, so it is 2 s here (the chain itself runs on the rig's simulation time).
+        procs["controller"] = ControllerProcess(repo_dir / "config" / "reference_controller.toml", url,
+                                                ["--watchdog-timeout", "2.0"]).start()
+        procs["hwio"] = HwioProcess(port, url, lockstep=True).start()
+        client = ControllerClient(url).follow()
+        client.wait_status(lambda s: s.sensor_seq > 50, 20)  # samples flow through the driver
+        yield url, client, repo_dir
+        client.close()
+    finally:
+        for name in ("hwio", "controller", "rig"):
+            if name in procs:
+                procs[name].stop()

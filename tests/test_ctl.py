@@ -19,37 +19,11 @@ import time
 
 import pytest
 
-from pybench.ctl.client import ControllerClient
-from pybench.hil.hwio_chain import HwioProcess, VirtualRigProcess, free_tcp_port
 from pybench.hil.lcm_link import free_udpm_url
-from pybench.hil.processes import ControllerProcess
 from pybench.trajectories import TrajectoryLimits
 
 LIMITS = TrajectoryLimits.from_controller_config(
     os.path.join(os.path.dirname(__file__), "..", "config", "reference_controller.toml"))
-
-
-@pytest.fixture
-def chain(repo_dir, build_dir):
-    """Virtual rig, driver and controller on fresh ports; a client watching the controller."""
-    port, url = free_tcp_port(), free_udpm_url()
-    procs = {}
-    try:
-        procs["rig"] = VirtualRigProcess(port, lockstep=True).start()
-        # The watchdog counts wall time, and each ctl command is a Python process starting
-        # beside the chain on a shared machine's two cores: stalls of a few hundred ms are
-        # seen, so it is 2 s here (the chain itself runs on the rig's simulation time).
-        procs["controller"] = ControllerProcess(repo_dir / "config" / "reference_controller.toml", url,
-                                                ["--watchdog-timeout", "2.0"]).start()
-        procs["hwio"] = HwioProcess(port, url, lockstep=True).start()
-        client = ControllerClient(url).follow()
-        client.wait_status(lambda s: s.sensor_seq > 50, 20)  # samples flow through the driver
-        yield url, client, repo_dir
-        client.close()
-    finally:
-        for name in ("hwio", "controller", "rig"):
-            if name in procs:
-                procs[name].stop()
 
 
 # How long a ctl command waits for the controller's status (its --timeout, 2 s by default):

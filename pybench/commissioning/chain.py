@@ -63,7 +63,7 @@ from pybench.commissioning.programme import STEPS, AbortRun, Sample, Segment, St
 from pybench.hil.auth import Signer
 from pybench.hil.lcm_link import Channels, import_lcmtypes
 from pybench.hil.processes import ManagedProcess
-from pybench.hil.runner import LOGGED_CHANNELS, RECV_BUF, _wait_for_logger, lcm_logger_binary, logger_binary
+from pybench.hil.runner import LOGGED_CHANNELS, RECV_BUF, wait_for_logger, lcm_logger_binary, logger_binary
 
 __all__ = ["SEGMENT_CHANNEL", "SETUP_CHANNEL", "CommissioningResult", "StepOutcome", "run_commissioning"]
 
@@ -138,7 +138,7 @@ def _start_logger(kind: str, url: str, log_path: Path) -> ManagedProcess:
                                    preexec_fn=_parent_death_signal(signal.SIGINT))
     for stream, sink in ((logger.proc.stdout, logger.stdout_lines), (logger.proc.stderr, logger.stderr_lines)):
         threading.Thread(target=logger._collect, args=(stream, sink), daemon=True).start()
-    _wait_for_logger(logger, url, log_path)
+    wait_for_logger(logger, url, log_path)
     return logger
 
 

@@ -410,7 +410,8 @@ def check_complete(contents: LogContents, prefix: str | None = None,
                                        unsent if kind == "sensor" else ())
     sensor_seqs = contents.of_kind("sensor", prefix)["seq"]
     answered = contents.of_kind("command", prefix)["sensor_seq"]
-    orphans = answered[~np.isin(answered, sensor_seqs)]
+    # A sample the log cannot hold (unsent, or sent before a live run's log began) is no orphan's.
+    orphans = answered[~np.isin(answered, sensor_seqs) & ~np.isin(answered, unsent)]
     unanswered = sensor_seqs[~np.isin(sensor_seqs, answered)]
     return LogCompleteness(per_kind["sensor"], per_kind["command"], per_kind["status"],
                            tuple(int(s) for s in orphans), seq_ranges(unanswered))

@@ -46,7 +46,8 @@ from pybench.hil.processes import ControllerProcess, ManagedProcess
 from pybench.scenario import Scenario, scaled_controller_text
 from pybench.hil.schedule import EventSchedule, RunError
 
-__all__ = ["ENGINES", "RunResult", "lcm_logger_binary", "logger_binary", "print_metrics_table", "run_scenario"]
+__all__ = ["ENGINES", "RunProgress", "RunResult", "lcm_logger_binary", "logger_binary", "print_metrics_table",
+           "report_run", "run_scenario", "wait_for_logger"]
 
 
 RECV_BUF = 16 * 1024 * 1024  # every participant's socket buffer (the kernel caps it at net.core.rmem_max)
@@ -106,7 +107,7 @@ class RunResult:
     arrays: object = field(default=None, repr=False)
 
 
-class _Progress:
+class RunProgress:
     """A progress bar (tqdm) on stderr, shown once a run has taken a second; called as ``progress(k, n)``."""
 
     def __init__(self, label: str, enabled: bool) -> None:
@@ -124,7 +125,7 @@ class _Progress:
         self.bar.close()
 
 
-def _wait_for_logger(logger: ManagedProcess, url: str, log_path: Path, timeout_s: float = 10.0) -> None:
+def wait_for_logger(logger: ManagedProcess, url: str, log_path: Path, timeout_s: float = 10.0) -> None:
     """Publish probes until the logger has written one: it is subscribed from then on."""
     import lcm
 
@@ -176,9 +177,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     RunError
         The run raised: the message names the scenario, the engine and the sample.
     """
-    from pybench.analysis.figures import plot_run
     from pybench.hil.logs import check_complete
-    from pybench.analysis.metrics import RunMetrics, config_provenance, metrics_from_log, run_arrays_from_log
 
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -206,7 +205,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     else:
         from pybench.campaign.inproc import run_inproc, write_event_log
 
-        bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
+        bar = RunProgress(f"{scenario.name} ({scenario.law})", progress)
         try:
             run = run_inproc(scenario, controller_file.read_text(), str(controller_file), progress=bar)
         finally:
@@ -219,24 +218,11 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
         written_log = write_event_log(contents, log_path) if log else None
     wall = time.perf_counter() - start
 
-    start_utime = schedule.trajectory_start_utime
-    metrics_error = None
-    try:
-        arrays = run_arrays_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime,
-                                     name=scenario.law)
-        metrics = metrics_from_log(contents, scenario.trajectory, trajectory_start_utime=start_utime).to_dict()
-    except ValueError as error:  # e.g. the controller never ran the trajectory: the run fails, saying why
-        arrays, metrics_error = None, f"no metrics from the log: {error}"
-        metrics = dict.fromkeys(RunMetrics.__dataclass_fields__)
-    metrics["lockstep_realtime_factor"] = plant.t_s.size * scenario.rig.sampling.period_s / plant.wall_s
-    metrics["log_complete"] = bool(completeness.complete)
-    metrics["logger_realtime"] = logger_realtime
-    metrics["foreign_commands"] = plant.foreign_commands
-    metrics["signed"] = signer.enabled
-    metrics["refused_commands"] = plant.refused_commands
-    metrics.update(config_provenance(contents))  # which configuration ran: the hash every status carries
-
-    failures = [] if metrics_error is None else [metrics_error]
+    extra = {
+        "lockstep_realtime_factor": plant.t_s.size * scenario.rig.sampling.period_s / plant.wall_s,
+        "foreign_commands": plant.foreign_commands, "refused_commands": plant.refused_commands,
+    }
+    failures = []
     if plant.foreign_commands:
         ids = ", ".join(f"{i & 0xFFFFFFFFFFFFFFFF:016x}" for i in plant.foreign_sources)
         failures.append(f"{plant.foreign_commands} commands from another controller (instance {ids}) on this run's "
@@ -244,6 +230,42 @@ def run_scenario(scenario: Scenario, out_dir: str | Path, progress: bool = True,
     if plant.refused_commands:
         failures.append(f"{plant.refused_commands} commands not signed with the run's key were refused (never "
                         "applied)")
+    return report_run(scenario, out, engine, contents, completeness, schedule.trajectory_start_utime, extra,
+                      failures, signer.enabled, logger_realtime, written_log, incomplete_attempts, summary, wall,
+                      figures, verbose)
+
+
+def report_run(scenario: Scenario, out: Path, engine: str, contents, completeness, start_utime: int, extra: dict,
+               failures: list[str], signed: bool, logger_realtime, written_log: Path | None,
+               incomplete_attempts: list[str], summary: str, wall: float, figures: bool, verbose: bool,
+               prefix: str | None = None, trajectory_seq=None) -> RunResult:
+    """The metrics of a run's log (measured position against the reference), its verdict
+    against the scenario's criteria, ``metrics.json``, the figures and the printed table:
+    every engine's, and a run against a live rig's (:mod:`pybench.ctl.target`). ``extra``
+    are the engine's own metrics, ``failures`` its own findings; ``trajectory_seq`` the seqs
+    of the run's trajectory (default: the ones its statuses show)."""
+    from pybench.analysis.figures import plot_run
+    from pybench.analysis.metrics import RunMetrics, config_provenance, metrics_from_log, run_arrays_from_log
+
+    metrics_error = None
+    try:
+        arrays = run_arrays_from_log(contents, scenario.trajectory, prefix, trajectory_seq,
+                                     trajectory_start_utime=start_utime, name=scenario.law)
+        metrics = metrics_from_log(contents, scenario.trajectory, prefix, trajectory_seq,
+                                   trajectory_start_utime=start_utime).to_dict()
+    except ValueError as error:  # e.g. the controller never ran the trajectory: the run fails, saying why
+        arrays, metrics_error = None, f"no metrics from the log: {error}"
+        metrics = dict.fromkeys(RunMetrics.__dataclass_fields__)
+    metrics["lockstep_realtime_factor"] = extra.pop("lockstep_realtime_factor", None)
+    metrics["log_complete"] = bool(completeness.complete)
+    metrics["logger_realtime"] = logger_realtime
+    metrics["foreign_commands"] = extra.pop("foreign_commands", None)
+    metrics["signed"] = signed
+    metrics["refused_commands"] = extra.pop("refused_commands", None)
+    metrics.update(extra)
+    metrics.update(config_provenance(contents, prefix))  # which configuration ran: the hash every status carries
+
+    failures = ([] if metrics_error is None else [metrics_error]) + list(failures)
     for criterion in scenario.criteria:
         value = metrics.get(criterion.metric)
         if not criterion.check(value):
@@ -323,14 +345,14 @@ def _run_processes(scenario: Scenario, controller_file: Path, log_path: Path, pr
     # gets a large socket buffer: a full one drops packets in the kernel, unseen.
     url = f"{free_udpm_url()}&recv_buf_size={RECV_BUF}"
     channels = Channels()
-    bar = _Progress(f"{scenario.name} ({scenario.law})", progress)
+    bar = RunProgress(f"{scenario.name} ({scenario.law})", progress)
     logger = ManagedProcess([str(logger_binary()), "--lcm-url", url, "--channel", LOGGED_CHANNELS, "--quiet",
                              "--flush-interval", "50", str(log_path)], fifo_priority=LOGGER_FIFO_PRIORITY)
     controller = ControllerProcess(controller_file, url, ["--watchdog-timeout", repr(scenario.watchdog_s)]
                                    + (["--key-file", str(key_file)] if key_file is not None else []))
     try:
         logger.start()
-        _wait_for_logger(logger, url, log_path)
+        wait_for_logger(logger, url, log_path)
         controller.start()
         plant = run_plant(scenario, url, channels, progress=bar, signer=signer)
         plant.save(log_path.with_name("truth.npz"))
