@@ -170,19 +170,41 @@ def test_each_law_gives_the_lcm_engines_commands_statuses_and_metrics_bit_for_bi
 def test_a_streamed_120_s_sinusoid_gives_the_same_run_in_both_engines_with_every_segment_in_time(repo_dir, tmp_path):
     """scenarios/long_sine.toml: 2401 knots as ten queued segments (one replacing, nine
     appended while the ones before them play). Both engines take every segment, never run
-    the queue dry, and give the same run bit for bit; the metrics are read over the whole
-    programme (its ten segment seqs) and pass the scenario's criteria."""
+    the queue dry, and give the same run bit for bit: the valve's commands, the logged
+    commands, statuses and events, and the metrics over the whole programme (its ten
+    segment seqs), which pass the scenario's criteria. The in-process run is compared in
+    memory (its 120 s log is not written: the messages are the same arrays)."""
+    from pybench.campaign.inproc import run_inproc
+
     scenario = load_scenario(repo_dir / "scenarios" / "long_sine.toml")
-    lcm_run, inproc_run = _pair(scenario, tmp_path)
-    _assert_identical(lcm_run, inproc_run, scenario)
-    for run in (lcm_run, inproc_run):
-        assert run.metrics["rejected_trajectories"] == 0 and run.metrics["trajectory_underruns"] == 0
-        assert run.passed, run.metrics["failures"]
-    statuses = read_log(inproc_run.out_dir / "run.lcmlog").of_kind("status")
+    lcm_run = run_scenario(scenario, tmp_path / "lcm", progress=False, figures=False, verbose=False)
+    inproc = run_inproc(scenario, (lcm_run.out_dir / "controller.toml").read_text(), "controller.toml")
+    truth = np.load(lcm_run.out_dir / "truth.npz")
+    for name in ("t_s", "y_m", "v_m_s", "p_p_pa", "p_n_pa", "u_v", "sent"):
+        assert truth[name].tobytes() == getattr(inproc.plant, name).tobytes(), name
+    logged = read_log(lcm_run.out_dir / "run.lcmlog")
+    kept = _restricted(inproc.contents, logged)
+    a, b = _by_seq(logged.of_kind("command")), _by_seq(kept.of_kind("command"))
+    assert len(a) == len(b) > 0.95 * scenario.samples
+    assert _packed(a, COMMAND_FIELDS) == _packed(b, COMMAND_FIELDS), "the command sequence, bit for bit"
+    _assert_same_messages(_by_seq(logged.of_kind("status")), _by_seq(kept.of_kind("status")),
+                          WALL_CLOCK_STATUS | IDENTITY)
+    for kind in ("request", "trajectory"):
+        _assert_same_messages(logged.of_kind(kind), inproc.contents.of_kind(kind), {"log_utime"})
+    start = T0_US + int(round(scenario.trajectory_start_s * 1000)) * 1000
+    expected = metrics_from_log(logged, scenario.trajectory, trajectory_start_utime=start).to_dict()
+    got = metrics_from_log(kept, scenario.trajectory, trajectory_start_utime=start).to_dict()
+    for key, value in expected.items():
+        if key not in WALL_CLOCK_METRICS:
+            assert value == got[key] or (math.isnan(value) and math.isnan(got[key])), key
+    assert lcm_run.metrics["rejected_trajectories"] == 0 and lcm_run.metrics["trajectory_underruns"] == 0
+    assert got["rejected_trajectories"] == 0 and got["trajectory_underruns"] == 0
+    assert lcm_run.passed, lcm_run.metrics["failures"]
+    statuses = inproc.contents.of_kind("status")
     assert sorted(set(statuses["trajectory_seq"]) - {-1}) == list(range(1, 11)), "every segment played"
     assert statuses["trajectory_queue_depth"].max() <= 3, "the schedule keeps three segments queued at most"
-    logged = read_log(lcm_run.out_dir / "run.lcmlog").of_kind("trajectory")
-    assert list(logged["mode"]) == [0] + [1] * 9 and logged["num_knots"].max() == 256
+    trajectories = logged.of_kind("trajectory")
+    assert list(trajectories["mode"]) == [0] + [1] * 9 and trajectories["num_knots"].max() == 256
 
 
 def test_a_ten_minute_streamed_programme_plays_in_process_with_every_segment_in_time(repo_dir):

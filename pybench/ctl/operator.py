@@ -630,6 +630,7 @@ def stream(trajectory: Trajectory, url: str, prefix: str = "",
         trajectory), interrupted.
     """
     import signal
+    import threading
 
     from pybench.hil.auth import signer_for
 
@@ -640,9 +641,12 @@ def stream(trajectory: Trajectory, url: str, prefix: str = "",
         bar = ProgressBar("stream")
         if progress:
             operator.on_progress = bar.update
-        previous = signal.signal(signal.SIGINT, lambda *_: operator.interrupt())
+        # Ctrl-C stops the programme, where a handler can be set (the main thread only).
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, lambda *_: operator.interrupt()) if main else None
         try:
             return operator.stream(trajectory)
         finally:
-            signal.signal(signal.SIGINT, previous)
+            if main:
+                signal.signal(signal.SIGINT, previous)
             bar.close()
