@@ -606,7 +606,8 @@ def stream(trajectory: Trajectory, url: str, prefix: str = "",
     or :func:`load_programme`) plays from its first knot on receipt, which must be
     within the start tolerance of the measured position. It is checked against
     ``controller_config``'s limits, streamed in segments beyond 256 knots, and
-    followed to its last knot; Ctrl-C stops it (holding), a second e-stops.
+    followed to its last knot; Ctrl-C stops it (holding), a second e-stops (when called
+    from the main thread, where Python delivers signals).
 
     Parameters
     ----------
