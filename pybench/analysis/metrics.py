@@ -96,7 +96,8 @@ class PaperResult:
     chattering: str  # the paper's mark: "++" very satisfied, "+" satisfied, "-" dissatisfied
 
 
-PAPER_TABLE_1_SOURCE = ("shared/paper/000_2ea267bc0f5cd38d.txt, section 6, Table 1 \"Comparative study of "
+PAPER_TABLE_1_SOURCE = ("the paper (\"Adaptive Moving Sliding Mode Control for SISO Systems: Application to an "
+                        "Electropneumatic System\"), section 6, Table 1 \"Comparative study of "
                         "different control strategy\": maximum position error in dynamic stage (mm), mean "
                         "position error in static stage (mm), chattering (+/-), measured on the authors' rig")
 
