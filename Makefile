@@ -49,15 +49,18 @@ docs: $(VENV_STAMP)
 	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict -d $(BUILD)/site
 
 # The main job: every law on the paper-like scenario on the simulated rig, our
-# Table 1 beside the paper's (out/demo). First, in a second, the offline check
+# Table 1 beside the paper's (out/demo), its record results/demo_comparison.json
+# (committed: the documentation's tables are rendered from it) and the README's
+# results block from that record. First, in a second, the offline check
 # that the laws and the control model agree (out/offline).
 demo: build
 	$(BUILD)/cpp/amsmc-offline --config config/reference_controller.toml \
 	    --trajectory config/trajectories/paper_like.toml --out out/offline --max-error-mm smc=1.0
 	$(PY) -m pybench plot-offline out/offline
-	$(PY) -m pybench compare scenarios/paper_like.toml --out out/demo
+	$(PY) -m pybench compare scenarios/paper_like.toml --out out/demo --results results/demo_comparison.json
+	$(PY) -m pybench docs-results
 
-# Commissioning end to end on the virtual rig (README, "Deploying on a rig"): the virtual rig,
+# Commissioning end to end on the virtual rig (docs/user-guide/commissioning.md): the virtual rig,
 # the driver and the logger; commission, identify, build a controller, track the paper-like
 # trajectory through the real-time chain. COMMISSION_RIG=other for config/other_rig.toml.
 COMMISSION_RIG ?= reference

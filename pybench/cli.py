@@ -7,6 +7,7 @@ call it without a subprocess.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from collections.abc import Sequence
 
@@ -15,6 +16,7 @@ from pathlib import Path
 from pybench.scenario import LAWS
 
 DEFAULT_FRONTS = Path(__file__).resolve().parent.parent / "config" / "pareto_fronts.json"
+DEFAULT_README = Path(__file__).resolve().parent.parent / "README.md"
 
 __all__ = ["build_parser", "main"]
 
@@ -174,7 +176,33 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f"pybench compare: --fronts {error}", file=sys.stderr)
         return 2
-    compare(scenario, args.out, progress=not args.no_progress, fronts=fronts, fronts_file=path)
+    command = " ".join(["python -m pybench", *(shlex.quote(a) for a in getattr(args, "words", sys.argv[1:]))]) if args.results else ""
+    compare(scenario, args.out, progress=not args.no_progress, fronts=fronts, fronts_file=path,
+            results_file=args.results, command=command)
+    return 0
+
+
+def _cmd_docs_results(args: argparse.Namespace) -> int:
+    from pybench.analysis.report import block_of, demo_markdown, load_results, replace_block
+
+    try:
+        markdown = demo_markdown(load_results(args.results))
+        readme = Path(args.readme)
+        text = readme.read_text()
+        block_of(text, str(readme))
+        new = replace_block(text, markdown, str(readme))
+    except (OSError, ValueError) as error:
+        print(f"pybench docs-results: {error}", file=sys.stderr)
+        return 2
+    if new == text:
+        print(f"{readme}: its results block is {args.results}'s")
+        return 0
+    if args.check:
+        print(f"{readme}: its results block differs from {args.results}'s: run python -m pybench docs-results",
+              file=sys.stderr)
+        return 1
+    readme.write_text(new)
+    print(f"{readme}: results block rewritten from {args.results}")
     return 0
 
 
@@ -289,7 +317,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--fronts", help="the tuner's pareto.json for the comparison at matched tracking "
                                      "(default config/pareto_fronts.json when it exists)")
+    p.add_argument("--results", metavar="FILE",
+                   help="also write the record the documentation's tables come from (make demo: "
+                        "results/demo_comparison.json, committed), without this run's paths and wall-clock figures")
     p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("docs-results", help="rewrite the README's results block from results/demo_comparison.json "
+                                            "(make demo does it)")
+    from pybench.analysis.report import DEMO_RESULTS
+
+    p.add_argument("--results", default=str(DEMO_RESULTS), help="the record (default results/demo_comparison.json)")
+    p.add_argument("--readme", default=str(DEFAULT_README), help="the file with the block (default README.md)")
+    p.add_argument("--check", action="store_true", help="only compare: exit 1 if the block is not the record's")
+    p.set_defaults(func=_cmd_docs_results)
 
     p = sub.add_parser("tune", help="every law tuned by seeded TPE with the same trial budget over a robustness set")
     p.add_argument("scenario", help="the nominal scenario, e.g. scenarios/paper_like.toml")
@@ -379,4 +419,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(words[1:])
     else:
         args = build_parser().parse_args(words)
+        args.words = words  # the command line, for the records that name their command
     return int(args.func(args))

@@ -39,7 +39,10 @@ there (``amsmc``), whether the front reached AMSMC's error, and every point run.
 
 ``DIR/comparison.json`` holds every law's metrics, the paper's table, the
 shape checks and the matched comparison; ``DIR/figures`` the side-by-side
-figures; ``DIR/<law>/`` each run.
+figures; ``DIR/<law>/`` each run. ``--results FILE`` (``make demo``:
+``results/demo_comparison.json``, committed) writes the same record without this
+run's paths and wall-clock figures, with the command line: the documentation's
+tables are rendered from it (:mod:`pybench.analysis.report`).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ import math
 from pathlib import Path
 
 from pybench.analysis.metrics import PAPER_TABLE_1, PAPER_TABLE_1_SOURCE
+from pybench.analysis.report import matched_text, results_record, table_1_text
 from pybench.scenario import LAWS, Scenario
 
 __all__ = ["PAPER_ROW_OF", "PAPER_SMC", "compare", "matched_tracking", "shape_checks"]
@@ -71,7 +75,7 @@ def shape_checks(metrics: dict[str, dict]) -> dict[str, dict]:
 
 
 #: Classic SMC as the paper ran it: eta = 50 m/s^3; the paper gives no surface, so this is
-#: the one the grid tuning (issue 5) found best at eta = 50 (omega = 12.5 rad/s, zeta = 0.7).
+#: the best of a grid of surfaces at eta = 50 on this scenario (omega = 12.5 rad/s, zeta = 0.7).
 PAPER_SMC = {"eta": 50.0, "c": [156.25, 17.5]}
 PAPER_SMC_ROW = "smc (paper's eta = 50)"
 
@@ -196,16 +200,15 @@ def matched_tracking(scenario: Scenario, metrics: dict[str, dict], fronts: dict[
     return out
 
 
-def _cell(value, digits=3) -> str:
-    return "-" if value is None else f"{value:.{digits}f}"
-
-
 def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool = True,
-            fronts: dict[str, list] | None = None, fronts_file: str | Path | None = None) -> dict:
+            fronts: dict[str, list] | None = None, fronts_file: str | Path | None = None,
+            results_file: str | Path | None = None, command: str = "") -> dict:
     """Run every law in ``laws`` on ``scenario``; print and write the comparison.
 
     ``fronts``: the tuner's fronts (:func:`load_fronts` of ``fronts_file``); with
     them (and AMSMC among the laws), also the comparison at matched tracking.
+    ``results_file``: also write there the record the documentation's tables come from
+    (:func:`pybench.analysis.report.results_record`, with ``command``, the command line).
     """
     from pybench.analysis.figures import plot_comparison
     from pybench.hil.runner import print_metrics_table, run_scenario
@@ -218,25 +221,11 @@ def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool =
     print(f"\n{scenario.name}: {scenario.description}")
     print_metrics_table(list(results.values()))
 
-    print(f"\nTable 1, ours (simulated rig, sensor noise) beside the paper's (real rig):")
-    print(f"{'controller':<26} {'max|e| dyn mm':>22} {'mean|e| static mm':>22} {'chattering':>26}")
-    print(f"{'':<26} {'ours':>10} {'paper':>11} {'ours':>10} {'paper':>11} {'TV V/s':>9} {'HF V':>7} {'paper':>8}")
-    for law, r in results.items():
-        paper = PAPER_TABLE_1.get(PAPER_ROW_OF.get(law) or "")
-        m = r.metrics
-        print(f"{law:<26} {_cell(m['max_dynamic_error_mm']):>10} {_cell(paper and paper.max_dynamic_error_mm, 2):>11} "
-              f"{_cell(m['mean_static_error_mm']):>10} {_cell(paper and paper.mean_static_error_mm, 2):>11} "
-              f"{_cell(m['chatter_tv_v_per_s'], 1):>9} {_cell(m['chatter_hf_rms_v']):>7} "
-              f"{(paper.chattering if paper else '-'):>8}")
-    for law, row in PAPER_ROW_OF.items():
-        if row is not None and law not in results:
-            p = PAPER_TABLE_1[row]
-            print(f"{row.lower() + ' (paper only)':<26} {'-':>10} {p.max_dynamic_error_mm:>11.2f} {'-':>10} "
-                  f"{p.mean_static_error_mm:>11.2f} {'-':>9} {'-':>7} {p.chattering:>8}")
-    print("super-twisting stands in for the paper's high-order SMC [24] (the second-order SMC most used for "
-          "pneumatics); boundary-layer SMC has no row in the paper")
-
     metrics = {law: r.metrics for law, r in results.items()}
+    paper_table = {k: vars(v) for k, v in PAPER_TABLE_1.items()}
+    print()
+    print(table_1_text({"laws": metrics, "paper_table_1": paper_table, "paper_row_of": PAPER_ROW_OF}), end="")
+
     checks = shape_checks(metrics) if {"smc", "amsmc"} <= set(metrics) else {}
     if checks:
         print("\nthe paper's shape on our figures:")
@@ -245,27 +234,22 @@ def compare(scenario: Scenario, out_dir: str | Path, laws=LAWS, progress: bool =
     matched = {}
     if fronts is not None and "amsmc" in metrics:
         matched = matched_tracking(scenario, metrics, fronts)
-        a = metrics["amsmc"]
-        print(f"\nat matched tracking (each baseline's front, run here; AMSMC {a['max_dynamic_error_mm']:.3f} mm, "
-              f"HF {a['chatter_hf_rms_v']:.3f} V):")
-        print(f"{'controller':<26} {'at mm':>8} {'its dyn mm':>11} {'HF V':>8} {'AMSMC HF V':>11} {'(mm)':>7} "
-              f"{'x AMSMC':>8} {'x shipped':>10}  note")
-        for law, m in matched.items():
-            print(f"{law:<26} {m['matched_at_mm']:8.3f} {m['dynamic_error_mm']:11.3f} {m['chatter_hf_rms_v']:8.3f} "
-                  f"{m['amsmc']['chatter_hf_rms_v']:11.3f} {m['amsmc']['dynamic_error_mm']:7.3f} "
-                  f"{m['ratio_to_amsmc']:8.2f} {m['ratio_to_amsmc_shipped']:10.2f}  {m['note']}")
-        print("x AMSMC: over AMSMC's lowest HF among its shipped gains and its front's that track at least as well "
-              "at that level; x shipped: over AMSMC's shipped gains")
+        print()
+        print(matched_text({"laws": metrics, "matched_tracking": matched}), end="")
     figures = plot_comparison({law: r.arrays for law, r in results.items()}, out / "figures",
                               title=f"{scenario.name} on the simulated rig")
     record = {
         "scenario": scenario.name, "description": scenario.description, "seed": scenario.seed,
         "laws": metrics,
-        "paper_table_1": {k: vars(v) for k, v in PAPER_TABLE_1.items()}, "paper_source": PAPER_TABLE_1_SOURCE,
+        "paper_table_1": paper_table, "paper_source": PAPER_TABLE_1_SOURCE,
         "paper_row_of": PAPER_ROW_OF, "shape_checks": checks, "matched_tracking": matched,
         "fronts_file": None if fronts_file is None else str(fronts_file),
         "figures": [str(p) for p in figures] + [str(out / law / "figures") for law in results],
     }
     (out / "comparison.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
     print(f"\ncomparison.json and figures in {out}")
+    if results_file is not None:
+        Path(results_file).parent.mkdir(parents=True, exist_ok=True)
+        Path(results_file).write_text(json.dumps(results_record(record, command), indent=2, default=str) + "\n")
+        print(f"the results record in {results_file} (python -m pybench docs-results puts it in the README)")
     return record

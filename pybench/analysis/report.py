@@ -1,0 +1,213 @@
+"""The demo's results as text and markdown, from one comparison record.
+
+``python -m pybench compare`` prints Table 1 and the comparison at matched tracking
+with :func:`table_1_text` and :func:`matched_text`; with ``--results FILE`` it also
+writes :func:`results_record` of its record to FILE (``make demo``:
+``results/demo_comparison.json``, committed). From that file, :func:`demo_markdown`
+gives the same figures as markdown tables, and they reach the reader in two places:
+
+* the README's block between :data:`BEGIN` and :data:`END`, rewritten by
+  ``python -m pybench docs-results`` (``--check`` only compares);
+* the documentation site: the MkDocs hook (``docs/hooks/generate_reference.py``)
+  fills the same block in ``docs/results.md`` and ``docs/index.md`` at build time,
+  and replaces each ``{{demo:PATH:FORMAT}}`` in a page with that figure of the
+  record (``{{demo:laws.amsmc.max_dynamic_error_mm:.3f}}``).
+
+Nothing here imports the bench's simulation: the docs build and the README command
+need only this module and the JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+__all__ = ["BEGIN", "DEMO_RESULTS", "END", "demo_markdown", "fill_figures", "matched_markdown", "matched_text",
+           "replace_block", "results_record", "table_1_markdown", "table_1_text"]
+
+REPO = Path(__file__).resolve().parents[2]
+#: The committed record of ``make demo``.
+DEMO_RESULTS = REPO / "results" / "demo_comparison.json"
+BEGIN = "<!-- results:begin -->"
+END = "<!-- results:end -->"
+
+#: Metrics measured on the wall clock: they vary from run to run with the machine's load,
+#: no table shows them, and a committed record keeps only what a rerun reproduces.
+WALL_CLOCK_METRICS = ("latency_median_us", "latency_p99_us", "compute_median_us", "compute_p99_us",
+                      "lockstep_realtime_factor")
+
+STANDS_IN = ("super-twisting stands in for the paper's high-order SMC [24] (the second-order SMC most used for "
+             "pneumatics); boundary-layer SMC has no row in the paper")
+RATIOS = ("x AMSMC: over AMSMC's lowest HF among its shipped gains and its front's that track at least as well "
+          "at that level; x shipped: over AMSMC's shipped gains")
+
+
+def _cell(value, digits=3) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+# --------------------------------------------------------------------------- rows
+
+def _table_1_rows(record: dict) -> list[list[str]]:
+    """[controller, dyn ours, dyn paper, static ours, static paper, TV, HF, chattering paper] per row:
+    each law of ``record["laws"]``, then each paper row none of them stands beside."""
+    paper_table, row_of, laws = record["paper_table_1"], record["paper_row_of"], record["laws"]
+    rows = []
+    for law, m in laws.items():
+        paper = paper_table.get(row_of.get(law) or "")
+        rows.append([law, _cell(m["max_dynamic_error_mm"]), _cell(paper and paper["max_dynamic_error_mm"], 2),
+                     _cell(m["mean_static_error_mm"]), _cell(paper and paper["mean_static_error_mm"], 2),
+                     _cell(m["chatter_tv_v_per_s"], 1), _cell(m["chatter_hf_rms_v"]),
+                     paper["chattering"] if paper else "-"])
+    for law, row in row_of.items():
+        if row is not None and law not in laws:
+            p = paper_table[row]
+            rows.append([row.lower() + " (paper only)", "-", _cell(p["max_dynamic_error_mm"], 2), "-",
+                         _cell(p["mean_static_error_mm"], 2), "-", "-", p["chattering"]])
+    return rows
+
+
+def _matched_caption(record: dict) -> str:
+    a = record["laws"]["amsmc"]
+    return (f"at matched tracking (each baseline's front, run here; AMSMC {a['max_dynamic_error_mm']:.3f} mm, "
+            f"HF {a['chatter_hf_rms_v']:.3f} V):")
+
+
+def _matched_rows(record: dict) -> list[list[str]]:
+    """[controller, at mm, its dyn mm, HF, AMSMC HF, AMSMC mm, x AMSMC, x shipped, note] per row."""
+    return [[law, f"{m['matched_at_mm']:.3f}", f"{m['dynamic_error_mm']:.3f}", f"{m['chatter_hf_rms_v']:.3f}",
+             f"{m['amsmc']['chatter_hf_rms_v']:.3f}", f"{m['amsmc']['dynamic_error_mm']:.3f}",
+             f"{m['ratio_to_amsmc']:.2f}", f"{m['ratio_to_amsmc_shipped']:.2f}", m["note"]]
+            for law, m in record["matched_tracking"].items()]
+
+
+# --------------------------------------------------------------------------- text (the command's)
+
+def table_1_text(record: dict) -> str:
+    """Table 1 as ``pybench compare`` prints it; needs ``laws``, ``paper_table_1`` and ``paper_row_of``."""
+    lines = ["Table 1, ours (simulated rig, sensor noise) beside the paper's (real rig):",
+             f"{'controller':<26} {'max|e| dyn mm':>22} {'mean|e| static mm':>22} {'chattering':>26}",
+             f"{'':<26} {'ours':>10} {'paper':>11} {'ours':>10} {'paper':>11} {'TV V/s':>9} {'HF V':>7} {'paper':>8}"]
+    for r in _table_1_rows(record):
+        lines.append(f"{r[0]:<26} {r[1]:>10} {r[2]:>11} {r[3]:>10} {r[4]:>11} {r[5]:>9} {r[6]:>7} {r[7]:>8}")
+    lines.append(STANDS_IN)
+    return "\n".join(lines) + "\n"
+
+
+def matched_text(record: dict) -> str:
+    """The comparison at matched tracking as ``pybench compare`` prints it."""
+    lines = [_matched_caption(record),
+             f"{'controller':<26} {'at mm':>8} {'its dyn mm':>11} {'HF V':>8} {'AMSMC HF V':>11} {'(mm)':>7} "
+             f"{'x AMSMC':>8} {'x shipped':>10}  note"]
+    for r in _matched_rows(record):
+        lines.append(f"{r[0]:<26} {r[1]:>8} {r[2]:>11} {r[3]:>8} {r[4]:>11} {r[5]:>7} {r[6]:>8} {r[7]:>10}  {r[8]}")
+    lines.append(RATIOS)
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- markdown (the docs')
+
+def _markdown_table(header: list[str], rows: list[list[str]], align: str) -> list[str]:
+    """``align``: one character a column, ``l`` or ``r``."""
+    rule = ["---" if a == "l" else "--:" for a in align]
+    return ["| " + " | ".join(cells) + " |" for cells in (header, rule, *rows)]
+
+
+def table_1_markdown(record: dict) -> str:
+    header = ["controller", "max dynamic error mm, ours", "paper", "mean static error mm, ours", "paper",
+              "TV of u V/s", "HF of u V", "chattering, paper"]
+    lines = ["Table 1, ours (simulated rig, sensor noise) beside the paper's (real rig):", "",
+             *_markdown_table(header, _table_1_rows(record), "lrrrrrrr"), "", STANDS_IN + "."]
+    return "\n".join(lines) + "\n"
+
+
+def matched_markdown(record: dict) -> str:
+    header = ["controller", "at mm", "its dynamic error mm", "its HF V", "AMSMC's HF V", "AMSMC's mm",
+              "x AMSMC", "x shipped", "note"]
+    caption = _matched_caption(record)
+    lines = [caption[0].upper() + caption[1:], "",
+             *_markdown_table(header, _matched_rows(record), "lrrrrrrrl"), "", RATIOS + "."]
+    return "\n".join(lines) + "\n"
+
+
+def demo_markdown(record: dict) -> str:
+    """Both tables, and the command and the file they come from: the README's block and the site's."""
+    return "\n".join([
+        f"From `{record['command']}` (`make demo`), recorded in `results/demo_comparison.json`: "
+        f"{record['scenario']}, {record['description']}, seed {record['seed']}.",
+        "",
+        table_1_markdown(record),
+        matched_markdown(record),
+    ])
+
+
+# --------------------------------------------------------------------------- the record and the pages
+
+def results_record(record: dict, command: str) -> dict:
+    """What ``--results`` commits of ``compare``'s record: everything the tables and the pages
+    use, and ``command``, without the paths of this run's figures and the wall-clock metrics."""
+    out = {"command": command}
+    out.update({k: v for k, v in record.items() if k not in ("figures", "laws")})
+    out["laws"] = {law: {k: v for k, v in m.items() if k not in WALL_CLOCK_METRICS}
+                   for law, m in record["laws"].items()}
+    fronts = record.get("fronts_file")
+    if fronts is not None and Path(fronts).resolve().is_relative_to(REPO):
+        out["fronts_file"] = str(Path(fronts).resolve().relative_to(REPO))
+    return out
+
+
+def load_results(path: str | Path = DEMO_RESULTS) -> dict:
+    """The committed record; ValueError names the file and what is missing."""
+    path = Path(path)
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(f"{path}: cannot read the results record ({type(error).__name__}: {error})")
+    missing = [k for k in ("command", "scenario", "description", "seed", "laws", "paper_table_1",
+                           "paper_row_of", "matched_tracking") if k not in record]
+    if missing:
+        raise ValueError(f"{path}: not a results record of pybench compare --results: no {', '.join(missing)}")
+    return record
+
+
+def replace_block(text: str, content: str, source: str) -> str:
+    """``text`` with what stands between :data:`BEGIN` and :data:`END` replaced by ``content``.
+
+    ValueError (naming ``source``) unless the markers are there once each, in order."""
+    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
+        raise ValueError(f"{source}: needs one {BEGIN} and, after it, one {END} around the generated results")
+    head, rest = text.split(BEGIN)
+    _, tail = rest.split(END)
+    return f"{head}{BEGIN}\n{content.rstrip()}\n{END}{tail}"
+
+
+def block_of(text: str, source: str) -> str:
+    """What stands between the markers (the inverse of :func:`replace_block`)."""
+    if text.count(BEGIN) != 1 or text.count(END) != 1:
+        raise ValueError(f"{source}: needs one {BEGIN} and one {END}")
+    return text.split(BEGIN)[1].split(END)[0].strip("\n") + "\n"
+
+
+_FIGURE = re.compile(r"\{\{demo:([^{}:]+):([^{}:]*)\}\}")
+
+
+def fill_figures(text: str, record: dict, source: str) -> str:
+    """``text`` with each ``{{demo:PATH:FORMAT}}`` replaced by ``format(record at PATH, FORMAT)``.
+
+    PATH is dot-separated keys (``matched_tracking.smc.ratio_to_amsmc``); ValueError names the
+    page and the placeholder whose path is not in the record, or the text of one that is not
+    of that form (which would otherwise reach the reader as it is)."""
+    def figure(match: re.Match) -> str:
+        value = record
+        for key in match.group(1).split("."):
+            if not isinstance(value, dict) or key not in value:
+                raise ValueError(f"{source}: {match.group(0)}: no {key!r} in the results record")
+            value = value[key]
+        return format(value, match.group(2))
+
+    filled = _FIGURE.sub(figure, text)
+    if "{{demo:" in filled:
+        at = filled.index("{{demo:")
+        raise ValueError(f"{source}: {filled[at:at + 60]!r}...: not a {{{{demo:PATH:FORMAT}}}} placeholder")
+    return filled
