@@ -11,6 +11,12 @@
 The pages exist only in the build (``File.generated``); nothing is written under
 ``docs/``. Run as a script (``python docs/hooks/generate_reference.py OUT_DIR``) it
 writes the same two pages into OUT_DIR, to read them without building the site.
+
+The results: in every page, the block between ``<!-- results:begin -->`` and
+``<!-- results:end -->`` becomes Table 1 and the matched-tracking table, and each
+``{{demo:PATH:FORMAT}}`` one figure, rendered from the committed
+``results/demo_comparison.json`` by :mod:`pybench.analysis.report` (the README's block
+is rendered by the same function: ``python -m pybench docs-results``).
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))  # pybench.analysis.report, whatever the directory MkDocs runs in
 LCMTYPES = REPO / "lcmtypes"
 CPP_PROGRAMS = ("amsmc-controller", "amsmc-hwio", "amsmc-offline", "amsmc-logger")
 HELP_WIDTH = "100"  # argparse wraps to $COLUMNS; a fixed width makes the page reproducible
@@ -241,6 +249,23 @@ def on_files(files, config):  # noqa: ANN001 (MkDocs' hook signature)
             raise RuntimeError(f"docs/{uri} is generated at build time: delete the file in docs/")
         files.append(File.generated(config, uri, content=make()))
     return files
+
+
+def results_markdown(markdown: str, source: str, results: Path | None = None) -> str:
+    """A page's markdown with its results block and its ``{{demo:...}}`` figures filled in from the
+    committed record (pages with neither come back unchanged)."""
+    from pybench.analysis import report
+
+    if report.BEGIN not in markdown and report.END not in markdown and "{{demo:" not in markdown:
+        return markdown
+    record = report.load_results(results or report.DEMO_RESULTS)
+    if report.BEGIN in markdown or report.END in markdown:
+        markdown = report.replace_block(markdown, report.demo_markdown(record), source)
+    return report.fill_figures(markdown, record, source)
+
+
+def on_page_markdown(markdown, page, config, files):  # noqa: ANN001 (MkDocs' hook signature)
+    return results_markdown(markdown, f"docs/{page.file.src_uri}")
 
 
 if __name__ == "__main__":
