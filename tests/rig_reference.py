@@ -1,6 +1,6 @@
 """An independent reference model of the simulated rig, for the tests only.
 
-It is written again from the reference rig's equations (README) and the paper's eqs. 31-36
+It is written again from the reference rig's equations (docs/design/simulated-rig.md) and the paper's eqs. 31-36
 in plain Python/numpy, sharing nothing with the compiled kernels of
 ``pybench.rig.simulator`` and ``pybench.rig.valve`` but the parameter values, and is
 integrated with scipy's ``solve_ivp`` (Radau, rtol 1e-9), restarted at every

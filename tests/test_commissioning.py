@@ -1,4 +1,4 @@
-"""Commissioning a rig (issue 12): the commissioning file, the programme, the run through the
+"""Commissioning a rig (docs/user-guide/commissioning.md): the commissioning file, the programme, the run through the
 real chain (bench -> LCM -> amsmc-hwio -> Modbus/TCP -> the virtual rig, in lockstep on
 simulation time, lcm-logger logging each step), the fit from the logs, the validation, and
 the aborts.
@@ -154,9 +154,9 @@ def test_the_programme_identifies_the_other_rig_on_the_simulator():
 
 
 def _assert_targets(found: dict) -> None:
-    # Issue 12's targets. The polynomials vs the true valve, today's metric: the fit of the
-    # true characteristics themselves is at 3.7 % (the README), so 10 % leaves room for the
-    # measurement; friction within 15 % of the truth.
+    # The commissioning targets. The polynomials vs the true valve: the fit of the true
+    # characteristics themselves is at 3.7 % (docs/design/simulated-rig.md), so
+    # 10 % leaves room for the measurement; friction within 15 % of the truth.
     for key in ("phi_error_vs_truth", "psi_pos_error_vs_truth", "psi_neg_error_vs_truth"):
         assert found[key] <= 0.10, (key, found)
     assert abs(found["coulomb_friction_n"] / found["coulomb_friction_truth_n"] - 1) <= 0.15, found

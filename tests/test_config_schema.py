@@ -238,7 +238,7 @@ def test_the_tuners_spaces_lie_inside_the_schemas_valid_ranges():
 @pytest.mark.parametrize("name", ["reference_controller.toml", "candidates/amsmc_robust.toml"])
 def test_a_shipped_controller_files_comments_say_what_each_key_is(build_dir, repo_dir, name):
     """Each key's comment is its schema's unit and description, so that none holds a figure that can go
-    stale; how the values were found is the README's. The model block is the identification tool's."""
+    stale; how the values were found is docs/reference/index.md's and the CHANGELOG's. The model block is the identification tool's."""
     import json
 
     schema = {k["name"]: k for k in json.loads(subprocess.run(

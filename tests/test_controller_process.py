@@ -81,7 +81,7 @@ def test_lockstep_two_simulated_seconds_every_command_answers_its_sample(session
     assert status.trajectory_seq == 1
     # The loop closes on the richer rig (Coulomb friction, ISO 6358 valves, noise):
     # the carriage made the 10 mm move and sits near the target. 1 mm only says
-    # "it tracked"; accuracy against the paper is the HIL scenarios' (issue 5).
+    # "it tracked"; accuracy against the paper is tests/test_hil_scenarios.py's.
     assert abs(plant.sim.state.y_m - (y0 + 0.01)) < 1e-3
     assert plant.sim.state.y_m - y0 > 0.009
     assert proc.proc.poll() is None

@@ -1,4 +1,4 @@
-"""The dead-time estimator in the loop ([estimator] dead_time, issue 11): campaign draws
+"""The dead-time estimator in the loop ([estimator] dead_time): campaign draws
 AMSMC's earlier gains lost without it (conftest.earlier_gains_controller: the
 shipped gains, tuned with every estimator on, hold them even without it),
 the dead time status_t.dead_time_s reports against the rig's own delays, and a
@@ -6,7 +6,8 @@ rig without delay left as it was.
 
 In process (the campaign engine's ``run_one``, the same C++ loop as the binary),
 deterministic, a few seconds each. The draws come from ``campaigns/robustness.toml``
-(seed 2026); the README lists the 1000-draw figures.
+(seed 2026); the 1000-draw figures are in
+docs/results.md, "The robustness campaign".
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""AMSMC's disturbance observer in the loop ([amsmc] disturbance_observer_rad_s, issue 11):
+"""AMSMC's disturbance observer in the loop ([amsmc] disturbance_observer_rad_s):
 the static error Coulomb friction leaves, against the analytic band it must leave
 without the observer, on the paper's rig and on a high-friction campaign draw.
 
@@ -10,7 +10,8 @@ near its peak, not far below it. With the observer, S sees a_m + d_hat, the rig'
 acceleration, and the error the friction holds is driven out.
 
 In process (the campaign engine's ``run_member``, the same C++ loop as the binary),
-deterministic, a few seconds each; the README lists the 1000-draw figures.
+deterministic, a few seconds each; the 1000-draw figures are in
+docs/results.md, "The robustness campaign".
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""Fault injection through the real processes: each fault the README's reaction
-table names, injected into a running chain, and its documented reaction,
+"""Fault injection through the real processes: each fault the reaction tables
+(docs/user-guide/troubleshooting.md) name, injected into a running chain, and its documented reaction,
 with the check that nothing but the safe command reaches the valve from the
 moment it should not.
 

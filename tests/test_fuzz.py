@@ -4,7 +4,7 @@ table, and the proof that the suite can fail (a controller or a driver that
 does not follow the table the model states deviates).
 
 The long run (20 000 packets, a fixed seed) is `python -m pybench fuzz`; its
-summary is results/fuzz_20000.json (README, "The hostile-input suite").
+summary is results/fuzz_20000.json (docs/results.md, "The hostile-input suite").
 """
 
 from __future__ import annotations

@@ -58,9 +58,8 @@ ROBUSTNESS = list(itertools.product((17.0, 47.0), (0.85, 1.15), (0.95, 1.05)))
 def test_amsmc_meets_the_robustness_set(scenario_path, tmp_path, mass_kg, phi_scale, psi_scale):
     """The project's robustness set: the true mass 17 to 47 kg while the controller
     believes 17 kg, and the controller's phi off by +-15 %, psi by +-5 %. The
-    bound is 2.5 mm: the tuned gains (issue 11) give 1.65-1.74 mm at 17 kg and
-    2.11-2.16 mm at 47 kg in process; the grid-tuned gains before them held 2 mm
-    here, but lost the loop in 27 % of the robustness campaign's runs."""
+    bound is 2.5 mm, above what the shipped gains (config/reference_controller.toml) do at
+    47 kg in process (docs/results.md, "The HIL scenarios' criteria")."""
     repo = scenario_path.parents[1]
     scenario = load_scenario(
         scenario_path,
@@ -134,9 +133,9 @@ def test_an_estop_faults_the_controller_and_the_valve_goes_safe(scenario_path, t
 
 def test_amsmc_rejects_a_step_load(scenario_path, tmp_path):
     """A 100 N step against the carriage in the middle of the +125 mm rest. The
-    tuned gains (issue 11) let it push the carriage 5.0 mm, and hold a mean static
-    error of 2.9 mm under it (their integral term is bounded at 0.11 m/s^2, far
-    below the 5.9 m/s^2 the load asks; the grid-tuned gains: under 3 mm). The
+    shipped gains (config/reference_controller.toml) let it push the carriage 5.0 mm, and
+    hold a mean static error of 2.9 mm under it (their integral term is bounded at
+    0.11 m/s^2, far below the 5.9 m/s^2 the load asks). The
     bound is 6 mm: a regression guard on the load's peak, no FAULT."""
     scenario = load_scenario(scenario_path, disturbance={"kind": "step", "amplitude_n": 100.0, "start_s": 2.5})
     result = run_scenario(scenario, tmp_path, progress=False, figures=False, verbose=False)

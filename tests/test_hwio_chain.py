@@ -90,14 +90,14 @@ def test_the_paper_like_scenario_through_the_whole_hardware_chain(chain):
     sensor = contents.of_kind("sensor")
     seq, utime = np.asarray(sensor["seq"]), np.asarray(sensor["utime"])
     np.testing.assert_array_equal(utime - utime[0], 1000 * (seq - seq[0]))
-    # The lockstep LCM HIL does 0.30 mm dynamic and 0.16 mm static on this scenario
-    # (README, Table 1); here Modbus quantisation (16 bits: 7.6 um, 10.7 Pa), a
+    # The lockstep LCM HIL's figures on this scenario are Table 1 in docs/results.md
+    # (results/demo_comparison.json); here Modbus quantisation (16 bits: 7.6 um, 10.7 Pa), a
     # command that may land one period late when the machine is loaded (the read
     # waits for it, the rig integrates with the voltage held then, as a module
     # would) and an enable that can come while the carriage still moves from the
     # virtual rig's start come on top. 3 mm and 1 mm are well above what the chain
-    # does (0.65-0.73 mm with today's gains, 0.89-2.15 mm with those before, in the
-    # README's runs) and far below a loop that does not close (the moves are 250 mm).
+    # does with the shipped gains (0.65-0.73 mm dynamic) and far below a loop that
+    # does not close (the moves are 250 mm).
     assert metrics["mean_static_error_mm"] < 1.0, metrics
     dynamic = ~run.static_mask
     max_dynamic_mm = 1e3 * np.max(np.abs(run.y_m[dynamic] - run.y_ref_m[dynamic]))

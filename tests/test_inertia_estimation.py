@@ -1,10 +1,11 @@
-"""The inertia estimator in the loop ([estimator] inertia, issue 11): campaign draws
+"""The inertia estimator in the loop ([estimator] inertia): campaign draws
 AMSMC's earlier gains lost without it (conftest.earlier_gains_controller: the
 shipped gains, tuned with every estimator on, hold them even without it), and what status_t.inertia_ratio says.
 
 In process (the campaign engine's ``run_one``, the same C++ loop as the binary),
 deterministic, a few seconds each. The draws come from ``campaigns/robustness.toml``
-(seed 2026); the README lists the 1000-draw figures.
+(seed 2026); the 1000-draw figures are in
+docs/results.md, "The robustness campaign".
 """
 
 from __future__ import annotations

@@ -1,10 +1,11 @@
-"""The oscillation backoff in the loop ([estimator] oscillation_backoff, issue 11):
+"""The oscillation backoff in the loop ([estimator] oscillation_backoff):
 campaign draws the shipped controller lost with an estimator switched off, held by
 the backoff alone; what status_t says when it acts; and the runs it leaves alone.
 
 In process (the campaign engine's ``run_one``, the same C++ loop as the binary),
 deterministic, a few seconds each. The draws come from ``campaigns/robustness.toml``
-(seed 2026); the README lists the 1000-draw figures. The C++ tests
+(seed 2026); the 1000-draw figures are in
+docs/results.md, "The robustness campaign". The C++ tests
 (test_oscillation_backoff.cpp, test_control_loop.cpp) check the count against its
 closed form and the bound the loop applies.
 """

@@ -6,10 +6,11 @@
 // once its queue holds lcm's default of 30 messages, and lcm-logger has no
 // option to raise it. In a lockstep run that is 10 samples (about 1.5 ms of
 // wall time); on a shared 2-core VM lcm-logger lost a burst in 4 of 10 runs,
-// where a subscriber with a deep queue in the same runs lost none (README,
-// "Every message is kept, and checked"). The file format, the event numbers
-// and the timestamps (receive time, microseconds) are lcm-logger's, so
-// lcm-logplayer, lcm-spy and every log reader take these logs unchanged.
+// where a subscriber with a deep queue in the same runs lost none
+// (docs/user-guide/scenarios.md, "Every message is kept, and checked"). The
+// file format, the event numbers and the timestamps (receive time,
+// microseconds) are lcm-logger's, so lcm-logplayer, lcm-spy and every log
+// reader take these logs unchanged.
 //
 // Threads: LCM's receive thread queues packets; this thread dispatches them
 // into the file's stdio buffer and flushes it every --flush-interval. On SIGINT

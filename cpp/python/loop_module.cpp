@@ -5,7 +5,7 @@
 // same static libraries: the process is ControlLoop + LCM + a clock, this
 // module is ControlLoop + Python. Nothing here computes control.
 //
-// Python API (see the README, "The in-process engine"):
+// Python API (docs/design/engines.md, "The in-process engine"):
 //   ControlLoop.from_file(path, law=None, watchdog_timeout_s=None)
 //   ControlLoop.from_toml(text, source="<toml>", law=None, watchdog_timeout_s=None)
 //   loop.on_sensor(sample: SensorSample, now_us: int) -> Command

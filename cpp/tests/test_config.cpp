@@ -40,7 +40,7 @@ TEST(ControllerConfig, TheCommittedReferenceFileLoads) {
     for (const std::string& law : law_names()) EXPECT_STREQ(make_law(c, law)->name(), law.c_str()) << file;
   }
   EXPECT_EQ(load_controller_config(kFixture).smc.eta, 50.0);  // the paper's eta, as the fixture keeps it
-  // The shipped AMSMC is the tuner's robust design (issue 11).
+  // The shipped AMSMC is the tuner's robust design (docs/results.md, "The tuning").
   EXPECT_EQ(load_controller_config(kReference).amsmc.surface_set, SurfaceSet::kDamped);
 }
 

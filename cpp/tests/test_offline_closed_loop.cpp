@@ -4,7 +4,7 @@
 // and super-twisting with max |e| < 0.5 mm. Classic SMC keeps the paper's
 // eta = 50, and its tuned surface (c = [156.25, 17.5], a double-ish root at
 // 12.5 rad/s) is slow: on the simulated rig a faster one cannot break Coulomb
-// friction at eta = 50 (README, "Results"). Offline, the sliding band
+// friction at eta = 50 (docs/results.md, "What the table says"). Offline, the sliding band
 // |S| ~ eta T = 0.05 m/s^2 over c_1 = 156 1/s^2 is already 0.3 mm of e, plus
 // the lag of the velocity differentiator: it gets 1 mm.
 #include <gtest/gtest.h>

@@ -1,4 +1,4 @@
-// The robust-adaptation options of AMSMC (README, "Where the paper is loose"):
+// The robust-adaptation options of AMSMC (docs/design/robust-extensions.md):
 // the damped surface set, leakage, normalisation and the adaptation while
 // saturated. Each claim is checked against an analytic bound, and each test
 // also shows the property failing with its option off where that is the point.
@@ -450,7 +450,7 @@ TEST(AdaptiveMovingSmcSaturation, WithNormalisationEachModeConvergesWithoutALimi
 // the damped set, leakage and normalisation, the paper-like trajectory and then
 // a long hold, with sensor noise and a force disturbance. The estimates stay
 // inside their sets at every sample; the same run on the wide box takes zeta
-// far below zeta_min (eq. 17 lowers c_2, as on the rig of issue 11).
+// far below zeta_min (eq. 17 lowers c_2 on a rig with sensor delay and spool lag).
 struct PneumaticRun {
   double least_damping = 1e9;
   double worst_error_m = 0.0;

@@ -168,7 +168,7 @@ SPACES: dict[str, dict[str, tuple]] = {
     "smc": {**SURFACE, "eta": (1.0, 2.0e4, True)},
     "smc-boundary": {**SURFACE, "eta": (1.0, 2.0e4, True), "boundary_width": (0.01, 100.0, True)},
     "super-twisting": {**SURFACE, "lambda": (0.1, 2.0e3, True), "alpha": (1.0, 1.0e5, True)},
-    # AMSMC with its robust adaptation (README, "Where the paper is loose"): the damped
+    # AMSMC with its robust adaptation (docs/design/robust-extensions.md): the damped
     # surface set is the design (robust by construction), its zeta_min and frequency
     # range free; the leakages, normalisations and the saturated rule are free too.
     "amsmc": {

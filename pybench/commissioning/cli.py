@@ -22,7 +22,7 @@ def add_commission_arguments(p: argparse.ArgumentParser) -> None:
                    choices=["flow", "friction", "validation"], help="steps to run, in this order (default: all)")
     p.add_argument("--logger", choices=["lcm-logger", "amsmc-logger"], default="amsmc-logger",
                    help="the logger of each step: amsmc-logger (default; lcm-logger's format, a deep queue) or "
-                        "lcm-logger, which drops bursts on a loaded machine (README)")
+                        "lcm-logger, which drops bursts on a loaded machine (docs/user-guide/scenarios.md)")
     p.add_argument("--link-timeout", type=float, default=0.2, metavar="S",
                    help="abort when no sample comes for this long (default 0.2 s)")
     p.add_argument("--safe-voltage", type=float, default=0.0, metavar="V",

@@ -47,7 +47,7 @@ __all__ = ["EXIT_CODES", "STREAM_LEAD", "Operator", "Outcome", "load_programme",
            "ProgressBar", "stop_knots", "stream"]
 
 STATES = {0: "IDLE", 1: "RUNNING", 2: "FAULT"}
-#: status_t.fault_code, as the controller names them (README, the reaction table).
+#: status_t.fault_code, as the controller names them (docs/user-guide/troubleshooting.md, "Fault codes").
 FAULTS = {0: "none", 1: "sensor timeout", 2: "invalid sensor sample", 3: "beyond the soft stroke",
           4: "invalid control", 5: "overrun streak", 6: "e-stop", 7: "another controller",
           8: "sample clock jump"}

@@ -1,6 +1,7 @@
 """The hostile-input suite (``python -m pybench fuzz``): the real controller, and
 the real hardware I/O driver, against every kind of hostile packet on every
-channel they read, each checked against a model of the README's reaction table.
+channel they read, each checked against a model of the reaction tables
+(docs/user-guide/troubleshooting.md).
 
 **The controller** (:func:`fuzz_controller`): ``amsmc-controller`` in sensor-paced
 lockstep with the simulated rig. Each round sends one hostile packet (or one

@@ -1,10 +1,10 @@
 """The models of the reaction tables the hostile-input suite (:mod:`pybench.hil.fuzz`)
-checks the real processes against: the README's tables, stated again in Python,
-independently of the C++ that implements them.
+checks the real processes against: the tables of docs/user-guide/troubleshooting.md,
+stated again in Python, independently of the C++ that implements them.
 
-:class:`ReactionModel` is the controller's table (README, "The controller process")
-for the sensor clock; :class:`HwioModel` the driver's (README, "The hardware I/O
-driver") on its command channel; :func:`trajectory_verdict` the rules a trajectory
+:class:`ReactionModel` is the controller's table ("The controller's reaction table")
+for the sensor clock; :class:`HwioModel` the driver's ("The driver's reaction table")
+on its command channel; :func:`trajectory_verdict` the rules a trajectory
 is refused by, with the septic smoothstep's closed-form peaks for the interpolant.
 """
 
@@ -21,7 +21,7 @@ __all__ = ["COUNTERS", "ControllerLimits", "Expected", "HwioModel", "ReactionMod
 INT64_MAX = (1 << 63) - 1
 IDLE, RUNNING, FAULT = 0, 1, 2
 ENABLE, DISABLE, ESTOP, RESET = 1, 2, 3, 4
-# fault codes (README, the reaction table)
+# fault codes (docs/user-guide/troubleshooting.md, "Fault codes")
 SENSOR_INVALID, BEYOND_SOFT_STROKE, FAULT_ESTOP, FOREIGN, CLOCK_JUMP = 2, 3, 6, 7, 8
 COUNTERS = ("missed_deadlines", "stale_samples", "rejected_samples", "decode_failures", "sequence_gaps",
             "watchdog_trips", "rejected_trajectories", "foreign_messages", "requests_received", "dropped_requests",
@@ -116,7 +116,8 @@ class Expected:
 
 
 class ReactionModel:
-    """The README's reaction table for a controller with the sensor clock, as a state machine.
+    """The controller's reaction table (docs/user-guide/troubleshooting.md) for a controller
+    with the sensor clock, as a state machine.
 
     Events: :meth:`request`, :meth:`trajectory`, :meth:`foreign`, :meth:`decode_failure`,
     :meth:`sample` (which returns the :class:`Expected` answer). ``reason`` is a text the
@@ -320,7 +321,8 @@ class ValveScaling:
 
 
 class HwioModel:
-    """The driver's table (README, "The hardware I/O driver"), for its one input channel.
+    """The driver's table (docs/user-guide/troubleshooting.md, "The driver's reaction table"), for its
+    one input channel.
 
     A command_t from the latched source is written on receipt (a non-finite voltage as
     the safe one, counted; a finite one beyond the output's span as its nearest end);

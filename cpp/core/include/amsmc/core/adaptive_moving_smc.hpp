@@ -190,7 +190,8 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     const double scale = surface_scale();
     const Slopes c = scaled(scale);
     // Integral sliding surface: S = c_0 z + sum c_i e^(i-1) + e^(n-1), z = int e dt,
-    // so S' gains c_0 e, which the equivalent part cancels (README, "Where the paper is loose").
+    // so S' gains c_0 e, which the equivalent part cancels (docs/design/robust-extensions.md,
+    // "An integral sliding surface").
     out.s = SlidingSurface<N>::value(c, e) + p_.integral_gain * integral_;
     out.s_dot = s_dot_.update(out.s, dt);
     const Eigen::Vector2d psi(out.s, out.s_dot);
@@ -251,8 +252,8 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   /// w_F = c_hat_{n-1} + k_p; a dead time T costs it w_F T of phase at crossover.
   /// From the next step on, U uses min(k_hat_p, per_s - c_hat_{n-1}), and never less
   /// than theta_min; k_hat_p itself is kept, and does not grow while above the cap,
-  /// so lifting the cap restores the adapted gain (README, "Where the paper is
-  /// loose"). +inf (the default): no cap. It is the loop's, not the law's, so
+  /// so lifting the cap restores the adapted gain (docs/design/estimators.md, "The
+  /// dead-time estimator"). +inf (the default): no cap. It is the loop's, not the law's, so
   /// reset() keeps it.
   void set_force_loop_bandwidth(double per_s) override {
     force_loop_bandwidth_ = std::isnan(per_s) ? std::numeric_limits<double>::infinity() : per_s;

@@ -8,9 +8,10 @@
 // loop is w_F / s. Delays in it (sensor delay, spool lag, the pressure
 // low-pass, the zero-order hold) add a phase of -w T at w, so its phase margin
 // is pi/2 - w_F T and it is lost at w_F T = pi/2. With the shipped gains
-// w_F = 184 1/s, that is T = 8.5 ms: the campaign's rigs with 3 samples of
-// sensor delay and a 4-5 ms spool lag (README, issue 11: all of AMSMC's 9
-// losses) are on or past it, and saturate in a +-10 V limit cycle.
+// w_F = 184 1/s, that is T = 8.5 ms: the robustness campaign's rigs with 3
+// samples of sensor delay and a 4-5 ms spool lag are on or past it, and without
+// this estimator saturate in a +-10 V limit cycle (docs/design/estimators.md,
+// "The dead-time estimator").
 //
 // What it measures. The control model says the jerk is f + g u (eq. 38); the
 // part the command makes is w_k = g_k u_k, known when u_k is sent. The jerk
@@ -54,7 +55,8 @@
 // bandwidth - c_2, ControlLaw::set_force_loop_bandwidth). The ideal integrator
 // above would give bandwidth_product = pi/2 - margin; the real loop is not only
 // w_F / s and the centroid is not the phase a lag costs at crossover
-// (w tau > atan(w tau)), so it is set from campaigns (README; 1.3 as shipped).
+// (w tau > atan(w tau)), so it is set from campaigns (docs/design/estimators.md;
+// 1.3 as shipped).
 //
 // No clock, no allocation: the caller passes dt.
 

@@ -5,8 +5,9 @@
 // Why. The control model of eq. 31-41 divides everything by the model's mass
 // M: the acceleration in S (a = F/M) and the gain g. On a rig lighter than M
 // the loop gain is M/M_true too high; with sensor delay and spool lag that is a
-// saturated limit cycle (README, issue 11: 26 of AMSMC's 30 campaign losses
-// were rigs under 20 kg against a 17 kg model). An estimate from S's own
+// saturated limit cycle: without this estimator, the robustness campaign's
+// rigs under 20 kg against the 17 kg model are where AMSMC loses the loop
+// (docs/design/estimators.md, "The inertia estimator"). An estimate from S's own
 // gradient (lambda' = -gamma S w) is biased by the same delays; this one is
 // not, because it never looks at the loop.
 //
