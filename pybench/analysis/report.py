@@ -36,6 +36,8 @@ END = "<!-- results:end -->"
 #: no table shows them, and a committed record keeps only what a rerun reproduces.
 WALL_CLOCK_METRICS = ("latency_median_us", "latency_p99_us", "compute_median_us", "compute_p99_us",
                       "lockstep_realtime_factor")
+#: Per run whatever the figures: the hash of the effective configuration, which holds the run's LCM URL.
+PER_RUN_METRICS = ("config_sha256", "config_sha256_final")
 
 STANDS_IN = ("super-twisting stands in for the paper's high-order SMC [24] (the second-order SMC most used for "
              "pneumatics); boundary-layer SMC has no row in the paper")
@@ -146,10 +148,12 @@ def demo_markdown(record: dict) -> str:
 
 def results_record(record: dict, command: str) -> dict:
     """What ``--results`` commits of ``compare``'s record: everything the tables and the pages
-    use, and ``command``, without the paths of this run's figures and the wall-clock metrics."""
+    use, and ``command``, without the paths of this run's figures, the wall-clock metrics and
+    the configuration hashes (each run's effective configuration holds its own LCM URL, a
+    fresh port): so the same run writes the same record, and ``make demo`` leaves it as it is."""
     out = {"command": command}
     out.update({k: v for k, v in record.items() if k not in ("figures", "laws")})
-    out["laws"] = {law: {k: v for k, v in m.items() if k not in WALL_CLOCK_METRICS}
+    out["laws"] = {law: {k: v for k, v in m.items() if k not in WALL_CLOCK_METRICS + PER_RUN_METRICS}
                    for law, m in record["laws"].items()}
     fronts = record.get("fronts_file")
     if fronts is not None and Path(fronts).resolve().is_relative_to(REPO):
