@@ -118,6 +118,17 @@ def _assert_same_configuration(logged: LogContents, ours: LogContents) -> None:
     assert {k for k in texts[0] if texts[0][k] != texts[1][k]} == PER_RUN_KEYS
 
 
+def _assert_same_metrics(logged: LogContents, kept: LogContents, scenario) -> dict:
+    """The metrics of the two logs are equal but for the wall clock's; returns the second's."""
+    start = T0_US + int(round(scenario.trajectory_start_s * 1000)) * 1000
+    expected = metrics_from_log(logged, scenario.trajectory, trajectory_start_utime=start).to_dict()
+    got = metrics_from_log(kept, scenario.trajectory, trajectory_start_utime=start).to_dict()
+    for key, value in expected.items():
+        if key not in WALL_CLOCK_METRICS:
+            assert value == got[key] or (math.isnan(value) and math.isnan(got[key])), key
+    return got
+
+
 def _assert_identical(lcm_run, inproc_run, scenario):
     """Bit for bit: the command the valve got at every sample (the plant's record,
     complete in lockstep whatever the logger does), every logged command, status,
@@ -143,12 +154,7 @@ def _assert_identical(lcm_run, inproc_run, scenario):
     _assert_same_messages(_by_seq(logged.of_kind("sensor")), _by_seq(kept.of_kind("sensor")), {"log_utime"})
     for kind in ("request", "trajectory"):
         _assert_same_messages(logged.of_kind(kind), ours.of_kind(kind), {"log_utime"})
-    start = T0_US + int(round(scenario.trajectory_start_s * 1000)) * 1000
-    expected = metrics_from_log(logged, scenario.trajectory, trajectory_start_utime=start).to_dict()
-    got = metrics_from_log(kept, scenario.trajectory, trajectory_start_utime=start).to_dict()
-    for key, value in expected.items():
-        if key not in WALL_CLOCK_METRICS:
-            assert value == got[key] or (math.isnan(value) and math.isnan(got[key])), key
+    _assert_same_metrics(logged, kept, scenario)
     if lcm_run.complete:  # then the runner's own metrics are those of the whole run, in both engines
         for key, value in lcm_run.metrics.items():
             if key not in WALL_CLOCK_METRICS | PER_RUN_METRICS:
@@ -191,12 +197,7 @@ def test_a_streamed_120_s_sinusoid_gives_the_same_run_in_both_engines_with_every
                           WALL_CLOCK_STATUS | IDENTITY)
     for kind in ("request", "trajectory"):
         _assert_same_messages(logged.of_kind(kind), inproc.contents.of_kind(kind), {"log_utime"})
-    start = T0_US + int(round(scenario.trajectory_start_s * 1000)) * 1000
-    expected = metrics_from_log(logged, scenario.trajectory, trajectory_start_utime=start).to_dict()
-    got = metrics_from_log(kept, scenario.trajectory, trajectory_start_utime=start).to_dict()
-    for key, value in expected.items():
-        if key not in WALL_CLOCK_METRICS:
-            assert value == got[key] or (math.isnan(value) and math.isnan(got[key])), key
+    got = _assert_same_metrics(logged, kept, scenario)
     assert lcm_run.metrics["rejected_trajectories"] == 0 and lcm_run.metrics["trajectory_underruns"] == 0
     assert got["rejected_trajectories"] == 0 and got["trajectory_underruns"] == 0
     assert lcm_run.passed, lcm_run.metrics["failures"]
