@@ -428,23 +428,13 @@ class Operator:
             trajectory = load_programme(path)
         except CtlError as error:
             return self._outcome("play", "not sent", EXIT_NOT_SENT, str(error))
-        try:
-            _, y0 = self._where()
-        except CtlError as error:
-            return self._outcome("play", "no answer", EXIT_NO_ANSWER, str(error))
-        try:
-            validate(trajectory, self.limits, y0, segmented=True)
-        except TrajectoryError as error:
-            hint = (f"; move there first: pybench ctl move --to {trajectory.knots[0, 1]:.6g}"
-                    if error.check == "start" else "")
-            return self._outcome("play", "not sent", EXIT_NOT_SENT,
-                                 f"{path}: {error} ({self.limits_source}){hint}")
-        return self.stream(trajectory, command="play", file=str(path))
+        return self.stream(trajectory, command="play", source=str(path), file=str(path))
 
-    def stream(self, trajectory: Trajectory, command: str = "stream", **detail) -> Outcome:
+    def stream(self, trajectory: Trajectory, command: str = "stream", source: str = "", **detail) -> Outcome:
         """Play ``trajectory`` (any length, its first knot on receipt) from the measured
         position: checked as the controller checks it, then sent, streamed in segments
-        beyond 256 knots, and followed to its last knot (see the module docstring)."""
+        beyond 256 knots, and followed to its last knot (see the module docstring).
+        ``source`` (a file) heads the reason of a refusal before sending."""
         knots = np.array(trajectory.knots)
         knots[:, 0] -= knots[0, 0]
         trajectory = Trajectory(knots, trajectory.name)
@@ -455,7 +445,10 @@ class Operator:
         try:
             validate(trajectory, self.limits, y0, segmented=True)
         except TrajectoryError as error:
-            return self._outcome(command, "not sent", EXIT_NOT_SENT, f"{error} ({self.limits_source})", **detail)
+            hint = (f"; move there first: pybench ctl move --to {trajectory.knots[0, 1]:.6g}"
+                    if error.check == "start" else "")
+            return self._outcome(command, "not sent", EXIT_NOT_SENT,
+                                 f"{source + ': ' if source else ''}{error} ({self.limits_source}){hint}", **detail)
         return self._follow(command, trajectory.as_tuples(), 0, knot_count=len(trajectory),
                             duration_s=trajectory.duration_s, **detail)
 

@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 from pybench.ctl.client import ControllerClient, CtlError
+from pybench.ctl.operator import STATES
 from pybench.hil.auth import signer_for
 from pybench.hil.logs import check_complete, read_log
 from pybench.hil.processes import ManagedProcess
@@ -47,9 +48,6 @@ from pybench.scenario import Scenario
 from pybench.trajectories import TrajectoryLimits
 
 __all__ = ["TargetError", "run_on_target", "simulator_only_parts"]
-
-IDLE, RUNNING = 0, 1  # status_t.state
-
 
 class TargetError(RuntimeError):
     """A run against a live rig refused before anything was sent, saying why."""
@@ -113,8 +111,8 @@ def run_on_target(scenario: Scenario, url: str, out_dir: str | Path, prefix: str
             raise TargetError(f"no controller status on {client.channels.status} within {timeout_s:g} s (it publishes "
                               f"one per sample the driver sends): is amsmc-controller running on {url}?")
         status = client.status
-        state = ("IDLE", "RUNNING", "FAULT")[status.state] if 0 <= status.state <= 2 else str(status.state)
-        if status.state != IDLE or status.fault_code != 0:
+        state = STATES.get(status.state, str(status.state))
+        if status.state != client.types.status_t.IDLE or status.fault_code != 0:
             raise TargetError(f"the controller is {state} (fault code {status.fault_code}: {status.reason!r}); a run "
                               "starts from IDLE and healthy: pybench ctl disable, or reset")
         if status.law != scenario.law:
@@ -150,7 +148,7 @@ def run_on_target(scenario: Scenario, url: str, out_dir: str | Path, prefix: str
             bar.close()
             try:
                 client.send_request(client.types.request_t.DISABLE)  # the rig is left IDLE, at its safe command
-                client.wait_status(lambda s: s.state != RUNNING, timeout_s)
+                client.wait_status(lambda s: s.state != client.types.status_t.RUNNING, timeout_s)
                 time.sleep(0.2)  # the last statuses reach the logger
             except CtlError:
                 pass
@@ -175,7 +173,6 @@ def _play(client: ControllerClient, schedule: EventSchedule, scenario: Scenario,
     period_us = schedule.period_us
     n = schedule.samples
     events = [(k, e) for k in schedule.event_samples for e in schedule.events_at(k)]
-    rt = client.types.request_t
     i = 0
     sent: list[int] = []
     last_seen = time.monotonic()
@@ -184,7 +181,7 @@ def _play(client: ControllerClient, schedule: EventSchedule, scenario: Scenario,
         while i < len(events) and events[i][0] - 1 <= k_now:
             event = events[i][1]
             if event.kind == "request":
-                client.send_request({1: rt.ENABLE, 2: rt.DISABLE, 3: rt.ESTOP, 4: rt.RESET}[event.action])
+                client.send_request(event.action)  # the schedule's actions are request_t's
             else:
                 segment, mode, _ = schedule.segment(event)
                 sent.append(client.send_trajectory(segment.as_tuples(), start_utime if mode == 0 else 0, mode=mode))
