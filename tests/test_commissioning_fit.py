@@ -222,6 +222,39 @@ def test_an_iso_valve_passes_every_gate_through_its_logs(tmp_path, capsys):
                                                      "friction.viscous_jackknife", "data.flow"}
 
 
+def test_the_shipped_model_is_the_fitted_valves_and_holds_where_no_bin_reaches():
+    """A drawn rig whose fills start 0.3 bar above exhaust: the fast levels' bins lie next to
+    supply, so no bin gives psi(+) at high u near exhaust. The model that ships (the fitted
+    ISO valve's, on the controller's grid) is as close to the truth there as the truth's own
+    degree-5 polynomials are (their misfit, 0.03-0.04, is the model structure's floor) plus
+    0.02 (the ISO parameters' intervals are about 1-2 %); the bins' own polynomials, which
+    stretch psi(+) from 0.1-0.25 V to 10 V, miss it by more than 0.1 there.
+    """
+    from pybench.commissioning.campaign import draw_rig, load_commissioning_campaign
+    from pybench.commissioning.fit import identify
+    from pybench.commissioning.valve_fit import errors_against
+    from pybench.rig.identify import default_input_grid_v, default_pressure_grid_pa, default_working_range_pa
+    from pybench.rig.identify import identify_rig
+    from pybench.rig.valve import ServoValve
+
+    campaign = load_commissioning_campaign(REPO / "campaigns" / "commissioning.toml")
+    rig, text, _ = draw_rig(campaign, 77)
+    run = commission_in_process(rig, parse_commissioning(text, "draw 77"), seed=campaign.noise_seed(77),
+                                steps=("flow", "friction"))
+    assert not run.aborted, run.abort_reason
+    ident = identify(run.steps, intervals=False)
+    span = ident.working_range_pa[1] - ident.working_range_pa[0]
+    assert ident.coverage["psi_pos"]["low_end_gap_pa"] > 0.04 * span  # the case this test is about
+    truth = ServoValve.from_rig(rig).mass_flow
+    u, p = default_input_grid_v(rig), default_pressure_grid_pa(default_working_range_pa(rig))
+    floor = errors_against(identify_rig(rig)[0], truth, u, p)
+    shipped = errors_against(ident.model, truth, u, p)
+    data = errors_against(ident.data_model, truth, u, p)
+    for name in ("phi", "psi_pos", "psi_neg"):
+        assert getattr(shipped, name) <= getattr(floor, name) + 0.02, (name, shipped, floor)
+    assert data.psi_pos > 0.1, data
+
+
 def test_in_process_data_read_back_from_its_logs_is_the_same(tmp_path):
     """write_step_logs + load_step_logs give the StepData commission_in_process made, to the bit."""
     from pybench.commissioning.fit import load_step_logs
@@ -289,3 +322,58 @@ def test_a_predicted_limit_stops_at_the_end_stops_and_names_a_stall():
     runner.prog.allowed_stroke_m = config.limits.soft_stroke_m
     with pytest.raises(AbortRun, match="stopped before the stroke limit.*worst gap between two samples was 150 ms"):
         runner._predict(Sample(0.0, 1, config.limits.soft_stroke_m[1] - 0.0044, 3e5, 3e5), 0.041, None)
+
+
+def _friction_points(speeds, fc, ratio, vs, bv, noise_n=0.0, seed=0):
+    """Steady cruises at +-speeds with the analytic friction F = sgn(v) [F_c + (F_s - F_c) e^-(v/v_s)^2] + b_v v."""
+    from pybench.commissioning.fit import FrictionPoints
+
+    v = np.concatenate([np.asarray(speeds, float), -np.asarray(speeds, float)])
+    f = np.sign(v) * fc * (1.0 + (ratio - 1.0) * np.exp(-(v / vs) ** 2)) + bv * v
+    f = f + np.random.default_rng(seed).normal(0.0, noise_n, v.size)
+    return FrictionPoints(v, v, f, np.zeros_like(v), np.ones_like(v, bool))
+
+
+@pytest.mark.parametrize("speeds, structure", [
+    # a slow rig (a wide bore on a small valve): one cruise a direction above 60 mm/s
+    ((0.004, 0.006, 0.009, 0.014, 0.021, 0.031, 0.047, 0.071), "stribeck"),
+    # slower still: none above 50 mm/s; the cruises beyond twice the peak's speed give the slope
+    ((0.004, 0.006, 0.008, 0.012, 0.017, 0.024, 0.034, 0.048), "stribeck"),
+    # no cruise slow enough for a peak: Coulomb and viscous from the fast ones
+    ((0.07, 0.1, 0.15, 0.2, 0.3), "fast-linear"),
+])
+def test_the_friction_fit_recovers_an_analytic_friction_on_slow_and_fast_programmes(speeds, structure):
+    """Noise-free cruises of the analytic model (a peak of 1.28 over 12 mm/s where the cruises
+    can see it): Coulomb and viscous to 1 % and the peak ratio to 0.02 (least squares on exact
+    data: the tolerance is the solver's, and the bound on v_s); the jackknife under 2 %. On the
+    first two, a fit that took the slope from every cruise (the peak among them) finds no
+    viscous term at all."""
+    from pybench.commissioning.fit import fit_friction, friction_structure
+
+    with_peak = structure == "stribeck"
+    fc, ratio, vs, bv = 33.6, (1.28 if with_peak else 1.0), 0.012, 55.4
+    points = _friction_points(speeds, fc, ratio, vs, bv)
+    assert friction_structure(points.v_m_per_s, points.force_n) == structure
+    est = fit_friction(points)
+    assert est.coulomb_friction_n == pytest.approx(fc, rel=0.01)
+    assert est.viscous_friction_n_s_per_m == pytest.approx(bv, rel=0.01)
+    assert est.stribeck_peak_ratio == pytest.approx(ratio, abs=0.02)
+    assert est.stribeck_observable == with_peak
+    assert est.coulomb_jackknife_n < 0.02 * fc and est.viscous_jackknife_n_s_per_m < 0.02 * bv
+
+
+def test_the_friction_jackknife_measures_the_spread_that_the_noise_gives():
+    """0.3 N of force noise on the slow programme, 40 noise draws: the estimates of b_v scatter by
+    their standard deviation (the reference, by Monte Carlo), and the jackknife's largest move,
+    its median over the draws, is that spread within a factor of 2 (a leave-one-out move is of
+    the order of one standard error). The estimates' mean is within 3 standard errors of the truth."""
+    from pybench.commissioning.fit import fit_friction
+
+    speeds = (0.004, 0.006, 0.008, 0.012, 0.017, 0.024, 0.034, 0.048)
+    fits = [fit_friction(_friction_points(speeds, 46.0, 1.13, 0.012, 28.5, noise_n=0.3, seed=s)) for s in range(40)]
+    bv = np.array([e.viscous_friction_n_s_per_m for e in fits])
+    jackknife = np.median([e.viscous_jackknife_n_s_per_m for e in fits])
+    spread = float(np.std(bv))
+    assert spread / 2 < jackknife < 2 * spread, (jackknife, spread)
+    assert abs(bv.mean() - 28.5) < 3 * spread / math.sqrt(bv.size), (bv.mean(), spread)
+    assert all(e.stribeck_observable for e in fits)

@@ -67,14 +67,19 @@ TARGETS = {
 
 
 def truth_comparison(ident: Identification, truth: RigConfig) -> dict:
-    """The identified polynomials against the true valve (today's metric, fractions) and the friction against the truth."""
+    """The identified polynomials against the true valve (today's metric, fractions) and the friction against the truth.
+
+    ``data_polynomials_error_vs_truth``: the bins' own polynomials' (not shipped) largest branch error, beside.
+    """
     valve = ServoValve.from_rig(truth)
     grid_p = default_pressure_grid_pa(default_working_range_pa(truth))
     e = errors_against(ident.model, valve.mass_flow, default_input_grid_v(truth), grid_p)
+    d = errors_against(ident.data_model, valve.mass_flow, default_input_grid_v(truth), grid_p)
     m = truth.mechanics
     fr = ident.friction
     return {
         "phi_error_vs_truth": e.phi, "psi_pos_error_vs_truth": e.psi_pos, "psi_neg_error_vs_truth": e.psi_neg,
+        "data_polynomials_error_vs_truth": max(d.phi, d.psi_pos, d.psi_neg),
         "coulomb_friction_n": fr.coulomb_friction_n, "viscous_friction_n_s_per_m": fr.viscous_friction_n_s_per_m,
         "coulomb_friction_truth_n": m.coulomb_friction_n,
         "viscous_friction_truth_n_s_per_m": m.viscous_friction_n_s_per_m,

@@ -1,8 +1,9 @@
 """Identification from the commissioning logs (``python -m pybench identify --from-log LOG...``).
 
 Flow characteristics (step a): :mod:`pybench.commissioning.valve_fit` bins the
-flows measured at the end stops, with their uncertainty, and fits the control
-model's phi, psi(+), psi(-) and an ISO 6358 valve (with 95 % intervals) to them.
+flows measured at the end stops, with their uncertainty, fits an ISO 6358 valve
+(with 95 % intervals) to them, and takes the control model's phi, psi(+), psi(-)
+from that valve (the bins' own polynomials are fitted too, and reported).
 
 Segments the valve did not see as logged are left out of every fit, and
 counted (:meth:`StepData.quality`): those during which the driver's command
@@ -44,7 +45,7 @@ from pybench.commissioning.config import CommissioningConfig, Geometry, parse_co
 from pybench.commissioning.programme import Segment
 from pybench.commissioning.valve_fit import (BIN_PA, FlowPoints, ValveFit, coverage, errors_against,
                                              fit_iso6358_valve, fit_valve_by_direction, fit_valve_polynomials,
-                                             flow_points, valve_intervals)
+                                             flow_points, valve_control_model, valve_intervals)
 from pybench.rig.identify import (WORKING_RANGE_MARGIN_PA, IdentifiedValveModel, StaticCharacteristics,
                                   render_model_block, write_model_block)
 from pybench.rig.rig_config import RigConfig, ValveParameters
@@ -331,43 +332,64 @@ def friction_points(data: StepData) -> FrictionPoints:
     return FrictionPoints(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4].astype(bool))
 
 
-def _fit_friction_model(v: np.ndarray, f: np.ndarray) -> tuple[float, float, float, float, bool]:
-    """(F_c, F_s - F_c, v_s, b_v, Stribeck fitted) over cruises at velocities ``v`` with friction ``f``.
+FRICTION_STRUCTURES = ("stribeck", "fast-linear", "linear")
 
-    The Stribeck terms are fitted only with STRIBECK_CRUISES steady cruises under
-    STRIBECK_SPEED_M_PER_S in each direction and two above twice that speed (so that
-    the peak and the viscous slope are told apart); otherwise the Coulomb and viscous
-    terms alone, from the cruises above twice that speed where each direction has two
-    (the peak has fallen to 2 % of itself there), else from all.
+
+def friction_structure(v: np.ndarray, f: np.ndarray) -> str:
+    """Which friction model the steady cruises at velocities ``v`` with friction ``f`` pin down.
+
+    ``"stribeck"``: STRIBECK_CRUISES cruises under STRIBECK_SPEED_M_PER_S in each direction,
+    and two (over both directions: the model is symmetric) beyond twice the fitted peak's
+    speed v_s, where the peak has fallen to 2 % of itself, so that they give the viscous
+    slope; ``"fast-linear"``: Coulomb and viscous alone from the cruises above twice
+    STRIBECK_SPEED_M_PER_S, where each direction has two; else ``"linear"``: Coulomb and
+    viscous from every cruise.
     """
+    sign, speed = np.sign(v), np.abs(v)
+    slow = speed < STRIBECK_SPEED_M_PER_S
+    if all(np.sum(slow & (sign == d)) >= STRIBECK_CRUISES for d in (1, -1)):
+        _, _, vs, _ = _fit_friction_model(v, f, "stribeck")
+        if np.sum(speed > 2 * vs) >= 2:
+            return "stribeck"
+    fast = speed > 2 * STRIBECK_SPEED_M_PER_S
+    if all(np.sum(fast & (sign == d)) >= 2 for d in (1, -1)):
+        return "fast-linear"
+    return "linear"
+
+
+def _fit_friction_model(v: np.ndarray, f: np.ndarray, structure: str) -> tuple[float, float, float, float]:
+    """(F_c, F_s - F_c, v_s, b_v) over cruises at velocities ``v`` with friction ``f``, in the
+    model ``structure`` (:func:`friction_structure`), which the jackknife keeps for every
+    cruise it leaves out: it measures how well the cruises pin the parameters, not whether
+    leaving one out changes the model."""
     sign = np.sign(v)
     speed = np.abs(v)
-    fast = speed > 2 * STRIBECK_SPEED_M_PER_S
-
-    def count(mask, direction) -> int:
-        return int(np.sum(mask & (sign == direction)))
-
-    slow = speed < STRIBECK_SPEED_M_PER_S
-    stribeck = all(count(slow, d) >= STRIBECK_CRUISES and count(fast, d) >= 2 for d in (1, -1))
     linear = np.ones_like(v, bool)
-    if all(count(fast, d) >= 2 for d in (1, -1)):
-        linear = fast
+    if structure == "fast-linear":
+        linear = speed > 2 * STRIBECK_SPEED_M_PER_S
+    elif structure == "stribeck":
+        linear = speed >= STRIBECK_SPEED_M_PER_S
+        if np.sum(linear) < 2 or np.unique(np.round(v[linear], 12)).size < 2:
+            linear = np.ones_like(v, bool)
     design = np.column_stack([sign[linear], v[linear]])
     (fc0, bv0), *_ = np.linalg.lstsq(design, f[linear], rcond=None)
-    if not stribeck:
-        return max(fc0, 0.0), 0.0, 0.01, max(bv0, 0.0), False
+    if structure != "stribeck":
+        return max(fc0, 0.0), 0.0, 0.01, max(bv0, 0.0)
 
     def residuals(x):
         fc, excess, vs, bv = x
         return sign * (fc + excess * np.exp(-(v / vs) ** 2)) + bv * v - f
 
     # v_s no lower than half the slowest cruise: a peak confined below every measured
-    # speed is not seen by the data, and would be anything.
-    vs_min = 0.5 * float(np.min(speed))
-    fit = least_squares(residuals, [max(fc0, 0.0), 0.1 * max(fc0, 1.0), max(0.01, 2 * vs_min), max(bv0, 0.0)],
-                        bounds=([0.0, 0.0, vs_min, 0.0], [np.inf, np.inf, 0.1, np.inf]))
+    # speed is not seen by the data, and would be anything; and no higher than the slow
+    # cruises' bound, so that the peak cannot stand in for the viscous slope.
+    vs_min = min(0.5 * float(np.min(speed)), 0.5 * STRIBECK_SPEED_M_PER_S)
+    start = [max(fc0, 0.0), 0.1 * max(fc0, 1.0), float(np.clip(2 * vs_min, vs_min, STRIBECK_SPEED_M_PER_S)),
+             max(bv0, 0.0)]
+    fit = least_squares(residuals, start, bounds=([0.0, 0.0, vs_min, 0.0], [np.inf, np.inf, STRIBECK_SPEED_M_PER_S,
+                                                                           np.inf]))
     fc, excess, vs, bv = fit.x
-    return float(fc), float(excess), float(vs), float(bv), True
+    return float(fc), float(excess), float(vs), float(bv)
 
 
 def fit_friction(points: FrictionPoints) -> FrictionEstimate:
@@ -378,7 +400,9 @@ def fit_friction(points: FrictionPoints) -> FrictionEstimate:
     if v.size < 2 or not (np.any(v > 0) and np.any(v < 0)):
         raise ValueError(f"the friction log needs steady cruises in both directions, got {v.size} at "
                          f"{np.round(v, 4).tolist()} m/s ({int((~points.steady).sum())} more stuck and slipped)")
-    fc, excess, vs, bv, observable = _fit_friction_model(v, f)
+    structure = friction_structure(v, f)
+    observable = structure == "stribeck"
+    fc, excess, vs, bv = _fit_friction_model(v, f, structure)
     ratio = 1.0 + excess / fc if fc > 0 else 1.0
     finite = np.isfinite(steady.target_m_per_s)
     worst = float(np.max(np.abs(steady.v_m_per_s[finite] / steady.target_m_per_s[finite] - 1.0))) \
@@ -389,7 +413,7 @@ def fit_friction(points: FrictionPoints) -> FrictionEstimate:
         keep = np.arange(v.size) != k
         if not (np.any(v[keep] > 0) and np.any(v[keep] < 0)):
             continue
-        fck, _, _, bvk, _ = _fit_friction_model(v[keep], f[keep])
+        fck, _, _, bvk = _fit_friction_model(v[keep], f[keep], structure)
         moves.append((abs(fck - fc), abs(bvk - bv)))
     spread = np.max(np.array(moves), axis=0) if moves else np.array([math.inf, math.inf])
     est = FrictionEstimate(float(fc), float(bv), float(ratio), float(vs), 0.0, 0.0, 0.0, int(v.size), observable,
@@ -483,6 +507,9 @@ class Identification:
     coverage: dict
     valve_directions: dict
     working_range_pa: tuple[float, float]
+    #: phi, psi(+), psi(-) fitted to the bins alone (:func:`fit_valve_polynomials`): reported beside
+    #: the model that ships, which is the ISO valve's (``model``)
+    data_model: IdentifiedValveModel
 
     @property
     def valve(self) -> ValveParameters:
@@ -491,8 +518,10 @@ class Identification:
     def summary(self) -> dict:
         e = self.model.errors
         fit = self.valve_fit
+        d = self.data_model.errors
         return {
             "phi_fit_error": e.phi, "psi_pos_fit_error": e.psi_pos, "psi_neg_fit_error": e.psi_neg,
+            "data_polynomials_fit_error": {"phi": d.phi, "psi_pos": d.psi_pos, "psi_neg": d.psi_neg},
             "flow_bins": int(self.flow.u_v.size),
             "flow_levels_v": sorted(float(u) for u in np.unique(np.abs(self.flow.u_v)) if u > 0),
             "coulomb_friction_n": self.friction.coulomb_friction_n,
@@ -525,21 +554,24 @@ def identify(steps: dict[str, StepData], intervals: bool = True) -> Identificati
     g = config.geometry
     working = (g.exhaust_pressure_pa + WORKING_RANGE_MARGIN_PA, g.supply_pressure_pa - WORKING_RANGE_MARGIN_PA)
     points = flow_points(steps["flow"])
-    model = fit_valve_polynomials(points, working)
+    data_model = fit_valve_polynomials(points, working)
     valve = fit_iso6358_valve(points, g)
     if intervals:
         valve = valve_intervals(points, g, valve)
+    model = valve_control_model(valve.valve, g, points, working)
     fpoints = friction_points(steps["friction"])
     friction = fit_friction(fpoints)
     rig = identified_rig(g, valve.valve, friction)
     return Identification(config, model, valve, friction, rig, points, fpoints, coverage(points, working),
-                          fit_valve_by_direction(points, g), working)
+                          fit_valve_by_direction(points, g), working, data_model)
 
 
 def _provenance(ident: Identification) -> str:
     n_u = np.unique(ident.flow.u_v).size
-    return (f"# the commissioning logs (flow steps at both end stops, {n_u} inputs, {ident.flow.u_v.size} bins of "
-            f"{BIN_PA / 1e3:g} kPa; q = V/(kRT) dp/dt).")
+    v = ident.valve
+    return (f"# the ISO 6358 valve fitted to the commissioning logs (C_max {v.sonic_conductance_max_m3_per_s_pa:.4g} "
+            f"m^3/(s Pa), b {v.critical_ratio:.3f}, leakage {v.leak_fraction:.4f}; flow steps at both end stops, "
+            f"{n_u} inputs, {ident.flow.u_v.size} bins of {BIN_PA / 1e3:g} kPa, q = V/(kRT) dp/dt).")
 
 
 def write_identification(ident: Identification, controller_path, rig_path=None, sources=(),
@@ -563,8 +595,10 @@ def print_identification(ident: Identification, source: str) -> None:
     g, e, fr, v = ident.config.geometry, ident.model.errors, ident.friction, ident.valve_fit
     print(f"identify: {ident.flow.u_v.size} flow bins from {source}; geometry bore {g.bore_m} m, rod {g.rod_m} m, "
           f"mass {g.moving_mass_kg} kg")
-    print("identify: max relative fit error (vs full-scale flow of each u): "
-          f"phi {100 * e.phi:.2f} %, psi_pos {100 * e.psi_pos:.2f} %, psi_neg {100 * e.psi_neg:.2f} %")
+    d = ident.data_model.errors
+    print("identify: the control model (the fitted ISO valve's) against the bins, max relative error (vs full-scale "
+          f"flow of each u): phi {100 * e.phi:.2f} %, psi_pos {100 * e.psi_pos:.2f} %, psi_neg {100 * e.psi_neg:.2f} %; "
+          f"the bins' own polynomials: {100 * d.phi:.2f} %, {100 * d.psi_pos:.2f} %, {100 * d.psi_neg:.2f} %")
     iv = v.intervals or {}
 
     def interval(name: str) -> str:

@@ -11,12 +11,12 @@ The gates and why each default is what it is (the commissioning campaign,
 wider than the shipped ones; ``results/commissioning_campaign.json``):
 
 ``max_fit_error`` (0.15)
-    How far the control model misses its measured flow beyond the
-    measurement's own error (:func:`band_fit_errors`), per branch (phi,
-    psi(+), psi(-)), relative to the full scale of each input level. A valve
-    that is not affine in u (a dead band, an overlapped spool) puts it near
-    or over 1; a well-measured ISO valve keeps it at the degree-5
-    polynomial's own misfit (a few %).
+    How far the control model that ships (the fitted ISO valve's) misses the
+    measured flow beyond the measurement's own error (:func:`band_fit_errors`),
+    per branch (phi, psi(+), psi(-)), relative to the full scale of each input
+    level. A valve that is not ISO 6358-like or not affine in u (a dead band,
+    an overlapped spool) puts it near or over 1; a well-measured ISO valve
+    keeps it at the degree-5 polynomial's own misfit (a few %).
 ``parameter_at_bound``
     C_max or the critical ratio b of the ISO 6358 fit at a bound of the fit (b
     at 0.02 or 0.95, C_max at 1/20 or 20 times the first guess), or the
@@ -28,8 +28,8 @@ wider than the shipped ones; ``results/commissioning_campaign.json``):
 ``coverage``
     Each branch's bins must reach each end of the working range within
     ``max_end_gap`` (0.08) of its span, and leave no inner gap wider than
-    ``max_inner_gap`` (0.2): beyond its data a branch is held flat, which
-    a short gap at a choked end forgives and a long one does not. phi's inner
+    ``max_inner_gap`` (0.2): beyond its data the model is not confirmed by
+    any bin, which a short gap at a choked end forgives and a long one does not. phi's inner
     gap across its zero (the leakage equilibrium, which every sweep approaches
     ever more slowly) is allowed where the measured flow next to it is under
     ``phi_gap_flow_fraction`` (0.25) of phi's full scale.

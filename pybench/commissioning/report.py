@@ -126,7 +126,7 @@ def plot_identification(ident: Identification, out_dir: str | Path, truth_flow=N
         if truth_flow is not None:
             ax.plot(p_dense / 1e5, truth_flow(level, p_dense) * 1e3, ":", lw=1, color=line.get_color())
     ax.set(xlabel="chamber pressure (bar abs)", ylabel="mass flow into the chamber (g/s)",
-           title="flow from dp/dt at the end stops (dots), eq. 37 fit (lines)"
+           title="flow from dp/dt at the end stops (dots), eq. 37 of the fitted ISO valve (lines)"
            + (", true valve (dotted)" if truth_flow is not None else ""))
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, ncol=2)

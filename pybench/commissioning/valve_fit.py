@@ -1,5 +1,6 @@
-"""The valve from the commissioning flow step: binned flows with their uncertainty, the control
-model's polynomials, an ISO 6358 valve with confidence intervals, and what the bins cover.
+"""The valve from the commissioning flow step: binned flows with their uncertainty, an ISO 6358
+valve with confidence intervals, the control model's polynomials (the valve's, and the bins'
+own), and what the bins cover.
 
 Flows
     With the carriage against a stop, v = 0 and each chamber's volume is known
@@ -33,18 +34,27 @@ Uncertainty of a bin (``sigma``)
     its own local quadratic.
 
 The control model (eq. 37)
-    The bins of both chambers and both stops are pooled (both valves share one
-    control model, as in the paper), and phi, psi(+), psi(-) are fitted by
-    least squares weighted by 1 / sigma^2, phi from u = 0, then each psi with
-    phi fixed, in the basis and convention of :mod:`pybench.rig.identify`. Only
-    measured bins enter, and no model fills a gap: beyond the last bin of a
-    branch, towards an end of the working range, the branch is held at its
-    value there (as the controller holds every branch beyond the working range's
-    ends). :func:`coverage` says how much of the working range each branch
-    covers, and the gates of :mod:`pybench.commissioning.gates` refuse a model
-    built over too little of it.
+    The model that ships is the fitted ISO 6358 valve's (below,
+    :func:`valve_control_model`): its static characteristics on the
+    controller's grid over the whole working range, fitted as those of a known
+    valve, the same path as a simulated rig's truth. The bins cannot reach every
+    corner of the map (a fill at the largest level crosses the chamber's range in
+    a few samples, so psi at high u next to exhaust comes only from the smallest
+    levels, stretched in u), and the valve's three parameters are what every
+    level measures. The gates of :mod:`pybench.commissioning.gates` hold that
+    model against every bin, and refuse it where the bins cover too little of
+    the working range.
 
-The ISO 6358 valve, for the simulator's rig file
+    The bins' own polynomials (:func:`fit_valve_polynomials`) are fitted beside
+    it and reported: the bins of both chambers and both stops are pooled (both
+    valves share one control model, as in the paper), and phi, psi(+), psi(-)
+    are fitted by least squares weighted by 1 / sigma^2, phi from u = 0, then
+    each psi with phi fixed, in the basis and convention of
+    :mod:`pybench.rig.identify`; beyond the last bin of a branch it is held at
+    its value there. :func:`coverage` says how much of the working range each
+    branch covers.
+
+The ISO 6358 valve, for the control model and the simulator's rig file
     C_max, the critical ratio b and the leakage fraction are fitted to the same
     bins by least squares on residuals over an effective sigma::
 
@@ -88,7 +98,8 @@ from scipy.signal import savgol_filter
 from pybench.commissioning.config import Geometry
 from pybench.commissioning.programme import valve_from_segments
 from pybench.rig.identify import (POLYNOMIAL_DEGREE, PRESSURE_UNIT_PA, FitErrors, IdentifiedValveModel,
-                                  check_psi_positive, fit_weighted_polynomial)
+                                  check_psi_positive, default_pressure_grid_pa, fit_control_model,
+                                  fit_weighted_polynomial, input_grid_v, measure_static_characteristics)
 from pybench.rig.rig_config import GasParameters, ValveParameters
 from pybench.rig.valve import ServoValve
 
@@ -98,12 +109,14 @@ __all__ = [
     "branch_coverage",
     "coverage",
     "errors_against",
+    "errors_against_bins",
     "fit_iso6358_valve",
     "fit_valve_by_direction",
     "fit_valve_polynomials",
     "flow_points",
     "phi_floor_kg_per_s",
     "relative_errors",
+    "valve_control_model",
     "valve_intervals",
 ]
 
@@ -358,11 +371,41 @@ def fit_valve_polynomials(points: FlowPoints, working_range_pa: tuple[float, flo
     psi = {positive: fit(rows, phi, 0.0) for positive, rows in ((True, u > 0), (False, u < 0))}
     model = IdentifiedValveModel(PRESSURE_UNIT_PA, (lo, hi), phi, psi[True], psi[False],
                                  FitErrors(math.nan, math.nan, math.nan))
-    grid = np.linspace(lo, hi, 50)
-    floor = phi_floor_kg_per_s(model.psi(grid, True), model.psi(grid, False))
-    model = dataclasses.replace(model, errors=relative_errors(u, model.mass_flow(u, p), q, floor))
+    model = dataclasses.replace(model, errors=errors_against_bins(model, points))
     check_psi_positive(model)
     return model
+
+
+def errors_against_bins(model: IdentifiedValveModel, points: FlowPoints) -> FitErrors:
+    """:func:`relative_errors` of ``model`` against the bins inside its working range (phi's floor from its psi)."""
+    lo, hi = model.working_range_pa
+    inside = (points.p_pa >= lo) & (points.p_pa <= hi)
+    u, p, q = points.u_v[inside], points.p_pa[inside], points.q_kg_per_s[inside]
+    grid = np.linspace(lo, hi, 50)
+    floor = phi_floor_kg_per_s(model.psi(grid, True), model.psi(grid, False))
+    return relative_errors(u, model.mass_flow(u, p), q, floor)
+
+
+def valve_control_model(valve: ValveParameters, geometry: Geometry, points: FlowPoints,
+                        working_range_pa: tuple[float, float]) -> IdentifiedValveModel:
+    """The control model of a fitted ISO 6358 valve: phi, psi(+), psi(-) of its static characteristics.
+
+    The characteristics are taken on the controller's grid over the whole working
+    range and fitted as those of a known valve (:func:`pybench.rig.identify.fit_control_model`,
+    the same path as the truth's model of a simulated rig); the fit errors are
+    :func:`relative_errors` against the bins, so that they say how far the data
+    are from the model that ships.
+
+    Raises
+    ------
+    ValueError
+        If a fitted psi is not positive over the working range.
+    """
+    flow = ServoValve(valve, _gas(geometry)).mass_flow
+    measured = measure_static_characteristics(flow, input_grid_v(geometry.valve_input_limit_v),
+                                              default_pressure_grid_pa(working_range_pa))
+    model = fit_control_model(measured, working_range_pa)
+    return dataclasses.replace(model, errors=errors_against_bins(model, points))
 
 
 def errors_against(model: IdentifiedValveModel, flow, u_v: np.ndarray, p_pa: np.ndarray,

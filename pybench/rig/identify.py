@@ -83,6 +83,7 @@ __all__ = [
     "fit_weighted_polynomial",
     "identify_main",
     "identify_rig",
+    "input_grid_v",
     "measure_static_characteristics",
     "plot_fit",
     "render_model_block",
@@ -190,10 +191,15 @@ def default_working_range_pa(rig: RigConfig) -> tuple[float, float]:
             rig.gas.supply_pressure_pa - WORKING_RANGE_MARGIN_PA)
 
 
-def default_input_grid_v(rig: RigConfig) -> np.ndarray:
+def input_grid_v(input_limit_v: float) -> np.ndarray:
     """Inputs ``-u_lim, ..., 0, ..., u_lim`` in 0.5 V steps, V (0 exactly included)."""
-    n = int(round(rig.valve.input_limit_v / INPUT_STEP_V))
-    return np.arange(-n, n + 1) * (rig.valve.input_limit_v / n)
+    n = int(round(input_limit_v / INPUT_STEP_V))
+    return np.arange(-n, n + 1) * (input_limit_v / n)
+
+
+def default_input_grid_v(rig: RigConfig) -> np.ndarray:
+    """:func:`input_grid_v` of the rig's valve."""
+    return input_grid_v(rig.valve.input_limit_v)
 
 
 def default_pressure_grid_pa(working_range_pa: tuple[float, float]) -> np.ndarray:
