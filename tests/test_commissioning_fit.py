@@ -218,7 +218,7 @@ def test_an_iso_valve_passes_every_gate_through_its_logs(tmp_path, capsys):
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     assert report["gates_passed"] and all(g["passed"] for g in report["gates"])
     assert {g["name"] for g in report["gates"]} >= {"fit.phi", "bound.critical_ratio", "interval.c_max_m3_per_s_pa",
-                                                     "coverage.psi_pos.low_end", "validation_nrmse_pressure",
+                                                     "coverage.psi_pos.low_end", "validation_nrmse_force",
                                                      "friction.viscous_jackknife", "data.flow"}
 
 
@@ -377,3 +377,40 @@ def test_the_friction_jackknife_measures_the_spread_that_the_noise_gives():
     assert spread / 2 < jackknife < 2 * spread, (jackknife, spread)
     assert abs(bv.mean() - 28.5) < 3 * spread / math.sqrt(bv.size), (bv.mean(), spread)
     assert all(e.stribeck_observable for e in fits)
+
+
+def test_a_doubled_friction_fails_the_validation_gate_and_a_small_valve_the_fit_gate():
+    """The other rig's run in process: its identification passes the validation and fit gates.
+    The same identification with twice the friction, replayed on the same held-back
+    excitation, fails the validation gate (the force, over its limit); with a valve 30 % too
+    small the replay's loop makes up for it (the validation passes), and the fit gate, which
+    holds the model against the bins, fails."""
+    from pybench.commissioning.fit import identified_rig, identify
+    from pybench.commissioning.gates import GATE_DEFAULTS, band_fit_errors
+    from pybench.commissioning.report import validate
+    from pybench.commissioning.valve_fit import valve_control_model
+
+    rig = load_rig_config(REPO / RIGS["other"][0])
+    run = commission_in_process(rig, load_commissioning(REPO / RIGS["other"][1]), seed=1)
+    assert not run.aborted, run.abort_reason
+    ident = identify(run.steps, intervals=False)
+
+    def validation_fails(friction_scale: float, valve) -> bool:
+        friction = dataclasses.replace(ident.friction,
+                                       coulomb_friction_n=friction_scale * ident.friction.coulomb_friction_n,
+                                       viscous_friction_n_s_per_m=friction_scale
+                                       * ident.friction.viscous_friction_n_s_per_m)
+        result = validate(dataclasses.replace(ident, rig=identified_rig(ident.config.geometry, valve, friction)),
+                          run.steps["validation"])
+        return (result["validation_nrmse_position"] > GATE_DEFAULTS.max_validation_nrmse_position
+                or result["validation_nrmse_force"] > GATE_DEFAULTS.max_validation_nrmse_force)
+
+    def fit_fails(valve) -> bool:
+        model = valve_control_model(valve, ident.config.geometry, ident.flow, ident.working_range_pa)
+        return max(band_fit_errors(ident.flow, model).values()) > GATE_DEFAULTS.max_fit_error
+
+    small = dataclasses.replace(ident.valve, sonic_conductance_max_m3_per_s_pa=0.7
+                                * ident.valve.sonic_conductance_max_m3_per_s_pa)
+    assert not validation_fails(1.0, ident.valve) and not fit_fails(ident.valve)
+    assert validation_fails(2.0, ident.valve)
+    assert not validation_fails(1.0, small) and fit_fails(small)

@@ -345,7 +345,7 @@ class GateLimits:
     max_inner_gap: float = 0.2
     phi_gap_flow_fraction: float = 0.25
     max_validation_nrmse_position: float = 10.0
-    max_validation_nrmse_pressure: float = 20.0
+    max_validation_nrmse_force: float = 15.0
     min_steady_cruises: int = 2
     max_jackknife_coulomb: float = 0.1
     max_jackknife_viscous: float = 0.15

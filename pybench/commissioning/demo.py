@@ -392,7 +392,8 @@ def demo_command(args: argparse.Namespace) -> int:
         return 1
     keys = ("phi_error_vs_truth", "psi_pos_error_vs_truth", "psi_neg_error_vs_truth", "coulomb_friction_n",
             "coulomb_friction_truth_n", "viscous_friction_n_s_per_m", "viscous_friction_truth_n_s_per_m",
-            "validation_nrmse_position", "validation_nrmse_pressure", "tracking_ratio_vs_truth_model",
+            "validation_nrmse_position", "validation_nrmse_force", "validation_nrmse_pressure",
+            "tracking_ratio_vs_truth_model",
             "tracking_ratio_vs_truth_model_lockstep")
     for key in keys:
         print(f"commission-demo: {key} = {report[key]:.4g}")

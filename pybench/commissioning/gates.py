@@ -35,10 +35,13 @@ wider than the shipped ones; ``results/commissioning_campaign.json``):
     ``phi_gap_flow_fraction`` (0.25) of phi's full scale.
 ``validation``
     The held-back excitation replayed on the identified rig: NRMSE within
-    ``max_validation_nrmse_position`` (10 %) and
-    ``max_validation_nrmse_pressure`` (20 %). Good fits give 1-3 % and 4-12 %;
-    a valve 30 % too small gives 8.9 % in position; a doubled friction 30 % in
-    pressure.
+    ``max_validation_nrmse_position`` (10 %) in position and
+    ``max_validation_nrmse_force`` (15 %) in the pneumatic force, the
+    pressures' combination that moves the carriage (the chambers' own NRMSEs
+    are reported; their common mode is an internal state no loop holds, see
+    :mod:`pybench.commissioning.report`). A doubled friction fails it; a valve
+    30 % too small does not (the replay's loop makes up for it), and fails
+    ``max_fit_error`` instead: a test holds both.
 ``friction``
     At least ``min_steady_cruises`` (2) steady cruises in each direction, and
     estimates the cruises pin down: leaving any one steady cruise out moves
@@ -196,7 +199,7 @@ def evaluate_gates(ident, validation: dict | None, limits: GateLimits = GATE_DEF
                           "the model is checked against an excitation it was not fitted to"))
     else:
         for key, limit in (("validation_nrmse_position", limits.max_validation_nrmse_position),
-                           ("validation_nrmse_pressure", limits.max_validation_nrmse_pressure)):
+                           ("validation_nrmse_force", limits.max_validation_nrmse_force)):
             value = validation[key]
             gates.append(Gate(key, bool(value <= limit), value, limit,
                               f"{key} = {value:.1f} % exceeds {limit:g} % (gates.max_{key}): the identified rig does "

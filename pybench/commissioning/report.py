@@ -10,7 +10,18 @@ not hold, carry most of a wrong flow or friction model.
 
 NRMSE (%) of a signal: ``100 RMS(simulated - measured) / (max - min of measured)``
 over the excitation, the simulation interpolated at the measured sample times.
-``validation_nrmse_pressure`` is the larger of the two chambers'.
+``validation_nrmse_pressure`` is the larger of the two chambers', and
+``validation_nrmse_force`` that of the pneumatic force ``S_P p_P - S_N p_N -
+(S_P - S_N) P_E``, the combination of the pressures that moves the carriage.
+
+The gate holds the position and the force, and reports the chambers. One valve
+drives both chambers, so their common mode (the sum the force does not see) is
+an internal state that no position loop holds: it settles where the leakage's
+flows balance. A wide bore carrying a light load tracks the excitation with both
+chambers near supply, moving by a few kPa; there the replay's common mode drifts
+by a few kPa (an error at the sensors' calibration level) and reads as 40 % of
+that span, while the force is within 5 % and the position within 0.2 %. A
+doubled friction, by contrast, puts the force 27 % off.
 """
 
 from __future__ import annotations
@@ -45,7 +56,7 @@ def validate(ident: Identification, validation: StepData, out_dir: str | Path | 
     """Replay the excitation on the identified model; NRMSE of position and pressures, and figures.
 
     Returns a dict with ``validation_nrmse_position``, ``validation_nrmse_pressure_p``,
-    ``validation_nrmse_pressure_n``, ``validation_nrmse_pressure`` (%) and the
+    ``validation_nrmse_pressure_n``, ``validation_nrmse_pressure``, ``validation_nrmse_force`` (%) and the
     excitation's duration; with ``out_dir`` also ``DIR/validation.png``.
     """
     seg = _excitation(validation)
@@ -71,6 +82,7 @@ def validate(ident: Identification, validation: StepData, out_dir: str | Path | 
     for name, column, measured in (("position", 2, validation.y_m[idx]), ("pressure_p", 3, validation.p_p_pa[idx]),
                                    ("pressure_n", 4, validation.p_n_pa[idx])):
         series[name] = (measured, np.interp(t_meas, t_sim, rows[inside, column]))
+    g = ident.config.geometry
     result = {
         "validation_nrmse_position": nrmse_percent(*series["position"][::-1]),
         "validation_nrmse_pressure_p": nrmse_percent(*series["pressure_p"][::-1]),
@@ -79,6 +91,8 @@ def validate(ident: Identification, validation: StepData, out_dir: str | Path | 
     }
     result["validation_nrmse_pressure"] = max(result["validation_nrmse_pressure_p"],
                                               result["validation_nrmse_pressure_n"])
+    force = [g.pneumatic_force_n(series["pressure_p"][k], series["pressure_n"][k]) for k in (0, 1)]
+    result["validation_nrmse_force"] = nrmse_percent(force[1], force[0])
     if out_dir is not None:
         _plot_validation(t_meas, series, result, Path(out_dir) / "validation.png")
     return result
