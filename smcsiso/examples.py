@@ -99,7 +99,7 @@ def example_law(table: str, plant: Plant, **overrides) -> Law:
             params.update({"c_bound": hi, "gamma_k": e["gamma_k"]})
         else:
             params.update({"c_max": hi, "c_bound": hi, "gamma_theta": [e["gamma_k"], e["gamma_k"]],
-                           "theta_min": [0.0, 0.0], "theta_max": [10.0 * kp, 1.0], "dead_zone": 0.0})
+                           "theta_min": [0.0, 0.0], "theta_max": [10.0 * kp, 1.0]})
     elif table == "backstepping":
         params = {"k": [c[-1] / 2.0 if n > 1 else 10.0] * n}
     else:

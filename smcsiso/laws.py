@@ -306,10 +306,9 @@ class PaperAmsmc(Law):
 
 
 class Amsmc(Law):
-    """The project's robust AMSMC (``AdaptiveMovingSmc``): the paper's law with a dead
-    zone, freezing while saturated, per-component Gamma_k, and optional leakage,
-    normalisation, an integral term, a disturbance observer (n = 3) and a damped
-    surface set (n = 3).
+    """The project's robust AMSMC (``AdaptiveMovingSmc``): the paper's law with freezing
+    while saturated, per-component Gamma_k, and optional leakage, normalisation and a
+    disturbance observer (n = 3).
 
     Parameters
     ----------
@@ -325,14 +324,12 @@ class Amsmc(Law):
         Gamma_k of eq. 18 per component, >= 0.
     theta_bound : float
         M_theta of eq. 28.
-    dead_zone : float
-        No gradient adaptation while |S| < dead_zone (y/s^(n-1)), >= 0.
     s_dot_filter_tau_s : float
         Time constant of the filtered S' (s), > 0.
     **options
         The robust options of the ``[amsmc]`` table (``leakage_c``, ``leakage_theta``,
         ``theta_normalisation``, ``c_normalisation``, ``saturated_adaptation``,
-        ``integral_gain``, ``integral_limit``, ``disturbance_observer_rad_s``, ...):
+        ``disturbance_observer_rad_s``, ``disturbance_observer_limit``):
         ``python -m smcsiso --print-schema markdown`` lists them with their units.
     u_max, g_min : float, optional
         See :class:`Law`.

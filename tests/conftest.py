@@ -64,13 +64,13 @@ def shipped_controller() -> str:
 
 @pytest.fixture(scope="session")
 def earlier_gains_controller(shipped_controller) -> str:
-    """The shipped controller with AMSMC's gains from before the oscillation backoff
-    (tests/data/amsmc_gains_before_backoff.toml says why the estimator tests use them)."""
+    """The shipped controller with AMSMC's earlier gains
+    (tests/data/amsmc_earlier_gains.toml says why the estimator tests use them)."""
     import tomllib
 
     from pybench.campaign.tuning import set_values
 
-    gains = tomllib.loads((REPO / "tests" / "data" / "amsmc_gains_before_backoff.toml").read_text())["amsmc"]
+    gains = tomllib.loads((REPO / "tests" / "data" / "amsmc_earlier_gains.toml").read_text())["amsmc"]
     return set_values(shipped_controller, "amsmc", gains)
 
 

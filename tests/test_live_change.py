@@ -10,21 +10,17 @@ answered on config_answer_t before the next sample. Then, in process:
   equal the process's up to the change (the refused changes changed nothing);
 * C, a file with the new gains from the start, fed the same samples, its law
   given B's state at the change step (``copy_law_state_from``: c_hat, theta_hat,
-  the integral, the S' filter, the observer): its commands equal the process's
+  the S' filter, the observer): its commands equal the process's
   from the change on, to the bit. So the process took the whole set, at exactly
   that step, and kept the adaptive state.
 
-The dead-time estimator and the oscillation backoff are off in this file: their
-state follows the commands the loop sent (the dead-time fit regresses the
-command's model jerk, the backoff counts saturated reversals), so C's, which
-ran other gains before the change, would be another. The inertia estimator and
-the filters see only the samples, which are the same in all three.
+The loop's estimators (the inertia estimator) and filters see only the samples,
+which are the same in all three, so C's are B's.
 """
 
 from __future__ import annotations
 
 import hashlib
-import re
 import subprocess
 import sys
 
@@ -43,18 +39,14 @@ T0_US = 1_000_000
 DT = 1e-3
 WATCHDOG_S = "0.5"  # a Python plant may pause between samples
 ENABLE_AT, TRAJECTORY_AT, REFUSED_AT, CHANGE_AT, STEPS = 21, 40, 300, 500, 1300
-NEW_GAINS = {"gamma_theta": [3000.0, 1.0e-5], "dead_zone": 0.004, "leakage_theta": 0.2}
-REFUSED = ["amsmc.dead_zone=0.004", "amsmc.gamma_theta=[3000.0, -1.0]"]
+NEW_GAINS = {"gamma_theta": [3000.0, 1.0e-5], "leakage_c": 0.6, "leakage_theta": 0.2}
+REFUSED = ["amsmc.leakage_c=0.6", "amsmc.gamma_theta=[3000.0, -1.0]"]
 NOT_LIVE = ["model.mass_kg=20.0"]
 
 
 @pytest.fixture(scope="module")
 def controller_text(repo_dir):
-    text = (repo_dir / "config" / "reference_controller.toml").read_text()
-    for key in ("dead_time", "oscillation_backoff"):
-        text, n = re.subn(rf"^{key} = true", f"{key} = false", text, count=1, flags=re.MULTILINE)
-        assert n == 1, key
-    return text
+    return (repo_dir / "config" / "reference_controller.toml").read_text()
 
 
 @pytest.fixture(scope="module")
@@ -178,17 +170,17 @@ def test_pybench_ctl_set_changes_a_running_controller_and_says_why_it_refuses(co
     url = free_udpm_url()
     ctl = [sys.executable, "-m", "pybench", "ctl", "set", "--lcm-url", url, "--channel-prefix", "Q_"]
     with ControllerProcess(path, url, ["--channel-prefix", "Q_"]):
-        ok = subprocess.run(ctl + ["amsmc.dead_zone=0.004", "amsmc.saturated_adaptation=conditional"],
+        ok = subprocess.run(ctl + ["amsmc.leakage_c=0.004", "amsmc.saturated_adaptation=conditional"],
                             capture_output=True, text=True, timeout=60)
         assert ok.returncode == 0, ok.stderr
         assert "in force from its next control step" in ok.stdout
-        waits = subprocess.run(ctl + ["amsmc.dead_zone=0.005"], capture_output=True, text=True, timeout=60)
+        waits = subprocess.run(ctl + ["amsmc.leakage_c=0.005"], capture_output=True, text=True, timeout=60)
         assert waits.returncode == 1 and "has not been taken by a control step yet" in waits.stderr
         bad = subprocess.run(ctl + ["loop.period_s=0.002"], capture_output=True, text=True, timeout=60)
         assert bad.returncode == 1 and "loop.period_s cannot change while the controller runs" in bad.stderr
-    usage = subprocess.run(ctl + ["dead_zone"], capture_output=True, text=True, timeout=60)
+    usage = subprocess.run(ctl + ["leakage_c"], capture_output=True, text=True, timeout=60)
     assert usage.returncode == 2 and "expected KEY=VALUE" in usage.stderr
-    silent = subprocess.run(ctl + ["--timeout", "0.2", "amsmc.dead_zone=0.004"], capture_output=True, text=True,
+    silent = subprocess.run(ctl + ["--timeout", "0.2", "amsmc.leakage_c=0.004"], capture_output=True, text=True,
                             timeout=60)
     assert silent.returncode == 3 and "no controller answered" in silent.stderr
 
@@ -205,13 +197,13 @@ def test_with_the_internal_clock_the_receive_thread_hands_the_change_to_the_loop
         client = ControllerClient(prefix=channels.prefix, lc=link.lc)
         link.pump_until(lambda: link.statuses, 5.0, "a status of the internal clock")
         before = link.statuses[-1].config_sha256
-        answer = client.set(["amsmc.dead_zone=0.004"])
+        answer = client.set(["amsmc.leakage_c=0.004"])
         assert answer.accepted, answer.reason
         link.pump_until(lambda: link.statuses[-1].config_changes == 1, 5.0, "the loop taking the change")
         seen = link.statuses[-1]
         assert seen.config_sha256 == answer.sha256 != before
-        refused = client.set(["amsmc.dead_zone=-1"])
-        assert not refused.accepted and "amsmc.dead_zone must be >= 0 m/s^2, got -1" in refused.reason
+        refused = client.set(["amsmc.leakage_c=-1"])
+        assert not refused.accepted and "amsmc.leakage_c must be >= 0 1/s, got -1" in refused.reason
         link.pump_until(lambda: link.statuses[-1].refused_config_changes == 1, 5.0, "the refusal counted")
         assert link.statuses[-1].config_sha256 == answer.sha256, "a refused change leaves the configuration"
         client.close()

@@ -385,18 +385,18 @@ def test_a_live_change_is_taken_signed_and_dropped_unsigned(signed_session, rig)
     plant.run(5)
     with ControllerClient(lc=link.lc, prefix=link.channels.prefix) as unsigned, \
             ControllerClient(lc=link.lc, prefix=link.channels.prefix, signer=Signer(key)) as signed:
-        unsigned.send_set("amsmc.dead_zone = 0.02\n")
+        unsigned.send_set("amsmc.leakage_c = 0.02\n")
         plant.run(5)  # read after the change: the one socket keeps the order
         status = plant.last_status()
         assert status.auth_unsigned == 1 and status.config_changes == 0 and status.refused_config_changes == 0
-        answer = signed.set(["amsmc.dead_zone=0.02"])
+        answer = signed.set(["amsmc.leakage_c=0.02"])
     assert answer.accepted, answer.reason
     plant.run(5)
     assert plant.last_status().config_changes == 1
 
 
 def test_ctl_refuses_a_url_off_the_host_without_a_key(capsys):
-    assert pybench_main(["ctl", "set", "amsmc.dead_zone=0.02", "--lcm-url", OFF_HOST_URL]) == 2
+    assert pybench_main(["ctl", "set", "amsmc.leakage_c=0.02", "--lcm-url", OFF_HOST_URL]) == 2
     err = capsys.readouterr().err
     assert "leaves this host" in err and "pybench keygen" in err
 

@@ -260,7 +260,7 @@ def test_the_schema_page_lists_every_law_of_every_order_with_its_units():
     page = schema_markdown()
     assert page.count("\n## [") == len(smcsiso.LAWS) * 4
     assert "| `smc.c` | 1/s^3, 1/s^2, 1/s | > 0 | required |" in page  # n = 4
-    assert "| `amsmc.dead_zone` | y/s | >= 0 |" in page  # n = 2: units of S = y'
+    assert "| `amsmc.disturbance_observer_limit` | y/s | > 0 |" in page  # n = 2: units of S = y'
 
 
 def _controller_keys(table):
@@ -325,7 +325,7 @@ def test_amsmc_controller_takes_a_law_tuned_in_python(build_dir, tmp_path):
     amsmc-controller --check-config, which lists every key at the value the Python law has."""
     import subprocess
 
-    law = smcsiso.example_law("amsmc", smcsiso.electropneumatic_actuator(), dead_zone=0.01, leakage_c=0.5)
+    law = smcsiso.example_law("amsmc", smcsiso.electropneumatic_actuator(), leakage_theta=0.01, leakage_c=0.5)
     table = _table_lines(law.to_toml(), "amsmc")
     reference = REFERENCE.read_text()
     start = reference.index("\n[amsmc]\n")
@@ -336,7 +336,7 @@ def test_amsmc_controller_takes_a_law_tuned_in_python(build_dir, tmp_path):
                              capture_output=True, text=True, timeout=60)
     assert listing.returncode == 0, listing.stderr
     assert _table_lines(listing.stdout, "amsmc") == table
-    assert "dead_zone = 0.01" in table and "leakage_c = 0.5" in table
+    assert "leakage_theta = 0.01" in table and "leakage_c = 0.5" in table
 
 
 def test_a_state_of_the_wrong_size_is_refused_before_the_compiled_code_reads_it():

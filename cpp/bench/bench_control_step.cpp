@@ -1,10 +1,8 @@
 // make bench: one control step per law on the pneumatic model (n = 3), i.e.
 // what the loop does per sample besides I/O: velocity estimate, reference
-// evaluation, f and g from the model, and the law with its adaptation. The two
-// estimators the shipped controller adds per sample (inertia, dead time) are
-// measured on their own beside them, so that their share of a step is a ratio
-// of medians of one run; amsmc_dead_time_capped is AMSMC's step with the
-// dead-time estimate's bandwidth set, so that its caps are computed.
+// evaluation, f and g from the model, and the law with its adaptation. The
+// estimator the shipped controller adds per sample (inertia) is measured on its
+// own beside them, so that its share of a step is a ratio of medians of one run.
 //
 // The loop's own step (ControlLoop::on_sensor: the stop latch polled, a live
 // change checked for and the dt bound checked on every sample, with the
@@ -39,7 +37,6 @@
 #include "amsmc/config/process_config.hpp"
 #include "amsmc/config/schema.hpp"
 #include "amsmc/config/toml_reader.hpp"
-#include "amsmc/core/dead_time_estimator.hpp"
 #include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
 #include "amsmc/loop/control_loop.hpp"
@@ -67,11 +64,10 @@ const amsmc::SepticHermiteTrajectory& paper_trajectory() {
   return trajectory;
 }
 
-void pneumatic_step(benchmark::State& state, const std::string& law_name, double force_loop_bandwidth) {
+void pneumatic_step(benchmark::State& state, const std::string& law_name) {
   const amsmc::ControllerConfig& config = reference_config();
   const amsmc::PneumaticControlModel model(config.model);
   auto law = amsmc::make_law(config, law_name);
-  law->set_force_loop_bandwidth(force_loop_bandwidth);
   amsmc::FilteredDifferentiator velocity(config.velocity.tau_s, config.velocity.order);
   const amsmc::SepticHermiteTrajectory& trajectory = paper_trajectory();
   const double dt = 1.0e-3;
@@ -109,20 +105,7 @@ void msd_amsmc_step(benchmark::State& state) {
   }
 }
 
-// One update each, on signals that keep them fitting (excited, no gate closed).
-void dead_time_update(benchmark::State& state) {
-  amsmc::DeadTimeEstimator est(reference_config().dead_time);
-  double t = 0.0, w_late = 0.0;
-  for (auto _ : state) {
-    t += 1.0e-3;
-    // The 170 Hz part keeps the command's steps above min_excitation, so every update fits.
-    const double w = 300.0 * std::sin(2.0 * M_PI * 3.0 * t) + 100.0 * std::sin(2.0 * M_PI * 170.0 * t);
-    benchmark::DoNotOptimize(est.update(w_late, w, 1.0e-3));
-    w_late = w;
-  }
-  state.counters["fits_per_update"] = static_cast<double>(est.updates()) / static_cast<double>(state.iterations());
-}
-
+// One update, on signals that keep it fitting (excited, no gate closed).
 void inertia_update(benchmark::State& state) {
   const amsmc::ControllerConfig& config = reference_config();
   amsmc::InertiaEstimator est(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m);
@@ -153,8 +136,8 @@ void loop_step(benchmark::State& state, int64_t sample_dt_us, bool with_changes)
       amsmc::load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
   amsmc::ControlLoop loop(config.controller, config.loop);
   const amsmc::LiveConfig live(config);
-  const amsmc::LiveConfig::Proposal changes[2] = {live.propose("amsmc.dead_zone = 0.02", "a"),
-                                                  live.propose("amsmc.dead_zone = 0.005", "b")};
+  const amsmc::LiveConfig::Proposal changes[2] = {live.propose("amsmc.leakage_c = 0.02", "a"),
+                                                  live.propose("amsmc.leakage_c = 0.005", "b")};
   const auto knots =
       amsmc::load_trajectory_knots(std::string(AMSMC_SOURCE_DIR) + "/config/trajectories/paper_like.toml");
   const amsmc::SepticHermiteTrajectory& reference = paper_trajectory();
@@ -341,17 +324,11 @@ class BenchLineReporter : public benchmark::ConsoleReporter {
 
 int main(int argc, char** argv) {
   for (const std::string& law : amsmc::law_names()) {
-    benchmark::RegisterBenchmark(law.c_str(), pneumatic_step, law, std::numeric_limits<double>::infinity())
+    benchmark::RegisterBenchmark(law.c_str(), pneumatic_step, law)
         ->Repetitions(15)
         ->ReportAggregatesOnly(true);
   }
-  // AMSMC once the dead-time estimate is in (1.3 / 3.5 ms, the paper's rig): the force
-  // loop's and the surface's caps are computed every step (neither binds there).
-  benchmark::RegisterBenchmark("amsmc_dead_time_capped", pneumatic_step, std::string("amsmc"), 1.3 / 3.5e-3)
-      ->Repetitions(15)
-      ->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("amsmc_msd", msd_amsmc_step)->Repetitions(15)->ReportAggregatesOnly(true);
-  benchmark::RegisterBenchmark("dead_time_estimator", dead_time_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("inertia_estimator", inertia_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("amsmc_loop", loop_step, int64_t{1000}, false)
       ->Repetitions(15)

@@ -40,8 +40,6 @@ TEST(ControllerConfig, TheCommittedReferenceFileLoads) {
     for (const std::string& law : law_names()) EXPECT_STREQ(make_law(c, law)->name(), law.c_str()) << file;
   }
   EXPECT_EQ(load_controller_config(kFixture).smc.eta, 50.0);  // the paper's eta, as the fixture keeps it
-  // The shipped AMSMC is the tuner's robust design (docs/results.md, "The tuning").
-  EXPECT_EQ(load_controller_config(kReference).amsmc.surface_set, SurfaceSet::kDamped);
 }
 
 struct BadFile {
@@ -95,43 +93,25 @@ INSTANTIATE_TEST_SUITE_P(
                 "model.valve.phi_kg_per_s must be an array of 6 numbers"},
         BadFile{R"(boundary_width = [^\n]*)", "", "missing key smc_boundary.boundary_width"},
         BadFile{R"(\[smc\])", "[smc", "Error while parsing table header"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsurface_set = \"round\" ",
-                R"(amsmc.surface_set must be "box" or "damped", got "round")"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsaturated_adaptation = \"always\" ",
+        BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\nsaturated_adaptation = \"always\" ",
                 R"(amsmc.saturated_adaptation must be "freeze", "leak" or "conditional", got "always")"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nleakage_c = -1.0 ", "amsmc.leakage_c must be >= 0 1/s, got -1.0"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsurface_set = \"damped\"\nzeta_min = 1.2 ",
-                "amsmc.c_initial must lie in the damped set"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\ntheta_normalisation = \"big\" ",
+        BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\nleakage_c = -1.0 ", "amsmc.leakage_c must be >= 0 1/s, got -1.0"},
+        BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\ntheta_normalisation = \"big\" ",
                 "amsmc.theta_normalisation must be a number (units of Psi), got \"big\""},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\ndisturbance_observer_rad_s = 600.0 ",
+        BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\ndisturbance_observer_rad_s = 600.0 ",
                 "amsmc.disturbance_observer_rad_s must be in [0, 500] rad/s, got 600.0"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\ndisturbance_observer_rad_s = 60.0\n"
+        BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\ndisturbance_observer_rad_s = 60.0\n"
                 "disturbance_observer_limit = -1.0 ", "amsmc.disturbance_observer_limit must be > 0"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\ndisturbance_observer_limit = 0.0 ",
+        BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\ndisturbance_observer_limit = 0.0 ",
                 "amsmc.disturbance_observer_limit must be > 0 m/s^2, got 0.0"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nsurface_bandwidth_ratio = -0.5 ",
-                "amsmc.surface_bandwidth_ratio must be >= 0, got -0.5"},
-        BadFile{R"(dead_zone = 0\.1 )", "dead_zone = 0.1\nobserver_bandwidth_ratio = -0.5 ",
-                "amsmc.observer_bandwidth_ratio must be >= 0, got -0.5"},
+        // A key the robust law does not have is refused by name, as any unknown key is.
+        BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\ndead_zone = 0.1 ", "unknown key amsmc.dead_zone = 0.1"},
+        BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\nsurface_set = \"damped\" ", "unknown key amsmc.surface_set"},
+        BadFile{R"(\[estimator\])", "[estimator]\ndead_time = true", "unknown key estimator.dead_time = true"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_ratio_max = 0.5",
                 "estimator.inertia_ratio_max must be >= 1, got 0.5"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_filter_hz = -15.0",
-                "estimator.inertia_filter_hz must be > 0 Hz, got -15.0"},
-        BadFile{R"(\[estimator\])", "[estimator]\ndead_time_bandwidth_product = 0.0",
-                "estimator.dead_time_bandwidth_product must be > 0 rad, got 0.0"},
-        BadFile{R"(\[estimator\])", "[estimator]\ndead_time_min_updates = 1.5",
-                "estimator.dead_time_min_updates"},
-        BadFile{R"(\[estimator\])", "[estimator]\ndead_time = \"yes\"", "estimator.dead_time"},
-        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff_step = 1.2",
-                "estimator.oscillation_backoff_step must be in (0, 1), got 1.2"},
-        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff_floor = 0.0",
-                "estimator.oscillation_backoff_floor must be in (0, 1], got 0"},
-        BadFile{R"(\[estimator\])", "[estimator]\noscillation_reversals = 0.5",
-                "estimator.oscillation_reversals must be > 1"},
-        BadFile{R"(\[estimator\])", "[estimator]\noscillation_memory_s = -1.0",
-                "estimator.oscillation_memory_s must be > 0 s, got -1.0"},
-        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff = 1", "estimator.oscillation_backoff"}));
+                "estimator.inertia_filter_hz must be > 0 Hz, got -15.0"}));
 
 TEST(ControllerConfig, TheInertiaEstimatorIsOffByDefaultAndOnInTheShippedController) {
   EXPECT_FALSE(load_controller_config(kFixture).inertia.enabled);
@@ -140,52 +120,22 @@ TEST(ControllerConfig, TheInertiaEstimatorIsOffByDefaultAndOnInTheShippedControl
   EXPECT_EQ(shipped.inertia.ratio_max, 1.0) << "never heavier than the model";
 }
 
-TEST(ControllerConfig, TheDeadTimeEstimatorIsOffByDefaultAndOnInTheShippedController) {
-  const ControllerConfig fixture = load_controller_config(kFixture);
-  EXPECT_FALSE(fixture.dead_time.enabled);
-  const ControllerConfig shipped = load_controller_config(kReference);
-  EXPECT_TRUE(shipped.dead_time.enabled);
-  EXPECT_EQ(shipped.dead_time.bandwidth_product, 1.3);
-  EXPECT_EQ(shipped.dead_time.min_updates, 200);
-  EXPECT_EQ(shipped.dead_time.initial_s, 0.0) << "no cap until the rig has shown its dead time";
-}
-
-TEST(ControllerConfig, TheOscillationBackoffIsOffByDefaultAndOnInTheShippedController) {
-  EXPECT_FALSE(load_controller_config(kFixture).backoff.enabled);
-  const ControllerConfig shipped = load_controller_config(kReference);
-  EXPECT_TRUE(shipped.backoff.enabled);
-  EXPECT_EQ(shipped.backoff.reversals, 6.0);
-  EXPECT_EQ(shipped.backoff.memory_s, 0.5);
-  EXPECT_EQ(shipped.backoff.step, 0.8);
-  EXPECT_EQ(shipped.backoff.floor, shipped.inertia.ratio_min) << "no lower than the inertia estimator may go";
-}
-
 TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {
   const ControllerConfig reference = load_controller_config(kFixture);  // a file without them
-  EXPECT_EQ(reference.amsmc.surface_set, SurfaceSet::kBox);
   EXPECT_EQ(reference.amsmc.leakage_c, 0.0);
   EXPECT_EQ(reference.amsmc.leakage_theta, 0.0);
   EXPECT_EQ(reference.amsmc.theta_normalisation, 0.0);
   EXPECT_EQ(reference.amsmc.c_normalisation, 0.0);
   EXPECT_EQ(reference.amsmc.saturated_adaptation, SaturatedAdaptation::kFreeze);
   EXPECT_EQ(reference.amsmc.disturbance_observer_rad_s, 0.0);
-  EXPECT_EQ(reference.amsmc.surface_bandwidth_ratio, 0.0);
-  EXPECT_EQ(reference.amsmc.observer_bandwidth_ratio, 0.0);
   const std::string path = with_line(
-      R"(dead_zone = 0\.1 )",
-      "dead_zone = 0.1\nsurface_set = \"damped\"\nzeta_min = 0.8\nomega_min_rad_s = 50.0\nomega_max_rad_s = 100.0\n"
+      R"(theta_max = \[150\.0, 0\.5\] )",
+      "theta_max = [150.0, 0.5]\n"
       "leakage_c = 1.5\nleakage_theta = 2.5\ntheta_normalisation = 10.0\nc_normalisation = 0.5\n"
-      "saturated_adaptation = \"conditional\"\ndisturbance_observer_rad_s = 45.0\ndisturbance_observer_limit = 3.0\n"
-      "surface_bandwidth_ratio = 0.4\nobserver_bandwidth_ratio = 0.6 ");
+      "saturated_adaptation = \"conditional\"\ndisturbance_observer_rad_s = 45.0\ndisturbance_observer_limit = 3.0 ");
   const ControllerConfig c = load_controller_config(path);
-  EXPECT_EQ(c.amsmc.surface_bandwidth_ratio, 0.4);
-  EXPECT_EQ(c.amsmc.observer_bandwidth_ratio, 0.6);
   EXPECT_EQ(c.amsmc.disturbance_observer_rad_s, 45.0);
   EXPECT_EQ(c.amsmc.disturbance_observer_limit, 3.0);
-  EXPECT_EQ(c.amsmc.surface_set, SurfaceSet::kDamped);
-  EXPECT_EQ(c.amsmc.zeta_min, 0.8);
-  EXPECT_EQ(c.amsmc.omega_min_rad_s, 50.0);
-  EXPECT_EQ(c.amsmc.omega_max_rad_s, 100.0);
   EXPECT_EQ(c.amsmc.leakage_c, 1.5);
   EXPECT_EQ(c.amsmc.leakage_theta, 2.5);
   EXPECT_EQ(c.amsmc.theta_normalisation, 10.0);
@@ -208,7 +158,6 @@ TEST(ControllerConfig, AFixedSurfaceLawMayHaveItsOwnSlopesOrTheCommonOnes) {
 TEST(ControllerConfig, TheRobustCandidateLoadsWithItsOptionsOn) {
   const ControllerConfig c =
       load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/config/candidates/amsmc_robust.toml");
-  EXPECT_EQ(c.amsmc.surface_set, SurfaceSet::kDamped);
   EXPECT_GT(c.amsmc.leakage_theta, 0.0);
   EXPECT_GT(c.amsmc.theta_normalisation, 0.0);
   EXPECT_STREQ(make_law(c, "amsmc")->name(), "amsmc");

@@ -149,7 +149,6 @@ AdaptiveMovingSmcParameters<3> hand_amsmc() {
   p.theta_min << 0.0, 0.0;
   p.theta_max << 2000.0, 0.5;
   p.theta_bound = 2500.0;
-  p.dead_zone = 0.0;
   p.s_dot_filter_tau_s = 0.003;
   p.common.u_max = 1000.0;
   return p;
@@ -188,17 +187,8 @@ TEST(AdaptiveMovingSmc, MatchesEquations16To18OverTwoSteps) {
   EXPECT_NEAR(out.u, hand_u(bracket, hand_terms()), 1e-10 * std::abs(out.u));
 }
 
-TEST(AdaptiveMovingSmc, FreezesInTheDeadZoneAndWhileSaturated) {
-  const HandErrors e = hand_errors();
-  const double s = 1600.0 * e.e0 + 80.0 * e.e1 + e.e2;
+TEST(AdaptiveMovingSmc, FreezesWhileSaturated) {
   auto p = hand_amsmc();
-  p.dead_zone = 2.0 * std::abs(s);
-  AdaptiveMovingSmc<3> in_dead_zone(p);
-  (void)in_dead_zone.compute(hand_terms(), hand_reference(), 1e-3);
-  EXPECT_EQ(in_dead_zone.surface_slopes(), p.c_initial);
-  EXPECT_EQ(in_dead_zone.adaptive_gains(), p.theta_initial);
-
-  p = hand_amsmc();
   p.common.u_max = 1e-3;
   AdaptiveMovingSmc<3> saturated(p);
   EXPECT_TRUE(saturated.compute(hand_terms(), hand_reference(), 1e-3).saturated);
@@ -243,7 +233,7 @@ INSTANTIATE_TEST_SUITE_P(
                     [](auto& p) { p.theta_initial(1) = 0.8; }},
         InvalidCase{"amsmc.s_dot_filter.tau_s must be > 0, got -0.001",
                     [](auto& p) { p.s_dot_filter_tau_s = -0.001; }},
-        InvalidCase{"amsmc.dead_zone must be >= 0, got nan", [](auto& p) { p.dead_zone = std::nan(""); }},
+        InvalidCase{"amsmc.leakage_c must be >= 0, got nan", [](auto& p) { p.leakage_c = std::nan(""); }},
         InvalidCase{"amsmc.u_max must be > 0, got 0", [](auto& p) { p.common.u_max = 0.0; }}));
 
 // Backstepping, n = 3, by hand: the recursion z_1 = e, z_2 = e' + k_1 z_1,

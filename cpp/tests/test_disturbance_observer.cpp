@@ -188,38 +188,11 @@ TEST(AdaptiveMovingSmcObserver, AtRestAgainstAnUnknownForceSSeesNoAcceleration) 
   EXPECT_EQ(observed.disturbance_estimate(), 0.0);
 }
 
-TEST(DisturbanceObserver, ACapRunsItAtTheLowerBandwidth) {
-  // update(..., cap) on an observer of w = 150 is, step for step, an observer of
-  // w = min(150, cap); a cap above w, or a non-positive or NaN one, changes nothing.
-  const ExactPlant plant;
-  DisturbanceObserver fast(150.0, 20.0, "o"), slow(80.0, 20.0, "o"), capped(150.0, 20.0, "o"),
-      loose(150.0, 20.0, "o"), zero(150.0, 20.0, "o"), nan(150.0, 20.0, "o");
-  for (int k = 0; k <= 3000; ++k) {
-    const double t = k * kDt, y = plant.position(t), a = plant.a_model(t);
-    const double v = k == 0 ? 0.0 : std::numeric_limits<double>::quiet_NaN();
-    EXPECT_EQ(capped.update(y, v, a, kDt, 80.0), slow.update(y, v, a, kDt)) << "step " << k;
-    const double d = fast.update(y, v, a, kDt);
-    EXPECT_EQ(loose.update(y, v, a, kDt, 300.0), d) << "step " << k;
-    EXPECT_EQ(zero.update(y, v, a, kDt, 0.0), d) << "step " << k;
-    EXPECT_EQ(nan.update(y, v, a, kDt, std::numeric_limits<double>::quiet_NaN()), d) << "step " << k;
-  }
-  // It still finds d (to the Euler mismatch of the varying a_m, as above).
-  EXPECT_NEAR(slow.estimate(), plant.disturbance(3.0), 2e-2);
-}
-
-TEST(AdaptiveMovingSmcObserver, ItsBandwidthIsCappedByTheForceLoopsWhenAsked) {
-  // observer_bandwidth_ratio 0.4: with B = 200 1/s from the loop, the observer of
-  // 150 rad/s runs at 80; without B, or with the option off, at 150.
-  auto p = fixed_amsmc(150.0);
-  AdaptiveMovingSmc<3> off(p);
-  p.observer_bandwidth_ratio = 0.4;
-  AdaptiveMovingSmc<3> law(p);
-  EXPECT_EQ(law.observer_bandwidth(), 150.0) << "no bandwidth from the loop: no cap";
-  law.set_force_loop_bandwidth(200.0);
-  off.set_force_loop_bandwidth(200.0);
-  EXPECT_EQ(law.observer_bandwidth(), 80.0);
-  EXPECT_EQ(off.observer_bandwidth(), 150.0);
-  DisturbanceObserver slow(80.0, 20.0, "o"), fast(150.0, 20.0, "o");
+TEST(AdaptiveMovingSmcObserver, ItsEstimateIsAnObserverOfItsBandwidthOnTheModelsAcceleration) {
+  // The law's d_hat is, step for step, that of a DisturbanceObserver of
+  // disturbance_observer_rad_s fed the position and the model's acceleration.
+  AdaptiveMovingSmc<3> law(fixed_amsmc(150.0));
+  DisturbanceObserver alone(150.0, 20.0, "o");
   const ExactPlant plant;
   AffineTerms<3> terms;
   terms.f = 0.0;
@@ -228,17 +201,7 @@ TEST(AdaptiveMovingSmcObserver, ItsBandwidthIsCappedByTheForceLoopsWhenAsked) {
     const double t = k * kDt;
     terms.output << plant.position(t), 0.0, plant.a_model(t);
     (void)law.compute(terms, Reference<3>::Zero(), kDt);
-    (void)off.compute(terms, Reference<3>::Zero(), kDt);
-    EXPECT_EQ(law.disturbance_estimate(), slow.update(terms.output(0), 0.0, terms.output(2), kDt)) << k;
-    EXPECT_EQ(off.disturbance_estimate(), fast.update(terms.output(0), 0.0, terms.output(2), kDt)) << k;
-  }
-  law.set_force_loop_bandwidth(1000.0);  // 0.4 * 1000 = 400 > 150: no cap
-  EXPECT_EQ(law.observer_bandwidth(), 150.0);
-  EXPECT_EQ(AdaptiveMovingSmc<3>(fixed_amsmc(0.0)).observer_bandwidth(), 0.0) << "off";
-  for (double bad : {-0.1, std::numeric_limits<double>::quiet_NaN()}) {
-    auto q = fixed_amsmc(150.0);
-    q.observer_bandwidth_ratio = bad;
-    testing::expect_refused_by_name(q, "amsmc.observer_bandwidth_ratio");
+    EXPECT_EQ(law.disturbance_estimate(), alone.update(terms.output(0), 0.0, terms.output(2), kDt)) << k;
   }
 }
 

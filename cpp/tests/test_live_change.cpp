@@ -46,7 +46,7 @@ ControllerConfig retuned(ControllerConfig c) {
   c.super_twisting.alpha *= 0.8;
   c.amsmc.gamma_theta *= 2.0;
   c.amsmc.gamma_c *= 0.5;
-  c.amsmc.dead_zone *= 0.5;
+  c.amsmc.leakage_c *= 0.5;
   c.amsmc.leakage_theta *= 3.0;
   c.amsmc.disturbance_observer_limit *= 0.8;
   c.amsmc_paper.gamma_k *= 2.0;
@@ -165,7 +165,7 @@ TEST(LiveConfig, EveryLiveKeyMayBeSetAndEveryOtherIsRefusedNamingIt) {
           << p.reason;
     }
   }
-  EXPECT_EQ(live_keys, 36);
+  EXPECT_EQ(live_keys, 31);
 }
 
 struct BadChange {
@@ -188,27 +188,27 @@ TEST_P(LiveConfigRefuses, SayingWhyAndLeavingEveryValueAsItWas) {
 INSTANTIATE_TEST_SUITE_P(
     Table, LiveConfigRefuses,
     ::testing::Values(
-        BadChange{"amsmc.dead_zone = 0.02\nmodel.mass_kg = 20.0\n",
+        BadChange{"amsmc.leakage_c = 0.02\nmodel.mass_kg = 20.0\n",
                   "change:2:17: model.mass_kg cannot change while the controller runs"},
-        BadChange{"amsmc.dead_zone = 0.02\namsmc.gamma_theta = [1.0, -1.0]\n",
+        BadChange{"amsmc.leakage_c = 0.02\namsmc.gamma_theta = [1.0, -1.0]\n",
                   "change:2:27: amsmc.gamma_theta[1] must be >= 0, got -1.0"},
-        BadChange{"amsmc.dead_zon = 0.02\n", "unknown key amsmc.dead_zon = 0.02 in the controller file; did you mean "
-                                             "`amsmc.dead_zone`?"},
-        BadChange{"amsmc.integral_gain = 1e9\n", "change:1:23: amsmc.integral_gain must be < amsmc.c_min[0] c_min[1]"},
+        BadChange{"amsmc.leakge_c = 0.02\n", "unknown key amsmc.leakge_c = 0.02 in the controller file; did you mean "
+                                             "`amsmc.leakage_c`?"},
+        BadChange{"amsmc.dead_zone = 0.02\n", "unknown key amsmc.dead_zone = 0.02 in the controller file"},
         BadChange{"amsmc.c_initial = [1.0, 1.0]\n", "change:1:19: amsmc.c_initial[0] must be in ["},
         BadChange{"smc.c = [nan, 1.0]\n", "smc.c[0] must be > 0 1/s^2, got nan"},
         BadChange{"amsmc.saturated_adaptation = \"always\"\n", "must be \"freeze\", \"leak\" or \"conditional\""},
         BadChange{"loop.period_s = 0.002\n", "loop.period_s cannot change while the controller runs"},
         BadChange{"controller.law = \"smc\"\n", "controller.law cannot change while the controller runs"},
-        BadChange{"amsmc.dead_zone = \n", "change:1:"},
+        BadChange{"amsmc.leakage_c = \n", "change:1:"},
         BadChange{"", "change: no key to set"}));
 
 TEST(LiveConfig, AnAcceptedChangeIsTheFileWithThoseValuesAndSurfacesFollowTheirDefault) {
   LiveConfig live(load_process_config(kReference));
   const std::string before = live.text();
-  LiveConfig::Proposal p = live.propose("amsmc.dead_zone = 0.02\namsmc.gamma_theta = [900.0, 2e-6]\n", "change");
+  LiveConfig::Proposal p = live.propose("amsmc.leakage_c = 0.02\namsmc.gamma_theta = [900.0, 2e-6]\n", "change");
   ASSERT_TRUE(p.accepted) << p.reason;
-  EXPECT_EQ(line_of(p.text, "amsmc.dead_zone"), "dead_zone = 0.02");
+  EXPECT_EQ(line_of(p.text, "amsmc.leakage_c"), "leakage_c = 0.02");
   EXPECT_EQ(line_of(p.text, "amsmc.gamma_theta"), "gamma_theta = [900.0, 2e-06]");
   EXPECT_EQ(p.sha256, sha256_hex(p.text));
   EXPECT_NE(p.sha256, live.sha256());
@@ -219,10 +219,10 @@ TEST(LiveConfig, AnAcceptedChangeIsTheFileWithThoseValuesAndSurfacesFollowTheirD
   int changed = 0;
   while (std::getline(a, la) && std::getline(b, lb)) changed += la != lb ? 1 : 0;
   EXPECT_EQ(changed, 2);
-  live.commit(std::move(p), "amsmc.dead_zone = 0.02");
+  live.commit(std::move(p), "amsmc.leakage_c = 0.02");
   EXPECT_EQ(live.accepted(), 1);
-  EXPECT_EQ(live.last_change(), "amsmc.dead_zone = 0.02");
-  EXPECT_EQ(live.config().controller.amsmc.dead_zone, 0.02);
+  EXPECT_EQ(live.last_change(), "amsmc.leakage_c = 0.02");
+  EXPECT_EQ(live.config().controller.amsmc.leakage_c, 0.02);
 
   // A fixed-surface law without a c of its own follows [surface].c, as at load.
   ProcessConfig without_own_c = load_process_config(kReference);
@@ -260,7 +260,7 @@ TEST(LiveLoop, AChangeIsTakenWholeAtTheNextStepAndCounted) {
   unchanged.on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
   for (int64_t k = 21; k <= 200; ++k) ASSERT_EQ(feed(changed, k), feed(unchanged, k)) << k;
 
-  LiveConfig::Proposal p = live.propose("amsmc.gamma_theta = [5000.0, 1e-5]\namsmc.dead_zone = 0.001\n", "change");
+  LiveConfig::Proposal p = live.propose("amsmc.gamma_theta = [5000.0, 1e-5]\namsmc.leakage_c = 0.5\n", "change");
   ASSERT_TRUE(p.accepted) << p.reason;
   ASSERT_TRUE(changed.offer_change(*p.law, p.sha256));
   EXPECT_FALSE(changed.offer_change(*p.law, p.sha256)) << "one change at a time, until a step takes it";

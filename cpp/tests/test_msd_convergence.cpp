@@ -133,7 +133,6 @@ AdaptiveMovingSmcParameters<2> amsmc_parameters() {
   p.theta_min << 0.0, 0.0;
   p.theta_max << 2000.0, 0.0;
   p.theta_bound = 3000.0;
-  p.dead_zone = 0.0;
   p.s_dot_filter_tau_s = 0.002;
   p.common.u_max = 1e3;
   return p;

@@ -110,16 +110,12 @@ TEST(NoAllocation, AmsmcWithEveryRobustAdaptationOptionAllocatesNothing) {
   const PneumaticControlModel model(config.model);
   for (auto mode : {SaturatedAdaptation::kLeak, SaturatedAdaptation::kConditional}) {
     AdaptiveMovingSmcParameters<3> p = config.amsmc;
-    p.surface_set = SurfaceSet::kDamped;
-    p.zeta_min = 0.7;
-    p.omega_min_rad_s = 50.0;
-    p.omega_max_rad_s = 100.0;
     p.leakage_c = 1.0;
     p.leakage_theta = 1.0;
     p.theta_normalisation = 10.0;
     p.c_normalisation = 1.0;
     p.saturated_adaptation = mode;
-    p.gamma_c *= 100.0;  // fast adaptation, so that c_hat meets the polygon's sides
+    p.gamma_c *= 100.0;  // fast adaptation, so that c_hat meets its box
     AdaptiveMovingSmc<3> law(p);
     int saturated = 0;
     CountAllocations counter;
@@ -135,8 +131,8 @@ TEST(NoAllocation, TheLoopTakingLiveChangesAllocatesNothing) {
   const ProcessConfig config = load_process_config(std::string(AMSMC_SOURCE_DIR) + "/config/reference_controller.toml");
   ControlLoop loop(config.controller, config.loop);
   const LiveConfig live(config);
-  const LiveConfig::Proposal changes[2] = {live.propose("amsmc.dead_zone = 0.02\namsmc.gamma_theta = [900.0, 1e-6]", "a"),
-                                           live.propose("amsmc.dead_zone = 0.005\namsmc.leakage_c = 2.0", "b")};
+  const LiveConfig::Proposal changes[2] = {live.propose("amsmc.leakage_theta = 0.02\namsmc.gamma_theta = [900.0, 1e-6]", "a"),
+                                           live.propose("amsmc.leakage_theta = 0.005\namsmc.leakage_c = 2.0", "b")};
   ASSERT_TRUE(changes[0].accepted && changes[1].accepted) << changes[0].reason << changes[1].reason;
   auto sample = [](int64_t k) {
     const double t = 1e-3 * static_cast<double>(k);

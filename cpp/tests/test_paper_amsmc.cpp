@@ -178,16 +178,11 @@ TEST(PaperAmsmc, StopsCHatAtMcByEquation29AndKeepsItInTheHurwitzBox) {
   EXPECT_NEAR(law.surface_slopes()(0), 1.0e4 - 0.2, 1e-9);  // rounding of 1e4 (2e-12) and of the step
 }
 
-TEST(PaperAmsmc, IgnoresTheLoopsCapsAndTakesNoModelEstimates) {
-  PaperAmsmc<3> capped(hand_paper());
-  PaperAmsmc<3> uncapped(hand_paper());
-  capped.set_force_loop_bandwidth(1.0);  // would cap AdaptiveMovingSmc's k_p to theta_min
-  const AffineTerms<3> t = terms(0.0123, -0.2, 1.5);
-  EXPECT_EQ(capped.compute(t, kReference, 1e-3).u, uncapped.compute(t, kReference, 1e-3).u);
-  EXPECT_EQ(capped.adaptive_gains(), uncapped.adaptive_gains());
-  EXPECT_FALSE(uncapped.takes_model_estimates());
-  EXPECT_TRUE(std::isnan(uncapped.disturbance_estimate()));
-  EXPECT_STREQ(uncapped.name(), "amsmc-paper");
+TEST(PaperAmsmc, TakesNoModelEstimates) {
+  PaperAmsmc<3> law(hand_paper());
+  EXPECT_FALSE(law.takes_model_estimates());
+  EXPECT_TRUE(std::isnan(law.disturbance_estimate()));
+  EXPECT_STREQ(law.name(), "amsmc-paper");
 }
 
 TEST(PaperAmsmc, ARepeatedSampleOrANonFiniteInputLeavesTheEstimates) {

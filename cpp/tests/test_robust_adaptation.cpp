@@ -1,7 +1,8 @@
 // The robust-adaptation options of AMSMC (docs/design/robust-extensions.md):
-// the damped surface set, leakage, normalisation and the adaptation while
-// saturated. Each claim is checked against an analytic bound, and each test
-// also shows the property failing with its option off where that is the point.
+// leakage, normalisation and the adaptation while saturated, and the box the
+// estimates are kept in. Each claim is checked against an analytic bound, and
+// each test also shows the property failing with its option off where that is
+// the point.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -12,18 +13,13 @@
 #include "amsmc/config/controller_config.hpp"
 #include "amsmc/core/adaptive_moving_smc.hpp"
 #include "amsmc/core/closed_loop_simulation.hpp"
-#include "amsmc/core/damped_surface_set.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
 
 namespace amsmc {
 namespace {
 
-constexpr double kZetaMin = 0.7;
-constexpr double kOmegaMin = 30.0;   // rad/s
-constexpr double kOmegaMax = 140.0;  // rad/s
-
 // The reference rig's slopes, with a box that allows almost no damping
-// (c_2 / (2 sqrt(c_1)) down to 10 / 280 = 0.036): the box alone cannot bound zeta.
+// (c_2 / (2 sqrt(c_1)) down to 10 / 280 = 0.036).
 AdaptiveMovingSmcParameters<3> wide_box() {
   AdaptiveMovingSmcParameters<3> p;
   p.c_initial << 4900.0, 140.0;
@@ -36,107 +32,25 @@ AdaptiveMovingSmcParameters<3> wide_box() {
   p.theta_min << 0.0, 0.0;
   p.theta_max << 150.0, 0.5;
   p.theta_bound = 2500.0;
-  p.dead_zone = 0.0;
   p.s_dot_filter_tau_s = 0.003;
   return p;
 }
 
-AdaptiveMovingSmcParameters<3> damped(AdaptiveMovingSmcParameters<3> p) {
-  p.surface_set = SurfaceSet::kDamped;
-  p.zeta_min = kZetaMin;
-  p.omega_min_rad_s = kOmegaMin;
-  p.omega_max_rad_s = kOmegaMax;
-  return p;
-}
-
-DampedSurfaceSet reference_set() {
-  const auto p = wide_box();
-  return DampedSurfaceSet(kZetaMin, kOmegaMin, kOmegaMax, p.c_min, p.c_max.cwiseMin(p.c_bound), p.gamma_c);
-}
-
-// Rounding: every bound below holds to 1e-12, relative.
-void expect_damped(const Eigen::Vector2d& c, const DampedSurfaceSet& set, const std::string& where) {
-  ASSERT_TRUE(c.allFinite()) << where;
-  ASSERT_GE(DampedSurfaceSet::damping(c), kZetaMin - 1e-12) << where << ": " << c.transpose();
-  ASSERT_GE(DampedSurfaceSet::natural_frequency(c), set.omega_lo() * (1.0 - 1e-12)) << where;
-  ASSERT_LE(DampedSurfaceSet::natural_frequency(c), set.omega_hi() * (1.0 + 1e-12)) << where;
-  ASSERT_LE(c(1), 280.0 * (1.0 + 1e-12)) << where;
-}
-
-double metric_distance(const Eigen::Vector2d& a, const Eigen::Vector2d& b, const Eigen::Vector2d& gamma) {
-  return std::sqrt((a - b).cwiseAbs2().cwiseQuotient(gamma).sum());
-}
-
-TEST(DampedSurfaceSet, IsTheBoxCutByOneTangentInsideTheDampedSet) {
-  const DampedSurfaceSet set = reference_set();
-  EXPECT_NEAR(set.omega_lo(), kOmegaMin, 1e-12);
-  EXPECT_NEAR(set.omega_hi(), kOmegaMax, 1e-12);
-  EXPECT_NEAR(set.tangent_omega(), std::sqrt(kOmegaMin * kOmegaMax), 1e-12);
-  ASSERT_EQ(set.vertex_count(), 4) << "the tangent cuts the lower corners off the box";
-  for (int k = 0; k < set.vertex_count(); ++k) {
-    const Eigen::Vector2d& v = set.vertex(k);
-    expect_damped(v, set, "vertex " + std::to_string(k));
-    // Convex, counter-clockwise: every turn is to the left.
-    const Eigen::Vector2d a = set.vertex((k + 1) % set.vertex_count()) - v;
-    const Eigen::Vector2d b = set.vertex((k + 2) % set.vertex_count()) - set.vertex((k + 1) % set.vertex_count());
-    EXPECT_GT(a(0) * b(1) - a(1) * b(0), 0.0) << "vertex " << k;
-  }
-  // The lower boundary demands exactly zeta_min (rho + 1/rho) / 2: zeta_min at
-  // the tangent point, 1.31 zeta_min at the ends of a 30-140 rad/s range.
-  for (double w : {kOmegaMin, set.tangent_omega(), 100.0, kOmegaMax}) {
-    const double c2 = 2.0 * set.least_damping(w) * w;
-    EXPECT_TRUE(set.contains(Eigen::Vector2d(w * w, c2 * (1.0 + 1e-9)))) << w;
-    EXPECT_FALSE(set.contains(Eigen::Vector2d(w * w, c2 * (1.0 - 1e-9)))) << w;
-  }
-  EXPECT_DOUBLE_EQ(set.least_damping(set.tangent_omega()), kZetaMin);
-  EXPECT_NEAR(set.least_damping(kOmegaMax) / kZetaMin, (std::sqrt(140.0 / 30.0) + std::sqrt(30.0 / 140.0)) / 2.0,
-              1e-12);
-  EXPECT_FALSE(set.contains(Eigen::Vector2d(20.0 * 20.0, 100.0))) << "below omega_min";
-  EXPECT_FALSE(set.contains(Eigen::Vector2d(150.0 * 150.0, 280.0))) << "above omega_max";
-}
-
-TEST(DampedSurfaceSet, RetractIsTheNearestPointInTheMetricOfTheLyapunovFunction) {
-  const DampedSurfaceSet set = reference_set();
-  const Eigen::Vector2d gamma = wide_box().gamma_c;
-  std::mt19937 rng(3);
-  std::uniform_real_distribution<double> c1(-5000.0, 30000.0), c2(-100.0, 500.0);
-  // Points of the set on a grid, to compare with.
-  std::vector<Eigen::Vector2d> inside;
-  for (double a = 800.0; a <= 19700.0; a += 100.0) {
-    for (double b = 40.0; b <= 281.0; b += 1.0) {
-      if (set.contains(Eigen::Vector2d(a, b))) inside.emplace_back(a, b);
-    }
-  }
-  ASSERT_GT(inside.size(), 1000u);
-  for (int i = 0; i < 300; ++i) {
-    const Eigen::Vector2d x(c1(rng), c2(rng));
-    const Eigen::Vector2d r = set.retract(x);
-    ASSERT_TRUE(set.contains(r)) << x.transpose();
-    if (set.contains(x)) {
-      EXPECT_EQ(r, x);
-      continue;
-    }
-    const double d = metric_distance(r, x, gamma);
-    for (const auto& q : inside) {
-      // Non-expansive towards every point of the set (what keeps V from growing)...
-      ASSERT_LE(metric_distance(r, q, gamma), metric_distance(x, q, gamma) * (1.0 + 1e-9)) << x.transpose();
-      // ...and nearest: no point of the grid is closer (1e-6: the 1e-9 shrink).
-      ASSERT_GE(metric_distance(q, x, gamma), d * (1.0 - 1e-6)) << x.transpose() << " vs " << q.transpose();
-    }
-  }
-  EXPECT_TRUE(set.retract(Eigen::Vector2d(std::nan(""), 1.0)).allFinite());
-}
-
-// (c) The set is never left, whatever the adaptation is fed: huge, tiny,
-// non-finite regressors and steps, with every option on. The same sequence
-// on the box lets zeta fall far below zeta_min: what the damped set is for.
-double adversarial_minimum_damping(const AdaptiveMovingSmcParameters<3>& p, bool check_every_step) {
+// (c) The box is never left, whatever the adaptation is fed: huge, tiny,
+// non-finite regressors and steps, with every option on. Rounding: each bound
+// holds to 1e-12, relative.
+TEST(AdaptiveMovingSmcBox, IsNeverLeftUnderAdversarialUpdates) {
+  auto p = wide_box();
+  p.gamma_c << 1e6, 1e4;
+  p.leakage_c = 5.0;
+  p.leakage_theta = 5.0;
+  p.theta_normalisation = 10.0;
+  p.c_normalisation = 1.0;
   AdaptiveMovingSmc<3> law(p);
-  const DampedSurfaceSet set = reference_set();
   std::mt19937 rng(11);
   std::uniform_real_distribution<double> unit(-1.0, 1.0);
   std::uniform_int_distribution<int> kind(0, 9);
-  double least = 1e9;
+  Eigen::Vector2d lowest = Eigen::Vector2d::Constant(1e300), highest = Eigen::Vector2d::Zero();
   for (int k = 0; k < 100000; ++k) {
     const double scale = std::pow(10.0, 6.0 * unit(rng));
     double s = scale * unit(rng);
@@ -153,64 +67,32 @@ double adversarial_minimum_damping(const AdaptiveMovingSmcParameters<3>& p, bool
     }
     law.adapt(s, e, psi, dt);
     const Eigen::Vector2d c = law.surface_slopes();
-    if (check_every_step) {
-      expect_damped(c, set, "step " + std::to_string(k));
-      const Eigen::Vector2d th = law.adaptive_gains();
-      EXPECT_TRUE(th.allFinite() && th(0) >= 0.0 && th(0) <= 150.0 && th(1) >= 0.0 && th(1) <= 0.5) << k;
-      if (::testing::Test::HasFailure()) return least;
+    ASSERT_TRUE(c.allFinite()) << k;
+    for (int i = 0; i < 2; ++i) {
+      ASSERT_GE(c(i), p.c_min(i) * (1.0 - 1e-12)) << "step " << k << ": " << c.transpose();
+      ASSERT_LE(c(i), p.c_max(i) * (1.0 + 1e-12)) << "step " << k << ": " << c.transpose();
     }
-    least = std::min(least, DampedSurfaceSet::damping(c));
+    lowest = lowest.cwiseMin(c);
+    highest = highest.cwiseMax(c);
+    const Eigen::Vector2d th = law.adaptive_gains();
+    ASSERT_TRUE(th.allFinite() && th(0) >= 0.0 && th(0) <= 150.0 && th(1) >= 0.0 && th(1) <= 0.5) << k;
   }
-  return least;
+  // The updates did push against both corners of the box.
+  EXPECT_EQ(lowest, p.c_min);
+  EXPECT_EQ(highest, p.c_max);
 }
 
-TEST(AdaptiveMovingSmcDampedSet, IsNeverLeftUnderAdversarialUpdates) {
-  auto p = damped(wide_box());
-  p.gamma_c << 1e6, 1e4;
-  p.leakage_c = 5.0;
-  p.leakage_theta = 5.0;
-  p.theta_normalisation = 10.0;
-  p.c_normalisation = 1.0;
-  const double least = adversarial_minimum_damping(p, true);
-  EXPECT_GE(least, kZetaMin - 1e-12);
-  EXPECT_LT(least, kZetaMin * 1.05) << "the updates did push against the damping bound";
-
-  auto box = wide_box();
-  box.gamma_c << 1e6, 1e4;
-  EXPECT_LT(adversarial_minimum_damping(box, false), 0.2) << "the box alone lets zeta fall below zeta_min";
-}
-
-TEST(AdaptiveMovingSmcDampedSet, IsRefusedForOtherOrdersAndOutsideItsSet) {
-  AdaptiveMovingSmcParameters<2> p2;
-  p2.c_initial << 5.0;
-  p2.gamma_c << 1.0;
-  p2.c_min << 1.0;
-  p2.c_max << 50.0;
-  p2.c_bound << 100.0;
-  p2.surface_set = SurfaceSet::kDamped;
-  try {
-    AdaptiveMovingSmc<2> law(p2);
-    FAIL() << "accepted a damped set for n = 2";
-  } catch (const std::invalid_argument& e) {
-    EXPECT_NE(std::string(e.what()).find("amsmc.surface_set = \"damped\" is defined for n = 3"), std::string::npos)
-        << e.what();
-    EXPECT_NE(std::string(e.what()).find("got n = 2"), std::string::npos) << e.what();
-  }
+TEST(AdaptiveMovingSmcBox, ItsRobustOptionsAreRefusedByName) {
   struct Case {
     const char* expected;
     void (*mutate)(AdaptiveMovingSmcParameters<3>&);
   };
   const Case cases[] = {
-      {"amsmc.c_initial must lie in the damped set", [](auto& p) { p.c_initial << 4900.0, 80.0; }},  // zeta 0.57
-      {"amsmc.zeta_min must be > 0, got -0.5", [](auto& p) { p.zeta_min = -0.5; }},
-      {"amsmc.omega_max_rad_s must be > amsmc.omega_min_rad_s = 30, got 20", [](auto& p) { p.omega_max_rad_s = 20.0; }},
-      {"amsmc.gamma_c[1] must be > 0 with amsmc.surface_set = \"damped\"", [](auto& p) { p.gamma_c(1) = 0.0; }},
-      {"amsmc.zeta_min = 5 leaves no surface", [](auto& p) { p.zeta_min = 5.0; p.c_initial << 4900.0, 280.0; }},
       {"amsmc.leakage_theta must be >= 0, got -1", [](auto& p) { p.leakage_theta = -1.0; }},
       {"amsmc.theta_normalisation must be >= 0, got nan", [](auto& p) { p.theta_normalisation = std::nan(""); }},
   };
   for (const Case& c : cases) {
-    auto p = damped(wide_box());
+    auto p = wide_box();
     c.mutate(p);
     try {
       AdaptiveMovingSmc<3> law(p);
@@ -446,13 +328,11 @@ TEST(AdaptiveMovingSmcSaturation, WithNormalisationEachModeConvergesWithoutALimi
   EXPECT_GT(paper.fast_toggles, 5) << "without normalisation: in and out of saturation every few samples";
 }
 
-// (a), (c) on the pneumatic control model: the committed controller file with
-// the damped set, leakage and normalisation, the paper-like trajectory and then
-// a long hold, with sensor noise and a force disturbance. The estimates stay
-// inside their sets at every sample; the same run on the wide box takes zeta
-// far below zeta_min (eq. 17 lowers c_2 on a rig with sensor delay and spool lag).
+// (a), (c) on the pneumatic control model: the committed controller file's law
+// with leakage and normalisation, the paper-like trajectory and then a long hold,
+// with sensor noise and a force disturbance. The estimates stay inside their box at
+// every sample, on a box of damped surfaces (where the loop tracks) and on a wide one.
 struct PneumaticRun {
-  double least_damping = 1e9;
   double worst_error_m = 0.0;
   bool inside = true;
 };
@@ -498,102 +378,33 @@ PneumaticRun run_pneumatic(const AdaptiveMovingSmcParameters<3>& p, double durat
   PneumaticRun out;
   for (const auto& r : records) {
     const Eigen::Vector2d c = r.slopes;
-    out.least_damping = std::min(out.least_damping, DampedSurfaceSet::damping(c));
     out.worst_error_m = std::max(out.worst_error_m, std::abs(r.state(0) - r.reference(0)));
-    if (p.surface_set == SurfaceSet::kDamped) {
-      out.inside = out.inside && DampedSurfaceSet::damping(c) >= p.zeta_min - 1e-12 &&
-                   std::sqrt(c(0)) >= p.omega_min_rad_s * (1.0 - 1e-12) &&
-                   std::sqrt(c(0)) <= p.omega_max_rad_s * (1.0 + 1e-12) && c(1) <= p.c_max(1) * (1.0 + 1e-12);
-    }
+    out.inside = out.inside && c.allFinite() && (c.array() >= p.c_min.array()).all() &&
+                 (c.array() <= p.c_max.cwiseMin(p.c_bound).array()).all();
     out.inside = out.inside && r.gains(0) >= p.theta_min(0) && r.gains(0) <= p.theta_max(0) &&
                  r.gains(1) >= p.theta_min(1) && r.gains(1) <= p.theta_max(1) && r.gains.allFinite();
   }
   return out;
 }
 
-TEST(AdaptiveMovingSmcOnThePneumaticModel, EstimatesStayInTheDampedSetUnderNoiseAndDisturbance) {
+TEST(AdaptiveMovingSmcOnThePneumaticModel, EstimatesStayInTheirBoxUnderNoiseAndDisturbance) {
   const ControllerConfig config =
       load_controller_config(std::string(AMSMC_SOURCE_DIR) + "/cpp/tests/data/controller_fixture.toml");
-  AdaptiveMovingSmcParameters<3> box = config.amsmc;
-  box.c_min << 400.0, 10.0;  // the wide box: zeta down to 0.036
-  box.gamma_theta << 100.0, 0.01;
-  AdaptiveMovingSmcParameters<3> robust = box;
-  robust.surface_set = SurfaceSet::kDamped;
-  robust.zeta_min = kZetaMin;
-  robust.omega_min_rad_s = 50.0;
-  robust.omega_max_rad_s = 100.0;
+  AdaptiveMovingSmcParameters<3> robust = config.amsmc;
+  // A box whose every surface has zeta >= 140 / (2 sqrt(10000)) = 0.7.
+  robust.c_min << 2500.0, 140.0;
+  robust.c_max << 10000.0, 280.0;
+  robust.gamma_theta << 100.0, 0.01;
   robust.leakage_c = 0.5;
   robust.leakage_theta = 0.5;
   robust.theta_normalisation = 10.0;
   robust.saturated_adaptation = SaturatedAdaptation::kLeak;
   const PneumaticRun r = run_pneumatic(robust, 40.0);
   EXPECT_TRUE(r.inside);
-  EXPECT_GE(r.least_damping, kZetaMin - 1e-12);
   EXPECT_LT(r.worst_error_m, 2e-3) << "it tracks";
-  const PneumaticRun b = run_pneumatic(box, 40.0);
-  EXPECT_TRUE(b.inside);
-  EXPECT_LT(b.least_damping, 0.5 * kZetaMin) << "on the box eq. 17 takes the damping down";
-}
-
-// A held reference with a constant disturbance d0: without the integral term the
-// PD part holds S at d0 / k_p, so e settles at d0 / (k_p c_1); with it, S' = 0 at
-// rest forces e = 0 and z carries the disturbance (c_0 z = d0 / k_p at rest).
-std::vector<ClosedLoopRecord<2, 2>> run_held(AdaptiveMovingSmc<2>& law, double d0, double duration) {
-  ClosedLoopSimulation<2, 2> sim = msd_simulation(duration, [d0](double) { return d0; });
-  std::vector<TrajectoryKnot> knots{{0.0, 0.1, 0.0, 0.0, 0.0}, {duration + 1.0, 0.1, 0.0, 0.0, 0.0}};
-  SepticHermiteTrajectory held;
-  EXPECT_TRUE(held.assign(knots.data(), static_cast<int>(knots.size())).ok());
-  return sim.run(law, held, MassSpringDamper::State(0.1, 0.0));
-}
-
-AdaptiveMovingSmcParameters<2> held_law(double integral_gain, double limit = 10.0) {
-  AdaptiveMovingSmcParameters<2> p = msd_law(0.0);
-  p.gamma_theta << 0.0, 0.0;  // fixed k_p: the integral term alone makes the difference
-  p.integral_gain = integral_gain;
-  p.integral_limit = limit;
-  return p;
-}
-
-TEST(AdaptiveMovingSmcIntegral, RemovesTheStaticErrorOfAConstantDisturbance) {
-  const double d0 = 2.0, c1 = 5.0, duration = 20.0;
-  AdaptiveMovingSmc<2> plain(held_law(0.0));
-  const auto a = run_held(plain, d0, duration);
-  // The analytic offset without it (the sign: the disturbance pushes y up).
-  EXPECT_NEAR(a.back().state(0) - 0.1, d0 / (kKp0 * c1), 1e-3 * d0 / (kKp0 * c1));
-  AdaptiveMovingSmc<2> integral(held_law(4.0));  // p^2 + 5 p + 4: roots -1 and -4, settled in 20 s
-  const auto b = run_held(integral, d0, duration);
-  EXPECT_LT(std::abs(b.back().state(0) - 0.1), 1e-4 * d0 / (kKp0 * c1));
-  EXPECT_NEAR(4.0 * integral.error_integral(), d0 / kKp0, 1e-3 * d0 / kKp0) << "c_0 z balances the disturbance";
-}
-
-TEST(AdaptiveMovingSmcIntegral, IsBoundedByItsLimitAndHeldWhileSaturated) {
-  // A disturbance the limit cannot balance: c_0 z stops at the limit, and e keeps the rest.
-  const double d0 = 2.0, limit = 0.02;  // d0 / k_p = 0.1 > limit
-  AdaptiveMovingSmc<2> law(held_law(4.0, limit));
-  const auto r = run_held(law, d0, 20.0);
-  EXPECT_NEAR(std::abs(4.0 * law.error_integral()), limit, 1e-12);
-  EXPECT_NEAR(r.back().state(0) - 0.1, (d0 / kKp0 - limit) / 5.0, 1e-3);
-  // Saturated every step: z never moves.
-  AdaptiveMovingSmcParameters<2> p = held_law(4.0);
-  p.common.u_max = 1e-6;
-  AdaptiveMovingSmc<2> saturated(p);
-  run_held(saturated, d0, 2.0);
-  EXPECT_EQ(saturated.error_integral(), 0.0);
-}
-
-TEST(AdaptiveMovingSmcIntegral, IsRefusedWhereItWouldLeaveTheSurfaceNonHurwitz) {
-  AdaptiveMovingSmcParameters<3> p = wide_box();
-  p.integral_gain = 1.01 * p.c_min(0) * p.c_min(1);
-  try {
-    AdaptiveMovingSmc<3> law(p);
-    FAIL() << "an integral gain above c_min_1 c_min_2 must be refused";
-  } catch (const std::invalid_argument& error) {
-    EXPECT_NE(std::string(error.what()).find("amsmc.integral_gain"), std::string::npos) << error.what();
-  }
-  p.integral_gain = 0.99 * p.c_min(0) * p.c_min(1);
-  EXPECT_NO_THROW(AdaptiveMovingSmc<3> law(p));
-  p.integral_limit = 0.0;
-  EXPECT_THROW(AdaptiveMovingSmc<3> law(p), std::invalid_argument);
+  AdaptiveMovingSmcParameters<3> wide = robust;
+  wide.c_min << 400.0, 10.0;  // the wide box: zeta down to 0.036
+  EXPECT_TRUE(run_pneumatic(wide, 40.0).inside);
 }
 
 }  // namespace

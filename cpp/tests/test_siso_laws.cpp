@@ -68,9 +68,8 @@ std::string tables() {
          "\ntheta_initial = [10.0, 0.0]\ngamma_k = 500.0\ntheta_bound = 40.0\ns_dot_filter_tau_s = 0.002\n"
          "[amsmc]\nc_initial = " + c + "\ngamma_c = " + gamma + "\nc_min = " + lo + "\nc_max = " + hi +
          "\nc_bound = " + hi + "\ntheta_initial = [10.0, 0.0]\ngamma_theta = [500.0, 500.0]\n"
-         "theta_min = [0.0, 0.0]\ntheta_max = [40.0, 1.0]\ntheta_bound = 40.0\ndead_zone = 0.0\n"
-         "s_dot_filter_tau_s = 0.002\nleakage_c = 0.5\nintegral_gain = " + std::string(N <= 3 ? "1.0" : "0.0") +
-         "\n"
+         "theta_min = [0.0, 0.0]\ntheta_max = [40.0, 1.0]\ntheta_bound = 40.0\n"
+         "s_dot_filter_tau_s = 0.002\nleakage_c = 0.5\n"
          "[backstepping]\nk = " + k + "\nrho = 1.0\n";
 }
 

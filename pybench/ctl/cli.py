@@ -232,7 +232,7 @@ def add_ctl_arguments(parser: argparse.ArgumentParser) -> None:
                                    "refuses it saying why. Exit 0 accepted, 1 refused, 2 bad arguments, 3 no "
                                    "answer.")
     p.add_argument("assignments", nargs="+", metavar="KEY=VALUE",
-                   help="e.g. amsmc.dead_zone=0.02 'amsmc.gamma_theta=[900.0, 1e-6]' amsmc.saturated_adaptation=leak")
+                   help="e.g. amsmc.leakage_c=0.5 'amsmc.gamma_theta=[900.0, 1e-6]' amsmc.saturated_adaptation=leak")
     p.add_argument("--lcm-url", default=DEFAULT_URL, help=f"the controller's LCM URL (default {DEFAULT_URL})")
     p.add_argument("--channel-prefix", default="", help="its channel prefix (default none)")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the answer (default 2)")

@@ -62,7 +62,7 @@ def assignments_text(words: list[str] | dict) -> str:
     lines = []
     for key, value in pairs:
         if not _KEY.match(key):
-            raise CtlError(f"a key is a dotted name such as amsmc.dead_zone, got {key!r}")
+            raise CtlError(f"a key is a dotted name such as amsmc.leakage_c, got {key!r}")
         lines.append(f"{key} = {value if isinstance(words, dict) else _value_literal(value)}")
     return "\n".join(lines) + "\n"
 

@@ -7,8 +7,8 @@
 // runs (config_set_t, `python -m pybench ctl set`): the gains of the laws. The
 // model, the estimators, the loop, the limits, LCM and real time take a
 // restart. Of AMSMC's keys, those that define the sets c_hat and theta_hat are
-// kept in (c_min, c_max, c_bound, theta_min, theta_max, theta_bound, the damped
-// set's surface_set, zeta_min and omega range) take a restart too: changed
+// kept in (c_min, c_max, c_bound, theta_min, theta_max, theta_bound) take a
+// restart too: changed
 // under a running estimate they could leave it outside its own set, where the
 // projection's argument no longer holds. The S' filter's time constant and
 // order are the filter's state's meaning, and take a restart as well.
@@ -40,16 +40,12 @@ K boolean(const char* name, const char* description, bool* (*at)(P&)) { return b
 constexpr const char* kHurwitzSurface = "h(p) = p^2 + c_2 p + c_1 Hurwitz (the law's constructor)";
 constexpr const char* kAmsmcSet =
     "amsmc.c_min < amsmc.c_max; c_initial in [c_min, min(c_max, c_bound)]; the box [c_min, c_max] Hurwitz "
-    "(Kharitonov); with surface_set = \"damped\", c_initial inside the damped set and gamma_c > 0";
+    "(Kharitonov)";
 constexpr const char* kAmsmcTheta =
     "amsmc.theta_min <= theta_initial <= theta_max; ||theta_min|| < theta_bound; ||theta_initial|| <= theta_bound";
 constexpr const char* kPaperSet =
     "amsmc_paper.c_min < c_bound; c_initial in [c_min, c_bound]; the box [c_min, c_bound] Hurwitz (Kharitonov)";
 constexpr const char* kPaperTheta = "||amsmc_paper.theta_initial|| <= amsmc_paper.theta_bound";
-constexpr const char* kDamped =
-    "with surface_set = \"damped\": omega_min < omega_max, [max(omega_min^2, c_min[0]), min(omega_max^2, c_max[0], "
-    "c_bound[0])] non-empty, and zeta_min leaving a surface in the box";
-constexpr const char* kIntegral = "amsmc.integral_gain < c_min[0] c_min[1] (Hurwitz over the whole set)";
 constexpr const char* kValve = "psi_pos and psi_neg > 0 over model.valve.working_range_pa (the model's constructor)";
 
 const std::vector<K>& keys() {
@@ -129,7 +125,7 @@ const std::vector<K>& keys() {
                        "reported it (a record: the controller does not use it)",
                        [](P& c, int) { return &c.controller.model_fit_error; }).absent_ok());
 
-    // [estimator]: the velocity and pressure filters, and the three online estimators.
+    // [estimator]: the velocity and pressure filters, and the inertia estimator.
     k.push_back(number("estimator.velocity_filter_tau_s", "s", positive(),
                        "time constant of the filtered differentiator of position",
                        [](P& c, int) { return &c.controller.velocity.tau_s; }));
@@ -173,48 +169,6 @@ const std::vector<K>& keys() {
     k.push_back(number("estimator.inertia_ratio_rise_time_constant_s", "s", positive(),
                        "and a higher one with this one",
                        [](P& c, int) { return &c.controller.inertia.ratio_rise_time_constant_s; }));
-    k.push_back(boolean("estimator.dead_time",
-                        "the dead-time estimator: the loop's dead time online, which caps AMSMC's force loop "
-                        "(status_t.dead_time_s)",
-                        [](P& c) { return &c.controller.dead_time.enabled; }));
-    k.push_back(number("estimator.dead_time_memory_s", "s", positive(), "forgetting time constant of the fit",
-                       [](P& c, int) { return &c.controller.dead_time.memory_s; }));
-    k.push_back(number("estimator.dead_time_min_excitation", "m/s^3", non_negative(),
-                       "no update while the RMS of the command's model jerk steps over the 24 lags is below this",
-                       [](P& c, int) { return &c.controller.dead_time.min_excitation; }));
-    k.push_back(number("estimator.dead_time_min_gain", "", positive(),
-                       "the estimate is not trusted while the impulse response sums to less than this",
-                       [](P& c, int) { return &c.controller.dead_time.min_gain; }));
-    k.push_back(integer("estimator.dead_time_min_updates", "", at_least(0),
-                        "excited samples before the estimate is used",
-                        [](P& c) { return &c.controller.dead_time.min_updates; }));
-    k.push_back(number("estimator.dead_time_max_std_s", "s", positive(),
-                       "nor while the centroid's standard deviation is above this",
-                       [](P& c, int) { return &c.controller.dead_time.max_std_s; }));
-    k.push_back(number("estimator.dead_time_initial_s", "s", non_negative(), "the applied dead time until then (0: no cap)",
-                       [](P& c, int) { return &c.controller.dead_time.initial_s; }));
-    k.push_back(number("estimator.dead_time_rise_time_constant_s", "s", positive(),
-                       "the applied dead time follows a longer estimate with this time constant",
-                       [](P& c, int) { return &c.controller.dead_time.rise_time_constant_s; }));
-    k.push_back(number("estimator.dead_time_fall_time_constant_s", "s", positive(), "and a shorter one with this one",
-                       [](P& c, int) { return &c.controller.dead_time.fall_time_constant_s; }));
-    k.push_back(number("estimator.dead_time_bandwidth_product", "rad", positive(),
-                       "the force loop's gain w_F is kept at most this over the dead time",
-                       [](P& c, int) { return &c.controller.dead_time.bandwidth_product; }));
-    k.push_back(boolean("estimator.oscillation_backoff",
-                        "the oscillation backoff: each detected rail-to-rail limit cycle bounds the model's mass lower",
-                        [](P& c) { return &c.controller.backoff.enabled; }));
-    k.push_back(number("estimator.oscillation_reversals", "", above(1.0),
-                       "the leaky count of rail-to-rail reversals that makes a detection",
-                       [](P& c, int) { return &c.controller.backoff.reversals; }));
-    k.push_back(number("estimator.oscillation_memory_s", "s", positive(), "the count's time constant",
-                       [](P& c, int) { return &c.controller.backoff.memory_s; }));
-    k.push_back(number("estimator.oscillation_backoff_step", "", open(0.0, 1.0),
-                       "each detection bounds the model's mass to this times the bound before",
-                       [](P& c, int) { return &c.controller.backoff.step; }));
-    k.push_back(number("estimator.oscillation_backoff_floor", "", open_closed(0.0, 1.0),
-                       "the bound never goes below this",
-                       [](P& c, int) { return &c.controller.backoff.floor; }));
 
     // [surface] and the fixed-surface laws: S = c_1 e + c_2 e' + e'' (eq. 42).
     k.push_back(numbers("surface.c", 2, "1/s^2, 1/s", positive(),
@@ -293,28 +247,10 @@ const std::vector<K>& keys() {
                        [](P& c, int) { return &c.controller.amsmc.theta_bound; })
                     .needed()
                     .checked_with(kAmsmcTheta));
-    k.push_back(number("amsmc.dead_zone", "m/s^2", non_negative(), "no gradient adaptation while |S| < dead_zone",
-                       [](P& c, int) { return &c.controller.amsmc.dead_zone; }).needed().live());
     k.push_back(number("amsmc.s_dot_filter_tau_s", "s", positive(), "time constant of S' for Psi",
                        [](P& c, int) { return &c.controller.amsmc.s_dot_filter_tau_s; }).needed());
     k.push_back(integer("amsmc.s_dot_filter_order", "", closed(1, 2), "order of that filtered derivative",
                         [](P& c) { return &c.controller.amsmc.s_dot_filter_order; }));
-    k.push_back(choice_key<P>(
-                    "amsmc.surface_set", {"box", "damped"},
-                    "the set c_hat is kept in: \"box\" (c_min/c_max) or \"damped\" (also zeta >= zeta_min)",
-                    [](const P& c) { return static_cast<int>(c.controller.amsmc.surface_set); },
-                    [](P& c, int i) { c.controller.amsmc.surface_set = static_cast<SurfaceSet>(i); })
-                    .checked_with(kDamped));
-    k.push_back(number("amsmc.zeta_min", "", positive(), "the damped set's least damping of p^2 + c_2 p + c_1",
-                       [](P& c, int) { return &c.controller.amsmc.zeta_min; })
-                    .checked_with(kDamped));
-    k.push_back(number("amsmc.omega_min_rad_s", "rad/s", non_negative(), "the damped set's least sqrt(c_1)",
-                       [](P& c, int) { return &c.controller.amsmc.omega_min_rad_s; })
-                    .checked_with(kDamped));
-    k.push_back(number("amsmc.omega_max_rad_s", "rad/s", {0.0, std::numeric_limits<double>::infinity(), true, false},
-                       "the damped set's largest sqrt(c_1) (inf: none)",
-                       [](P& c, int) { return &c.controller.amsmc.omega_max_rad_s; })
-                    .checked_with(kDamped));
     k.push_back(number("amsmc.leakage_c", "1/s", non_negative(), "sigma-modification of c_hat towards c_initial (0 = off)",
                        [](P& c, int) { return &c.controller.amsmc.leakage_c; }).live());
     k.push_back(number("amsmc.leakage_theta", "1/s", non_negative(),
@@ -334,23 +270,11 @@ const std::vector<K>& keys() {
                       c.controller.amsmc.saturated_adaptation = static_cast<SaturatedAdaptation>(i);
                     })
                     .live());
-    k.push_back(number("amsmc.integral_gain", "1/s^3", non_negative(), "c_0 of the term c_0 int e dt in S (0 = off)",
-                       [](P& c, int) { return &c.controller.amsmc.integral_gain; })
-                    .live()
-                    .checked_with(kIntegral));
-    k.push_back(number("amsmc.integral_limit", "m/s^2", positive(), "bound on |c_0 int e dt|",
-                       [](P& c, int) { return &c.controller.amsmc.integral_limit; }).live());
     k.push_back(number("amsmc.disturbance_observer_rad_s", "rad/s", closed(0.0, 500.0),
                        "w of the disturbance observer's triple pole at -w (0 = off)",
                        [](P& c, int) { return &c.controller.amsmc.disturbance_observer_rad_s; }).live());
     k.push_back(number("amsmc.disturbance_observer_limit", "m/s^2", positive(), "bound on |d_hat|",
                        [](P& c, int) { return &c.controller.amsmc.disturbance_observer_limit; }).live());
-    k.push_back(number("amsmc.surface_bandwidth_ratio", "", non_negative(),
-                       "sqrt(c_1) in S at most this times the force loop's bandwidth from the dead time (0 = off)",
-                       [](P& c, int) { return &c.controller.amsmc.surface_bandwidth_ratio; }).live());
-    k.push_back(number("amsmc.observer_bandwidth_ratio", "", non_negative(),
-                       "the observer's w at most this times the same bandwidth (0 = off)",
-                       [](P& c, int) { return &c.controller.amsmc.observer_bandwidth_ratio; }).live());
 
     // [amsmc_paper]: the paper's AMSMC alone (eqs. 13-18, 28-30; docs/design/paper-law.md).
     k.push_back(numbers("amsmc_paper.c_initial", 2, "1/s^2, 1/s", positive(), "c_hat(0): the surface at ENABLE",

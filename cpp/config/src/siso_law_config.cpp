@@ -127,17 +127,8 @@ std::vector<Key<SisoLaws<N>>> table_keys(const std::string& table) {
     b.number("amsmc.theta_min", "1/s, -", [](R& r, int i) { return &r.amsmc.theta_min(i); });
     b.number("amsmc.theta_max", "1/s, -", [](R& r, int i) { return &r.amsmc.theta_max(i); });
     b.number("amsmc.theta_bound", "", [](R& r, int) { return &r.amsmc.theta_bound; });
-    b.number("amsmc.dead_zone", s_unit, [](R& r, int) { return &r.amsmc.dead_zone; });
     b.number("amsmc.s_dot_filter_tau_s", "s", [](R& r, int) { return &r.amsmc.s_dot_filter_tau_s; });
     b.adopt("amsmc.s_dot_filter_order").integer = [](R& r) { return &r.amsmc.s_dot_filter_order; };
-    {
-      Key<R>& k = b.adopt("amsmc.surface_set");
-      k.get_choice = [](const R& r) { return static_cast<int>(r.amsmc.surface_set); };
-      k.set_choice = [](R& r, int i) { r.amsmc.surface_set = static_cast<SurfaceSet>(i); };
-    }
-    b.number("amsmc.zeta_min", "", [](R& r, int) { return &r.amsmc.zeta_min; });
-    b.number("amsmc.omega_min_rad_s", "rad/s", [](R& r, int) { return &r.amsmc.omega_min_rad_s; });
-    b.number("amsmc.omega_max_rad_s", "rad/s", [](R& r, int) { return &r.amsmc.omega_max_rad_s; });
     b.number("amsmc.leakage_c", "1/s", [](R& r, int) { return &r.amsmc.leakage_c; });
     b.number("amsmc.leakage_theta", "1/s", [](R& r, int) { return &r.amsmc.leakage_theta; });
     b.number("amsmc.theta_normalisation", "units of Psi", [](R& r, int) { return &r.amsmc.theta_normalisation; });
@@ -148,16 +139,10 @@ std::vector<Key<SisoLaws<N>>> table_keys(const std::string& table) {
       k.get_choice = [](const R& r) { return static_cast<int>(r.amsmc.saturated_adaptation); };
       k.set_choice = [](R& r, int i) { r.amsmc.saturated_adaptation = static_cast<SaturatedAdaptation>(i); };
     }
-    b.number("amsmc.integral_gain", per_s(N), [](R& r, int) { return &r.amsmc.integral_gain; });
-    b.number("amsmc.integral_limit", s_unit, [](R& r, int) { return &r.amsmc.integral_limit; });
     b.number("amsmc.disturbance_observer_rad_s", "rad/s",
              [](R& r, int) { return &r.amsmc.disturbance_observer_rad_s; });
     b.number("amsmc.disturbance_observer_limit", s_unit,
              [](R& r, int) { return &r.amsmc.disturbance_observer_limit; });
-    // The bandwidth ratios act only with a force-loop bandwidth, which the controller process's
-    // dead-time estimator gives; a SISO law has none (no cap), so they are read and have no effect.
-    b.number("amsmc.surface_bandwidth_ratio", "", [](R& r, int) { return &r.amsmc.surface_bandwidth_ratio; });
-    b.number("amsmc.observer_bandwidth_ratio", "", [](R& r, int) { return &r.amsmc.observer_bandwidth_ratio; });
   } else if (table == "backstepping") {
     Key<R>& k = b.number("backstepping.k", "1/s", [](R& r, int i) { return &r.backstepping.k(i); });
     k.count = N;

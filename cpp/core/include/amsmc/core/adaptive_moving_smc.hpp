@@ -17,23 +17,17 @@
 //   [c_min_i, c_max_i] with c_min > 0, and the whole box is checked Hurwitz at
 //   construction (Kharitonov); k_p and k_d stay in [theta_min, theta_max] with
 //   theta_min >= 0;
-// - adaptation stops while the output saturates (the plant does not see U),
-//   and inside the dead zone |S| < epsilon, so sensor noise cannot drift the
-//   estimates;
+// - adaptation stops while the output saturates (the plant does not see U);
 // - Gamma_k may differ per component (k_p and k_d multiply S and S', whose
 //   units differ); the paper's scalar gamma_k is the case of equal entries.
 //
 // Robust-adaptation options (each off by default, which is the law above):
-// - surface_set = kDamped (n = 3 only): c_hat stays in a convex polygon inside
-//   {zeta >= zeta_min, omega in [omega_min, omega_max]} ∩ the box
-//   (DampedSurfaceSet), retracted after each step in the metric diag(1/gamma_c);
 // - leakage (sigma-modification) towards the initial estimates:
 //       c_hat'     = gamma_c S e^(i) / n_c - sigma_c (c_hat - c_hat(0))
 //       theta_hat' = Gamma_k S Psi / n_theta - sigma_theta (theta_hat - theta_hat(0))
 //   The leakage part is integrated exactly (a factor exp(-sigma dt) on the
 //   distance to the initial value, after the Euler step of the gradient part),
-//   so a long stall cannot overshoot. It acts in the dead zone too: there the
-//   estimates drift back to nominal;
+//   so a long stall cannot overshoot;
 // - normalisation: n_theta = 1 + ||Psi||^2 / m_theta^2, n_c = 1 + ||e_(1..n-1)||^2 / m_c^2
 //   (m = 0: n = 1). It bounds the rate: |k_d'| <= gamma_kd m_theta^2 / 2 whatever S S';
 // - saturated_adaptation: while |U| > u_max, kFreeze stops everything (the
@@ -45,18 +39,6 @@
 //   model does not explain, from a DisturbanceObserver on the position. With
 //   a_m from the pressures, S then holds the force friction leaves (the static
 //   error the surface would otherwise balance against c_1 e).
-// - surface_bandwidth_ratio > 0: with a force-loop bandwidth B from the loop
-//   (set_force_loop_bandwidth, the dead-time estimator's bandwidth_product / T),
-//   S and U use c_hat scaled in frequency to w_S = c_hat_0^(1/(n-1)) <= ratio B:
-//   c_i s^(n-1-i), s = min(1, ratio B / w_S), so the surface's roots shrink
-//   towards 0 along rays and keep their damping; never below the box
-//   (c_i s^(n-1-i) >= c_min_i). The outer loop has a delay margin as the inner
-//   one does. c_hat itself is kept, and does not grow its w_S while capped.
-// - observer_bandwidth_ratio > 0 (with the observer): its triple pole at
-//   -min(w, ratio B). d_hat enters S, so the observer is a loop around the
-//   rig's position as the surface is; on a light rig with a long dead time a
-//   fast observer drives the valve into a saturating oscillation that neither
-//   the force loop's nor the surface's cap removes.
 //
 // Throws std::invalid_argument at construction naming the parameter and value.
 
@@ -65,14 +47,12 @@
 #include <string>
 
 #include "amsmc/core/control_law.hpp"
-#include "amsmc/core/damped_surface_set.hpp"
 #include "amsmc/core/disturbance_observer.hpp"
 #include "amsmc/core/filtered_differentiator.hpp"
 #include "amsmc/core/projection.hpp"
 
 namespace amsmc {
 
-enum class SurfaceSet { kBox, kDamped };
 enum class SaturatedAdaptation { kFreeze, kLeak, kConditional };
 
 template <int N>
@@ -88,24 +68,15 @@ struct AdaptiveMovingSmcParameters {
   Eigen::Vector2d theta_min{0.0, 0.0};       ///< lower bounds of [k_p, k_d], >= 0
   Eigen::Vector2d theta_max{1000.0, 1.0};    ///< upper bounds, > theta_min
   double theta_bound = 1000.0;               ///< M_theta of eq. 28, > 0
-  double dead_zone = 0.0;                    ///< epsilon on |S|, >= 0, units of S
   double s_dot_filter_tau_s = 0.002;         ///< S' differentiator time constant
   int s_dot_filter_order = 1;
-  SurfaceSet surface_set = SurfaceSet::kBox;  ///< kDamped: DampedSurfaceSet (n = 3)
-  double zeta_min = 0.7;                      ///< kDamped: least damping of the surface, > 0
-  double omega_min_rad_s = 0.0;               ///< kDamped: least sqrt(c_1), >= 0 (with c_min)
-  double omega_max_rad_s = std::numeric_limits<double>::infinity();  ///< kDamped: largest sqrt(c_1)
   double leakage_c = 0.0;                     ///< sigma_c (1/s), >= 0
   double leakage_theta = 0.0;                 ///< sigma_theta (1/s), >= 0
   double theta_normalisation = 0.0;           ///< m_theta, units of Psi, >= 0 (0 = off)
   double c_normalisation = 0.0;               ///< m_c, units of e', e'', ..., >= 0 (0 = off)
   SaturatedAdaptation saturated_adaptation = SaturatedAdaptation::kFreeze;
-  double integral_gain = 0.0;                 ///< c_0 (1/s^n) of the integral term c_0 int e dt in S, >= 0 (0 = off)
-  double integral_limit = 1.0;                ///< bound on |c_0 int e dt|, units of S, > 0
   double disturbance_observer_rad_s = 0.0;    ///< w of the observer of a_m's error (n = 3), 0 = off
   double disturbance_observer_limit = 20.0;   ///< bound on |d_hat|, units of e^(n-1) (m/s^2), > 0
-  double surface_bandwidth_ratio = 0.0;       ///< w_S <= ratio * force-loop bandwidth, >= 0 (0 = off)
-  double observer_bandwidth_ratio = 0.0;      ///< observer's w <= ratio * force-loop bandwidth, >= 0 (0 = off)
   CommonLawParameters common;
 };
 
@@ -122,17 +93,6 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
         observer_ = DisturbanceObserver(p_.disturbance_observer_rad_s, p_.disturbance_observer_limit,
                                         "amsmc.disturbance_observer");
       }
-      if (p_.surface_set == SurfaceSet::kDamped) {
-        damped_ = DampedSurfaceSet(p_.zeta_min, p_.omega_min_rad_s, p_.omega_max_rad_s, p_.c_min,
-                                   p_.c_max.cwiseMin(p_.c_bound), p_.gamma_c, "amsmc");
-        if (!damped_.contains(p_.c_initial)) {
-          throw std::invalid_argument(
-              "amsmc.c_initial must lie in the damped set (zeta >= amsmc.zeta_min = " + format_value(p_.zeta_min) +
-              " within the tangent polygon, sqrt(c_1) in [" + format_value(damped_.omega_lo()) + ", " +
-              format_value(damped_.omega_hi()) + "] rad/s), got " + format_value(p_.c_initial) +
-              " (zeta = " + format_value(DampedSurfaceSet::damping(p_.c_initial)) + ")");
-        }
-      }
     }
     reset();
   }
@@ -140,17 +100,14 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   void reset() override {
     c_hat_ = p_.c_initial;
     theta_hat_ = p_.theta_initial;
-    integral_ = 0.0;
     s_dot_.reset();
     observer_.reset();
   }
 
-  /// A live gain change. c_hat, theta_hat, the integral z, the S' filter and the
-  /// observer's estimates keep their values, and the loop's force-loop bandwidth is
-  /// kept: the new gains act on them from the next step. c_initial and theta_initial
-  /// are the leakage's targets from then on and the estimates' start at the next
-  /// ENABLE. A new integral_gain scales c_0 z at once (z is kept). An observer switched
-  /// on starts afresh at the next step, as at ENABLE. The keys that define the sets
+  /// A live gain change. c_hat, theta_hat, the S' filter and the observer's estimates
+  /// keep their values: the new gains act on them from the next step. c_initial and
+  /// theta_initial are the leakage's targets from then on and the estimates' start at
+  /// the next ENABLE. An observer switched on starts afresh at the next step, as at ENABLE. The keys that define the sets
   /// c_hat and theta_hat are kept in, and the S' filter's, do not change live (the
   /// schema refuses them), so the estimates stay inside their sets.
   bool retune(const ControlLaw<N>& prepared) noexcept override {
@@ -158,7 +115,6 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     if (law == nullptr) return false;
     const bool observer_was_on = p_.disturbance_observer_rad_s > 0.0;
     p_ = law->p_;
-    damped_ = law->damped_;  // its metric is gamma_c's
     observer_.retune(law->observer_);
     if (!observer_was_on && p_.disturbance_observer_rad_s > 0.0) observer_.reset();
     return true;
@@ -169,10 +125,8 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     if (law == nullptr) return false;
     c_hat_ = law->c_hat_;
     theta_hat_ = law->theta_hat_;
-    integral_ = law->integral_;
     s_dot_.copy_state(law->s_dot_);
     observer_.copy_state(law->observer_);
-    force_loop_bandwidth_ = law->force_loop_bandwidth_;
     return true;
   }
 
@@ -181,49 +135,24 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     AffineTerms<N> terms = measured;
     if constexpr (N == 3) {
       if (p_.disturbance_observer_rad_s > 0.0) {
-        terms.output(2) += observer_.update(measured.output(0), measured.output(1), measured.output(2), dt,
-                                            observer_bandwidth());
+        terms.output(2) += observer_.update(measured.output(0), measured.output(1), measured.output(2), dt);
       }
     }
     const auto e = ControlLaw<N>::tracking_errors(terms, reference);
     ControlOutput out;
-    const double scale = surface_scale();
-    const Slopes c = scaled(scale);
-    // Integral sliding surface: S = c_0 z + sum c_i e^(i-1) + e^(n-1), z = int e dt,
-    // so S' gains c_0 e, which the equivalent part cancels (docs/design/robust-extensions.md,
-    // "An integral sliding surface").
-    out.s = SlidingSurface<N>::value(c, e) + p_.integral_gain * integral_;
+    out.s = SlidingSurface<N>::value(c_hat_, e);
     out.s_dot = s_dot_.update(out.s, dt);
     const Eigen::Vector2d psi(out.s, out.s_dot);
-    const double equivalent =
-        -terms.f + reference(N) - SlidingSurface<N>::slope_term(c, e) - p_.integral_gain * e(0);
-    const double kp_cap = force_loop_cap(c);
-    out = invert_affine(equivalent, applied_gains(kp_cap).dot(psi), terms.g_positive, terms.g_negative, p_.common,
-                        out);
+    const double equivalent = -terms.f + reference(N) - SlidingSurface<N>::slope_term(c_hat_, e);
+    out = invert_affine(equivalent, theta_hat_.dot(psi), terms.g_positive, terms.g_negative, p_.common, out);
     if (out.status != ControlStatus::kOk || !(dt > 0.0)) return out;
-    const double kp_before = theta_hat_(0);
-    const Slopes c_before = c_hat_;
-    if (p_.integral_gain > 0.0 && !out.saturated && std::isfinite(e(0))) {
-      // Anti-windup: z is held while the output saturates, and |c_0 z| <= integral_limit.
-      const double bound = p_.integral_limit / p_.integral_gain;
-      integral_ = std::clamp(integral_ + dt * e(0), -bound, bound);
-    }
-    const bool outside_dead_zone = std::abs(out.s) > p_.dead_zone;
     if (!out.saturated) {
-      if (outside_dead_zone) {
-        adapt(out.s, e, psi, dt, Gates::all());
-      } else if (leaks()) {
-        adapt(out.s, e, psi, dt, Gates::none());
-      }
-    } else if (p_.saturated_adaptation == SaturatedAdaptation::kConditional && outside_dead_zone) {
+      adapt(out.s, e, psi, dt, Gates::all());
+    } else if (p_.saturated_adaptation == SaturatedAdaptation::kConditional) {
       adapt(out.s, e, psi, dt, away_from_saturation(out, e, psi, dt));
     } else if (p_.saturated_adaptation != SaturatedAdaptation::kFreeze && leaks()) {
       adapt(out.s, e, psi, dt, Gates::none());
     }
-    // Above the cap k_hat_p does not grow: the loop does not see it (no windup).
-    if (theta_hat_(0) > kp_cap && theta_hat_(0) > kp_before) theta_hat_(0) = std::max(kp_before, kp_cap);
-    // Nor does c_hat's w_S while the surface is capped (c_before was in the set).
-    if (scale < 1.0 && c_hat_(0) > c_before(0)) c_hat_ = c_before;
     return out;
   }
 
@@ -237,40 +166,13 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   };
 
   [[nodiscard]] const char* name() const override { return "amsmc"; }
-  /// The slopes S and U use: c_hat, scaled down in frequency while the surface is
-  /// capped (surface_bandwidth_ratio).
-  [[nodiscard]] Slopes surface_slopes() const override { return scaled(surface_scale()); }
-  /// The estimate behind them, uncapped.
+  /// The slopes S and U use: c_hat.
+  [[nodiscard]] Slopes surface_slopes() const override { return c_hat_; }
   [[nodiscard]] const Slopes& c_hat() const { return c_hat_; }
-  /// The gains U uses: [min(k_hat_p, cap), k_hat_d] (set_force_loop_bandwidth).
-  [[nodiscard]] Eigen::Vector2d adaptive_gains() const override {
-    return applied_gains(force_loop_cap(surface_slopes()));
-  }
-  /// The estimate behind them, uncapped.
+  /// The gains U uses: [k_hat_p, k_hat_d].
+  [[nodiscard]] Eigen::Vector2d adaptive_gains() const override { return theta_hat_; }
   [[nodiscard]] const Eigen::Vector2d& theta_hat() const { return theta_hat_; }
-  /// The inner force loop e^(n) = -(c_hat_{n-1} + k_p) e^(n-1) + ... has the gain
-  /// w_F = c_hat_{n-1} + k_p; a dead time T costs it w_F T of phase at crossover.
-  /// From the next step on, U uses min(k_hat_p, per_s - c_hat_{n-1}), and never less
-  /// than theta_min; k_hat_p itself is kept, and does not grow while above the cap,
-  /// so lifting the cap restores the adapted gain (docs/design/estimators.md, "The
-  /// dead-time estimator"). +inf (the default): no cap. It is the loop's, not the law's, so
-  /// reset() keeps it.
-  void set_force_loop_bandwidth(double per_s) override {
-    force_loop_bandwidth_ = std::isnan(per_s) ? std::numeric_limits<double>::infinity() : per_s;
-  }
-  [[nodiscard]] double force_loop_bandwidth() const { return force_loop_bandwidth_; }
-  /// The observer's w this step: min(disturbance_observer_rad_s, observer_bandwidth_ratio B)
-  /// (0 when the observer is off).
-  [[nodiscard]] double observer_bandwidth() const {
-    if (!(p_.disturbance_observer_rad_s > 0.0)) return 0.0;
-    if (!(p_.observer_bandwidth_ratio > 0.0) || !std::isfinite(force_loop_bandwidth_)) {
-      return p_.disturbance_observer_rad_s;
-    }
-    return std::min(p_.disturbance_observer_rad_s, p_.observer_bandwidth_ratio * force_loop_bandwidth_);
-  }
   [[nodiscard]] const Parameters& parameters() const { return p_; }
-  /// z = int e dt of the integral term (0 when it is off).
-  [[nodiscard]] double error_integral() const { return integral_; }
   /// d_hat, the acceleration the model does not explain (NaN when the observer is off).
   [[nodiscard]] double disturbance_estimate() const override {
     return p_.disturbance_observer_rad_s > 0.0 ? observer_.estimate() : std::numeric_limits<double>::quiet_NaN();
@@ -297,22 +199,15 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
     const Slopes c_rate_raw = std::isfinite(c_norm) ? Slopes((gates.c.array() > 0.0).select(c_gradient.array(), 0.0))
                                                     : Slopes(Slopes::Zero());
     const double c_keep = std::exp(-p_.leakage_c * dt);
-    if (p_.surface_set == SurfaceSet::kBox) {
-      // eq. 17 with eq. 29 per component, then the interval [c_min, c_max] ∩ [-M, M].
-      for (int i = 0; i < N - 1; ++i) {
-        const Eigen::Matrix<double, 1, 1> ci(c_hat_(i));
-        const Eigen::Matrix<double, 1, 1> rate(c_rate_raw(i));
-        const double projected = project_ball_rate<1>(ci, rate, p_.c_bound(i))(0);
-        const double next = leak(c_hat_(i) + dt * projected, p_.c_initial(i), p_.leakage_c, c_keep);
-        const double lo = std::max(p_.c_min(i), -p_.c_bound(i));
-        const double hi = std::min(p_.c_max(i), p_.c_bound(i));
-        c_hat_(i) = std::isfinite(next) ? std::clamp(next, lo, hi) : c_hat_(i);
-      }
-    } else if constexpr (N == 3) {
-      // The ball of eq. 29 is one of the polygon's half-planes (c_max ∩ c_bound).
-      Slopes next = c_hat_ + dt * c_rate_raw;
-      for (int i = 0; i < N - 1; ++i) next(i) = leak(next(i), p_.c_initial(i), p_.leakage_c, c_keep);
-      if (next.allFinite()) c_hat_ = damped_.retract(next);
+    // eq. 17 with eq. 29 per component, then the interval [c_min, c_max] ∩ [-M, M].
+    for (int i = 0; i < N - 1; ++i) {
+      const Eigen::Matrix<double, 1, 1> ci(c_hat_(i));
+      const Eigen::Matrix<double, 1, 1> rate(c_rate_raw(i));
+      const double projected = project_ball_rate<1>(ci, rate, p_.c_bound(i))(0);
+      const double next = leak(c_hat_(i) + dt * projected, p_.c_initial(i), p_.leakage_c, c_keep);
+      const double lo = std::max(p_.c_min(i), -p_.c_bound(i));
+      const double hi = std::min(p_.c_max(i), p_.c_bound(i));
+      c_hat_(i) = std::isfinite(next) ? std::clamp(next, lo, hi) : c_hat_(i);
     }
     // eq. 18 with eq. 28/30, then box ∩ ball.
     const Eigen::Vector2d theta_gradient = p_.gamma_theta.cwiseProduct(s * psi) / theta_norm;
@@ -390,26 +285,6 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
             "> ||theta_min|| = " + format_value(p.theta_min.norm()), p.theta_bound);
     require(p.theta_initial.norm() <= p.theta_bound, "amsmc.theta_bound",
             ">= ||theta_initial|| = " + format_value(p.theta_initial.norm()), p.theta_bound);
-    require_non_negative("amsmc.dead_zone", p.dead_zone);
-    require_positive("amsmc.zeta_min", p.zeta_min);
-    require_non_negative("amsmc.omega_min_rad_s", p.omega_min_rad_s);
-    require(!std::isnan(p.omega_max_rad_s) && p.omega_max_rad_s > p.omega_min_rad_s, "amsmc.omega_max_rad_s",
-            "> amsmc.omega_min_rad_s = " + format_value(p.omega_min_rad_s), p.omega_max_rad_s);
-    require_non_negative("amsmc.integral_gain", p.integral_gain);
-    require_positive("amsmc.integral_limit", p.integral_limit);
-    if (p.integral_gain > 0.0) {
-      // With c_0 the surface polynomial is p^n + ... + c_1 p + c_0. For n = 2 it is
-      // Hurwitz for any c_0, c_1 > 0; for n = 3 iff c_0 < c_1 c_2, for every c_hat of
-      // the set: c_hat >= c_min componentwise, so c_0 < c_min_1 c_min_2 suffices.
-      require(N <= 3, "amsmc.integral_gain", "0 (the integral term is checked Hurwitz for n <= 3 only)",
-              p.integral_gain);
-      if constexpr (N == 3) {
-        require(p.integral_gain < p.c_min(0) * p.c_min(1), "amsmc.integral_gain",
-                "< amsmc.c_min[0] c_min[1] = " + format_value(p.c_min(0) * p.c_min(1)) +
-                    " (Hurwitz over the whole set)",
-                p.integral_gain);
-      }
-    }
     require_non_negative("amsmc.disturbance_observer_rad_s", p.disturbance_observer_rad_s);
     require_positive("amsmc.disturbance_observer_limit", p.disturbance_observer_limit);  // also while off
     if (p.disturbance_observer_rad_s > 0.0 && N != 3) {
@@ -418,55 +293,18 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
           " (the observer corrects the acceleration e'' of an n = 3 model), got " +
           format_value(p.disturbance_observer_rad_s));
     }
-    require_non_negative("amsmc.surface_bandwidth_ratio", p.surface_bandwidth_ratio);
-    require_non_negative("amsmc.observer_bandwidth_ratio", p.observer_bandwidth_ratio);
     require_non_negative("amsmc.leakage_c", p.leakage_c);
     require_non_negative("amsmc.leakage_theta", p.leakage_theta);
     require_non_negative("amsmc.theta_normalisation", p.theta_normalisation);
     require_non_negative("amsmc.c_normalisation", p.c_normalisation);
-    if (p.surface_set == SurfaceSet::kDamped && N != 3) {
-      throw std::invalid_argument(
-          "amsmc.surface_set = \"damped\" is defined for n = 3 (S = c_1 e + c_2 e' + e'', whose roots have a "
-          "damping ratio), got n = " + std::to_string(N));
-    }
     validate_common(p.common, "amsmc");
     return p;
   }
 
   Parameters p_;
   FilteredDifferentiator s_dot_;
-  DampedSurfaceSet damped_;  // used with SurfaceSet::kDamped (n = 3) only
   Slopes c_hat_;
-  [[nodiscard]] double force_loop_cap(const Slopes& c) const {
-    if constexpr (N == 1) {
-      return std::max(p_.theta_min(0), force_loop_bandwidth_);  // no slopes: w_F = k_p
-    } else {
-      return std::max(p_.theta_min(0), force_loop_bandwidth_ - c(N - 2));
-    }
-  }
-  /// s of surface_bandwidth_ratio: 1 when off or uncapped, else min(1, ratio B / w_S),
-  /// raised so that no scaled slope falls below c_min.
-  [[nodiscard]] double surface_scale() const {
-    if constexpr (N == 1) return 1.0;  // no slopes to scale
-    if (!(p_.surface_bandwidth_ratio > 0.0) || !std::isfinite(force_loop_bandwidth_)) return 1.0;
-    const double w = std::pow(c_hat_(0), 1.0 / (N - 1));
-    double s = std::min(1.0, p_.surface_bandwidth_ratio * force_loop_bandwidth_ / w);
-    for (int i = 0; i < N - 1; ++i) s = std::max(s, std::pow(p_.c_min(i) / c_hat_(i), 1.0 / (N - 1 - i)));
-    return std::min(1.0, s);
-  }
-  [[nodiscard]] Slopes scaled(double s) const {
-    if (s == 1.0) return c_hat_;
-    Slopes c = c_hat_;
-    for (int i = 0; i < N - 1; ++i) c(i) *= std::pow(s, N - 1 - i);
-    return c;
-  }
-  [[nodiscard]] Eigen::Vector2d applied_gains(double kp_cap) const {
-    return {std::min(theta_hat_(0), kp_cap), theta_hat_(1)};
-  }
-
   Eigen::Vector2d theta_hat_;
-  double force_loop_bandwidth_ = std::numeric_limits<double>::infinity();
-  double integral_ = 0.0;
   DisturbanceObserver observer_;  // with disturbance_observer_rad_s > 0 (n = 3) only
 };
 

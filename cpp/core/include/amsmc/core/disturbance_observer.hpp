@@ -46,12 +46,8 @@ class DisturbanceObserver {
   }
 
   /// One step: y the position (m), v a velocity estimate to start from (m/s),
-  /// a_model the model's acceleration (m/s^2), dt (s). Returns d_hat. The
-  /// triple pole sits at -min(w, max_bandwidth_rad_s) this step (a cap the
-  /// caller may lower while the loop's dead time is long; a non-positive or
-  /// NaN cap is ignored).
-  double update(double y, double v, double a_model, double dt,
-                double max_bandwidth_rad_s = std::numeric_limits<double>::infinity()) {
+  /// a_model the model's acceleration (m/s^2), dt (s). Returns d_hat.
+  double update(double y, double v, double a_model, double dt) {
     if (!std::isfinite(y) || !std::isfinite(a_model) || !(dt > 0.0) || !std::isfinite(dt)) return d_hat_;
     if (!started_) {
       x_hat_ = y;
@@ -60,7 +56,7 @@ class DisturbanceObserver {
       started_ = true;
       return d_hat_;
     }
-    const double w = max_bandwidth_rad_s > 0.0 ? std::min(w_, max_bandwidth_rad_s) : w_;
+    const double w = w_;
     const double r = y - x_hat_;
     const double x_next = x_hat_ + dt * (v_hat_ + 3.0 * w * r);
     const double v_next = v_hat_ + dt * (a_model + d_hat_ + 3.0 * w * w * r);

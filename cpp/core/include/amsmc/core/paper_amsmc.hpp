@@ -30,11 +30,10 @@
 //    step c_hat_i is clamped into its box and theta_hat retracted into
 //    {theta >= 0} ∩ {||theta|| <= M_theta} (retract_into_box_and_ball).
 //
-// Deliberately absent (they are the robust law's, AdaptiveMovingSmc): a dead zone,
-// freezing while saturated, per-component Gamma_k (the paper's gamma_k is a scalar),
-// leakage, normalisation, an integral term, a disturbance observer, a damped surface
-// set, the force-loop and surface caps; and the loop does not change this law's model
-// (takes_model_estimates() is false: no inertia estimate, no oscillation backoff).
+// Deliberately absent (they are the robust law's, AdaptiveMovingSmc): freezing while
+// saturated, per-component Gamma_k (the paper's gamma_k is a scalar), leakage,
+// normalisation, a disturbance observer; and the loop does not change this law's model
+// (takes_model_estimates() is false: no inertia estimate).
 //
 // The constructor throws std::invalid_argument naming the parameter (amsmc_paper.*)
 // and its value; compute() allocates and throws nothing.
