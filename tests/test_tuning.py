@@ -180,13 +180,9 @@ def test_the_warm_start_is_the_shipped_gain_set(law, repo_dir):
     for key, value in again.items():
         if isinstance(value, str):
             assert value == shipped[key], key
-        elif law == "amsmc" and key == "surface_bandwidth_ratio" and not shipped.get(key):
-            assert value == SPACES["amsmc"]["surface_ratio"][1], "off is read back as the loosest cap"
-        elif law == "amsmc" and key == "observer_bandwidth_ratio" and not shipped.get(key):
-            assert value == SPACES["amsmc"]["observer_ratio"][1], "off is read back as the loosest cap"
-        elif key in ("theta_min",) or (law == "amsmc" and key in ("c_max", "c_bound", "theta_bound")):
-            continue  # AMSMC's box beyond the damped set is rebuilt by values_of, not read back
-        else:  # exact: a study's trial 0 is the file (not 1e-6 more damped, as it once was)
+        elif key in ("theta_min",) or (law == "amsmc" and key in ("c_bound", "theta_bound")):
+            continue  # built by values_of from the other keys (AMSMC's c_bound = 2 c_max), not read back
+        else:  # exact: a study's trial 0 is the file
             assert np.allclose(value, shipped[key], rtol=1e-12), key
 
 

@@ -45,28 +45,17 @@ __all__ = ["ABLATIONS", "PAIRS", "SHIPPED", "ablate", "ablate_main", "compare", 
 
 SHIPPED = "shipped"
 LAW = "amsmc"
-#: Each extension of the robust AMSMC and the keys that switch it off, {table: {key: value}};
-#: then the pairs of extensions that may do one job, switched off together.
+#: Each extension of the robust AMSMC and the keys that switch it off, {table: {key: value}}.
 ABLATIONS: dict[str, tuple[str, dict[str, dict[str, Any]]]] = {
     "no-observer": ("the disturbance observer", {"amsmc": {"disturbance_observer_rad_s": 0.0}}),
-    "no-integral": ("the integral surface", {"amsmc": {"integral_gain": 0.0}}),
     "no-leakage": ("leakage (sigma-modification) of c_hat and [k_p, k_d]",
                    {"amsmc": {"leakage_c": 0.0, "leakage_theta": 0.0}}),
     "no-normalisation": ("normalised adaptation", {"amsmc": {"theta_normalisation": 0.0, "c_normalisation": 0.0}}),
-    "box-surface-set": ("the damped surface set (the box instead)", {"amsmc": {"surface_set": "box"}}),
-    "no-dead-zone": ("the adaptation's dead zone", {"amsmc": {"dead_zone": 0.0}}),
-    "no-dead-time-caps": ("the dead-time estimator and the caps it sets", {"estimator": {"dead_time": False}}),
     "no-inertia": ("the inertia estimator", {"estimator": {"inertia": False}}),
-    "no-backoff": ("the oscillation backoff", {"estimator": {"oscillation_backoff": False}}),
-    # Two that may cover for each other, removed together: the backoff is the second line where
-    # the inertia or the dead-time estimator misses a light rig.
-    "no-inertia-no-backoff": ("the inertia estimator and the backoff",
-                              {"estimator": {"inertia": False, "oscillation_backoff": False}}),
-    "no-dead-time-no-backoff": ("the dead-time caps and the backoff",
-                                {"estimator": {"dead_time": False, "oscillation_backoff": False}}),
 }
-#: The variants of :data:`ABLATIONS` that remove two extensions together.
-PAIRS = ("no-inertia-no-backoff", "no-dead-time-no-backoff")
+#: The variants of :data:`ABLATIONS` that remove two extensions together (which may do one
+#: job and cover for each other); none among these.
+PAIRS: tuple[str, ...] = ()
 METRICS = ("max_dynamic_error_mm", "mean_static_error_mm", "chatter_hf_rms_v")
 CHANGE = 0.05  # the rule's threshold: a p95 that moves by more than 5 % is a change
 BOOTSTRAP = 2000

@@ -168,15 +168,17 @@ SPACES: dict[str, dict[str, tuple]] = {
     "smc": {**SURFACE, "eta": (1.0, 2.0e4, True)},
     "smc-boundary": {**SURFACE, "eta": (1.0, 2.0e4, True), "boundary_width": (0.01, 100.0, True)},
     "super-twisting": {**SURFACE, "lambda": (0.1, 2.0e3, True), "alpha": (1.0, 1.0e5, True)},
-    # AMSMC with its robust adaptation (docs/design/robust-extensions.md): the damped
-    # surface set is the design (robust by construction), its zeta_min and frequency
-    # range free; the leakages, normalisations and the saturated rule are free too.
+    # AMSMC with its robust adaptation (docs/design/robust-extensions.md): c_hat(0) as
+    # (omega, zeta), the box c_hat is kept in as ratios to it per component, eq. 17's and
+    # eq. 18's gains and bounds; the leakages, normalisations, the saturated rule and the
+    # disturbance observer are free too.
     "amsmc": {
         "omega": (20.0, 200.0, True),                # sqrt(c_hat_1(0)), rad/s
-        "zeta_min": (0.4, 1.2, False),               # the damped set's least damping
-        "zeta_margin": (0.0, 1.5, False),            # zeta(0) = zeta_min x tangent factor x (1 + this)
-        "box_low": (0.2, 0.9, False),                # omega_min = omega x this
-        "box_high": (1.1, 5.0, False),               # omega_max = omega x this
+        "zeta": (0.3, 3.0, False),                   # c_hat_2(0) = 2 zeta omega
+        "c1_low": (0.03, 0.9, True),                 # c_min[0] = c_hat_1(0) x this
+        "c2_low": (0.01, 0.9, True),                 # c_min[1] = c_hat_2(0) x this
+        "c1_high": (1.1, 30.0, True),                # c_max[0] = c_hat_1(0) x this
+        "c2_high": (1.1, 10.0, True),                # c_max[1] = c_hat_2(0) x this
         "gamma_c1": (1.0, 1.0e5, True),
         "gamma_c2": (1.0e-2, 1.0e3, True),
         "kp0": (1.0, 300.0, True),
@@ -184,18 +186,13 @@ SPACES: dict[str, dict[str, tuple]] = {
         "gamma_kp": (0.1, 3.0e3, True),
         "kd_max": (1.0e-3, 1.0, True),
         "gamma_kd": (1.0e-7, 1.0e-1, True),
-        "dead_zone": (1.0e-3, 2.0, True),
         "leakage_c": (1.0e-3, 10.0, True),           # 1/s
         "leakage_theta": (1.0e-3, 10.0, True),       # 1/s
         "theta_normalisation": (0.1, 1.0e3, True),   # units of Psi
         "c_normalisation": (1.0e-2, 1.0e2, True),    # units of (e', e'')
         "saturated_adaptation": ("choice", SATURATED),
-        "integral_ratio": (1.0e-3, 0.9, True),       # c_0 = this x c_min_1 c_min_2 (< 1: Hurwitz over the set)
-        "integral_limit": (1.0e-2, 10.0, True),      # bound on |c_0 int e|, m/s^2
         "observer_rad_s": (5.0, 300.0, True),        # the disturbance observer's bandwidth
         "observer_limit": (0.3, 20.0, True),         # its bound on |d_hat|, m/s^2
-        "surface_ratio": (0.1, 1.5, True),           # sqrt(c_1) <= this x the force loop's bandwidth
-        "observer_ratio": (0.1, 6.0, True),          # the observer's w <= this x the force loop's bandwidth
     },
     # The paper's AMSMC over its own keys only ([amsmc_paper]): c_hat(0) as (omega, zeta),
     # the Hurwitz box as ratios to it per component, eq. 17's and eq. 18's gains, k_p(0)
@@ -230,18 +227,15 @@ DIRECT_KEYS: dict[str, dict[str, tuple[str, int]]] = {
     "smc": {"eta": ("smc.eta", 0)},
     "smc-boundary": {"eta": ("smc_boundary.eta", 0), "boundary_width": ("smc_boundary.boundary_width", 0)},
     "super-twisting": {"lambda": ("super_twisting.lambda", 0), "alpha": ("super_twisting.alpha", 0)},
-    "amsmc": {"zeta_min": ("amsmc.zeta_min", 0), "gamma_c1": ("amsmc.gamma_c", 0), "gamma_c2": ("amsmc.gamma_c", 1),
+    "amsmc": {"gamma_c1": ("amsmc.gamma_c", 0), "gamma_c2": ("amsmc.gamma_c", 1),
               "kp0": ("amsmc.theta_initial", 0), "gamma_kp": ("amsmc.gamma_theta", 0),
               "kd_max": ("amsmc.theta_max", 1), "gamma_kd": ("amsmc.gamma_theta", 1),
-              "dead_zone": ("amsmc.dead_zone", 0), "leakage_c": ("amsmc.leakage_c", 0),
+              "leakage_c": ("amsmc.leakage_c", 0),
               "leakage_theta": ("amsmc.leakage_theta", 0), "theta_normalisation": ("amsmc.theta_normalisation", 0),
               "c_normalisation": ("amsmc.c_normalisation", 0),
               "saturated_adaptation": ("amsmc.saturated_adaptation", 0),
-              "integral_limit": ("amsmc.integral_limit", 0),
               "observer_rad_s": ("amsmc.disturbance_observer_rad_s", 0),
-              "observer_limit": ("amsmc.disturbance_observer_limit", 0),
-              "surface_ratio": ("amsmc.surface_bandwidth_ratio", 0),
-              "observer_ratio": ("amsmc.observer_bandwidth_ratio", 0)},
+              "observer_limit": ("amsmc.disturbance_observer_limit", 0)},
     "amsmc-paper": {"gamma_c1": ("amsmc_paper.gamma_c", 0), "gamma_c2": ("amsmc_paper.gamma_c", 1),
                     "kp0": ("amsmc_paper.theta_initial", 0), "gamma_k": ("amsmc_paper.gamma_k", 0),
                     "s_dot_tau_s": ("amsmc_paper.s_dot_filter_tau_s", 0)},
@@ -275,9 +269,6 @@ def check_spaces(spaces: Mapping[str, Mapping[str, tuple]] | None = None) -> Non
                                  f"valid range ({key['low']}, {key['high']})")
 
 
-INSIDE = 1.0 + 1e-6  # AMSMC's c_hat(0) starts this factor of damping inside the damped set
-
-
 def _surface(omega: float, zeta: float) -> list[float]:
     return [omega * omega, 2.0 * zeta * omega]
 
@@ -292,31 +283,20 @@ def values_of(law: str, p: Mapping[str, Any]) -> dict[str, dict]:
     if law == "super-twisting":
         return {"super_twisting": {"c": _surface(p["omega"], p["zeta"]), "lambda": p["lambda"], "alpha": p["alpha"]}}
     if law == "amsmc":
-        w = p["omega"]
-        lo, hi = w * p["box_low"], w * p["box_high"]
-        # The damped set's tangent sits at sqrt(lo hi) = r w; at omega = w it asks
-        # zeta >= zeta_min (r + 1/r) / 2, so c_hat(0) starts that far inside, times 1 + margin.
-        r = math.sqrt(p["box_low"] * p["box_high"])
-        zeta0 = p["zeta_min"] * 0.5 * (r + 1.0 / r) * (1.0 + p["zeta_margin"]) * INSIDE
-        c_initial = _surface(w, zeta0)
-        c_min = [lo * lo, p["zeta_min"] * lo]  # the tangent is the real floor of c_2
-        c_max = [hi * hi, 4.0 * zeta0 * hi]
+        c_initial = _surface(p["omega"], p["zeta"])
+        c_min = [c_initial[0] * p["c1_low"], c_initial[1] * p["c2_low"]]
+        c_max = [c_initial[0] * p["c1_high"], c_initial[1] * p["c2_high"]]
         kp_max = p["kp0"] * p["kp_max_ratio"]
         return {"amsmc": {"c_initial": c_initial, "c_min": c_min, "c_max": c_max,
                           "c_bound": [2.0 * c_max[0], 2.0 * c_max[1]], "gamma_c": [p["gamma_c1"], p["gamma_c2"]],
                           "theta_initial": [p["kp0"], 0.0], "theta_min": [0.0, 0.0], "theta_max": [kp_max, p["kd_max"]],
                           "theta_bound": 2.0 * math.hypot(kp_max, p["kd_max"]),
-                          "gamma_theta": [p["gamma_kp"], p["gamma_kd"]], "dead_zone": p["dead_zone"],
-                          "surface_set": "damped", "zeta_min": p["zeta_min"], "omega_min_rad_s": lo,
-                          "omega_max_rad_s": hi, "leakage_c": p["leakage_c"], "leakage_theta": p["leakage_theta"],
+                          "gamma_theta": [p["gamma_kp"], p["gamma_kd"]],
+                          "leakage_c": p["leakage_c"], "leakage_theta": p["leakage_theta"],
                           "theta_normalisation": p["theta_normalisation"], "c_normalisation": p["c_normalisation"],
                           "saturated_adaptation": p["saturated_adaptation"],
-                          "integral_gain": p["integral_ratio"] * c_min[0] * c_min[1],
-                          "integral_limit": p["integral_limit"],
                           "disturbance_observer_rad_s": p["observer_rad_s"],
-                          "disturbance_observer_limit": p["observer_limit"],
-                          "surface_bandwidth_ratio": p["surface_ratio"],
-                          "observer_bandwidth_ratio": p["observer_ratio"]}}
+                          "disturbance_observer_limit": p["observer_limit"]}}
     if law == "amsmc-paper":
         c = _surface(p["omega"], p["zeta"])
         return {"amsmc_paper": {"c_initial": c, "c_min": [c[0] * p["c1_low"], c[1] * p["c2_low"]],
@@ -367,35 +347,21 @@ def shipped_params(law: str, text: str) -> dict[str, Any] | None:
         p["boundary_width"] = t["boundary_width"]
     if law == "super-twisting":
         p.update({"lambda": t["lambda"], "alpha": t["alpha"]})
-    if law == "amsmc":  # the shipped gains in the damped design: its box, zeta_min at the space's floor
-        kp0 = max(t["theta_initial"][0], 1e-9)
-        low, high = math.sqrt(t["c_min"][0]) / omega, math.sqrt(t["c_max"][0]) / omega
-        r = math.sqrt(low * high)
-        # A damped file keeps its zeta_min; a box file gets the space's floor (the loosest damped set).
-        zeta_min = t["zeta_min"] if t.get("surface_set") == "damped" else SPACES["amsmc"]["zeta_min"][0]
-        # values_of's INSIDE taken back out, so that trial 0 is the file, not 1e-6 more damped each study
-        p.update({"zeta_min": zeta_min,
-                  "zeta_margin": p.pop("zeta") / (zeta_min * 0.5 * (r + 1.0 / r) * INSIDE) - 1.0,
-                  "box_low": low, "box_high": high,
+    if law == "amsmc":
+        c, kp0 = t["c_initial"], max(t["theta_initial"][0], 1e-9)
+        p.update({"c1_low": t["c_min"][0] / c[0], "c2_low": t["c_min"][1] / c[1],
+                  "c1_high": t["c_max"][0] / c[0], "c2_high": t["c_max"][1] / c[1],
                   "gamma_c1": t["gamma_c"][0], "gamma_c2": t["gamma_c"][1], "kp0": kp0,
                   "kp_max_ratio": t["theta_max"][0] / kp0, "gamma_kp": t["gamma_theta"][0],
-                  "kd_max": t["theta_max"][1], "gamma_kd": t["gamma_theta"][1], "dead_zone": t["dead_zone"],
+                  "kd_max": t["theta_max"][1], "gamma_kd": t["gamma_theta"][1],
                   "leakage_c": t.get("leakage_c", 0.0), "leakage_theta": t.get("leakage_theta", 0.0),
                   # 0 (off) is the weakest normalisation: the space's largest m
                   "theta_normalisation": t.get("theta_normalisation", 0.0) or math.inf,
                   "c_normalisation": t.get("c_normalisation", 0.0) or math.inf,
                   "saturated_adaptation": t.get("saturated_adaptation", "freeze"),
-                  # values_of builds c_min = [lo^2, zeta_min lo] with lo = omega x box_low
-                  "integral_ratio": t.get("integral_gain", 0.0) / ((low * omega) ** 2 * zeta_min * low * omega),
-                  "integral_limit": t.get("integral_limit", 1.0),
                   # 0 (off) is the weakest observer: the space's floor
                   "observer_rad_s": t.get("disturbance_observer_rad_s", 0.0),
-                  "observer_limit": t.get("disturbance_observer_limit", 20.0),
-                  # 0 (off) is the loosest cap: the space's top, 1.5 B, which the dead-time
-                  # estimator's window (T <= 24 ms: B >= 54 1/s, 81 rad/s) never brings down to omega
-                  "surface_ratio": t.get("surface_bandwidth_ratio", 0.0) or math.inf,
-                  # 0 (off) likewise: 6 B >= 324 rad/s, above the space's fastest observer
-                  "observer_ratio": t.get("observer_bandwidth_ratio", 0.0) or math.inf})
+                  "observer_limit": t.get("disturbance_observer_limit", 20.0)})
     if law == "amsmc-paper":
         c, kp0 = t["c_initial"], max(t["theta_initial"][0], 1e-9)
         p.update({"c1_low": t["c_min"][0] / c[0], "c2_low": t["c_min"][1] / c[1],
