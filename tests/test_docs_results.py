@@ -204,7 +204,7 @@ def test_the_papers_amsmc_row_stands_right_under_ours_beside_the_same_paper_row(
     for row in rows[ours:ours + 2]:
         assert float(row[2]) == pytest.approx(paper["max_dynamic_error_mm"]) and row[7] == paper["chattering"]
     assert set(record["laws"]["amsmc-paper"]) == set(record["laws"]["amsmc"])
-    assert "disturbance observer" in markdown and "oscillation backoff" in markdown
+    assert "disturbance observer" in markdown and "inertia estimator" in markdown
     assert list(record["matched_tracking"])[:2] == ["amsmc", "amsmc-paper"]
 
 

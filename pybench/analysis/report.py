@@ -49,10 +49,9 @@ STANDS_IN = ("super-twisting stands in for the paper's high-order SMC [24] (the 
              "pneumatics); boundary-layer SMC has no row in the paper")
 #: The label of a law's row where it is not the law's name: ours and the paper's AMSMC.
 ROW_LABELS = {"amsmc": "amsmc (ours, robust)", "amsmc-paper": "amsmc-paper (paper's)"}
-ROBUST = ("amsmc (ours, robust) is the paper's AMSMC with our extensions: a disturbance observer, an integral "
-          "surface, leakage, normalisation, a damped surface set, dead-time caps, the inertia estimator and the "
-          "oscillation backoff; amsmc-paper (paper's) is the paper's eqs. 13-18 with the projection of eqs. 28-30 "
-          "alone")
+ROBUST = ("amsmc (ours, robust) is the paper's AMSMC with our extensions: a disturbance observer, leakage, "
+          "normalisation, the adaptation while saturated and the inertia estimator; amsmc-paper (paper's) is the "
+          "paper's eqs. 13-18 with the projection of eqs. 28-30 alone")
 RATIOS = ("x AMSMC: over AMSMC's lowest HF among its shipped gains and its front's that track at least as well "
           "at that level; x shipped: over AMSMC's shipped gains")
 
