@@ -133,9 +133,9 @@ def test_an_estop_faults_the_controller_and_the_valve_goes_safe(scenario_path, t
 
 def test_amsmc_rejects_a_step_load(scenario_path, tmp_path):
     """A 100 N step against the carriage in the middle of the +125 mm rest. The
-    shipped gains (config/reference_controller.toml) let it push the carriage 5.0 mm, and
-    hold a mean static error of 2.9 mm under it (their integral term is bounded at
-    0.11 m/s^2, far below the 5.9 m/s^2 the load asks). The
+    shipped gains (config/reference_controller.toml) let it push the carriage 3.1 mm, and
+    hold a mean static error of 1.6 mm under it (their observer's |d_hat| is bounded at
+    2.16 m/s^2, below the 5.9 m/s^2 the load asks). The
     bound is 6 mm: a regression guard on the load's peak, no FAULT."""
     scenario = load_scenario(scenario_path, disturbance={"kind": "step", "amplitude_n": 100.0, "start_s": 2.5})
     result = run_scenario(scenario, tmp_path, progress=False, figures=False, verbose=False)
