@@ -228,7 +228,8 @@ def test_the_shipped_model_is_the_fitted_valves_and_holds_where_no_bin_reaches()
     ISO valve's, on the controller's grid) is as close to the truth there as the truth's own
     degree-5 polynomials are (their misfit, 0.03-0.04, is the model structure's floor) plus
     0.02 (the ISO parameters' intervals are about 1-2 %); the bins' own polynomials, which
-    stretch psi(+) from 0.1-0.25 V to 10 V, miss it by more than 0.1 there.
+    hold each branch flat beyond its last bin and stretch the smallest levels to 10 V, miss
+    it by more than 0.1 on a branch.
     """
     from pybench.commissioning.campaign import draw_rig, load_commissioning_campaign
     from pybench.commissioning.fit import identify
@@ -252,7 +253,7 @@ def test_the_shipped_model_is_the_fitted_valves_and_holds_where_no_bin_reaches()
     data = errors_against(ident.data_model, truth, u, p)
     for name in ("phi", "psi_pos", "psi_neg"):
         assert getattr(shipped, name) <= getattr(floor, name) + 0.02, (name, shipped, floor)
-    assert data.psi_pos > 0.1, data
+    assert max(data.phi, data.psi_pos, data.psi_neg) > 0.1, data
 
 
 def test_in_process_data_read_back_from_its_logs_is_the_same(tmp_path):

@@ -121,7 +121,7 @@ __all__ = [
 ]
 
 SKIP_AFTER_STEP_S = 0.025  # s: without the probe's response time: 2 samples of delay and 5 x a 5 ms spool lag
-SKIP_MIN_S, SKIP_MAX_S = 0.005, 0.04  # s: the skip from the probe's response time T: 3 ms + 5 T, within these
+SKIP_MIN_S, SKIP_MAX_S = 0.005, 0.08  # s: the skip from the probe's response time T: 3 ms + n T, within these
 
 DERIVATIVE_WINDOW = 11  # samples (1 ms): the Savitzky-Golay window of dp/dt in the dead-volume chamber
 LONG_DERIVATIVE_WINDOW = 101  # samples: in the chamber with the stroke's volume
@@ -187,14 +187,27 @@ def _uniform(t: np.ndarray, values: np.ndarray, dt: float = GRID_DT_S):
     return grid, resampled, gap <= 2.5 * dt
 
 
-def skip_after_step_s(segments) -> float:
-    """How much of each flow step the fit skips: 3 ms + 5 times the probe's response time T (a
-    first-order lag is within 1 % after 4.6 of its time constants, and T is at least that
-    constant), within [SKIP_MIN_S, SKIP_MAX_S]; SKIP_AFTER_STEP_S when the log has no probe."""
+def skip_after_step_s(segments, index: int | None = None) -> float:
+    """How much of flow step ``segments[index]`` the fit skips: 3 ms + n times the probe's response
+    time T, within [SKIP_MIN_S, SKIP_MAX_S]; SKIP_AFTER_STEP_S when the log has no probe.
+
+    T is at least the spool's time constant, and a first-order lag from the previous
+    segment's u to this one's leaves ``|du| e^(-t/T)`` of the step: it is within 1 % of
+    the step's opening ``|u|`` (at least PHI_FLOOR_V, for u = 0) after
+    ``n = ln(|du| / (0.01 |u|))`` time constants, and at least 5 (4.6 is 1 % of the
+    step itself). From a hold at the full opening to the smallest level (a step a hundred
+    times the opening) n is 9: with 5, the first bins of such a fill had a third of the
+    opening still to come, and read a third low. Without ``index`` (or a previous u), n = 5.
+    """
     valve = valve_from_segments(segments)
     if valve is None or not math.isfinite(valve.response_s):
         return SKIP_AFTER_STEP_S
-    return min(max(0.003 + 5.0 * valve.response_s, SKIP_MIN_S), SKIP_MAX_S)
+    n = 5.0
+    if index is not None and index > 0:
+        u, before = segments[index].u_v, segments[index - 1].u_v
+        if math.isfinite(u) and math.isfinite(before):
+            n = max(n, math.log(max(abs(u - before), 1e-12) / (0.01 * max(abs(u), PHI_FLOOR_V))))
+    return min(max(0.003 + n * valve.response_s, SKIP_MIN_S), SKIP_MAX_S)
 
 
 def flow_points(data) -> FlowPoints:
@@ -202,12 +215,11 @@ def flow_points(data) -> FlowPoints:
     g = data.config.geometry
     krt = g.polytropic_k * g.gas_constant_j_per_kg_k * g.temperature_k
     dead = max(g.dead_volume_p_m3, g.dead_volume_n_m3)
-    skip = skip_after_step_s(data.segments)
     cols: list[list] = [[] for _ in range(8)]
     for index, seg in enumerate(data.segments):
         if seg.kind != "flow_step" or not math.isfinite(seg.u_v) or not data.usable(seg):
             continue
-        idx = data.indices(seg, skip)
+        idx = data.indices(seg, skip_after_step_s(data.segments, index))
         if idx.size < DERIVATIVE_WINDOW + 2:
             continue
         t = data.t_s[idx]
