@@ -415,3 +415,21 @@ def test_a_doubled_friction_fails_the_validation_gate_and_a_small_valve_the_fit_
     assert not validation_fails(1.0, ident.valve) and not fit_fails(ident.valve)
     assert validation_fails(2.0, ident.valve)
     assert not validation_fails(1.0, small) and fit_fails(small)
+
+
+@pytest.mark.parametrize("last_bin_pa, passes", [(1.9e5, True), (2.05e5, False), (2.5e5, False)])
+def test_a_gap_at_a_choked_end_passes_when_the_bins_reach_into_the_choked_flow(last_bin_pa, passes):
+    """psi(+)'s low end: with b P_S = 2.1 bar, the model is flat below it. Bins from 1.9 bar up
+    (20 kPa into the choked flow, more than its 10 kPa) confirm it down to the working range's
+    1.05 bar however wide the gap; from 2.05 bar (5 kPa in) or 2.5 bar (outside) they do not,
+    and their gaps, over the 8 % limit, fail as before."""
+    from pybench.commissioning.gates import GATE_DEFAULTS, _coverage_gates
+
+    working = (1.05e5, 6.95e5)
+    full = {"bins": 50, "low_end_gap_pa": 0.0, "high_end_gap_pa": 0.0, "largest_gap_pa": 5e3,
+            "largest_gap_at_pa": 3e5, "largest_gap_flow_fraction": 0.0}
+    coverage = {"phi": full, "psi_neg": full, "psi_pos": dict(full, low_end_gap_pa=last_bin_pa - working[0])}
+    gates = {g.name: g for g in _coverage_gates(coverage, working, GATE_DEFAULTS, {("psi_pos", "low"): 2.1e5})}
+    assert gates["coverage.psi_pos.low_end"].value > GATE_DEFAULTS.max_end_gap
+    assert gates["coverage.psi_pos.low_end"].passed == passes
+    assert all(g.passed for name, g in gates.items() if name != "coverage.psi_pos.low_end")

@@ -459,7 +459,7 @@ def summarize(campaign: CommissioningCampaign, rows: list[dict], command: str = 
     for r in identified:
         for name in r.get("failed_gates", []):
             failed[name] = failed.get(name, 0) + 1
-    by_status: dict[str, int] = {}
+    by_status: dict[str, int] = dict.fromkeys(("identified", "aborted", "fit_refused", "error"), 0)
     for r in rows:
         by_status[r.get("status", "?")] = by_status.get(r.get("status", "?"), 0) + 1
     keys = ("phi_error_vs_truth", "psi_pos_error_vs_truth", "psi_neg_error_vs_truth",

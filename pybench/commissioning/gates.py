@@ -27,7 +27,12 @@ wider than the shipped ones; ``results/commissioning_campaign.json``):
     and the leakage within 0.01 of C_max (``max_interval_leak``).
 ``coverage``
     Each branch's bins must reach each end of the working range within
-    ``max_end_gap`` (0.08) of its span, and leave no inner gap wider than
+    ``max_end_gap`` (0.08) of its span, or reach two bins (10 kPa) into the
+    choked flow at that end (psi(+)'s low end below b P_S, psi(-)'s high end
+    above P_E / b, b the low end of its interval), across which the model that
+    ships is flat: the first bins of a fill from exhaust are the spool's
+    transient, which the fit skips, and a small dead volume crosses much of
+    the choked range in it. They must leave no inner gap wider than
     ``max_inner_gap`` (0.2): beyond its data the model is not confirmed by
     any bin, which a short gap at a choked end forgives and a long one does not. phi's inner
     gap across its zero (the leakage equilibrium, which every sweep approaches
@@ -69,6 +74,7 @@ __all__ = ["GATE_DEFAULTS", "FitRefused", "Gate", "GateLimits", "assess", "dropp
 
 
 GATE_DEFAULTS = GateLimits()
+CHOKED_OVERLAP_PA = 2 * BIN_PA  # the bins' reach into a choked end for them to confirm the model up to it
 
 
 @dataclass(frozen=True)
@@ -124,8 +130,21 @@ def band_fit_errors(points: FlowPoints, model) -> dict:
     return {"phi": worst(ub == 0), "psi_pos": worst(ub > 0), "psi_neg": worst(ub < 0)}
 
 
-def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits) -> list[Gate]:
+def choked_ends_pa(ident) -> dict:
+    """Where the shipped model is choked, and so flat in the chamber's pressure, by branch end:
+    psi(+)'s low end below b P_S (the fill from supply), psi(-)'s high end above P_E / b
+    (the exhaust), with b the low end of its 95 % interval (the fit's b without intervals):
+    the conservative side of both. {(branch, end): bound, Pa}."""
+    g, fit = ident.config.geometry, ident.valve_fit
+    b = (fit.intervals or {}).get("critical_ratio", (fit.parameters["critical_ratio"],))[0]
+    if not (math.isfinite(b) and b > 0):
+        return {}
+    return {("psi_pos", "low"): b * g.supply_pressure_pa, ("psi_neg", "high"): g.exhaust_pressure_pa / b}
+
+
+def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits, choked: dict | None = None) -> list[Gate]:
     span = working_range_pa[1] - working_range_pa[0]
+    choked = choked or {}
     gates = []
     advice = {
         "phi": "lengthen the u = 0 steps (flow.step_max_s) so that the chamber's pressure travels further",
@@ -137,10 +156,18 @@ def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits) -> lis
         c = coverage[name]
         for end in ("low", "high"):
             gap = c[f"{end}_end_gap_pa"] / span
-            gates.append(Gate(f"coverage.{name}.{end}_end", gap <= limits.max_end_gap, gap, limits.max_end_gap,
+            # the last bin towards this end, and whether the bins reach CHOKED_OVERLAP_PA into the
+            # choked region there: the model is flat across it, so they confirm it up to the end
+            last = working_range_pa[0] + c["low_end_gap_pa"] if end == "low" else \
+                working_range_pa[1] - c["high_end_gap_pa"]
+            bound = choked.get((name, end))
+            bridged = bound is not None and c["bins"] > 0 and (
+                last <= bound - CHOKED_OVERLAP_PA if end == "low" else last >= bound + CHOKED_OVERLAP_PA)
+            gates.append(Gate(f"coverage.{name}.{end}_end", gap <= limits.max_end_gap or bridged, gap,
+                              limits.max_end_gap,
                               f"{name}'s bins stop {c[f'{end}_end_gap_pa'] / 1e3:.1f} kPa ({100 * gap:.1f} % of the "
                               f"working range) short of its {end} end (gates.max_end_gap = "
-                              f"{100 * limits.max_end_gap:g} %): {advice[name]}"))
+                              f"{100 * limits.max_end_gap:g} %), outside the choked flow there: {advice[name]}"))
         gap = c["largest_gap_pa"] / span
         bridged = name == "phi" and c.get("largest_gap_flow_fraction", 1.0) <= limits.phi_gap_flow_fraction
         gates.append(Gate(f"coverage.{name}.inner", gap <= limits.max_inner_gap or bridged, gap, limits.max_inner_gap,
@@ -192,7 +219,7 @@ def evaluate_gates(ident, validation: dict | None, limits: GateLimits = GATE_DEF
                           f"gates.max_interval_{'c_max' if name.startswith('c_max') else name.replace('_fraction', '')}"
                           f" = {limit:g}: the flow steps disagree with each other; lengthen the holds "
                           "(flow.step_max_s) or add levels (flow.u_v), and look for stalls in the run"))
-    gates.extend(_coverage_gates(ident.coverage, ident.working_range_pa, limits))
+    gates.extend(_coverage_gates(ident.coverage, ident.working_range_pa, limits, choked_ends_pa(ident)))
     if validation is None:
         gates.append(Gate("validation", False, "no validation log", "a validation log",
                           "no validation step was given: run it (pybench commission --steps validation) so that "
