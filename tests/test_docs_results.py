@@ -276,25 +276,24 @@ def test_the_ablation_sections_claims_hold_in_its_record():
     """The prose under the ablation's table, claim by claim, against the record."""
     variants = _records()["ablation"]["variants"]
     shipped = variants["shipped"]
-    verdict = {name: v["against_shipped"]["verdict"] for name, v in variants.items() if name != "shipped"}
-    # "Removing these changes no loss ... the nominal run moves by a few µm at most"
-    for name in (n for n, v in verdict.items() if v == "no effect"):
-        assert variants[name]["losses"] == shipped["losses"], name
-        for metric in ("max_dynamic_error_mm", "mean_static_error_mm"):
-            assert abs(variants[name]["nominal"][metric] - shipped["nominal"][metric]) < 0.01, (name, metric)
-    # the observer does most of the work: the largest worsening of the dynamic p95
+    # the observer does most of the work on the tracking: the largest worsening of the dynamic p95
     ratios = {n: v["against_shipped"]["max_dynamic_error_mm_p95_ratio"] for n, v in variants.items() if n != "shipped"}
     assert max(ratios, key=ratios.get) == "no-observer"
-    # leakage passes the line on HF alone, with the dynamic and static p95 better without it
+    # normalisation "holds the loop": many more losses without it, and a sign test that proves it
+    norm = variants["no-normalisation"]
+    assert norm["losses"] > 100 and norm["against_shipped"]["losses_sign_test_p"] < 1e-6
+    assert norm["against_shipped"]["chatter_hf_rms_v_p95_ratio"] > 2
+    # the inertia estimator holds the draws lost without it
+    inertia = variants["no-inertia"]
+    assert inertia["losses"] > shipped["losses"] and inertia["against_shipped"]["losses_sign_test_p"] < 0.05
+    # leakage passes the line on HF alone, the dynamic p95 the same and the static better without it,
+    # and its HF interval straddles the line: the weakest of the four
     leak = variants["no-leakage"]["against_shipped"]
     assert leak["worse_without"] == ["chatter_hf_rms_v"]
-    assert leak["max_dynamic_error_mm_p95_ratio"] < 1 and leak["mean_static_error_mm_p95_ratio"] < 1
-    # the pair loses more than the inertia estimator alone; the dead-time pair loses nothing more
-    assert variants["no-inertia-no-backoff"]["losses"] > variants["no-inertia"]["losses"] > shipped["losses"]
-    assert variants["no-dead-time-no-backoff"]["losses"] == shipped["losses"]
-    # "never acted on these draws": the variants whose runs are the shipped law's to the bit
-    assert {n for n, v in variants.items() if n != "shipped" and v["against_shipped"]["identical"]} == {
-        "box-surface-set", "no-backoff"}
+    assert abs(leak["max_dynamic_error_mm_p95_ratio"] - 1) < 0.01 and leak["mean_static_error_mm_p95_ratio"] < 1
+    low, high = leak["chatter_hf_rms_v_p95_ratio_ci95"]
+    assert low < 1.05 < high
+    assert all(v["against_shipped"]["verdict"] == "earns its place" for n, v in variants.items() if n != "shipped")
 
 
 def test_a_figure_the_record_cannot_show_is_refused_naming_the_placeholder():
