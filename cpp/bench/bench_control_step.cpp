@@ -1,8 +1,9 @@
 // make bench: one control step per law on the pneumatic model (n = 3), i.e.
 // what the loop does per sample besides I/O: velocity estimate, reference
-// evaluation, f and g from the model, and the law with its adaptation. The
-// estimator the shipped controller adds per sample (inertia) is measured on its
-// own beside them, so that its share of a step is a ratio of medians of one run.
+// evaluation, f and g from the model, and the law with its adaptation. The two
+// estimators the shipped controller adds per sample (inertia, dead time) are
+// measured on their own beside them, so that their share of a step is a ratio
+// of medians of one run.
 //
 // The loop's own step (ControlLoop::on_sensor: the stop latch polled, a live
 // change checked for and the dt bound checked on every sample, with the
@@ -37,6 +38,7 @@
 #include "amsmc/config/process_config.hpp"
 #include "amsmc/config/schema.hpp"
 #include "amsmc/config/toml_reader.hpp"
+#include "amsmc/core/dead_time_estimator.hpp"
 #include "amsmc/core/inertia_estimator.hpp"
 #include "amsmc/core/mass_spring_damper.hpp"
 #include "amsmc/loop/control_loop.hpp"
@@ -105,7 +107,20 @@ void msd_amsmc_step(benchmark::State& state) {
   }
 }
 
-// One update, on signals that keep it fitting (excited, no gate closed).
+// One update each, on signals that keep them fitting (excited, no gate closed).
+void dead_time_update(benchmark::State& state) {
+  amsmc::DeadTimeEstimator est(reference_config().dead_time);
+  double t = 0.0, w_late = 0.0;
+  for (auto _ : state) {
+    t += 1.0e-3;
+    // The 170 Hz part keeps the command's steps above min_excitation, so every update fits.
+    const double w = 300.0 * std::sin(2.0 * M_PI * 3.0 * t) + 100.0 * std::sin(2.0 * M_PI * 170.0 * t);
+    benchmark::DoNotOptimize(est.update(w_late, w, 1.0e-3));
+    w_late = w;
+  }
+  state.counters["fits_per_update"] = static_cast<double>(est.updates()) / static_cast<double>(state.iterations());
+}
+
 void inertia_update(benchmark::State& state) {
   const amsmc::ControllerConfig& config = reference_config();
   amsmc::InertiaEstimator est(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m);
@@ -329,6 +344,7 @@ int main(int argc, char** argv) {
         ->ReportAggregatesOnly(true);
   }
   benchmark::RegisterBenchmark("amsmc_msd", msd_amsmc_step)->Repetitions(15)->ReportAggregatesOnly(true);
+  benchmark::RegisterBenchmark("dead_time_estimator", dead_time_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("inertia_estimator", inertia_update)->Repetitions(15)->ReportAggregatesOnly(true);
   benchmark::RegisterBenchmark("amsmc_loop", loop_step, int64_t{1000}, false)
       ->Repetitions(15)

@@ -69,7 +69,7 @@ struct StepRecord {
   int64_t command_state;
   int64_t utime, seq, instance_id, sensor_seq, trajectory_seq, state, order;
   double reference[5], error[4], sliding_surface, sliding_surface_dot, c_hat[3], theta_hat[2], f, g, inertia_ratio,
-      disturbance_m_s2, u_v, u_unsaturated_v, compute_time_us, period_us, latency_us, trajectory_time_s;
+      dead_time_s, disturbance_m_s2, u_v, u_unsaturated_v, compute_time_us, period_us, latency_us, trajectory_time_s;
   int64_t missed_deadlines, stale_samples, rejected_samples, decode_failures, sequence_gaps, watchdog_trips,
       rejected_trajectories, foreign_messages, foreign_instance_id, rt_memory_locked, rt_priority, rt_cpu,
       status_drops, fault_code, reason_index, requests_received, dropped_requests, time_gaps, config_index,
@@ -93,7 +93,7 @@ const RecordField kRecordFields[] = {
     AMSMC_FIELD(trajectory_seq, 'i', 1), AMSMC_FIELD(state, 'i', 1), AMSMC_FIELD(order, 'i', 1),
     AMSMC_FIELD(reference, 'f', 5), AMSMC_FIELD(error, 'f', 4), AMSMC_FIELD(sliding_surface, 'f', 1),
     AMSMC_FIELD(sliding_surface_dot, 'f', 1), AMSMC_FIELD(c_hat, 'f', 3), AMSMC_FIELD(theta_hat, 'f', 2),
-    AMSMC_FIELD(f, 'f', 1), AMSMC_FIELD(g, 'f', 1), AMSMC_FIELD(inertia_ratio, 'f', 1),
+    AMSMC_FIELD(f, 'f', 1), AMSMC_FIELD(g, 'f', 1), AMSMC_FIELD(inertia_ratio, 'f', 1), AMSMC_FIELD(dead_time_s, 'f', 1),
     AMSMC_FIELD(disturbance_m_s2, 'f', 1),
     AMSMC_FIELD(u_v, 'f', 1), AMSMC_FIELD(u_unsaturated_v, 'f', 1),
     AMSMC_FIELD(compute_time_us, 'f', 1), AMSMC_FIELD(period_us, 'f', 1), AMSMC_FIELD(latency_us, 'f', 1),
@@ -234,6 +234,7 @@ class BoundLoop {
     r.f = s.f;
     r.g = s.g;
     r.inertia_ratio = s.inertia_ratio;
+    r.dead_time_s = s.dead_time_s;
     r.disturbance_m_s2 = s.disturbance_m_s2;
     r.u_v = s.u_v;
     r.u_unsaturated_v = s.u_unsaturated_v;
@@ -459,6 +460,7 @@ NB_MODULE(amsmc_loop, m) {
       .def_ro("f", &StatusReport::f)
       .def_ro("g", &StatusReport::g)
       .def_ro("inertia_ratio", &StatusReport::inertia_ratio)
+      .def_ro("dead_time_s", &StatusReport::dead_time_s)
       .def_ro("disturbance_m_s2", &StatusReport::disturbance_m_s2)
       .def_ro("u_v", &StatusReport::u_v)
       .def_ro("u_unsaturated_v", &StatusReport::u_unsaturated_v)

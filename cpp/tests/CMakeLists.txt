@@ -11,6 +11,8 @@ set(AMSMC_CORE_TESTS
   test_pneumatic_model.cpp
   test_differentiator.cpp
   test_inertia_estimator.cpp
+  test_dead_time_estimator.cpp
+  test_oscillation_backoff.cpp
   test_disturbance_observer.cpp
   test_msd_convergence.cpp
   test_robust_adaptation.cpp

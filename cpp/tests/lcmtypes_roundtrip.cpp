@@ -65,7 +65,7 @@ template <typename V> void visit(amsmc::status_t& m, V& v) {
   v.array("reference", m.reference, 5); v.array("error", m.error, 4);
   v("sliding_surface", m.sliding_surface); v("sliding_surface_dot", m.sliding_surface_dot);
   v.array("c_hat", m.c_hat, 3); v.array("theta_hat", m.theta_hat, 2);
-  v("f", m.f); v("g", m.g); v("inertia_ratio", m.inertia_ratio); v("disturbance_m_s2", m.disturbance_m_s2);
+  v("f", m.f); v("g", m.g); v("inertia_ratio", m.inertia_ratio); v("dead_time_s", m.dead_time_s); v("disturbance_m_s2", m.disturbance_m_s2);
   v("u_v", m.u_v); v("u_unsaturated_v", m.u_unsaturated_v);
   v("compute_time_us", m.compute_time_us); v("period_us", m.period_us); v("latency_us", m.latency_us);
   v("missed_deadlines", m.missed_deadlines); v("stale_samples", m.stale_samples);

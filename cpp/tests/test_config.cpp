@@ -107,17 +107,49 @@ INSTANTIATE_TEST_SUITE_P(
         // A key the robust law does not have is refused by name, as any unknown key is.
         BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\ndead_zone = 0.1 ", "unknown key amsmc.dead_zone = 0.1"},
         BadFile{R"(theta_max = \[150\.0, 0\.5\] )", "theta_max = [150.0, 0.5]\nsurface_set = \"damped\" ", "unknown key amsmc.surface_set"},
-        BadFile{R"(\[estimator\])", "[estimator]\ndead_time = true", "unknown key estimator.dead_time = true"},
+        BadFile{R"(\[estimator\])", "[estimator]\ndead_time_bandwidth_product = 1.3",
+                "unknown key estimator.dead_time_bandwidth_product = 1.3"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_ratio_max = 0.5",
                 "estimator.inertia_ratio_max must be >= 1, got 0.5"},
         BadFile{R"(\[estimator\])", "[estimator]\ninertia_filter_hz = -15.0",
-                "estimator.inertia_filter_hz must be > 0 Hz, got -15.0"}));
+                "estimator.inertia_filter_hz must be > 0 Hz, got -15.0"},
+        BadFile{R"(\[estimator\])", "[estimator]\ndead_time_min_updates = 1.5",
+                "estimator.dead_time_min_updates"},
+        BadFile{R"(\[estimator\])", "[estimator]\ndead_time = \"yes\"", "estimator.dead_time"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff_step = 1.2",
+                "estimator.oscillation_backoff_step must be in (0, 1), got 1.2"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff_floor = 0.0",
+                "estimator.oscillation_backoff_floor must be in (0, 1], got 0"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_reversals = 0.5",
+                "estimator.oscillation_reversals must be > 1"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_memory_s = -1.0",
+                "estimator.oscillation_memory_s must be > 0 s, got -1.0"},
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff = 1", "estimator.oscillation_backoff"}));
 
 TEST(ControllerConfig, TheInertiaEstimatorIsOffByDefaultAndOnInTheShippedController) {
   EXPECT_FALSE(load_controller_config(kFixture).inertia.enabled);
   const ControllerConfig shipped = load_controller_config(kReference);
   EXPECT_TRUE(shipped.inertia.enabled);
   EXPECT_EQ(shipped.inertia.ratio_max, 1.0) << "never heavier than the model";
+}
+
+TEST(ControllerConfig, TheDeadTimeEstimatorIsOffByDefaultAndOnInTheShippedController) {
+  const ControllerConfig fixture = load_controller_config(kFixture);
+  EXPECT_FALSE(fixture.dead_time.enabled);
+  const ControllerConfig shipped = load_controller_config(kReference);
+  EXPECT_TRUE(shipped.dead_time.enabled);
+  EXPECT_EQ(shipped.dead_time.min_updates, 200);
+  EXPECT_EQ(shipped.dead_time.initial_s, 0.0) << "no dead time until the rig has shown it";
+}
+
+TEST(ControllerConfig, TheOscillationBackoffIsOffByDefaultAndOnInTheShippedController) {
+  EXPECT_FALSE(load_controller_config(kFixture).backoff.enabled);
+  const ControllerConfig shipped = load_controller_config(kReference);
+  EXPECT_TRUE(shipped.backoff.enabled);
+  EXPECT_EQ(shipped.backoff.reversals, 6.0);
+  EXPECT_EQ(shipped.backoff.memory_s, 0.5);
+  EXPECT_EQ(shipped.backoff.step, 0.8);
+  EXPECT_EQ(shipped.backoff.floor, shipped.inertia.ratio_min) << "no lower than the inertia estimator may go";
 }
 
 TEST(ControllerConfig, TheRobustAdaptationOptionsAreOffByDefaultAndLoad) {

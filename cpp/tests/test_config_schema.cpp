@@ -168,7 +168,7 @@ void expect_consistent(const Schema<Root>& schema) {
 TEST(ConfigSchema, NamesAreUniqueDescribedAndEveryDefaultIsValid) {
   expect_consistent(controller_schema());
   expect_consistent(hwio_schema());
-  EXPECT_GT(controller_schema().keys().size(), 95u);
+  EXPECT_GT(controller_schema().keys().size(), 110u);
 }
 
 struct Slip {

@@ -624,23 +624,133 @@ TEST_F(ControlLoopTest, AnotherControllerOnTheChannelsFaultsItInAnyStateAndKeeps
 }
 
 
-TEST_F(ControlLoopTest, ThePapersLawRunsOnTheIdentifiedModelNoMassEstimate) {
-  // The inertia estimator held at 0.7 of model.mass_kg: amsmc's model takes that
-  // ratio from the start, the paper's law keeps the identified model.
+// A scripted rail-to-rail oscillation: the loop holds 0 and the position jumps
+// between +-5 mm every 30 samples at sample_at's pressures (S changes sign,
+// and U with it, at the rails).
+// It counts how often the command went from one rail to the other; the
+// scripted positions do not answer the command.
+class Ringer {
+ public:
+  explicit Ringer(const ProcessConfig& config) : loop_(config.controller, config.loop) {
+    loop_.on_sensor(sample_at(1), 5001000);
+    loop_.on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
+  }
+  /// `steps` more running samples (or until the ratio changes, with `until_change`).
+  void run(int64_t steps, bool until_change = false) {
+    const double ratio = loop_.status().inertia_ratio;
+    for (int64_t k = 0; k < steps; ++k, ++seq_) {
+      // The phase is the running sample's: seq 2 is the first (seq 1 came before enable).
+      const double y = ((seq_ - 2) / 30) % 2 == 0 ? 0.005 : -0.005;
+      const Command& c = loop_.on_sensor(sample_at(seq_, y), 5000000 + 1000 * seq_);
+      if (std::abs(loop_.status().u_unsaturated_v) > std::abs(c.u_v)) {
+        const int rail = c.u_v > 0.0 ? 1 : -1;
+        reversals_ += (rail_ != 0 && rail != rail_) ? 1 : 0;
+        rail_ = rail;
+      }
+      if (until_change && loop_.status().inertia_ratio != ratio) {
+        ++seq_;
+        return;
+      }
+    }
+  }
+  [[nodiscard]] double ratio() const { return loop_.status().inertia_ratio; }
+  [[nodiscard]] std::string reason() const { return loop_.status().reason.data(); }
+  [[nodiscard]] int reversals() const { return reversals_; }
+  ControlLoop& loop() { return loop_; }
+
+ private:
+  ControlLoop loop_;
+  int64_t seq_ = 2;
+  int rail_ = 0;
+  int reversals_ = 0;
+};
+
+TEST_F(ControlLoopTest, ARailToRailOscillationBoundsTheModelsMassAndSaysWhy) {
   ProcessConfig config = config_;
+  config.controller.backoff.enabled = true;
+  config.controller.backoff.floor = 0.5;
+  config.controller.inertia.enabled = false;  // the scripted jumps would excite it
+  config.controller.dead_time.enabled = false;  // nor does it wait for a dead time (next tests)
+  Ringer r(config);
+  ASSERT_EQ(r.loop().state(), LoopState::kRunning);
+  // Reversals 30 ms apart: the leaky count (1 - q^k) / (1 - q), q = e^-0.06, is
+  // 5.89 at k = 7 and 6.55 at k = 8. The first detection is at the 8th reversal.
+  r.run(1000, true);
+  EXPECT_EQ(r.reversals(), 8);
+  EXPECT_DOUBLE_EQ(r.ratio(), 0.8);
+  EXPECT_NE(r.reason().find("saturating oscillation"), std::string::npos) << r.reason();
+  EXPECT_NE(r.reason().find("bounded to 0.80 of model.mass_kg"), std::string::npos) << r.reason();
+  // It keeps ringing: 0.64, then the floor; disable and enable keep the bound.
+  r.run(3000);
+  EXPECT_DOUBLE_EQ(r.ratio(), 0.5);
+  r.loop().on_request({0, 0, static_cast<int8_t>(RequestAction::kDisable)});
+  r.run(1);  // a disable holds until the loop has answered a sample
+  r.loop().on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
+  r.run(1);
+  EXPECT_DOUBLE_EQ(r.ratio(), 0.5) << "a rig that rang once rings again at the gain that made it";
+  EXPECT_EQ(r.loop().state(), LoopState::kRunning);
+}
+
+TEST_F(ControlLoopTest, WithoutTheBackoffTheSameOscillationLeavesTheMass) {
+  ProcessConfig config = config_;
+  config.controller.backoff.enabled = false;
+  config.controller.inertia.enabled = false;
+  Ringer r(config);
+  r.run(2000);
+  EXPECT_DOUBLE_EQ(r.ratio(), 1.0);
+  EXPECT_EQ(r.reason().find("saturating oscillation"), std::string::npos);
+  EXPECT_GE(r.reversals(), 60) << "the script rings the valve from rail to rail";
+}
+
+TEST_F(ControlLoopTest, WithTheDeadTimeEstimatorTheBackoffWaitsForItsDeadTime) {
+  // The scripted pressures never move, so the estimator never applies a dead time
+  // (its gain stays below min_gain): the backoff waits for one, and counts nothing.
+  ProcessConfig config = config_;
+  config.controller.backoff.enabled = true;
+  config.controller.inertia.enabled = false;
+  config.controller.dead_time.enabled = true;
+  Ringer r(config);
+  r.run(3000);
+  EXPECT_EQ(r.loop().status().dead_time_s, 0.0);
+  EXPECT_GE(r.reversals(), 90);
+  EXPECT_DOUBLE_EQ(r.ratio(), 1.0);
+  EXPECT_EQ(r.reason().find("saturating oscillation"), std::string::npos);
+}
+
+TEST_F(ControlLoopTest, TheBackoffBoundsTheInertiaEstimatorsRatioItDoesNotMultiplyIt) {
+  ProcessConfig config = config_;
+  config.controller.backoff.enabled = true;
   config.controller.inertia.enabled = true;
   config.controller.inertia.ratio_initial = 0.7;
   config.controller.inertia.min_updates = 1000000000;  // it stays at 0.7
-  for (const std::string law : {"amsmc", "amsmc-paper"}) {
-    config.controller.law = law;
-    ControlLoop loop(config.controller, config.loop);
-    loop.on_sensor(sample_at(1), 5001000);
-    loop.on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
-    for (int64_t k = 2; k <= 200; ++k) loop.on_sensor(sample_at(k, 0.002 * std::sin(0.05 * k)), 5000000 + 1000 * k);
-    EXPECT_EQ(loop.state(), LoopState::kRunning) << law;
-    EXPECT_EQ(std::string(loop.status().law), law);
-    EXPECT_DOUBLE_EQ(loop.status().inertia_ratio, law == "amsmc" ? 0.7 : 1.0) << law;
-  }
+  config.controller.dead_time.enabled = false;
+  Ringer r(config);
+  EXPECT_DOUBLE_EQ(r.ratio(), 0.7);
+  // The first detection (0.8 > 0.7) changes nothing the model sees; the second does.
+  while (r.reason().find("bounded to 0.80") == std::string::npos && r.reversals() < 100) r.run(1);
+  EXPECT_DOUBLE_EQ(r.ratio(), 0.7);
+  r.run(5000, true);
+  EXPECT_NE(r.reason().find("bounded to 0.64"), std::string::npos) << r.reason();
+  EXPECT_DOUBLE_EQ(r.ratio(), 0.64) << "min(0.7, 0.8^2)";
+}
+
+TEST_F(ControlLoopTest, ThePapersLawRunsOnTheIdentifiedModelNoMassEstimateNoBackoff) {
+  // The same ringing and the same estimator settings as above: with amsmc the model's
+  // mass is 0.7 of model.mass_kg from the start and the backoff bounds it further.
+  ProcessConfig config = config_;
+  config.controller.law = "amsmc-paper";
+  config.controller.backoff.enabled = true;
+  config.controller.inertia.enabled = true;
+  config.controller.inertia.ratio_initial = 0.7;
+  config.controller.inertia.min_updates = 1000000000;
+  config.controller.dead_time.enabled = false;
+  Ringer r(config);
+  EXPECT_EQ(std::string(r.loop().status().law), "amsmc-paper");
+  EXPECT_DOUBLE_EQ(r.ratio(), 1.0);
+  r.run(3000);
+  EXPECT_GE(r.reversals(), 8) << "it rings enough for the backoff to have fired";
+  EXPECT_DOUBLE_EQ(r.ratio(), 1.0);
+  EXPECT_EQ(r.reason().find("saturating oscillation"), std::string::npos) << r.reason();
 }
 
 }  // namespace

@@ -68,6 +68,7 @@ void to_lcm(const StatusReport& s, status_t& m) {
   m.f = s.f;
   m.g = s.g;
   m.inertia_ratio = s.inertia_ratio;
+  m.dead_time_s = s.dead_time_s;
   m.disturbance_m_s2 = s.disturbance_m_s2;
   m.u_v = s.u_v;
   m.u_unsaturated_v = s.u_unsaturated_v;

@@ -106,6 +106,8 @@ void finish_process_config(ProcessConfig& p, const std::string& source, Origin l
   check(p, source, lines, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
   check(p, source, lines, [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "estimator.pressure_filter"); });
   check(p, source, lines, [&] { c.inertia.validate(); });
+  check(p, source, lines, [&] { c.dead_time.validate(); });
+  check(p, source, lines, [&] { c.backoff.validate(); });
   for (const std::string& law : law_names()) check(p, source, lines, [&] { (void)make_law(c, law); });
   for (const std::string& problem : {loop_settings_problem(p.loop), startup_listen_problem(p.lcm.startup_listen_s)}) {
     if (!problem.empty()) throw ConfigError(where(p, source, lines, problem) + problem);

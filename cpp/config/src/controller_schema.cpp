@@ -125,7 +125,7 @@ const std::vector<K>& keys() {
                        "reported it (a record: the controller does not use it)",
                        [](P& c, int) { return &c.controller.model_fit_error; }).absent_ok());
 
-    // [estimator]: the velocity and pressure filters, and the inertia estimator.
+    // [estimator]: the velocity and pressure filters, and the three online estimators.
     k.push_back(number("estimator.velocity_filter_tau_s", "s", positive(),
                        "time constant of the filtered differentiator of position",
                        [](P& c, int) { return &c.controller.velocity.tau_s; }));
@@ -169,6 +169,45 @@ const std::vector<K>& keys() {
     k.push_back(number("estimator.inertia_ratio_rise_time_constant_s", "s", positive(),
                        "and a higher one with this one",
                        [](P& c, int) { return &c.controller.inertia.ratio_rise_time_constant_s; }));
+    k.push_back(boolean("estimator.dead_time",
+                        "the dead-time estimator: the loop's dead time online (status_t.dead_time_s), which gates "
+                        "the oscillation backoff",
+                        [](P& c) { return &c.controller.dead_time.enabled; }));
+    k.push_back(number("estimator.dead_time_memory_s", "s", positive(), "forgetting time constant of the fit",
+                       [](P& c, int) { return &c.controller.dead_time.memory_s; }));
+    k.push_back(number("estimator.dead_time_min_excitation", "m/s^3", non_negative(),
+                       "no update while the RMS of the command's model jerk steps over the 24 lags is below this",
+                       [](P& c, int) { return &c.controller.dead_time.min_excitation; }));
+    k.push_back(number("estimator.dead_time_min_gain", "", positive(),
+                       "the estimate is not trusted while the impulse response sums to less than this",
+                       [](P& c, int) { return &c.controller.dead_time.min_gain; }));
+    k.push_back(integer("estimator.dead_time_min_updates", "", at_least(0),
+                        "excited samples before the estimate is used",
+                        [](P& c) { return &c.controller.dead_time.min_updates; }));
+    k.push_back(number("estimator.dead_time_max_std_s", "s", positive(),
+                       "nor while the centroid's standard deviation is above this",
+                       [](P& c, int) { return &c.controller.dead_time.max_std_s; }));
+    k.push_back(number("estimator.dead_time_initial_s", "s", non_negative(), "the applied dead time until then (0: none)",
+                       [](P& c, int) { return &c.controller.dead_time.initial_s; }));
+    k.push_back(number("estimator.dead_time_rise_time_constant_s", "s", positive(),
+                       "the applied dead time follows a longer estimate with this time constant",
+                       [](P& c, int) { return &c.controller.dead_time.rise_time_constant_s; }));
+    k.push_back(number("estimator.dead_time_fall_time_constant_s", "s", positive(), "and a shorter one with this one",
+                       [](P& c, int) { return &c.controller.dead_time.fall_time_constant_s; }));
+    k.push_back(boolean("estimator.oscillation_backoff",
+                        "the oscillation backoff: each detected rail-to-rail limit cycle bounds the model's mass lower",
+                        [](P& c) { return &c.controller.backoff.enabled; }));
+    k.push_back(number("estimator.oscillation_reversals", "", above(1.0),
+                       "the leaky count of rail-to-rail reversals that makes a detection",
+                       [](P& c, int) { return &c.controller.backoff.reversals; }));
+    k.push_back(number("estimator.oscillation_memory_s", "s", positive(), "the count's time constant",
+                       [](P& c, int) { return &c.controller.backoff.memory_s; }));
+    k.push_back(number("estimator.oscillation_backoff_step", "", open(0.0, 1.0),
+                       "each detection bounds the model's mass to this times the bound before",
+                       [](P& c, int) { return &c.controller.backoff.step; }));
+    k.push_back(number("estimator.oscillation_backoff_floor", "", open_closed(0.0, 1.0),
+                       "the bound never goes below this",
+                       [](P& c, int) { return &c.controller.backoff.floor; }));
 
     // [surface] and the fixed-surface laws: S = c_1 e + c_2 e' + e'' (eq. 42).
     k.push_back(numbers("surface.c", 2, "1/s^2, 1/s", positive(),

@@ -53,14 +53,18 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       pressure_p_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
       pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
       inertia_(config.inertia, config.model.mass_kg, config.model.viscous_friction_n_s_per_m),
+      dead_time_(config.dead_time),
+      backoff_(config.backoff),
       spare_law_(make_law(config, config.law)),
       queue_(trajectory_limits(settings)) {
   validate_loop_settings(settings, config.source);
   if (!law_->takes_model_estimates()) {
-    // A law on the identified model (the paper's): no mass estimate.
+    // A law on the identified model (the paper's): no mass estimate, no backoff of it.
     config_.inertia.enabled = false;
+    config_.backoff.enabled = false;
   }
   if (config_.inertia.enabled) apply_inertia_ratio(inertia_.ratio());
+  if (config_.dead_time.enabled) apply_dead_time(dead_time_.dead_time_s());
   status_.law = law_->name();
   status_.instance_id = instance_id;
   command_.instance_id = instance_id;
@@ -93,8 +97,14 @@ void ControlLoop::take_change() {
 }
 
 void ControlLoop::apply_inertia_ratio(double ratio) {
-  model_.set_mass_kg(config_.model.mass_kg * ratio);
-  status_.inertia_ratio = ratio;
+  estimated_inertia_ratio_ = ratio;
+  const double applied = std::min(ratio, backoff_.factor());
+  model_.set_mass_kg(config_.model.mass_kg * applied);
+  status_.inertia_ratio = applied;
+}
+
+void ControlLoop::apply_dead_time(double dead_time_s) {
+  status_.dead_time_s = dead_time_s;
 }
 
 void ControlLoop::set_reason(const char* format, ...) {
@@ -318,6 +328,8 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
     pressure_p_.reset();
     pressure_n_.reset();
     inertia_.restart();
+    dead_time_.restart();
+    previous_acceleration_ = kNaN;
   }
   // The estimates run in every state, so they are settled when enabled.
   const double v_estimate = seed ? velocity_.reseed(s.position_m) : velocity_.update(s.position_m, filter_dt);
@@ -342,6 +354,8 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   }
   if (state_ != LoopState::kRunning) {
     clear_control_status();
+    dead_time_.restart();  // the command history is the running loop's
+    previous_acceleration_ = kNaN;
     answer(s, config_.safe_command_v);
     return;
   }
@@ -389,6 +403,22 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   status_.u_unsaturated_v = out.u_unsaturated;
   status_.disturbance_m_s2 = law_->disturbance_estimate();
 
+  if (config_.dead_time.enabled && out.status == ControlStatus::kOk) {
+    // z: the jerk the rig made over the last step, the model's f taken out; w: the one this command makes.
+    const double z = (terms.output(2) - previous_acceleration_) / dt - terms.f;
+    apply_dead_time(dead_time_.update(z, out.g * out.u, dt));
+    previous_acceleration_ = terms.output(2);
+  }
+  if (config_.backoff.enabled) {
+    if (config_.dead_time.enabled) backoff_.on_dead_time(dead_time_.dead_time_s());
+    if (out.status == ControlStatus::kOk && backoff_.update(out.saturated, out.u_unsaturated, dt)) {
+      // From the next step on: the model's mass, so every loop around the position, is lowered.
+      apply_inertia_ratio(estimated_inertia_ratio_);
+      set_reason("saturating oscillation (a leaky count of %.0f rail-to-rail reversals, time constant %.2f s): the "
+                 "model's mass is bounded to %.2f of model.mass_kg (detection %ld)",
+                 config_.backoff.reversals, config_.backoff.memory_s, backoff_.factor(), backoff_.detections());
+    }
+  }
   if (out.status != ControlStatus::kOk) {
     fault(FaultCode::kControlInvalid);
     set_reason("control invalid at seq %lld: %s (f = %.6g, g = %.6g)", static_cast<long long>(s.seq),

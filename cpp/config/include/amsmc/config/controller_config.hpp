@@ -14,7 +14,9 @@
 
 #include "amsmc/core/adaptive_moving_smc.hpp"
 #include "amsmc/core/backstepping.hpp"
+#include "amsmc/core/dead_time_estimator.hpp"
 #include "amsmc/core/inertia_estimator.hpp"
+#include "amsmc/core/oscillation_backoff.hpp"
 #include "amsmc/core/paper_amsmc.hpp"
 #include "amsmc/core/passivity_based_control.hpp"
 #include "amsmc/core/pneumatic_control_model.hpp"
@@ -64,6 +66,8 @@ struct ControllerConfig {
   Eigen::Vector2d surface_c = Eigen::Vector2d::Zero();  ///< [surface].c: a fixed-surface law's c unless it has its own
   VelocityEstimatorParameters velocity;
   InertiaEstimatorParameters inertia;  ///< [estimator] inertia_*: the model's mass online
+  DeadTimeEstimatorParameters dead_time;  ///< [estimator] dead_time_*: the loop's dead time online
+  OscillationBackoffParameters backoff;   ///< [estimator] oscillation_*: the loop's gain bound from its limit cycle
   ClassicSmcParameters<3> smc;
   BoundaryLayerSmcParameters<3> smc_boundary;
   SuperTwistingParameters<3> super_twisting;

@@ -84,8 +84,9 @@ class ControlLaw {
   [[nodiscard]] virtual Eigen::Vector2d adaptive_gains() const {
     return Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
   }
-  /// Whether the loop may change this law's model online: the inertia estimator's mass.
-  /// The paper's law runs on the identified model as it stands (false).
+  /// Whether the loop may change this law's model online: the inertia estimator's mass
+  /// and the oscillation backoff's bound on it. The paper's law runs on the identified
+  /// model as it stands (false).
   [[nodiscard]] virtual bool takes_model_estimates() const noexcept { return true; }
   /// The acceleration the law adds to the model's (a disturbance observer's
   /// d_hat, units of y^(n-1)); NaN for a law that has none.

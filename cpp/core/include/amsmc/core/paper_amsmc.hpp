@@ -33,7 +33,7 @@
 // Deliberately absent (they are the robust law's, AdaptiveMovingSmc): freezing while
 // saturated, per-component Gamma_k (the paper's gamma_k is a scalar), leakage,
 // normalisation, a disturbance observer; and the loop does not change this law's model
-// (takes_model_estimates() is false: no inertia estimate).
+// (takes_model_estimates() is false: no inertia estimate, no oscillation backoff).
 //
 // The constructor throws std::invalid_argument naming the parameter (amsmc_paper.*)
 // and its value; compute() allocates and throws nothing.

@@ -1,6 +1,7 @@
 #pragma once
 // One step of recursive least squares with exponential forgetting and a
-// covariance bounded by its prior: the inertia estimator's fit (InertiaEstimator).
+// covariance bounded by its prior: the estimator both online fits share
+// (InertiaEstimator, DeadTimeEstimator).
 //
 //     r = y - phi' theta,   k = P phi / (lambda + phi' P phi)
 //     theta += k r,         P = (P - k phi' P) / lambda

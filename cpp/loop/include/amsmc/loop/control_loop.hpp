@@ -145,9 +145,11 @@ class ControlLoop {
   void stop_trajectory();
   /// Takes a change offer_change handed over, if one waits (the start of each step).
   void take_change();
-  /// The model's mass from here on: model.mass_kg times the inertia estimator's ratio;
-  /// status_t.inertia_ratio shows that ratio.
+  /// The model's mass from here on: model.mass_kg times min(the inertia estimator's
+  /// ratio, the oscillation backoff's factor); status_t.inertia_ratio shows that ratio.
   void apply_inertia_ratio(double ratio);
+  /// The loop's dead time from here on: into the status (status_t.dead_time_s).
+  void apply_dead_time(double dead_time_s);
 
   ControllerConfig config_;
   LoopSettings settings_;
@@ -156,6 +158,10 @@ class ControlLoop {
   FilteredDifferentiator velocity_;
   FirstOrderLowPass pressure_p_, pressure_n_;
   InertiaEstimator inertia_;
+  DeadTimeEstimator dead_time_;
+  OscillationBackoff backoff_;
+  double estimated_inertia_ratio_ = 1.0;  // the inertia estimator's last ratio (1 when it is off)
+  double previous_acceleration_ = std::numeric_limits<double>::quiet_NaN();  // the model's e'' + y_d'' of the last running step (NaN: none)
 
   LoopState state_ = LoopState::kIdle;
   Command command_;

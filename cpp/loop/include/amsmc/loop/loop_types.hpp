@@ -110,6 +110,7 @@ struct StatusReport {
   double f = 0.0;
   double g = 0.0;
   double inertia_ratio = 1.0;
+  double dead_time_s = 0.0;
   double disturbance_m_s2 = 0.0;
   double u_v = 0.0;
   double u_unsaturated_v = 0.0;
