@@ -100,12 +100,13 @@ def paper_status(repo_dir, text: str, law: str | None = None):
     return scenario_status(scenario if law is None else scenario.for_law(law), text)
 
 
-def assert_lost_without_and_held_with(campaign, draw: int, without: str, with_: str) -> None:
-    """AMSMC loses the loop on ``draw`` with the controller text ``without`` and holds it with ``with_``."""
+def assert_lost_without_and_held_with(campaign, draw: int, without: str, with_: str, law: str = "amsmc") -> None:
+    """``law`` (AMSMC unless named) loses the loop on ``draw`` with the controller text ``without``
+    and holds it with ``with_``."""
     from pybench.campaign.campaigns import run_one
 
-    off = run_one(campaign, draw, "amsmc", without)
-    on = run_one(campaign, draw, "amsmc", with_)
+    off = run_one(campaign, draw, law, without)
+    on = run_one(campaign, draw, law, with_)
     print({k: (off.get(k), on.get(k)) for k in ("outcome", "max_dynamic_error_mm", "saturated_fraction")})
     assert off["error"] == "" and on["error"] == ""
     assert off["outcome"] == "loss_of_loop", off["reasons"]

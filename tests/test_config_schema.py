@@ -217,7 +217,7 @@ def test_the_schema_as_json_lists_every_key_the_reference_page_has(build_dir, re
     page = (repo_dir / "docs" / "reference" / "configuration.md").read_text()
     rows = re.findall(r"^\| `([a-z0-9_]+)` \|", page, flags=re.MULTILINE)
     assert [k["name"].rsplit(".", 1)[1] for k in keys] == rows
-    assert len(keys) > 95 and sum(k["live"] for k in keys) > 20
+    assert len(keys) > 110 and sum(k["live"] for k in keys) > 20
 
 
 def test_the_tuners_spaces_lie_inside_the_schemas_valid_ranges():

@@ -30,6 +30,7 @@ def synthetic_run(adaptive: bool, with_stages: bool = True, name: str = "amsmc")
         theta_hat=np.column_stack([100 + 5 * t, 0.01 * t]) if adaptive else np.full((n, 2), np.nan),
         s=np.cos(3 * t) * np.exp(-t),
         inertia_ratio=0.6 + 0.4 * np.exp(-t) if adaptive else None,
+        dead_time_s=np.where(t > 1.0, 0.01, 0.0) if adaptive else None,
         disturbance_m_s2=-2.0 * (1.0 - np.exp(-5.0 * t)) if adaptive else None,
         static_mask=tr.stages(t) if with_stages else None,
         name=name,

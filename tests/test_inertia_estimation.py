@@ -22,8 +22,9 @@ LIGHT_RIG_DRAWS = (694, 945)
 
 
 def without_estimator(text: str) -> str:
-    """The controller ``text`` without the estimator."""
-    return switched_off(text, "inertia")
+    """Without the estimator, and without the oscillation backoff that would otherwise
+    catch some of the same rigs (tests/test_oscillation_backoff.py): each alone."""
+    return switched_off(switched_off(text, "inertia"), "oscillation_backoff")
 
 
 @pytest.mark.parametrize("draw", LIGHT_RIG_DRAWS)
@@ -32,7 +33,7 @@ def test_a_light_rig_the_earlier_gains_lost_is_held_with_the_estimator(
     mass = robustness_campaign.draw(draw)["rig.mechanics.mass_kg"]
     assert mass < 12.0, "a light rig: the case the estimator is for"
     assert_lost_without_and_held_with(robustness_campaign, draw, without_estimator(earlier_gains_controller),
-                                      earlier_gains_controller)
+                                      switched_off(earlier_gains_controller, "oscillation_backoff"))
 
 
 def test_the_status_reports_a_ratio_near_the_rigs_over_the_models_mass(

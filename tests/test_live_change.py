@@ -14,13 +14,17 @@ answered on config_answer_t before the next sample. Then, in process:
   from the change on, to the bit. So the process took the whole set, at exactly
   that step, and kept the adaptive state.
 
-The loop's estimators (the inertia estimator) and filters see only the samples,
-which are the same in all three, so C's are B's.
+The dead-time estimator and the oscillation backoff are off in this file: their
+state follows the commands the loop sent (the dead-time fit regresses the
+command's model jerk, the backoff counts saturated reversals), so C's, which
+ran other gains before the change, would be another. The inertia estimator and
+the filters see only the samples, which are the same in all three.
 """
 
 from __future__ import annotations
 
 import hashlib
+import re
 import subprocess
 import sys
 
@@ -46,7 +50,11 @@ NOT_LIVE = ["model.mass_kg=20.0"]
 
 @pytest.fixture(scope="module")
 def controller_text(repo_dir):
-    return (repo_dir / "config" / "reference_controller.toml").read_text()
+    text = (repo_dir / "config" / "reference_controller.toml").read_text()
+    for key in ("dead_time", "oscillation_backoff"):
+        text, n = re.subn(rf"^{key} = true", f"{key} = false", text, count=1, flags=re.MULTILINE)
+        assert n == 1, key
+    return text
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ file                      content                                      paper
 ``surface_slopes.png``    ĉ1 (1/s^2) and ĉ2 (1/s)                       13
 ``sliding_surface.png``   S (m/s^2)                                     14
 ``inertia.png``           the model's mass ratio λ (inertia estimator)  -
+``dead_time.png``         the loop's dead time T (dead-time estimator)  -
 ``disturbance.png``       d̂ (m/s^2), AMSMC's disturbance observer       -
 ``overview.png``          the paper's figures on one page
 ========================  ===========================================  ============
@@ -44,7 +45,7 @@ __all__ = ["CAMPAIGN_FIGURES", "COMPARISON_FIGURES", "RUN_FIGURES", "plot_ablati
 
 #: The files :func:`plot_run` writes, without ``.png``.
 RUN_FIGURES = ("position", "error", "control", "pressures", "adaptive_gains", "surface_slopes", "sliding_surface",
-               "inertia", "disturbance", "overview")
+               "inertia", "dead_time", "disturbance", "overview")
 #: The files :func:`plot_comparison` writes, without ``.png``.
 COMPARISON_FIGURES = ("comparison_signals", "comparison_table1")
 
@@ -105,6 +106,17 @@ def _draw(ax, run: RunArrays, quantity: str, *, second=None) -> None:
             ax.set_ylim(0.0, max(1.1, float(np.nanmax(run.inertia_ratio)) * 1.05))
         else:
             _no_data(ax, "no inertia ratio logged")
+    elif quantity == "dead_time":
+        ax.set_ylabel("dead time $T$ (ms)")
+        if np.any(np.isfinite(run.dead_time_s)):
+            ms = 1e3 * run.dead_time_s
+            ax.plot(t, ms, "C9", lw=0.9)
+            # 0 (none yet) must not hide under the axis: room below it and at least 15 ms above.
+            ax.set_ylim(-0.5, max(15.0, 1.1 * float(np.nanmax(ms))))
+            if not np.any(ms > 0.0):
+                _no_data(ax, "estimate never trusted in this run")
+        else:
+            _no_data(ax, "no dead time logged")
     elif quantity == "disturbance":
         ax.set_ylabel(r"$\hat d$ (m/s$^2$)")
         if np.any(np.isfinite(run.disturbance_m_s2)):
@@ -143,6 +155,8 @@ _SINGLE = {
     "control": ("control", "control input (paper Figs. 4, 9)"),
     "sliding_surface": ("s", "sliding surface S (paper Fig. 14)"),
     "inertia": ("inertia", "the control model's mass over model.mass_kg (inertia estimator; 1 without it)"),
+    "dead_time": ("dead_time", "the loop's dead time, which gates the oscillation backoff (dead-time estimator; "
+                               "0: none yet)"),
     "disturbance": ("disturbance", "the acceleration the control model does not explain, d_hat (AMSMC's "
                                    "disturbance observer; S adds it to the model's)"),
 }

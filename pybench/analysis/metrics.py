@@ -153,6 +153,10 @@ class RunArrays:
     inertia_ratio : array, shape (n,), optional
         ``status_t.inertia_ratio``: the control model's mass over its configured
         mass (the inertia estimator; 1 without it); NaN when not given.
+    dead_time_s : array, shape (n,), optional
+        ``status_t.dead_time_s``: the loop's dead time, which gates the oscillation
+        backoff (the dead-time estimator; 0 without it or before it is trusted); NaN
+        when not given.
     disturbance_m_s2 : array, shape (n,), optional
         ``status_t.disturbance_m_s2``: AMSMC's disturbance observer's d_hat, the
         acceleration the control model does not explain; NaN without one.
@@ -173,6 +177,7 @@ class RunArrays:
     tracking_mask: np.ndarray | None = None
     state: np.ndarray | None = None
     inertia_ratio: np.ndarray | None = None
+    dead_time_s: np.ndarray | None = None
     disturbance_m_s2: np.ndarray | None = None
     name: str = ""
 
@@ -183,7 +188,7 @@ class RunArrays:
         set_("t_s", t)
         for key in ("y_m", "y_ref_m", "u_v"):
             set_(key, _vector(key, getattr(self, key), n))
-        for key in ("p_p_pa", "p_n_pa", "s", "inertia_ratio", "disturbance_m_s2"):
+        for key in ("p_p_pa", "p_n_pa", "s", "inertia_ratio", "dead_time_s", "disturbance_m_s2"):
             value = getattr(self, key)
             set_(key, np.full(n, np.nan) if value is None else _vector(key, value, n))
         for key in ("c_hat", "theta_hat"):
@@ -565,6 +570,7 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
         theta_hat=st["theta_hat"],
         s=st["sliding_surface"],
         inertia_ratio=st["inertia_ratio"] if "inertia_ratio" in (st.dtype.names or ()) else None,
+        dead_time_s=st["dead_time_s"] if "dead_time_s" in (st.dtype.names or ()) else None,
         disturbance_m_s2=st["disturbance_m_s2"] if "disturbance_m_s2" in (st.dtype.names or ()) else None,
         static_mask=static_mask,
         tracking_mask=tracking,

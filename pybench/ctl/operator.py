@@ -131,7 +131,7 @@ def status_text(snap: dict) -> str:
         f"error      {mm(s['error'][0])}   S {num(s['sliding_surface'])}   "
         f"u {num(s['u_v'], '.4f')} V (unsaturated {num(s['u_unsaturated_v'], '.4f')} V)",
         f"estimates  c_hat {[num(c) for c in s['c_hat'][:order - 1]]}  theta_hat {[num(t) for t in s['theta_hat']]}  "
-        f"inertia x{num(s['inertia_ratio'])}  "
+        f"inertia x{num(s['inertia_ratio'])}  dead time {num(1e3 * s['dead_time_s'] if s['dead_time_s'] is not None else None)} ms  "
         f"disturbance {num(s['disturbance_m_s2'])} m/s^2",
         f"timing     compute {num(s['compute_time_us'], '.1f')} us  period {num(s['period_us'], '.1f')} us  "
         f"latency {num(s['latency_us'], '.1f')} us   real time: mlock {'yes' if s['rt_memory_locked'] else 'no'}  "
