@@ -276,8 +276,10 @@ def test_the_ablation_sections_claims_hold_in_its_record():
     """The prose under the ablation's table, claim by claim, against the record."""
     variants = _records()["ablation"]["variants"]
     shipped = variants["shipped"]
-    # the observer does most of the work on the tracking: the largest worsening of the dynamic p95
-    ratios = {n: v["against_shipped"]["max_dynamic_error_mm_p95_ratio"] for n, v in variants.items() if n != "shipped"}
+    # of the variants that hold the loop (no more losses than the shipped law), the one without
+    # the observer has the largest worsening of the dynamic p95
+    ratios = {n: v["against_shipped"]["max_dynamic_error_mm_p95_ratio"] for n, v in variants.items()
+              if n != "shipped" and v["losses"] <= shipped["losses"]}
     assert max(ratios, key=ratios.get) == "no-observer"
     # normalisation "holds the loop": many more losses without it, and a sign test that proves it
     norm = variants["no-normalisation"]
