@@ -33,8 +33,8 @@ wider than the shipped ones; ``results/commissioning_campaign.json``):
     ships is flat: the first bins of a fill from exhaust are the spool's
     transient, which the fit skips, and a small dead volume crosses much of
     the choked range in it. They must leave no inner gap wider than
-    ``max_inner_gap`` (0.2): beyond its data the model is not confirmed by
-    any bin, which a short gap at a choked end forgives and a long one does not. phi's inner
+    ``max_inner_gap`` (0.2): across a gap the model is not confirmed by
+    any bin. phi's inner
     gap across its zero (the leakage equilibrium, which every sweep approaches
     ever more slowly) is allowed where the measured flow next to it is under
     ``phi_gap_flow_fraction`` (0.25) of phi's full scale.
