@@ -380,19 +380,26 @@ def test_a_law_running_a_closed_loop_refuses_every_other_call_until_it_returns()
 
     plant = smcsiso.coulomb_double_integrator()
     law = smcsiso.example_law("amsmc", plant)
-    t = np.arange(300_000) * 1e-3  # 300 s of plant: long enough for this thread to find it running
+    t = np.arange(1_000_000) * 1e-3  # 1000 s of plant, about a second: long enough to find it running
     reference = smcsiso.sine_reference(t, plant.order, 0.01, 0.5)
-    runner = threading.Thread(target=smcsiso.closed_loop, args=(law, plant, reference))
-    runner.start()
-    try:
-        seen = False
-        while runner.is_alive() and not seen:  # the native flag, set with the GIL held before the loop starts
-            seen = law._law.busy
-        assert seen, "the closed loop ended before it was seen running"
-        for call in (lambda: law.step([0.0, 0.0], [0.0, 0.0, 0.0], 0.0, 1.0, 1e-3), law.reset, lambda: law.state):
-            with pytest.raises(RuntimeError, match=r"(step|reset|state): this law is running a closed loop"):
-                call()
-    finally:
-        runner.join()
+    # On a loaded 2-core machine this thread can be off the CPU for the whole run; each attempt
+    # that never saw the loop running is repeated (the claim is about a run that is seen).
+    for _ in range(5):
+        runner = threading.Thread(target=smcsiso.closed_loop, args=(law, plant, reference))
+        runner.start()
+        try:
+            seen = False
+            while runner.is_alive() and not seen:  # the native flag, set with the GIL held before the loop
+                seen = law._law.busy
+            if seen:
+                for call in (lambda: law.step([0.0, 0.0], [0.0, 0.0, 0.0], 0.0, 1.0, 1e-3), law.reset,
+                             lambda: law.state):
+                    with pytest.raises(RuntimeError, match=r"(step|reset|state): this law is running a closed loop"):
+                        call()
+        finally:
+            runner.join()
+        if seen:
+            break
+    assert seen, "in 5 runs the closed loop always ended before this thread saw it running"
     assert not law._law.busy
     assert law.step([0.0, 0.0], [0.0, 0.0, 0.0], 0.0, 1.0, 1e-3).status == "ok"
