@@ -396,7 +396,10 @@ TEST_F(ControlLoopTest, AStopLatchedFromAnotherThreadIsHonouredAtTheNextStep) {
     (void)loop_.latch_request({0, 1000, static_cast<int8_t>(RequestAction::kEstop)});
   });
   // Steps run meanwhile; each sees the count it read, and once the count includes
-  // the e-stop (the receiver's 1001st) that step has honoured it.
+  // the e-stop (the receiver's 1001st) that step has honoured it. A step reads the
+  // count before the stops, so it may also honour a stop latched in between, with a
+  // count that does not hold it yet: faulted then, and the next step's count holds it.
+  // The resets never stop the loop.
   bool faulted = false;
   for (int k = 0; k < 100000 && !faulted; ++k) {
     const Command& c = feed(++seq);
@@ -405,11 +408,12 @@ TEST_F(ControlLoopTest, AStopLatchedFromAnotherThreadIsHonouredAtTheNextStep) {
       EXPECT_EQ(c.state, LoopState::kFault) << "the count came with the stop";
       faulted = true;
     } else {
-      EXPECT_EQ(c.state, LoopState::kRunning) << received;
+      EXPECT_NE(c.state, LoopState::kIdle) << received;
+      faulted = c.state == LoopState::kFault;
     }
   }
   receiver.join();
-  if (!faulted) feed(++seq);
+  if (loop_.status().counters.requests_received != before + 1001) feed(++seq);
   EXPECT_EQ(loop_.status().fault_code, FaultCode::kEstop);
   EXPECT_EQ(loop_.status().counters.requests_received, before + 1001);
 }
