@@ -332,9 +332,6 @@ def friction_points(data: StepData) -> FrictionPoints:
     return FrictionPoints(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4].astype(bool))
 
 
-FRICTION_STRUCTURES = ("stribeck", "fast-linear", "linear")
-
-
 def friction_structure(v: np.ndarray, f: np.ndarray) -> str:
     """Which friction model the steady cruises at velocities ``v`` with friction ``f`` pin down.
 
