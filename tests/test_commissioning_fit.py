@@ -354,7 +354,7 @@ def test_the_friction_fit_recovers_an_analytic_friction_on_slow_and_fast_program
     with_peak = structure == "stribeck"
     fc, ratio, vs, bv = 33.6, (1.28 if with_peak else 1.0), 0.012, 55.4
     points = _friction_points(speeds, fc, ratio, vs, bv)
-    assert friction_structure(points.v_m_per_s, points.force_n) == structure
+    assert friction_structure(points.v_m_per_s, points.force_n)[0] == structure
     est = fit_friction(points)
     assert est.coulomb_friction_n == pytest.approx(fc, rel=0.01)
     assert est.viscous_friction_n_s_per_m == pytest.approx(bv, rel=0.01)

@@ -464,7 +464,8 @@ def summarize(campaign: CommissioningCampaign, rows: list[dict], command: str = 
         by_status[r.get("status", "?")] = by_status.get(r.get("status", "?"), 0) + 1
     keys = ("phi_error_vs_truth", "psi_pos_error_vs_truth", "psi_neg_error_vs_truth",
             "coulomb_friction_relative_error", "viscous_friction_relative_error", "validation_nrmse_position",
-            "validation_nrmse_force", "validation_nrmse_pressure", "worst_cruise_speed_error", "data_polynomials_error_vs_truth")
+            "validation_nrmse_force", "validation_nrmse_pressure", "worst_cruise_speed_error",
+            "data_polynomials_error_vs_truth")
     return {
         "name": campaign.name, "command": command, "seed": campaign.seed, "draws": n,
         "campaign_file": campaign.source_text,

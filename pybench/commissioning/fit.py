@@ -332,8 +332,9 @@ def friction_points(data: StepData) -> FrictionPoints:
     return FrictionPoints(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4].astype(bool))
 
 
-def friction_structure(v: np.ndarray, f: np.ndarray) -> str:
-    """Which friction model the steady cruises at velocities ``v`` with friction ``f`` pin down.
+def friction_structure(v: np.ndarray, f: np.ndarray) -> tuple[str, tuple[float, float, float, float]]:
+    """Which friction model the steady cruises at velocities ``v`` with friction ``f`` pin down, and
+    its fit (:func:`_fit_friction_model`'s, made once here).
 
     ``"stribeck"``: STRIBECK_CRUISES cruises under STRIBECK_SPEED_M_PER_S in each direction,
     and two (over both directions: the model is symmetric) beyond twice the fitted peak's
@@ -345,13 +346,12 @@ def friction_structure(v: np.ndarray, f: np.ndarray) -> str:
     sign, speed = np.sign(v), np.abs(v)
     slow = speed < STRIBECK_SPEED_M_PER_S
     if all(np.sum(slow & (sign == d)) >= STRIBECK_CRUISES for d in (1, -1)):
-        _, _, vs, _ = _fit_friction_model(v, f, "stribeck")
-        if np.sum(speed > 2 * vs) >= 2:
-            return "stribeck"
+        fit = _fit_friction_model(v, f, "stribeck")
+        if np.sum(speed > 2 * fit[2]) >= 2:
+            return "stribeck", fit
     fast = speed > 2 * STRIBECK_SPEED_M_PER_S
-    if all(np.sum(fast & (sign == d)) >= 2 for d in (1, -1)):
-        return "fast-linear"
-    return "linear"
+    structure = "fast-linear" if all(np.sum(fast & (sign == d)) >= 2 for d in (1, -1)) else "linear"
+    return structure, _fit_friction_model(v, f, structure)
 
 
 def _fit_friction_model(v: np.ndarray, f: np.ndarray, structure: str) -> tuple[float, float, float, float]:
@@ -397,9 +397,8 @@ def fit_friction(points: FrictionPoints) -> FrictionEstimate:
     if v.size < 2 or not (np.any(v > 0) and np.any(v < 0)):
         raise ValueError(f"the friction log needs steady cruises in both directions, got {v.size} at "
                          f"{np.round(v, 4).tolist()} m/s ({int((~points.steady).sum())} more stuck and slipped)")
-    structure = friction_structure(v, f)
+    structure, (fc, excess, vs, bv) = friction_structure(v, f)
     observable = structure == "stribeck"
-    fc, excess, vs, bv = _fit_friction_model(v, f, structure)
     ratio = 1.0 + excess / fc if fc > 0 else 1.0
     finite = np.isfinite(steady.target_m_per_s)
     worst = float(np.max(np.abs(steady.v_m_per_s[finite] / steady.target_m_per_s[finite] - 1.0))) \
