@@ -1,30 +1,45 @@
-# Three layers, each its own target:
-#   amsmc_core    control core: Eigen only, no LCM, no clock
-#   amsmc_config  TOML -> core parameter structs (toml++), from one schema per file
-#   amsmc_loop    ControlLoop (timing, watchdog, state machine, statistics), real-time set-up
-#   amsmc_bridge  LCM <-> plain structs, and the subscriptions; amsmc_message_auth, its signing
+# The layers, each its own target:
+#   amsmc_base      header-only, no dependency: the sensor sample, a process's instance id,
+#                   how a number is written in a message
+#   amsmc_settings  what every process's file and set-up share: the schema engine and its
+#                   ConfigError (toml++), the LCM and real-time settings with their keys, the
+#                   shared key file, the real-time set-up; no law, no estimator, no Eigen
+#   amsmc_core      control core: Eigen only, no LCM, no clock
+#   amsmc_config    the controller's file -> core parameter structs, from its schema
+#   amsmc_loop      ControlLoop (timing, watchdog, state machine, statistics)
+#   amsmc_message_auth, amsmc_messages  the messages' signing; the channels and sensor_t,
+#                   which the driver and the controller both speak
+#   amsmc_bridge    the controller's LCM <-> plain structs, and its subscriptions
+#   amsmc_hwio      the driver: its file, HwioLoop, the Modbus/TCP backend (no core)
+add_library(amsmc_base INTERFACE)
+target_include_directories(amsmc_base INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/base/include)
+
+# SHA-256 of the effective configuration: OpenSSL's libcrypto (Debian's libssl-dev).
+find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+add_library(amsmc_settings settings/src/schema.cpp settings/src/lcm_key.cpp settings/src/realtime.cpp)
+target_include_directories(amsmc_settings PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/settings/include)
+target_link_libraries(amsmc_settings PUBLIC amsmc_base tomlplusplus::tomlplusplus PRIVATE OpenSSL::Crypto amsmc_warnings)
+
 add_library(amsmc_core
   core/src/pneumatic_control_model.cpp
   core/src/septic_hermite_trajectory.cpp
   core/src/trajectory_queue.cpp)
 target_include_directories(amsmc_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/core/include)
-target_link_libraries(amsmc_core PUBLIC Eigen3::Eigen PRIVATE amsmc_warnings)
+target_link_libraries(amsmc_core PUBLIC amsmc_base Eigen3::Eigen PRIVATE amsmc_warnings)
 
-# SHA-256 of the effective configuration: OpenSSL's libcrypto (Debian's libssl-dev).
-find_package(OpenSSL REQUIRED COMPONENTS Crypto)
-add_library(amsmc_config config/src/controller_config.cpp config/src/controller_schema.cpp config/src/schema.cpp
-            config/src/live_config.cpp config/src/lcm_key.cpp config/src/siso_law_config.cpp)
+add_library(amsmc_config config/src/controller_config.cpp config/src/controller_schema.cpp
+            config/src/live_config.cpp config/src/siso_law_config.cpp)
 target_include_directories(amsmc_config PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config/include)
-target_link_libraries(amsmc_config PUBLIC amsmc_core tomlplusplus::tomlplusplus PRIVATE OpenSSL::Crypto amsmc_warnings)
+target_link_libraries(amsmc_config PUBLIC amsmc_core amsmc_settings PRIVATE amsmc_warnings)
 
-add_library(amsmc_loop loop/src/control_loop.cpp loop/src/realtime.cpp)
+add_library(amsmc_loop loop/src/control_loop.cpp)
 target_include_directories(amsmc_loop PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/loop/include)
 target_link_libraries(amsmc_loop PUBLIC amsmc_config PRIVATE amsmc_warnings)
 
 # The loop's libraries go into the executables and into the Python module
 # (amsmc_loop) alike, so they are position-independent: one build of the loop
 # for both (the executables themselves stay non-PIE).
-set_target_properties(amsmc_core amsmc_config amsmc_loop PROPERTIES POSITION_INDEPENDENT_CODE ON)
+set_target_properties(amsmc_settings amsmc_core amsmc_config amsmc_loop PROPERTIES POSITION_INDEPENDENT_CODE ON)
 
 # The messages' HMAC-SHA-256: libsodium (Debian's libsodium-dev). A library of its own,
 # position-independent, so that the bench's Python module (amsmc_auth) signs with it too.
@@ -32,26 +47,31 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBSODIUM REQUIRED IMPORTED_TARGET libsodium)
 add_library(amsmc_message_auth bridge/src/message_auth.cpp)
 target_include_directories(amsmc_message_auth PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/bridge/include)
-target_link_libraries(amsmc_message_auth PUBLIC amsmc_config lcm PRIVATE PkgConfig::LIBSODIUM amsmc_warnings)
+target_link_libraries(amsmc_message_auth PUBLIC amsmc_settings lcm PRIVATE PkgConfig::LIBSODIUM amsmc_warnings)
 set_target_properties(amsmc_message_auth PROPERTIES POSITION_INDEPENDENT_CODE ON)
+
+add_library(amsmc_messages bridge/src/channels.cpp)
+target_include_directories(amsmc_messages PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/bridge/include)
+target_link_libraries(amsmc_messages PUBLIC amsmc_base amsmc_message_auth amsmc_lcmtypes lcm PRIVATE amsmc_warnings)
 
 add_library(amsmc_bridge bridge/src/lcm_bridge.cpp)
 target_include_directories(amsmc_bridge PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/bridge/include)
-target_link_libraries(amsmc_bridge PUBLIC amsmc_loop amsmc_message_auth amsmc_lcmtypes lcm PRIVATE amsmc_warnings)
+target_link_libraries(amsmc_bridge PUBLIC amsmc_loop amsmc_messages amsmc_message_auth amsmc_lcmtypes lcm PRIVATE amsmc_warnings)
 
 find_package(Threads REQUIRED)
 add_executable(amsmc-controller apps/controller_main.cpp)
 target_link_libraries(amsmc-controller PRIVATE amsmc_bridge Threads::Threads amsmc_warnings)
 
-# The hardware I/O driver: Modbus/TCP (libmodbus) <-> LCM.
+# The hardware I/O driver: Modbus/TCP (libmodbus) <-> LCM. It shares the settings and the
+# messages with the controller, and nothing of the core, the controller's file or its loop.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBMODBUS REQUIRED IMPORTED_TARGET libmodbus)
 add_library(amsmc_hwio hwio/src/hwio_config.cpp hwio/src/hwio_loop.cpp hwio/src/modbus_backend.cpp)
 target_include_directories(amsmc_hwio PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/hwio/include)
-target_link_libraries(amsmc_hwio PUBLIC amsmc_loop PRIVATE PkgConfig::LIBMODBUS amsmc_warnings)
+target_link_libraries(amsmc_hwio PUBLIC amsmc_settings PRIVATE PkgConfig::LIBMODBUS amsmc_warnings)
 
 add_executable(amsmc-hwio apps/hwio_main.cpp)
-target_link_libraries(amsmc-hwio PRIVATE amsmc_hwio amsmc_bridge amsmc_warnings)
+target_link_libraries(amsmc-hwio PRIVATE amsmc_hwio amsmc_messages amsmc_warnings)
 
 # The bench's logger: lcm-logger's format with a deep subscription queue (see its header).
 add_executable(amsmc-logger apps/logger_main.cpp)

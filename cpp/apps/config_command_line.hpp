@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-#include "amsmc/config/schema.hpp"
+#include "amsmc/settings/schema.hpp"
 #include "command_line.hpp"
 
 namespace amsmc {

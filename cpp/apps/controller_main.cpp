@@ -40,8 +40,8 @@
 #include "config_command_line.hpp"
 #include "amsmc/loop/control_loop.hpp"
 #include "amsmc/loop/evicting_queue.hpp"
-#include "amsmc/loop/instance_id.hpp"
-#include "amsmc/loop/realtime.hpp"
+#include "amsmc/base/instance_id.hpp"
+#include "amsmc/settings/realtime.hpp"
 #include "amsmc/loop/spsc_queue.hpp"
 
 namespace {

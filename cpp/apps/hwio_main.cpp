@@ -18,13 +18,17 @@
 #include <string>
 #include <vector>
 
-#include "amsmc/bridge/lcm_bridge.hpp"
+#include <lcm/lcm-cpp.hpp>
+
+#include "amsmc/bridge/channels.hpp"
+#include "amsmc/bridge/message_auth.hpp"
 #include "config_command_line.hpp"
 #include "amsmc/hwio/hwio_loop.hpp"
 #include "amsmc/hwio/modbus_backend.hpp"
+#include "amsmc/command_t.hpp"
 #include "amsmc/hwio_status_t.hpp"
-#include "amsmc/loop/instance_id.hpp"
-#include "amsmc/loop/realtime.hpp"
+#include "amsmc/base/instance_id.hpp"
+#include "amsmc/settings/realtime.hpp"
 
 namespace {
 

@@ -37,7 +37,7 @@
 
 #include "amsmc/bridge/lcm_bridge.hpp"
 #include "amsmc/config/controller_config.hpp"
-#include "amsmc/loop/realtime.hpp"
+#include "amsmc/settings/realtime.hpp"
 
 #ifndef AMSMC_SOURCE_DIR
 #error "AMSMC_SOURCE_DIR must point at the repository"

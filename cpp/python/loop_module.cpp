@@ -49,9 +49,9 @@
 
 #include "amsmc/config/live_config.hpp"
 #include "amsmc/config/process_config.hpp"
-#include "amsmc/config/schema.hpp"
+#include "amsmc/settings/schema.hpp"
 #include "amsmc/loop/control_loop.hpp"
-#include "amsmc/loop/instance_id.hpp"
+#include "amsmc/base/instance_id.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;

@@ -32,7 +32,7 @@
 #include <vector>
 
 #include "amsmc/config/siso_law_config.hpp"
-#include "amsmc/config/toml_reader.hpp"
+#include "amsmc/settings/toml_reader.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;

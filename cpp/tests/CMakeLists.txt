@@ -55,7 +55,7 @@ gtest_discover_tests(amsmc_hwio_tests DISCOVERY_TIMEOUT 30)
 
 # The schemas of the controller's and the driver's files against their loaders.
 add_executable(amsmc_config_tests test_config_schema.cpp)
-target_link_libraries(amsmc_config_tests PRIVATE amsmc_hwio GTest::gtest_main amsmc_warnings)
+target_link_libraries(amsmc_config_tests PRIVATE amsmc_hwio amsmc_config GTest::gtest_main amsmc_warnings)
 target_compile_definitions(amsmc_config_tests PRIVATE AMSMC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(amsmc_config_tests DISCOVERY_TIMEOUT 30)
 

@@ -13,7 +13,7 @@
 #include <sstream>
 
 #include "amsmc/config/process_config.hpp"
-#include "amsmc/config/schema.hpp"
+#include "amsmc/settings/schema.hpp"
 #include "amsmc/hwio/hwio_config.hpp"
 
 namespace amsmc {

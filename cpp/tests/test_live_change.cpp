@@ -11,7 +11,7 @@
 #include <sstream>
 
 #include "amsmc/config/live_config.hpp"
-#include "amsmc/config/schema.hpp"
+#include "amsmc/settings/schema.hpp"
 #include "amsmc/loop/control_loop.hpp"
 
 namespace amsmc {

@@ -8,7 +8,7 @@
 #include <string>
 
 #include "amsmc/config/siso_law_config.hpp"
-#include "amsmc/config/toml_reader.hpp"
+#include "amsmc/settings/toml_reader.hpp"
 
 #include "counting_allocator.hpp"
 

@@ -6,15 +6,6 @@
 
 namespace amsmc {
 
-Channels Channels::with_prefix(const std::string& p) {
-  return {p + "AMSMC_SENSOR", p + "AMSMC_COMMAND",    p + "AMSMC_TRAJECTORY",  p + "AMSMC_REQUEST",
-          p + "AMSMC_STATUS", p + "AMSMC_CONFIG",     p + "AMSMC_CONFIG_SET", p + "AMSMC_CONFIG_ANSWER"};
-}
-
-SensorSample from_lcm(const sensor_t& m) {
-  return {m.utime, m.seq, m.position_m, m.velocity_m_s, m.pressure_p_pa, m.pressure_n_pa};
-}
-
 Request from_lcm(const request_t& m) { return {m.utime, m.seq, m.action}; }
 
 void from_lcm(const trajectory_t& m, TrajectoryRequest& out) {
@@ -25,15 +16,6 @@ void from_lcm(const trajectory_t& m, TrajectoryRequest& out) {
   out.num_knots = m.num_knots;
   const int n = std::clamp(m.num_knots, 0, SepticHermiteTrajectory::kMaxKnots);
   for (int i = 0; i < n; ++i) out.knots[i] = {m.t_s[i], m.y_m[i], m.v_m_s[i], m.a_m_s2[i], m.j_m_s3[i]};
-}
-
-void to_lcm(const SensorSample& s, sensor_t& m) {
-  m.utime = s.utime_us;
-  m.seq = s.seq;
-  m.position_m = s.position_m;
-  m.velocity_m_s = s.velocity_m_s;
-  m.pressure_p_pa = s.pressure_p_pa;
-  m.pressure_n_pa = s.pressure_n_pa;
 }
 
 void to_lcm(const Command& c, command_t& m) {

@@ -1,12 +1,12 @@
 #include "amsmc/config/controller_config.hpp"
-#include "amsmc/config/lcm_key.hpp"
+#include "amsmc/settings/lcm_key.hpp"
 #include "amsmc/config/process_config.hpp"
 
 #include <algorithm>
 #include <sstream>
 
-#include "amsmc/config/schema.hpp"
-#include "amsmc/config/toml_reader.hpp"
+#include "amsmc/settings/schema.hpp"
+#include "amsmc/settings/toml_reader.hpp"
 
 namespace amsmc {
 namespace {

@@ -16,7 +16,7 @@
 #include <algorithm>
 
 #include "amsmc/config/process_config.hpp"
-#include "amsmc/config/process_keys.hpp"
+#include "amsmc/settings/process_keys.hpp"
 
 namespace amsmc {
 namespace {

@@ -1,7 +1,7 @@
 #include "amsmc/config/live_config.hpp"
 
-#include "amsmc/config/schema.hpp"
-#include "amsmc/config/toml_reader.hpp"
+#include "amsmc/settings/schema.hpp"
+#include "amsmc/settings/toml_reader.hpp"
 
 namespace amsmc {
 

@@ -6,7 +6,7 @@
 #include <mutex>
 
 #include "amsmc/config/process_config.hpp"
-#include "amsmc/config/schema.hpp"
+#include "amsmc/settings/schema.hpp"
 
 namespace amsmc {
 

@@ -1,4 +1,4 @@
-// The driver's file: its schema (every key once; see amsmc/config/schema.hpp),
+// The driver's file: its schema (every key once; see amsmc/settings/schema.hpp),
 // loading and the cross-key conditions. The struct members' initialisers are
 // the defaults; docs/reference/hwio_configuration.md is generated from this
 // table (amsmc-hwio --print-schema markdown). No key of the driver changes
@@ -8,9 +8,9 @@
 #include <algorithm>
 #include <cmath>
 
-#include "amsmc/config/lcm_key.hpp"
-#include "amsmc/config/process_keys.hpp"
-#include "amsmc/config/toml_reader.hpp"
+#include "amsmc/settings/lcm_key.hpp"
+#include "amsmc/settings/process_keys.hpp"
+#include "amsmc/settings/toml_reader.hpp"
 
 namespace amsmc {
 

@@ -10,6 +10,7 @@
 
 #include <lcm/lcm-cpp.hpp>
 
+#include "amsmc/bridge/channels.hpp"
 #include "amsmc/bridge/message_auth.hpp"
 #include "amsmc/command_t.hpp"
 #include "amsmc/config/live_config.hpp"
@@ -25,20 +26,9 @@
 
 namespace amsmc {
 
-/// Channel names behind an optional prefix.
-struct Channels {
-  std::string sensor, command, trajectory, request, status;
-  std::string config;         ///< config_t: the effective configuration
-  std::string config_set;     ///< config_set_t: live changes to it
-  std::string config_answer;  ///< config_answer_t: the answers
-  static Channels with_prefix(const std::string& prefix);
-};
-
-SensorSample from_lcm(const sensor_t& m);
 Request from_lcm(const request_t& m);
 /// Copies at most MAX_KNOTS knots; num_knots is kept as sent, so the loop can refuse a bad count.
 void from_lcm(const trajectory_t& m, TrajectoryRequest& out);
-void to_lcm(const SensorSample& s, sensor_t& m);
 void to_lcm(const Command& c, command_t& m);
 /// Assigns the law, reason and hash strings: give `m` reserved capacity to avoid allocating.
 void to_lcm(const StatusReport& s, status_t& m);

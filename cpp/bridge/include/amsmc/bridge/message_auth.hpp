@@ -24,7 +24,7 @@
 
 #include <lcm/lcm-cpp.hpp>
 
-#include "amsmc/config/lcm_key.hpp"
+#include "amsmc/settings/lcm_key.hpp"
 
 namespace amsmc {
 

@@ -22,13 +22,9 @@
 #include "amsmc/core/pneumatic_control_model.hpp"
 #include "amsmc/core/septic_hermite_trajectory.hpp"
 #include "amsmc/core/sliding_mode_laws.hpp"
+#include "amsmc/settings/config_error.hpp"
 
 namespace amsmc {
-
-class ConfigError : public std::runtime_error {
- public:
-  using std::runtime_error::runtime_error;
-};
 
 /// The laws this build offers, by their configuration names.
 inline const std::vector<std::string>& law_names() {

@@ -1,14 +1,16 @@
 #pragma once
-// Settings of the controller process: the loop's limits and timing, LCM and
-// real-time set-up. They live in the same TOML file as the model and gains
-// ([loop], [limits], [lcm], [realtime]); the command line overrides them.
+// Settings of the controller process: the loop's limits and timing, and the
+// LCM and real-time settings every process has (amsmc/settings/process_settings.hpp).
+// They live in the same TOML file as the model and gains ([loop], [limits],
+// [lcm], [realtime]); the command line overrides them.
 
 #include <cstdint>
 #include <string>
 #include <vector>
 
 #include "amsmc/config/controller_config.hpp"
-#include "amsmc/config/provenance.hpp"
+#include "amsmc/settings/process_settings.hpp"
+#include "amsmc/settings/provenance.hpp"
 
 namespace amsmc {
 
@@ -34,26 +36,6 @@ struct LoopSettings {
   double pressure_range_min_pa = 0.0;
   double pressure_range_max_pa = 1.0e6;
   double velocity_range_m_s = 5.0;     ///< |v| above this (from a velocity channel) is rejected
-};
-
-struct LcmSettings {
-  std::string url = "udpm://239.255.76.67:7667?ttl=0";
-  std::string channel_prefix;          ///< prepended to AMSMC_SENSOR, AMSMC_COMMAND, ...
-  /// The controller listens this long before it reports ready, and refuses to
-  /// start if another controller publishes on its channels (0 = do not listen).
-  double startup_listen_s = 0.2;
-  /// The shared key that signs and verifies every message (a file of mode 0600 written by
-  /// `python -m pybench keygen`); "" = unsigned, allowed only on a URL that stays on this host.
-  std::string key_file;
-  /// With a key: an unsigned ESTOP request is honoured too (every other unsigned message is dropped).
-  bool unsigned_estop = false;
-};
-
-struct RealtimeSettings {
-  int priority = 80;                   ///< SCHED_FIFO priority, 0 = leave the scheduler alone
-  int cpu = -1;                        ///< CPU to pin to, -1 = none
-  bool mlock = true;                   ///< mlockall(MCL_CURRENT | MCL_FUTURE)
-  bool require = false;                ///< a failed set-up is fatal instead of a warning
 };
 
 struct ProcessConfig {

@@ -7,7 +7,9 @@
 #include <string>
 #include <vector>
 
-#include "amsmc/config/process_config.hpp"
+#include "amsmc/settings/config_error.hpp"
+#include "amsmc/settings/process_settings.hpp"
+#include "amsmc/settings/provenance.hpp"
 
 namespace amsmc {
 
@@ -62,6 +64,8 @@ struct HwioConfig {
 inline LcmSettings& lcm_of(HwioConfig& c) { return c.lcm; }
 inline RealtimeSettings& realtime_of(HwioConfig& c) { return c.realtime; }
 
+template <class Root>
+class Schema;
 /// Every key of the driver's file (cpp/hwio/src/hwio_config.cpp).
 const Schema<HwioConfig>& hwio_schema();
 

@@ -35,9 +35,9 @@
 
 #include <cstdint>
 
+#include "amsmc/base/sensor_sample.hpp"
 #include "amsmc/hwio/hwio_config.hpp"
 #include "amsmc/hwio/io_backend.hpp"
-#include "amsmc/loop/loop_types.hpp"
 
 namespace amsmc {
 

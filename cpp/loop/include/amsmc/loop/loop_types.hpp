@@ -6,18 +6,10 @@
 #include <cstdint>
 #include <limits>
 
+#include "amsmc/base/sensor_sample.hpp"
 #include "amsmc/core/septic_hermite_trajectory.hpp"
 
 namespace amsmc {
-
-struct SensorSample {
-  int64_t utime_us = 0;  ///< rig clock
-  int64_t seq = 0;
-  double position_m = 0.0;
-  double velocity_m_s = 0.0;  ///< NaN when the rig has no velocity channel
-  double pressure_p_pa = 0.0;
-  double pressure_n_pa = 0.0;
-};
 
 enum class RequestAction : int8_t { kEnable = 1, kDisable = 2, kEstop = 3, kReset = 4 };
 

@@ -1,4 +1,4 @@
-#include "amsmc/loop/realtime.hpp"
+#include "amsmc/settings/realtime.hpp"
 
 #include <pthread.h>
 #include <sched.h>

@@ -1,4 +1,4 @@
-#include "amsmc/config/schema.hpp"
+#include "amsmc/settings/schema.hpp"
 
 #include <openssl/evp.h>
 

@@ -1,14 +1,14 @@
 #pragma once
 // Parsing a TOML file or text; a syntax error becomes a ConfigError with the
 // file, the line and the column. Reading keys out of the parsed table is the
-// schema's (amsmc/config/schema.hpp).
+// schema's (amsmc/settings/schema.hpp).
 
 #include <sstream>
 #include <string>
 
 #include <toml++/toml.h>
 
-#include "amsmc/config/controller_config.hpp"
+#include "amsmc/settings/config_error.hpp"
 
 namespace amsmc {
 

@@ -3,10 +3,11 @@
 // and pre-faulting the stack. Each step is optional and reports what it got;
 // a failure is a warning unless the settings require real time.
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
-#include "amsmc/config/process_config.hpp"
+#include "amsmc/settings/process_settings.hpp"
 
 namespace amsmc {
 

@@ -33,8 +33,9 @@
 
 #include <toml++/toml.h>
 
-#include "amsmc/config/controller_config.hpp"
-#include "amsmc/config/provenance.hpp"
+#include "amsmc/base/format_value.hpp"
+#include "amsmc/settings/config_error.hpp"
+#include "amsmc/settings/provenance.hpp"
 
 namespace amsmc {
 

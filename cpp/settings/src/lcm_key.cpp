@@ -1,4 +1,4 @@
-#include "amsmc/config/lcm_key.hpp"
+#include "amsmc/settings/lcm_key.hpp"
 
 #include <sys/stat.h>
 
@@ -7,7 +7,7 @@
 #include <fstream>
 #include <iterator>
 
-#include "amsmc/config/controller_config.hpp"
+#include "amsmc/settings/config_error.hpp"
 
 namespace amsmc {
 

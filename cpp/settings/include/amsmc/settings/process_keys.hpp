@@ -5,8 +5,8 @@
 
 #include <vector>
 
-#include "amsmc/config/process_config.hpp"
-#include "amsmc/config/schema.hpp"
+#include "amsmc/settings/process_settings.hpp"
+#include "amsmc/settings/schema.hpp"
 
 namespace amsmc {
 

@@ -6,7 +6,7 @@
 #include <cstdint>
 #include <string>
 
-#include "amsmc/config/process_config.hpp"
+#include "amsmc/settings/process_settings.hpp"
 
 namespace amsmc {
 
