@@ -28,7 +28,7 @@ target_include_directories(amsmc_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/core/in
 target_link_libraries(amsmc_core PUBLIC amsmc_base Eigen3::Eigen PRIVATE amsmc_warnings)
 
 add_library(amsmc_config config/src/controller_config.cpp config/src/controller_schema.cpp
-            config/src/live_config.cpp config/src/siso_law_config.cpp)
+            config/src/live_config.cpp config/src/parameter_keys.cpp config/src/siso_law_config.cpp)
 target_include_directories(amsmc_config PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/config/include)
 target_link_libraries(amsmc_config PUBLIC amsmc_core amsmc_settings PRIVATE amsmc_warnings)
 

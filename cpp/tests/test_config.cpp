@@ -7,6 +7,7 @@
 #include <regex>
 
 #include "amsmc/config/controller_config.hpp"
+#include "amsmc/config/parameter_keys.hpp"
 
 namespace amsmc {
 namespace {
@@ -124,7 +125,36 @@ INSTANTIATE_TEST_SUITE_P(
                 "estimator.oscillation_reversals must be > 1"},
         BadFile{R"(\[estimator\])", "[estimator]\noscillation_memory_s = -1.0",
                 "estimator.oscillation_memory_s must be > 0 s, got -1.0"},
-        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff = 1", "estimator.oscillation_backoff"}));
+        BadFile{R"(\[estimator\])", "[estimator]\noscillation_backoff = 1", "estimator.oscillation_backoff"},
+        // Refusals of the core's constructors (conditions across keys), named by the file's keys
+        // and found at the value of the first.
+        BadFile{R"(c_max = \[19600\.0, 280\.0\])", "c_max = [19600.0, 20.0]",
+                ":106:9: amsmc.c_max[1] must be > amsmc.c_min[1] = 35, got 20"},
+        BadFile{R"(supply_pressure_pa = 700000\.0)", "supply_pressure_pa = 50000.0",
+                ":29:22: model.supply_pressure_pa must be > model.exhaust_pressure_pa = 100000, got 50000"},
+        BadFile{R"(\[estimator\])", "[estimator]\ninertia_ratio_initial = 0.3",
+                ":72:25: estimator.inertia_ratio_initial must be in [estimator.inertia_ratio_min, "
+                "estimator.inertia_ratio_max] = [0.4, 1], got 0.3"}));
+
+// The core's names become the file's keys word by word: an index and a full stop stay, a
+// word that makes no key (or is a key already, or a number) is left as it is, and an
+// alias wins over the prefixes.
+TEST(ParameterKeys, TheCoresNamesBecomeTheFilesKeys) {
+  const auto is_key = [](const std::string& k) {
+    return k == "amsmc.c_max" || k == "amsmc.c_min" || k == "controller.u_max_v" || k == "estimator.oscillation_backoff_step";
+  };
+  const ParameterKeys amsmc{{"amsmc."}, {{"u_max", "controller.u_max_v"}}};
+  EXPECT_EQ(with_file_keys("c_max[1] must be > c_min[1] = 20, got 10", amsmc, is_key),
+            "amsmc.c_max[1] must be > amsmc.c_min[1] = 20, got 10");
+  EXPECT_EQ(with_file_keys("c_min/c_max must bound a box, got c_min = [1e-05, 2].", amsmc, is_key),
+            "amsmc.c_min/amsmc.c_max must bound a box, got amsmc.c_min = [1e-05, 2].");
+  EXPECT_EQ(with_file_keys("u_max must be > 0, got 0; amsmc.c_min stays", amsmc, is_key),
+            "controller.u_max_v must be > 0, got 0; amsmc.c_min stays");
+  const ParameterKeys backoff{{"estimator.oscillation_", "estimator.oscillation_backoff_"}, {}};
+  EXPECT_EQ(with_file_keys("step must be in (0, 1), got 1.2", backoff, is_key),
+            "estimator.oscillation_backoff_step must be in (0, 1), got 1.2");
+  EXPECT_EQ(with_file_keys("", backoff, is_key), "");
+}
 
 TEST(ControllerConfig, TheInertiaEstimatorIsOffByDefaultAndOnInTheShippedController) {
   EXPECT_FALSE(load_controller_config(kFixture).inertia.enabled);

@@ -224,17 +224,17 @@ TEST_P(AdaptiveMovingSmcRefuses, NamingTheParameterAndValue) {
 INSTANTIATE_TEST_SUITE_P(
     Table, AdaptiveMovingSmcRefuses,
     ::testing::Values(
-        InvalidCase{"amsmc.gamma_c[1] must be >= 0, got -3", [](auto& p) { p.gamma_c(1) = -3.0; }},
-        InvalidCase{"amsmc.c_min[0] must be > 0, got 0", [](auto& p) { p.c_min(0) = 0.0; }},
-        InvalidCase{"amsmc.c_max[1] must be > amsmc.c_min[1] = 20, got 10", [](auto& p) { p.c_max(1) = 10.0; }},
-        InvalidCase{"amsmc.c_initial[0] must be in [400, 6400], got 7000", [](auto& p) { p.c_initial(0) = 7000.0; }},
-        InvalidCase{"amsmc.theta_min[0] must be >= 0, got -1", [](auto& p) { p.theta_min(0) = -1.0; }},
-        InvalidCase{"amsmc.theta_initial[1] must be in [0, 0.5], got 0.8",
+        InvalidCase{"gamma_c[1] must be >= 0, got -3", [](auto& p) { p.gamma_c(1) = -3.0; }},
+        InvalidCase{"c_min[0] must be > 0, got 0", [](auto& p) { p.c_min(0) = 0.0; }},
+        InvalidCase{"c_max[1] must be > c_min[1] = 20, got 10", [](auto& p) { p.c_max(1) = 10.0; }},
+        InvalidCase{"c_initial[0] must be in [400, 6400], got 7000", [](auto& p) { p.c_initial(0) = 7000.0; }},
+        InvalidCase{"theta_min[0] must be >= 0, got -1", [](auto& p) { p.theta_min(0) = -1.0; }},
+        InvalidCase{"theta_initial[1] must be in [0, 0.5], got 0.8",
                     [](auto& p) { p.theta_initial(1) = 0.8; }},
-        InvalidCase{"amsmc.s_dot_filter.tau_s must be > 0, got -0.001",
+        InvalidCase{"s_dot_filter_tau_s must be > 0, got -0.001",
                     [](auto& p) { p.s_dot_filter_tau_s = -0.001; }},
-        InvalidCase{"amsmc.leakage_c must be >= 0, got nan", [](auto& p) { p.leakage_c = std::nan(""); }},
-        InvalidCase{"amsmc.u_max must be > 0, got 0", [](auto& p) { p.common.u_max = 0.0; }}));
+        InvalidCase{"leakage_c must be >= 0, got nan", [](auto& p) { p.leakage_c = std::nan(""); }},
+        InvalidCase{"u_max must be > 0, got 0", [](auto& p) { p.common.u_max = 0.0; }}));
 
 // Backstepping, n = 3, by hand: the recursion z_1 = e, z_2 = e' + k_1 z_1,
 // z_3 = z_2' + z_1 + k_2 z_2, and the last step z_3' = -z_2 - k_3 z_3 - U_rob,
@@ -392,31 +392,31 @@ TEST(NewLaws, RefuseInvalidGainsNamingTheParameterAndValue) {
   };
   auto b = hand_backstepping();
   b.k(2) = 0.0;
-  expect_message([&] { Backstepping<3> law(b); }, "backstepping.k[2] must be > 0, got 0");
+  expect_message([&] { Backstepping<3> law(b); }, "k[2] must be > 0, got 0");
   b = hand_backstepping();
   b.rho = -1.0;
-  expect_message([&] { Backstepping<3> law(b); }, "backstepping.rho must be >= 0, got -1");
+  expect_message([&] { Backstepping<3> law(b); }, "rho must be >= 0, got -1");
   b = hand_backstepping();
   b.epsilon = std::nan("");
-  expect_message([&] { Backstepping<3> law(b); }, "backstepping.epsilon must be > 0, got nan");
+  expect_message([&] { Backstepping<3> law(b); }, "epsilon must be > 0, got nan");
   b = hand_backstepping();
   b.common.u_max = -1.0;
-  expect_message([&] { Backstepping<3> law(b); }, "backstepping.u_max must be > 0, got -1");
+  expect_message([&] { Backstepping<3> law(b); }, "u_max must be > 0, got -1");
   auto q = hand_passivity();
   q.lambda = -2.0;
-  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.lambda must be > 0, got -2");
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "lambda must be > 0, got -2");
   q = hand_passivity();
   q.k_s = 0.0;
-  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.k_s must be > 0, got 0");
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "k_s must be > 0, got 0");
   q = hand_passivity();
   q.k_z = std::nan("");
-  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.k_z must be > 0, got nan");
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "k_z must be > 0, got nan");
   q = hand_passivity();
   q.gamma = 0.0;
-  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.gamma must be > 0, got 0");
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "gamma must be > 0, got 0");
   q.gamma = 1.0;
   q.common.g_min = 0.0;
-  expect_message([&] { PassivityBasedControl<3> law(q); }, "passivity.g_min must be > 0, got 0");
+  expect_message([&] { PassivityBasedControl<3> law(q); }, "g_min must be > 0, got 0");
   // n = 2 has no acceleration error: k_z and gamma are not used, so not checked.
   q = hand_passivity();
   q.k_z = q.gamma = 0.0;
@@ -431,7 +431,7 @@ TEST(ClassicSmc, RefusesANonHurwitzSurfaceAndANegativeGain) {
         try {
           ClassicSmc<3> law(p);
         } catch (const std::invalid_argument& e) {
-          EXPECT_NE(std::string(e.what()).find("smc.c must make h(p)"), std::string::npos);
+          EXPECT_NE(std::string(e.what()).find("c must make h(p)"), std::string::npos);
           EXPECT_NE(std::string(e.what()).find("[1600, -80]"), std::string::npos);
           throw;
         }

@@ -208,20 +208,20 @@ TEST(DeadTimeEstimator, NonFiniteInputRestartsTheHistory) {
 }
 
 TEST(DeadTimeEstimator, BadParametersAreRefusedByName) {
-  auto expect_refused = [](auto mutate, const std::string& key) {
+  auto expect_refused = [](auto mutate, const std::string& name) {
     auto p = enabled();
     mutate(p);
-    testing::expect_construction_refused<DeadTimeEstimator>(p, key);
+    testing::expect_construction_refused<DeadTimeEstimator>(p, name);
   };
   using P = DeadTimeEstimatorParameters;
-  expect_refused([](P& p) { p.memory_s = 0.0; }, "estimator.dead_time_memory_s");
-  expect_refused([](P& p) { p.min_excitation = -1.0; }, "estimator.dead_time_min_excitation");
-  expect_refused([](P& p) { p.min_gain = 0.0; }, "estimator.dead_time_min_gain");
-  expect_refused([](P& p) { p.min_updates = -1; }, "estimator.dead_time_min_updates");
-  expect_refused([](P& p) { p.max_std_s = 0.0; }, "estimator.dead_time_max_std_s");
-  expect_refused([](P& p) { p.initial_s = std::nan(""); }, "estimator.dead_time_initial_s");
-  expect_refused([](P& p) { p.rise_time_constant_s = 0.0; }, "estimator.dead_time_rise_time_constant_s");
-  expect_refused([](P& p) { p.fall_time_constant_s = -1.0; }, "estimator.dead_time_fall_time_constant_s");
+  expect_refused([](P& p) { p.memory_s = 0.0; }, "memory_s must be");
+  expect_refused([](P& p) { p.min_excitation = -1.0; }, "min_excitation must be");
+  expect_refused([](P& p) { p.min_gain = 0.0; }, "min_gain must be");
+  expect_refused([](P& p) { p.min_updates = -1; }, "min_updates must be");
+  expect_refused([](P& p) { p.max_std_s = 0.0; }, "max_std_s must be");
+  expect_refused([](P& p) { p.initial_s = std::nan(""); }, "initial_s must be");
+  expect_refused([](P& p) { p.rise_time_constant_s = 0.0; }, "rise_time_constant_s must be");
+  expect_refused([](P& p) { p.fall_time_constant_s = -1.0; }, "fall_time_constant_s must be");
 }
 
 }  // namespace

@@ -217,7 +217,7 @@ TEST(AdaptiveMovingSmcObserver, IsRefusedForAModelOfAnotherOrder) {
     AdaptiveMovingSmc<2> law(p);
     FAIL() << "the observer corrects e'' of an n = 3 model only";
   } catch (const std::invalid_argument& error) {
-    EXPECT_NE(std::string(error.what()).find("amsmc.disturbance_observer_rad_s must be 0 for n = 2"),
+    EXPECT_NE(std::string(error.what()).find("disturbance_observer_rad_s must be 0 for n = 2"),
               std::string::npos)
         << error.what();
   }

@@ -161,14 +161,16 @@ TEST(InertiaEstimator, NonFiniteInputsAreSkipped) {
   EXPECT_TRUE(std::isfinite(est.mass_estimate_kg()));
 }
 
-TEST(InertiaEstimator, BadParametersAreRefusedNamingTheKey) {
+TEST(InertiaEstimator, BadParametersAreRefusedNamingTheParameter) {
   InertiaEstimatorParameters p;
   p.ratio_initial = 1.5;  // above ratio_max = 1
   try {
     InertiaEstimator est(p, kModelMass, 100.0);
     FAIL() << "accepted";
   } catch (const std::invalid_argument& e) {
-    EXPECT_NE(std::string(e.what()).find("estimator.inertia_ratio_initial"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("ratio_initial must be in [ratio_min, ratio_max] = [0.4, 1], got 1.5"),
+              std::string::npos)
+        << e.what();
   }
 }
 

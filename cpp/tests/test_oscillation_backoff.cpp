@@ -154,19 +154,19 @@ TEST(OscillationBackoff, ADeadTimeStillRisingEmptiesTheCountAndACreepDoesNot) {
   EXPECT_EQ(first_detection_with(d, 25, 5000, [](long k) { return 0.008 - 1e-6 * k; }), 175);
 }
 
-TEST(OscillationBackoff, BadParametersAreRefusedNamingTheKey) {
-  auto refused = [](auto edit, const std::string& key) {
+TEST(OscillationBackoff, BadParametersAreRefusedNamingTheParameter) {
+  auto refused = [](auto edit, const std::string& name) {
     auto p = enabled();
     edit(p);
-    testing::expect_construction_refused<OscillationBackoff>(p, key);
+    testing::expect_construction_refused<OscillationBackoff>(p, name);
   };
-  refused([](auto& p) { p.reversals = 1.0; }, "estimator.oscillation_reversals");
-  refused([](auto& p) { p.reversals = std::nan(""); }, "estimator.oscillation_reversals");
-  refused([](auto& p) { p.memory_s = 0.0; }, "estimator.oscillation_memory_s");
-  refused([](auto& p) { p.step = 1.0; }, "estimator.oscillation_backoff_step");
-  refused([](auto& p) { p.step = 0.0; }, "estimator.oscillation_backoff_step");
-  refused([](auto& p) { p.floor = 0.0; }, "estimator.oscillation_backoff_floor");
-  refused([](auto& p) { p.floor = 1.5; }, "estimator.oscillation_backoff_floor");
+  refused([](auto& p) { p.reversals = 1.0; }, "reversals must be");
+  refused([](auto& p) { p.reversals = std::nan(""); }, "reversals must be");
+  refused([](auto& p) { p.memory_s = 0.0; }, "memory_s must be");
+  refused([](auto& p) { p.step = 1.0; }, "step must be");
+  refused([](auto& p) { p.step = 0.0; }, "step must be");
+  refused([](auto& p) { p.floor = 0.0; }, "floor must be");
+  refused([](auto& p) { p.floor = 1.5; }, "floor must be");
 }
 
 }  // namespace

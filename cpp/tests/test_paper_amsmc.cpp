@@ -217,23 +217,23 @@ TEST_P(PaperAmsmcRefuses, NamingTheParameterAndValue) {
 INSTANTIATE_TEST_SUITE_P(
     Table, PaperAmsmcRefuses,
     ::testing::Values(
-        InvalidPaper{"amsmc_paper.gamma_c[1] must be > 0, got 0", [](auto& p) { p.gamma_c(1) = 0.0; }},
-        InvalidPaper{"amsmc_paper.c_min[0] must be > 0, got -1", [](auto& p) { p.c_min(0) = -1.0; }},
-        InvalidPaper{"amsmc_paper.c_bound[1] must be > amsmc_paper.c_min[1] = 20, got 10",
+        InvalidPaper{"gamma_c[1] must be > 0, got 0", [](auto& p) { p.gamma_c(1) = 0.0; }},
+        InvalidPaper{"c_min[0] must be > 0, got -1", [](auto& p) { p.c_min(0) = -1.0; }},
+        InvalidPaper{"c_bound[1] must be > c_min[1] = 20, got 10",
                      [](auto& p) { p.c_bound(1) = 10.0; }},
-        InvalidPaper{"amsmc_paper.c_initial[0] must be in [400, 10000], got 20000",
+        InvalidPaper{"c_initial[0] must be in [400, 10000], got 20000",
                      [](auto& p) { p.c_initial(0) = 2.0e4; }},
-        InvalidPaper{"amsmc_paper.theta_initial[1] must be >= 0, got -0.1",
+        InvalidPaper{"theta_initial[1] must be >= 0, got -0.1",
                      [](auto& p) { p.theta_initial(1) = -0.1; }},
-        InvalidPaper{"amsmc_paper.gamma_k must be > 0, got nan", [](auto& p) { p.gamma_k = std::nan(""); }},
-        InvalidPaper{"amsmc_paper.theta_bound must be > 0 and >= ||theta_initial|| = 50, got 40",
+        InvalidPaper{"gamma_k must be > 0, got nan", [](auto& p) { p.gamma_k = std::nan(""); }},
+        InvalidPaper{"theta_bound must be > 0 and >= ||theta_initial|| = 50, got 40",
                      [](auto& p) {
                        p.theta_initial << 30.0, 40.0;
                        p.theta_bound = 40.0;
                      }},
-        InvalidPaper{"amsmc_paper.s_dot_filter.order must be 1 or 2, got 3",
+        InvalidPaper{"s_dot_filter_order must be 1 or 2, got 3",
                      [](auto& p) { p.s_dot_filter_order = 3; }},
-        InvalidPaper{"amsmc_paper.u_max must be > 0, got 0", [](auto& p) { p.common.u_max = 0.0; }}));
+        InvalidPaper{"u_max must be > 0, got 0", [](auto& p) { p.common.u_max = 0.0; }}));
 
 }  // namespace
 }  // namespace amsmc

@@ -103,15 +103,15 @@ TEST_P(PneumaticControlModelRefuses, NamingTheParameterAndValue) {
 INSTANTIATE_TEST_SUITE_P(
     Table, PneumaticControlModelRefuses,
     ::testing::Values(
-        BadParameter{"model.mass_kg must be > 0, got -17", [](auto& p) { p.mass_kg = -17.0; }},
-        BadParameter{"model.polytropic_k must be in [1, 1.4]", [](auto& p) { p.polytropic_k = 1.6; }},
-        BadParameter{"model.supply_pressure_pa must be > model.exhaust_pressure_pa = 100000, got 50000",
+        BadParameter{"mass_kg must be > 0, got -17", [](auto& p) { p.mass_kg = -17.0; }},
+        BadParameter{"polytropic_k must be in [1, 1.4]", [](auto& p) { p.polytropic_k = 1.6; }},
+        BadParameter{"supply_pressure_pa must be > exhaust_pressure_pa = 100000, got 50000",
                      [](auto& p) { p.supply_pressure_pa = 5e4; }},
-        BadParameter{"model.valve.working_range_pa[1] must be > working_range_pa[0]",
+        BadParameter{"valve.working_range_pa[1] must be > valve.working_range_pa[0]",
                      [](auto& p) { p.valve.working_range_max_pa = 0.5e5; }},
-        BadParameter{"model.valve.phi_kg_per_s[2] must be finite, got inf",
+        BadParameter{"valve.phi_kg_per_s[2] must be finite, got inf",
                      [](auto& p) { p.valve.phi_kg_per_s(2) = INFINITY; }},
-        BadParameter{"model.valve.psi_pos_kg_per_s_per_v at p = ",
+        BadParameter{"valve.psi_pos_kg_per_s_per_v at p = ",
                      [](auto& p) { p.valve.psi_positive_kg_per_s_per_v(0) = -1e-3; }}));
 
 }  // namespace

@@ -88,8 +88,8 @@ TEST(AdaptiveMovingSmcBox, ItsRobustOptionsAreRefusedByName) {
     void (*mutate)(AdaptiveMovingSmcParameters<3>&);
   };
   const Case cases[] = {
-      {"amsmc.leakage_theta must be >= 0, got -1", [](auto& p) { p.leakage_theta = -1.0; }},
-      {"amsmc.theta_normalisation must be >= 0, got nan", [](auto& p) { p.theta_normalisation = std::nan(""); }},
+      {"leakage_theta must be >= 0, got -1", [](auto& p) { p.leakage_theta = -1.0; }},
+      {"theta_normalisation must be >= 0, got nan", [](auto& p) { p.theta_normalisation = std::nan(""); }},
   };
   for (const Case& c : cases) {
     auto p = wide_box();

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <sstream>
 
+#include "amsmc/config/parameter_keys.hpp"
 #include "amsmc/settings/schema.hpp"
 #include "amsmc/settings/toml_reader.hpp"
 
@@ -23,13 +24,24 @@ std::string where(const ProcessConfig& p, const std::string& source, Origin line
   return source + ": ";
 }
 
+bool is_controller_key(const std::string& name) { return controller_schema().index(name) >= 0; }
+
+// Runs `build`, a construction in the core; its refusal becomes a ConfigError that names
+// the parameters by their keys (`keys`) and the line of the first.
 template <typename Build>
-void check(const ProcessConfig& p, const std::string& source, Origin lines, Build build) {
+void check(const ProcessConfig& p, const std::string& source, Origin lines, const ParameterKeys& keys, Build build) {
   try {
     build();
   } catch (const std::invalid_argument& e) {
-    throw ConfigError(where(p, source, lines, e.what()) + e.what());
+    const std::string message = with_file_keys(e.what(), keys, is_controller_key);
+    throw ConfigError(where(p, source, lines, message) + message);
   }
+}
+
+// The table of a law's keys: its name with '_' for '-' ("smc-boundary": [smc_boundary]).
+std::string law_table(std::string law) {
+  std::replace(law.begin(), law.end(), '-', '_');
+  return law;
 }
 
 std::string loop_settings_problem(const LoopSettings& l) {
@@ -96,19 +108,24 @@ void finish_process_config(ProcessConfig& p, const std::string& source, Origin l
       c.backstepping.common = c.passivity.common = common;
 
   // The conditions across keys; the constructors are the validation.
-  check(p, source, lines, [&] {
+  check(p, source, lines, {}, [&] {
     if (!(std::abs(c.safe_command_v) <= c.u_max_v)) {
       throw std::invalid_argument("controller.safe_command_v must be within +-controller.u_max_v = " +
                                   format_value(c.u_max_v) + ", got " + format_value(c.safe_command_v));
     }
   });
-  check(p, source, lines, [&] { PneumaticControlModel model(c.model); });
-  check(p, source, lines, [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "estimator.velocity_filter"); });
-  check(p, source, lines, [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "estimator.pressure_filter"); });
-  check(p, source, lines, [&] { c.inertia.validate(); });
-  check(p, source, lines, [&] { c.dead_time.validate(); });
-  check(p, source, lines, [&] { c.backoff.validate(); });
-  for (const std::string& law : law_names()) check(p, source, lines, [&] { (void)make_law(c, law); });
+  check(p, source, lines, {{"model."}, {}}, [&] { PneumaticControlModel model(c.model); });
+  check(p, source, lines, {{"estimator."}, {}},
+        [&] { FilteredDifferentiator d(c.velocity.tau_s, c.velocity.order, "velocity_filter"); });
+  check(p, source, lines, {{"estimator."}, {}},
+        [&] { FirstOrderLowPass f(c.velocity.pressure_filter_tau_s, "pressure_filter"); });
+  check(p, source, lines, {{"estimator.inertia_"}, {}}, [&] { c.inertia.validate(); });
+  check(p, source, lines, {{"estimator.dead_time_"}, {}}, [&] { c.dead_time.validate(); });
+  check(p, source, lines, {{"estimator.oscillation_", "estimator.oscillation_backoff_"}, {}},
+        [&] { c.backoff.validate(); });
+  for (const std::string& law : law_names()) {
+    check(p, source, lines, {{law_table(law) + "."}, common_law_aliases()}, [&] { (void)make_law(c, law); });
+  }
   for (const std::string& problem : {loop_settings_problem(p.loop), startup_listen_problem(p.lcm.startup_listen_s)}) {
     if (!problem.empty()) throw ConfigError(where(p, source, lines, problem) + problem);
   }

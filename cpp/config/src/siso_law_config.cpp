@@ -5,6 +5,7 @@
 #include <map>
 #include <mutex>
 
+#include "amsmc/config/parameter_keys.hpp"
 #include "amsmc/config/process_config.hpp"
 #include "amsmc/settings/schema.hpp"
 
@@ -229,7 +230,10 @@ std::unique_ptr<ControlLaw<N>> make_siso_law(const std::string& table, const tom
     if (table == "amsmc") return std::make_unique<AdaptiveMovingSmc<N>>(laws.amsmc);
     return std::make_unique<Backstepping<N>>(laws.backstepping);
   } catch (const std::invalid_argument& e) {
-    throw ConfigError(where(doc, source, e.what()) + e.what());
+    const Schema<SisoLaws<N>>& schema = schema_of<N>(table);
+    const std::string message = with_file_keys(e.what(), {{table + "."}, common_law_aliases()},
+                                               [&](const std::string& key) { return schema.index(key) >= 0; });
+    throw ConfigError(where(doc, source, message) + message);
   }
 }
 

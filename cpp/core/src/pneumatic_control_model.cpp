@@ -5,40 +5,40 @@
 namespace amsmc {
 
 PneumaticControlModel::PneumaticControlModel(const PneumaticParameters& p) : parameters_(p) {
-  require_positive("model.mass_kg", p.mass_kg);
-  require_positive("model.stroke_m", p.stroke_m);
-  require_positive("model.piston_area_p_m2", p.piston_area_p_m2);
-  require_positive("model.piston_area_n_m2", p.piston_area_n_m2);
-  require_positive("model.dead_volume_p_m3", p.dead_volume_p_m3);
-  require_positive("model.dead_volume_n_m3", p.dead_volume_n_m3);
-  require_non_negative("model.viscous_friction_n_s_per_m", p.viscous_friction_n_s_per_m);
+  require_positive("mass_kg", p.mass_kg);
+  require_positive("stroke_m", p.stroke_m);
+  require_positive("piston_area_p_m2", p.piston_area_p_m2);
+  require_positive("piston_area_n_m2", p.piston_area_n_m2);
+  require_positive("dead_volume_p_m3", p.dead_volume_p_m3);
+  require_positive("dead_volume_n_m3", p.dead_volume_n_m3);
+  require_non_negative("viscous_friction_n_s_per_m", p.viscous_friction_n_s_per_m);
   require(std::isfinite(p.polytropic_k) && p.polytropic_k >= 1.0 && p.polytropic_k <= 1.4,
-          "model.polytropic_k", "in [1, 1.4] (isothermal to adiabatic air)", p.polytropic_k);
-  require_positive("model.gas_constant_j_per_kg_k", p.gas_constant_j_per_kg_k);
-  require_positive("model.temperature_k", p.temperature_k);
-  require_positive("model.exhaust_pressure_pa", p.exhaust_pressure_pa);
+          "polytropic_k", "in [1, 1.4] (isothermal to adiabatic air)", p.polytropic_k);
+  require_positive("gas_constant_j_per_kg_k", p.gas_constant_j_per_kg_k);
+  require_positive("temperature_k", p.temperature_k);
+  require_positive("exhaust_pressure_pa", p.exhaust_pressure_pa);
   require(std::isfinite(p.supply_pressure_pa) && p.supply_pressure_pa > p.exhaust_pressure_pa,
-          "model.supply_pressure_pa", "> model.exhaust_pressure_pa = " + format_value(p.exhaust_pressure_pa),
+          "supply_pressure_pa", "> exhaust_pressure_pa = " + format_value(p.exhaust_pressure_pa),
           p.supply_pressure_pa);
   const ValvePolynomials& v = p.valve;
-  require_positive("model.valve.working_range_pa[0]", v.working_range_min_pa);
+  require_positive("valve.working_range_pa[0]", v.working_range_min_pa);
   require(std::isfinite(v.working_range_max_pa) && v.working_range_max_pa > v.working_range_min_pa,
-          "model.valve.working_range_pa[1]", "> working_range_pa[0] = " + format_value(v.working_range_min_pa),
+          "valve.working_range_pa[1]", "> valve.working_range_pa[0] = " + format_value(v.working_range_min_pa),
           v.working_range_max_pa);
-  phi_ = ScaledPolynomial<5>(v.phi_kg_per_s, v.pressure_unit_pa, "model.valve.phi_kg_per_s");
+  phi_ = ScaledPolynomial<5>(v.phi_kg_per_s, v.pressure_unit_pa, "valve.phi_kg_per_s");
   psi_positive_ = ScaledPolynomial<5>(v.psi_positive_kg_per_s_per_v, v.pressure_unit_pa,
-                                      "model.valve.psi_pos_kg_per_s_per_v");
+                                      "valve.psi_pos_kg_per_s_per_v");
   psi_negative_ = ScaledPolynomial<5>(v.psi_negative_kg_per_s_per_v, v.pressure_unit_pa,
-                                      "model.valve.psi_neg_kg_per_s_per_v");
+                                      "valve.psi_neg_kg_per_s_per_v");
   // g > 0 is what lets a law pick the branch by the sign of its numerator
   // so psi must be positive over the whole working range.
   constexpr int kSamples = 200;
   for (int i = 0; i <= kSamples; ++i) {
     const double pressure =
         v.working_range_min_pa + (v.working_range_max_pa - v.working_range_min_pa) * i / kSamples;
-    require(psi_positive_(pressure) > 0.0, "model.valve.psi_pos_kg_per_s_per_v at p = " + format_value(pressure) + " Pa",
+    require(psi_positive_(pressure) > 0.0, "valve.psi_pos_kg_per_s_per_v at p = " + format_value(pressure) + " Pa",
             "> 0 over the working range", psi_positive_(pressure));
-    require(psi_negative_(pressure) > 0.0, "model.valve.psi_neg_kg_per_s_per_v at p = " + format_value(pressure) + " Pa",
+    require(psi_negative_(pressure) > 0.0, "valve.psi_neg_kg_per_s_per_v at p = " + format_value(pressure) + " Pa",
             "> 0 over the working range", psi_negative_(pressure));
   }
   krt_ = p.polytropic_k * p.gas_constant_j_per_kg_k * p.temperature_k;

@@ -87,11 +87,11 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   using Parameters = AdaptiveMovingSmcParameters<N>;
 
   explicit AdaptiveMovingSmc(const Parameters& p)
-      : p_(validated(p)), s_dot_(p.s_dot_filter_tau_s, p.s_dot_filter_order, "amsmc.s_dot_filter") {
+      : p_(validated(p)), s_dot_(p.s_dot_filter_tau_s, p.s_dot_filter_order, "s_dot_filter") {
     if constexpr (N == 3) {
       if (p_.disturbance_observer_rad_s > 0.0) {
         observer_ = DisturbanceObserver(p_.disturbance_observer_rad_s, p_.disturbance_observer_limit,
-                                        "amsmc.disturbance_observer");
+                                        "disturbance_observer");
       }
     }
     reset();
@@ -253,51 +253,51 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   }
 
   static const Parameters& validated(const Parameters& p) {
-    require_each("amsmc.c_min", p.c_min, require_positive);
-    require_each("amsmc.gamma_c", p.gamma_c, require_non_negative);
-    require_each("amsmc.c_bound", p.c_bound, require_positive);
+    require_each("c_min", p.c_min, require_positive);
+    require_each("gamma_c", p.gamma_c, require_non_negative);
+    require_each("c_bound", p.c_bound, require_positive);
     for (int i = 0; i < N - 1; ++i) {
       const std::string idx = "[" + std::to_string(i) + "]";
-      require(std::isfinite(p.c_max(i)) && p.c_max(i) > p.c_min(i), "amsmc.c_max" + idx,
-              "> amsmc.c_min" + idx + " = " + format_value(p.c_min(i)), p.c_max(i));
+      require(std::isfinite(p.c_max(i)) && p.c_max(i) > p.c_min(i), "c_max" + idx,
+              "> c_min" + idx + " = " + format_value(p.c_min(i)), p.c_max(i));
       const double lo = p.c_min(i);
       const double hi = std::min(p.c_max(i), p.c_bound(i));
       require(std::isfinite(p.c_initial(i)) && p.c_initial(i) >= lo && p.c_initial(i) <= hi,
-              "amsmc.c_initial" + idx, "in [" + format_value(lo) + ", " + format_value(hi) + "]", p.c_initial(i));
+              "c_initial" + idx, "in [" + format_value(lo) + ", " + format_value(hi) + "]", p.c_initial(i));
     }
     if (!surface_box_is_hurwitz(p.c_min, p.c_max)) {
-      throw std::invalid_argument("amsmc.c_min/c_max must bound a Hurwitz box of surfaces (Kharitonov), got c_min = " +
+      throw std::invalid_argument("c_min/c_max must bound a Hurwitz box of surfaces (Kharitonov), got c_min = " +
                                   format_value(p.c_min) + ", c_max = " + format_value(p.c_max));
     }
-    require_each("amsmc.gamma_theta", p.gamma_theta, require_non_negative);
-    require_each("amsmc.theta_min", p.theta_min, require_non_negative);
-    require_positive("amsmc.theta_bound", p.theta_bound);
+    require_each("gamma_theta", p.gamma_theta, require_non_negative);
+    require_each("theta_min", p.theta_min, require_non_negative);
+    require_positive("theta_bound", p.theta_bound);
     for (int i = 0; i < 2; ++i) {
       const std::string idx = "[" + std::to_string(i) + "]";
-      require(std::isfinite(p.theta_max(i)) && p.theta_max(i) >= p.theta_min(i), "amsmc.theta_max" + idx,
-              ">= amsmc.theta_min" + idx + " = " + format_value(p.theta_min(i)), p.theta_max(i));
+      require(std::isfinite(p.theta_max(i)) && p.theta_max(i) >= p.theta_min(i), "theta_max" + idx,
+              ">= theta_min" + idx + " = " + format_value(p.theta_min(i)), p.theta_max(i));
       require(std::isfinite(p.theta_initial(i)) && p.theta_initial(i) >= p.theta_min(i) &&
                   p.theta_initial(i) <= p.theta_max(i),
-              "amsmc.theta_initial" + idx,
+              "theta_initial" + idx,
               "in [" + format_value(p.theta_min(i)) + ", " + format_value(p.theta_max(i)) + "]", p.theta_initial(i));
     }
-    require(p.theta_min.norm() < p.theta_bound, "amsmc.theta_bound",
+    require(p.theta_min.norm() < p.theta_bound, "theta_bound",
             "> ||theta_min|| = " + format_value(p.theta_min.norm()), p.theta_bound);
-    require(p.theta_initial.norm() <= p.theta_bound, "amsmc.theta_bound",
+    require(p.theta_initial.norm() <= p.theta_bound, "theta_bound",
             ">= ||theta_initial|| = " + format_value(p.theta_initial.norm()), p.theta_bound);
-    require_non_negative("amsmc.disturbance_observer_rad_s", p.disturbance_observer_rad_s);
-    require_positive("amsmc.disturbance_observer_limit", p.disturbance_observer_limit);  // also while off
+    require_non_negative("disturbance_observer_rad_s", p.disturbance_observer_rad_s);
+    require_positive("disturbance_observer_limit", p.disturbance_observer_limit);  // also while off
     if (p.disturbance_observer_rad_s > 0.0 && N != 3) {
       throw std::invalid_argument(
-          "amsmc.disturbance_observer_rad_s must be 0 for n = " + std::to_string(N) +
+          "disturbance_observer_rad_s must be 0 for n = " + std::to_string(N) +
           " (the observer corrects the acceleration e'' of an n = 3 model), got " +
           format_value(p.disturbance_observer_rad_s));
     }
-    require_non_negative("amsmc.leakage_c", p.leakage_c);
-    require_non_negative("amsmc.leakage_theta", p.leakage_theta);
-    require_non_negative("amsmc.theta_normalisation", p.theta_normalisation);
-    require_non_negative("amsmc.c_normalisation", p.c_normalisation);
-    validate_common(p.common, "amsmc");
+    require_non_negative("leakage_c", p.leakage_c);
+    require_non_negative("leakage_theta", p.leakage_theta);
+    require_non_negative("theta_normalisation", p.theta_normalisation);
+    require_non_negative("c_normalisation", p.c_normalisation);
+    validate_common(p.common);
     return p;
   }
 

@@ -58,10 +58,10 @@ class Backstepping final : public ControlLaw<N> {
   using Coefficients = Eigen::Matrix<double, N + 1, 1>;  ///< over e^(0..n)
 
   explicit Backstepping(const BacksteppingParameters<N>& p) : p_(p) {
-    require_each("backstepping.k", p.k, require_positive);
-    require_non_negative("backstepping.rho", p.rho);
-    require_positive("backstepping.epsilon", p.epsilon);
-    validate_common(p.common, "backstepping");
+    require_each("k", p.k, require_positive);
+    require_non_negative("rho", p.rho);
+    require_positive("epsilon", p.epsilon);
+    validate_common(p.common);
     // rows_[i] holds z_{i+1} as coefficients of e^(0..n); rows_[N] is the
     // closure z_n' + z_{n-1} + k_n z_n, whose e^(n) coefficient is 1.
     rows_[0] = Coefficients::Unit(0);

@@ -128,16 +128,16 @@ inline ControlOutput invert_affine(double equivalent_part, double robust_term, d
   return out;
 }
 
-inline void validate_common(const CommonLawParameters& common, const std::string& law) {
-  require_positive(law + ".u_max", common.u_max);
-  require_positive(law + ".g_min", common.g_min);
+inline void validate_common(const CommonLawParameters& common) {
+  require_positive("u_max", common.u_max);
+  require_positive("g_min", common.g_min);
 }
 
 template <int N>
-void validate_fixed_surface(const typename SlidingSurface<N>::Slopes& c, const std::string& law) {
-  require_each(law + ".c", c, require_finite);
+void validate_fixed_surface(const typename SlidingSurface<N>::Slopes& c) {
+  require_each("c", c, require_finite);
   if (!surface_is_hurwitz(c)) {
-    throw std::invalid_argument(law + ".c must make h(p) = p^(n-1) + c_{n-1} p^(n-2) + ... + c_1 Hurwitz, got " +
+    throw std::invalid_argument("c must make h(p) = p^(n-1) + c_{n-1} p^(n-2) + ... + c_1 Hurwitz, got " +
                                 format_value(c));
   }
 }

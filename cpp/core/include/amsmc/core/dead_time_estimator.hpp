@@ -77,14 +77,14 @@ struct DeadTimeEstimatorParameters {
   double fall_time_constant_s = 2.0;     ///< and a shorter one this slowly
 
   void validate() const {
-    require_positive("estimator.dead_time_memory_s", memory_s);
-    require_non_negative("estimator.dead_time_min_excitation", min_excitation);
-    require_positive("estimator.dead_time_min_gain", min_gain);
-    require(min_updates >= 0, "estimator.dead_time_min_updates", ">= 0", min_updates);
-    require_positive("estimator.dead_time_max_std_s", max_std_s);
-    require_non_negative("estimator.dead_time_initial_s", initial_s);
-    require_positive("estimator.dead_time_rise_time_constant_s", rise_time_constant_s);
-    require_positive("estimator.dead_time_fall_time_constant_s", fall_time_constant_s);
+    require_positive("memory_s", memory_s);
+    require_non_negative("min_excitation", min_excitation);
+    require_positive("min_gain", min_gain);
+    require(min_updates >= 0, "min_updates", ">= 0", min_updates);
+    require_positive("max_std_s", max_std_s);
+    require_non_negative("initial_s", initial_s);
+    require_positive("rise_time_constant_s", rise_time_constant_s);
+    require_positive("fall_time_constant_s", fall_time_constant_s);
   }
 };
 

@@ -20,8 +20,8 @@ class FilteredDifferentiator {
   /// tau in seconds (> 0); order 1 or 2. Throws std::invalid_argument naming `name`.
   FilteredDifferentiator(double tau_s, int order, const std::string& name = "differentiator")
       : tau_(tau_s), order_(order) {
-    require_positive(name + ".tau_s", tau_s);
-    require(order == 1 || order == 2, name + ".order", "1 or 2", order);
+    require_positive(name + "_tau_s", tau_s);
+    require(order == 1 || order == 2, name + "_order", "1 or 2", order);
   }
 
   void reset() { initialised_ = false; derivative_ = 0.0; smoothed_ = 0.0; }
@@ -75,7 +75,7 @@ class FilteredDifferentiator {
 class FirstOrderLowPass {
  public:
   explicit FirstOrderLowPass(double tau_s = 0.0, const std::string& name = "low_pass") : tau_(tau_s) {
-    require_non_negative(name + ".tau_s", tau_s);
+    require_non_negative(name + "_tau_s", tau_s);
   }
   void reset() { initialised_ = false; }
   double update(double x, double dt) {

@@ -63,19 +63,21 @@ struct InertiaEstimatorParameters {
   double max_relative_std = 0.05;        ///< and only while std(M_hat) <= this times M_model
 
   void validate() const {
-    require_positive("estimator.inertia_filter_hz", filter_hz);
-    require_positive("estimator.inertia_memory_s", memory_s);
-    require_positive("estimator.inertia_min_acceleration_m_s2", min_acceleration_m_s2);
-    require(std::isfinite(ratio_min) && ratio_min > 0.0 && ratio_min <= 1.0, "estimator.inertia_ratio_min",
+    require_positive("filter_hz", filter_hz);
+    require_positive("memory_s", memory_s);
+    require_positive("min_acceleration_m_s2", min_acceleration_m_s2);
+    require(std::isfinite(ratio_min) && ratio_min > 0.0 && ratio_min <= 1.0, "ratio_min",
             "in (0, 1]", ratio_min);
-    require(std::isfinite(ratio_max) && ratio_max >= 1.0, "estimator.inertia_ratio_max", ">= 1", ratio_max);
+    require(std::isfinite(ratio_max) && ratio_max >= 1.0, "ratio_max", ">= 1", ratio_max);
     require(std::isfinite(ratio_initial) && ratio_initial >= ratio_min && ratio_initial <= ratio_max,
-            "estimator.inertia_ratio_initial", "in [inertia_ratio_min, inertia_ratio_max]", ratio_initial);
-    require_positive("estimator.inertia_ratio_time_constant_s", ratio_time_constant_s);
-    require_positive("estimator.inertia_ratio_rise_time_constant_s", ratio_rise_time_constant_s);
-    require_non_negative("estimator.inertia_min_speed_m_s", min_speed_m_s);
-    require(min_updates >= 0, "estimator.inertia_min_updates", ">= 0", min_updates);
-    require_positive("estimator.inertia_max_relative_std", max_relative_std);
+            "ratio_initial",
+            "in [ratio_min, ratio_max] = [" + format_value(ratio_min) + ", " + format_value(ratio_max) + "]",
+            ratio_initial);
+    require_positive("ratio_time_constant_s", ratio_time_constant_s);
+    require_positive("ratio_rise_time_constant_s", ratio_rise_time_constant_s);
+    require_non_negative("min_speed_m_s", min_speed_m_s);
+    require(min_updates >= 0, "min_updates", ">= 0", min_updates);
+    require_positive("max_relative_std", max_relative_std);
   }
 };
 
@@ -87,7 +89,7 @@ class InertiaEstimator {
   InertiaEstimator(const InertiaEstimatorParameters& p, double model_mass_kg, double model_viscous_n_s_per_m)
       : p_(p), model_mass_kg_(model_mass_kg), model_viscous_(model_viscous_n_s_per_m) {
     p.validate();
-    require_positive("model.mass_kg", model_mass_kg);
+    require_positive("model_mass_kg", model_mass_kg);
     // Prior spreads: mass within its own size, the forces within a few hundred N.
     p0_.setZero();
     p0_.diagonal() << model_mass_kg * model_mass_kg, 1.0e6, 1.0e5, 1.0e5;

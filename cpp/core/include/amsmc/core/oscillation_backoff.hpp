@@ -56,12 +56,12 @@ struct OscillationBackoffParameters {
   double floor = 0.4;       ///< it never goes below this, in (0, 1]
 
   void validate() const {
-    require(std::isfinite(reversals) && reversals > 1.0, "estimator.oscillation_reversals",
+    require(std::isfinite(reversals) && reversals > 1.0, "reversals",
             "> 1 (one reversal is a move that brakes)", reversals);
-    require_positive("estimator.oscillation_memory_s", memory_s);
-    require(std::isfinite(step) && step > 0.0 && step < 1.0, "estimator.oscillation_backoff_step", "in (0, 1)",
+    require_positive("memory_s", memory_s);
+    require(std::isfinite(step) && step > 0.0 && step < 1.0, "step", "in (0, 1)",
             step);
-    require(std::isfinite(floor) && floor > 0.0 && floor <= 1.0, "estimator.oscillation_backoff_floor", "in (0, 1]",
+    require(std::isfinite(floor) && floor > 0.0 && floor <= 1.0, "floor", "in (0, 1]",
             floor);
   }
 };

@@ -75,7 +75,7 @@ class PaperAmsmc final : public ControlLaw<N> {
   using Parameters = PaperAmsmcParameters<N>;
 
   explicit PaperAmsmc(const Parameters& p)
-      : p_(validated(p)), s_dot_(p.s_dot_filter_tau_s, p.s_dot_filter_order, "amsmc_paper.s_dot_filter") {
+      : p_(validated(p)), s_dot_(p.s_dot_filter_tau_s, p.s_dot_filter_order, "s_dot_filter") {
     reset();
   }
 
@@ -147,27 +147,27 @@ class PaperAmsmc final : public ControlLaw<N> {
 
  private:
   static const Parameters& validated(const Parameters& p) {
-    require_each("amsmc_paper.c_min", p.c_min, require_positive);
-    require_each("amsmc_paper.gamma_c", p.gamma_c, require_positive);
+    require_each("c_min", p.c_min, require_positive);
+    require_each("gamma_c", p.gamma_c, require_positive);
     for (int i = 0; i < N - 1; ++i) {
       const std::string idx = "[" + std::to_string(i) + "]";
-      require(std::isfinite(p.c_bound(i)) && p.c_bound(i) > p.c_min(i), "amsmc_paper.c_bound" + idx,
-              "> amsmc_paper.c_min" + idx + " = " + format_value(p.c_min(i)), p.c_bound(i));
+      require(std::isfinite(p.c_bound(i)) && p.c_bound(i) > p.c_min(i), "c_bound" + idx,
+              "> c_min" + idx + " = " + format_value(p.c_min(i)), p.c_bound(i));
       require(std::isfinite(p.c_initial(i)) && p.c_initial(i) >= p.c_min(i) && p.c_initial(i) <= p.c_bound(i),
-              "amsmc_paper.c_initial" + idx, "in [" + format_value(p.c_min(i)) + ", " + format_value(p.c_bound(i)) + "]",
+              "c_initial" + idx, "in [" + format_value(p.c_min(i)) + ", " + format_value(p.c_bound(i)) + "]",
               p.c_initial(i));
     }
     if (!surface_box_is_hurwitz(p.c_min, p.c_bound)) {
       throw std::invalid_argument(
-          "amsmc_paper.c_min/c_bound must bound a Hurwitz box of surfaces (Kharitonov), got c_min = " +
+          "c_min/c_bound must bound a Hurwitz box of surfaces (Kharitonov), got c_min = " +
           format_value(p.c_min) + ", c_bound = " + format_value(p.c_bound));
     }
-    require_each("amsmc_paper.theta_initial", p.theta_initial, require_non_negative);
-    require_positive("amsmc_paper.gamma_k", p.gamma_k);
+    require_each("theta_initial", p.theta_initial, require_non_negative);
+    require_positive("gamma_k", p.gamma_k);
     require(std::isfinite(p.theta_bound) && p.theta_bound > 0.0 && p.theta_initial.norm() <= p.theta_bound,
-            "amsmc_paper.theta_bound", "> 0 and >= ||theta_initial|| = " + format_value(p.theta_initial.norm()),
+            "theta_bound", "> 0 and >= ||theta_initial|| = " + format_value(p.theta_initial.norm()),
             p.theta_bound);
-    validate_common(p.common, "amsmc_paper");
+    validate_common(p.common);
     return p;
   }
 

@@ -72,13 +72,13 @@ class PassivityBasedControl final : public ControlLaw<N> {
   using typename ControlLaw<N>::Errors;
 
   explicit PassivityBasedControl(const PassivityParameters& p) : p_(p) {
-    require_positive("passivity.lambda", p.lambda);
-    require_positive("passivity.k_s", p.k_s);
+    require_positive("lambda", p.lambda);
+    require_positive("k_s", p.k_s);
     if (N == 3) {
-      require_positive("passivity.k_z", p.k_z);
-      require_positive("passivity.gamma", p.gamma);
+      require_positive("k_z", p.k_z);
+      require_positive("gamma", p.gamma);
     }
-    validate_common(p.common, "passivity");
+    validate_common(p.common);
   }
 
   void reset() override {}

@@ -74,7 +74,7 @@ class PneumaticControlModel final : public ControlAffineModel<3, 4> {
   }
   /// The moving mass from here on (an inertia estimate); > 0, else std::invalid_argument.
   void set_mass_kg(double mass_kg) {
-    require_positive("model.mass_kg", mass_kg);
+    require_positive("mass_kg", mass_kg);
     parameters_.mass_kg = mass_kg;
   }
 

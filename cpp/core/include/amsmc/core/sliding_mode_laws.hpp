@@ -47,9 +47,9 @@ class ClassicSmc final : public ControlLaw<N> {
   using typename ControlLaw<N>::Slopes;
 
   explicit ClassicSmc(const ClassicSmcParameters<N>& p) : p_(p) {
-    validate_fixed_surface<N>(p.c, "smc");
-    require_positive("smc.eta", p.eta);
-    validate_common(p.common, "smc");
+    validate_fixed_surface<N>(p.c);
+    require_positive("eta", p.eta);
+    validate_common(p.common);
   }
 
   void reset() override {}
@@ -84,10 +84,10 @@ class BoundaryLayerSmc final : public ControlLaw<N> {
   using typename ControlLaw<N>::Slopes;
 
   explicit BoundaryLayerSmc(const BoundaryLayerSmcParameters<N>& p) : p_(p) {
-    validate_fixed_surface<N>(p.smc.c, "smc_boundary");
-    require_positive("smc_boundary.eta", p.smc.eta);
-    require_positive("smc_boundary.boundary_width", p.boundary_width);
-    validate_common(p.smc.common, "smc_boundary");
+    validate_fixed_surface<N>(p.smc.c);
+    require_positive("eta", p.smc.eta);
+    require_positive("boundary_width", p.boundary_width);
+    validate_common(p.smc.common);
   }
 
   void reset() override {}
@@ -128,10 +128,10 @@ class SuperTwistingSmc final : public ControlLaw<N> {
   using typename ControlLaw<N>::Slopes;
 
   explicit SuperTwistingSmc(const SuperTwistingParameters<N>& p) : p_(p) {
-    validate_fixed_surface<N>(p.c, "super_twisting");
-    require_positive("super_twisting.lambda", p.lambda);
-    require_positive("super_twisting.alpha", p.alpha);
-    validate_common(p.common, "super_twisting");
+    validate_fixed_surface<N>(p.c);
+    require_positive("lambda", p.lambda);
+    require_positive("alpha", p.alpha);
+    validate_common(p.common);
   }
 
   void reset() override { w_ = 0.0; }
