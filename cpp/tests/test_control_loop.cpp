@@ -53,6 +53,23 @@ class ControlLoopTest : public ::testing::Test {
   ControlLoop loop_;
 };
 
+// status_t.disturbance_m_s2 is the estimate of AMSMC's disturbance observer (on in the
+// shipped file), and NaN for every law that has none.
+TEST(ControlLoopLaws, OnlyAnObservingAmsmcReportsADisturbanceEstimate) {
+  const ProcessConfig config = load_process_config(kConfig);
+  ASSERT_GT(config.controller.amsmc.disturbance_observer_rad_s, 0.0);
+  for (const std::string& law : law_names()) {
+    ControllerConfig c = config.controller;
+    c.law = law;
+    ControlLoop loop(c, config.loop);
+    (void)loop.on_sensor(sample_at(1), 5001000);
+    loop.on_request({0, 0, static_cast<int8_t>(RequestAction::kEnable)});
+    for (int64_t k = 2; k <= 5; ++k) (void)loop.on_sensor(sample_at(k), 5000000 + 1000 * k);
+    ASSERT_EQ(loop.state(), LoopState::kRunning) << law;
+    EXPECT_EQ(std::isfinite(loop.status().disturbance_m_s2), law == "amsmc") << law;
+  }
+}
+
 TEST_F(ControlLoopTest, IdleAnswersEverySampleWithTheSafeCommandEchoingItsSeq) {
   for (int64_t k = 1; k <= 5; ++k) {
     const Command& c = feed(k);

@@ -181,7 +181,6 @@ TEST(PaperAmsmc, StopsCHatAtMcByEquation29AndKeepsItInTheHurwitzBox) {
 TEST(PaperAmsmc, TakesNoModelEstimates) {
   PaperAmsmc<3> law(hand_paper());
   EXPECT_FALSE(law.takes_model_estimates());
-  EXPECT_TRUE(std::isnan(law.disturbance_estimate()));
   EXPECT_STREQ(law.name(), "amsmc-paper");
 }
 

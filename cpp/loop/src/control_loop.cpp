@@ -49,6 +49,7 @@ ControlLoop::ControlLoop(const ControllerConfig& config, const LoopSettings& set
       settings_(settings),
       model_(config.model),
       law_(make_law(config, config.law)),
+      amsmc_(as_law<AdaptiveMovingSmc<3>>(*law_)),
       velocity_(config.velocity.tau_s, config.velocity.order, "estimator.velocity_filter"),
       pressure_p_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
       pressure_n_(config.velocity.pressure_filter_tau_s, "estimator.pressure_filter"),
@@ -401,7 +402,8 @@ void ControlLoop::step(const SensorSample& s, int64_t now_us) {
   status_.f = terms.f;
   status_.g = out.g;
   status_.u_unsaturated_v = out.u_unsaturated;
-  status_.disturbance_m_s2 = law_->disturbance_estimate();
+  status_.disturbance_m_s2 =
+      amsmc_ != nullptr ? amsmc_->disturbance_estimate() : std::numeric_limits<double>::quiet_NaN();
 
   if (config_.dead_time.enabled && out.status == ControlStatus::kOk) {
     // z: the jerk the rig made over the last step, the model's f taken out; w: the one this command makes.

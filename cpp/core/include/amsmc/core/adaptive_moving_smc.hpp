@@ -173,8 +173,9 @@ class AdaptiveMovingSmc final : public ControlLaw<N> {
   [[nodiscard]] Eigen::Vector2d adaptive_gains() const override { return theta_hat_; }
   [[nodiscard]] const Eigen::Vector2d& theta_hat() const { return theta_hat_; }
   [[nodiscard]] const Parameters& parameters() const { return p_; }
-  /// d_hat, the acceleration the model does not explain (NaN when the observer is off).
-  [[nodiscard]] double disturbance_estimate() const override {
+  /// d_hat, the acceleration the law adds to the model's, the one the model does not explain
+  /// (units of y^(n-1); NaN when the observer is off).
+  [[nodiscard]] double disturbance_estimate() const {
     return p_.disturbance_observer_rad_s > 0.0 ? observer_.estimate() : std::numeric_limits<double>::quiet_NaN();
   }
 

@@ -88,9 +88,6 @@ class ControlLaw {
   /// and the oscillation backoff's bound on it. The paper's law runs on the identified
   /// model as it stands (false).
   [[nodiscard]] virtual bool takes_model_estimates() const noexcept { return true; }
-  /// The acceleration the law adds to the model's (a disturbance observer's
-  /// d_hat, units of y^(n-1)); NaN for a law that has none.
-  [[nodiscard]] virtual double disturbance_estimate() const { return std::numeric_limits<double>::quiet_NaN(); }
 
   /// e^(i) = y^(i) - y_d^(i), i = 0..N-1 (eq. 2).
   [[nodiscard]] static Errors tracking_errors(const AffineTerms<N>& terms, const Reference<N>& reference) {
@@ -98,7 +95,8 @@ class ControlLaw {
   }
 };
 
-/// `law` as a `Law`, or null when it is another kind of law (no allocation, no throw).
+/// `law` as a `Law`, or null when it is another kind of law (no allocation, no throw):
+/// what only one law has (AMSMC's disturbance estimate) is reached through its own class.
 template <class Law, int N>
 const Law* as_law(const ControlLaw<N>& law) noexcept {
   return dynamic_cast<const Law*>(&law);

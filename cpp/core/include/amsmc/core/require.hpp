@@ -1,7 +1,8 @@
 #pragma once
-// Construction-time validation helpers: every message names the parameter and
-// the offending value. Only configuration code calls these; the compute path
-// never checks or throws.
+// Construction-time validation helpers: every message names the parameter, as
+// its parameter struct names it ("c_max[1]"), and the offending value; the
+// configuration writes each name as its file's key (amsmc/config/parameter_keys.hpp).
+// Only configuration code calls these; the compute path never checks or throws.
 
 #include <cmath>
 #include <sstream>

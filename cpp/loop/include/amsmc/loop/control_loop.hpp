@@ -60,6 +60,7 @@
 #include <string>
 
 #include "amsmc/config/process_config.hpp"
+#include "amsmc/core/adaptive_moving_smc.hpp"
 #include "amsmc/core/control_law.hpp"
 #include "amsmc/core/filtered_differentiator.hpp"
 #include "amsmc/core/pneumatic_control_model.hpp"
@@ -155,6 +156,7 @@ class ControlLoop {
   LoopSettings settings_;
   PneumaticControlModel model_;
   std::unique_ptr<ControlLaw<3>> law_;
+  const AdaptiveMovingSmc<3>* amsmc_;  ///< law_ when it is AMSMC (its disturbance estimate), else null
   FilteredDifferentiator velocity_;
   FirstOrderLowPass pressure_p_, pressure_n_;
   InertiaEstimator inertia_;
