@@ -417,19 +417,94 @@ def test_a_doubled_friction_fails_the_validation_gate_and_a_small_valve_the_fit_
     assert not validation_fails(1.0, small) and fit_fails(small)
 
 
-@pytest.mark.parametrize("last_bin_pa, passes", [(1.9e5, True), (2.05e5, False), (2.5e5, False)])
-def test_a_gap_at_a_choked_end_passes_when_the_bins_reach_into_the_choked_flow(last_bin_pa, passes):
-    """psi(+)'s low end: with b P_S = 2.1 bar, the model is flat below it. Bins from 1.9 bar up
-    (20 kPa into the choked flow, more than its 10 kPa) confirm it down to the working range's
-    1.05 bar however wide the gap; from 2.05 bar (5 kPa in) or 2.5 bar (outside) they do not,
-    and their gaps, over the 8 % limit, fail as before."""
-    from pybench.commissioning.gates import GATE_DEFAULTS, _coverage_gates
+def _gap_ident(branch: str, end: str, last_bin_pa: float, critical_ratio: float = 0.3):
+    """The reference rig's file (7 bar supply, 1 bar exhaust) with an ISO valve of critical ratio
+    ``critical_ratio`` (no intervals) and bins everywhere but between ``last_bin_pa`` and the
+    working range's ``end`` on ``branch``: what :func:`end_gap_changes` and the gates read."""
+    from types import SimpleNamespace
 
+    from pybench.commissioning.valve_fit import ValveFit, _template
+
+    config = load_commissioning(REPO / RIGS["reference"][1])
+    valve = dataclasses.replace(_template(config.geometry), sonic_conductance_max_m3_per_s_pa=2e-8,
+                                critical_ratio=critical_ratio, leak_fraction=0.02)
     working = (1.05e5, 6.95e5)
     full = {"bins": 50, "low_end_gap_pa": 0.0, "high_end_gap_pa": 0.0, "largest_gap_pa": 5e3,
             "largest_gap_at_pa": 3e5, "largest_gap_flow_fraction": 0.0}
-    coverage = {"phi": full, "psi_neg": full, "psi_pos": dict(full, low_end_gap_pa=last_bin_pa - working[0])}
-    gates = {g.name: g for g in _coverage_gates(coverage, working, GATE_DEFAULTS, {("psi_pos", "low"): 2.1e5})}
-    assert gates["coverage.psi_pos.low_end"].value > GATE_DEFAULTS.max_end_gap
-    assert gates["coverage.psi_pos.low_end"].passed == passes
+    gap = last_bin_pa - working[0] if end == "low" else working[1] - last_bin_pa
+    coverage = {"phi": full, "psi_pos": full, "psi_neg": full}
+    coverage[branch] = dict(full, **{f"{end}_end_gap_pa": gap})
+    return SimpleNamespace(config=config, valve_fit=ValveFit(valve, 0.0, 100, ()), working_range_pa=working,
+                           coverage=coverage)
+
+
+def _elliptic_drop(ratio: float, b: float) -> float:
+    """1 - the ISO 6358 subsonic shape at a pressure ratio: how far a path's flow is below its choked flow."""
+    return 1.0 - math.sqrt(1.0 - ((ratio - b) / (1.0 - b)) ** 2) if ratio > b else 0.0
+
+
+@pytest.mark.parametrize("last_bin_pa, b, passes", [(1.9e5, 0.3, True), (2.2e5, 0.3, True), (2.2e5, 0.1, False),
+                                                    (2.5e5, 0.3, False)])
+def test_an_end_gap_passes_where_the_fitted_valve_is_flat_across_it(last_bin_pa, b, passes):
+    """psi(+)'s low end: across the gap from the last bin down to 1.05 bar the fill's flow rises
+    from its subsonic value at the last bin to the choked flow, so the change is the elliptic
+    shape's drop at the last bin's ratio: 0 at 1.9 bar with b P_S = 2.1 bar (inside the choked
+    flow), 0.02 % at 2.2 bar, but 2.9 % there with b = 0.1 (the curve leaves the choked flow at
+    0.7 bar and is still falling). The fill path's leak is the same at 0 and 1 V and cancels in
+    psi(+), so the figure is the formula's to rounding (1e-9). The gap passes where the change
+    is within max_end_gap_change (2 %) and the gap within max_inner_gap (20 %; from 2.5 bar it is
+    25 %, however flat)."""
+    from pybench.commissioning.gates import GATE_DEFAULTS, _coverage_gates, end_gap_changes
+
+    ident = _gap_ident("psi_pos", "low", last_bin_pa, critical_ratio=b)
+    changes = end_gap_changes(ident)
+    # the full scale is psi(+) at the working range's low end, where b = 0.1 is not yet choked
+    shape_low, shape_last = 1.0 - _elliptic_drop(1.05e5 / 7e5, b), 1.0 - _elliptic_drop(last_bin_pa / 7e5, b)
+    expected = (shape_low - shape_last) / shape_low
+    assert changes[("psi_pos", "low")] == pytest.approx(expected, abs=1e-9)
+    gates = {g.name: g for g in _coverage_gates(ident.coverage, ident.working_range_pa, GATE_DEFAULTS, changes)}
+    gate = gates["coverage.psi_pos.low_end"]
+    assert gate.value > GATE_DEFAULTS.max_end_gap  # every case is a gap the 8 % alone would fail
+    assert gate.passed == passes
     assert all(g.passed for name, g in gates.items() if name != "coverage.psi_pos.low_end")
+
+
+@pytest.mark.parametrize("last_bin_pa, passes", [(3.9e5, True), (4.5e5, False)])
+def test_an_end_gap_wider_than_the_inner_gap_limit_passes_only_inside_the_choked_flow(last_bin_pa, passes):
+    """A valve with b = 0.6 is choked below 4.2 bar: psi(+)'s gap from 3.9 bar down (48 % of the
+    range) lies wholly in the choked flow, which does not depend on the chamber's pressure, and
+    passes. From 4.5 bar (58 %) the curve changes by 0.6 % across it, flat enough, but the bins
+    then rest on the ISO curve's shape beyond max_inner_gap (20 %), which no bin confirms."""
+    from pybench.commissioning.gates import GATE_DEFAULTS, _coverage_gates, choked_ends_pa, end_gap_changes
+
+    ident = _gap_ident("psi_pos", "low", last_bin_pa, critical_ratio=0.6)
+    changes = end_gap_changes(ident)
+    assert changes[("psi_pos", "low")] == pytest.approx(_elliptic_drop(last_bin_pa / 7e5, 0.6), abs=1e-9)
+    assert changes[("psi_pos", "low")] <= GATE_DEFAULTS.max_end_gap_change
+    gates = {g.name: g for g in _coverage_gates(ident.coverage, ident.working_range_pa, GATE_DEFAULTS, changes,
+                                                choked_ends_pa(ident))}
+    gate = gates["coverage.psi_pos.low_end"]
+    assert gate.value > GATE_DEFAULTS.max_inner_gap and gate.passed == passes
+
+
+@pytest.mark.parametrize("branch, end, last_bin_pa", [("phi", "low", 1.7e5), ("psi_neg", "low", 1.7e5)])
+def test_an_end_gap_where_the_valve_is_steep_fails(branch, end, last_bin_pa):
+    """Next to exhaust the exhaust path's subsonic flow rises from 0 at P_E as the square root of
+    the pressure difference: phi (the leak's part of it) and psi(-) change by more than twice the
+    2 % over 65 kPa (11 % of the range), so the bins at 1.7 bar do not confirm the model down to
+    1.05 bar. psi(-) is the exhaust path's flow, upstream pressure p times the shape at P_E / p:
+    0.91 at 1.7 bar, 0.36 at 1.05 bar with b = 0.3, against the choked 6.95 bar at the range's
+    top: 17 % of full scale."""
+    from pybench.commissioning.gates import GATE_DEFAULTS, _coverage_gates, end_gap_changes
+
+    ident = _gap_ident(branch, end, last_bin_pa)
+    changes = end_gap_changes(ident)
+    if branch == "psi_neg":
+        def exhaust(p):
+            return p * (1.0 - _elliptic_drop(1e5 / p, 0.3))
+        expected = (exhaust(last_bin_pa) - exhaust(1.05e5)) / exhaust(6.95e5)
+        assert changes[(branch, end)] == pytest.approx(expected, rel=1e-6)
+    assert changes[(branch, end)] > 2 * GATE_DEFAULTS.max_end_gap_change
+    gates = {g.name: g for g in _coverage_gates(ident.coverage, ident.working_range_pa, GATE_DEFAULTS, changes)}
+    gate = gates[f"coverage.{branch}.{end}_end"]
+    assert GATE_DEFAULTS.max_end_gap < gate.value < GATE_DEFAULTS.max_inner_gap and not gate.passed

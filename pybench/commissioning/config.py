@@ -342,6 +342,7 @@ class GateLimits:
     max_interval_critical_ratio: float = 0.05
     max_interval_leak: float = 0.01
     max_end_gap: float = 0.08
+    max_end_gap_change: float = 0.02
     max_inner_gap: float = 0.2
     phi_gap_flow_fraction: float = 0.25
     max_validation_nrmse_position: float = 10.0

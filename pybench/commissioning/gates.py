@@ -27,14 +27,21 @@ wider than the shipped ones; ``results/commissioning_campaign.json``):
     and the leakage within 0.01 of C_max (``max_interval_leak``).
 ``coverage``
     Each branch's bins must reach each end of the working range within
-    ``max_end_gap`` (0.08) of its span, or reach two bins (10 kPa) into the
-    choked flow at that end (psi(+)'s low end below b P_S, psi(-)'s high end
-    above P_E / b, b the low end of its interval), across which the model that
-    ships is flat: the first bins of a fill from exhaust are the spool's
-    transient, which the fit skips, and a small dead volume crosses much of
-    the choked range in it. They must leave no inner gap wider than
-    ``max_inner_gap`` (0.2): across a gap the model is not confirmed by
-    any bin. phi's inner
+    ``max_end_gap`` (0.08) of its span, or leave at that end a gap across
+    which the fitted ISO valve's branch changes by at most
+    ``max_end_gap_change`` (0.02) of its full scale at every corner of the
+    fit's intervals (:func:`end_gap_changes`): the bins at the gap's edge then
+    confirm the model across it. Such a gap may be as wide as
+    ``max_inner_gap``, or wider where it lies wholly in the choked flow
+    (:func:`choked_ends_pa`: psi(+) below b P_S, psi(-) above P_E / b, b the
+    low end of its interval), where the flow does not depend on the chamber's
+    pressure at all. That is psi(+) next to exhaust and psi(-) next to supply:
+    the first bins of a fill from exhaust are the spool's transient, which the
+    fit skips, and a small dead volume crosses much of that end in it; their
+    curve leaves the choked flow with zero slope. phi next to exhaust is steep
+    (the exhaust leak's subsonic flow) and gets no such bridge. The bins must
+    leave no inner gap wider than ``max_inner_gap`` (0.2): across a gap the
+    model is not confirmed by any bin. phi's inner
     gap across its zero (the leakage equilibrium, which every sweep approaches
     ever more slowly) is allowed where the measured flow next to it is under
     ``phi_gap_flow_fraction`` (0.25) of phi's full scale.
@@ -61,20 +68,21 @@ wider than the shipped ones; ``results/commissioning_campaign.json``):
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from pybench.commissioning.config import GateLimits
-from pybench.commissioning.valve_fit import BIN_PA, FlowPoints, phi_floor_kg_per_s
+from pybench.commissioning.valve_fit import BIN_PA, FlowPoints, iso_valve, phi_floor_kg_per_s
 
-__all__ = ["GATE_DEFAULTS", "FitRefused", "Gate", "GateLimits", "assess", "dropped_summary", "evaluate_gates",
-           "failed_gates_header"]
+__all__ = ["GATE_DEFAULTS", "FitRefused", "Gate", "GateLimits", "assess", "choked_ends_pa", "dropped_summary",
+           "end_gap_changes", "evaluate_gates", "failed_gates_header"]
 
 
 GATE_DEFAULTS = GateLimits()
-CHOKED_OVERLAP_PA = 2 * BIN_PA  # the bins' reach into a choked end for them to confirm the model up to it
 
 
 @dataclass(frozen=True)
@@ -131,10 +139,10 @@ def band_fit_errors(points: FlowPoints, model) -> dict:
 
 
 def choked_ends_pa(ident) -> dict:
-    """Where the shipped model is choked, and so flat in the chamber's pressure, by branch end:
-    psi(+)'s low end below b P_S (the fill from supply), psi(-)'s high end above P_E / b
-    (the exhaust), with b the low end of its 95 % interval (the fit's b without intervals):
-    the conservative side of both. {(branch, end): bound, Pa}."""
+    """Where the fitted valve's flow is choked, and so independent of the chamber's pressure, by
+    branch end: psi(+)'s low end below b P_S (the fill from supply), psi(-)'s high end above
+    P_E / b (the exhaust), with b the low end of its 95 % interval (the fit's b without
+    intervals): the conservative side of both. {(branch, end): bound, Pa}."""
     g, fit = ident.config.geometry, ident.valve_fit
     b = (fit.intervals or {}).get("critical_ratio", (fit.parameters["critical_ratio"],))[0]
     if not (math.isfinite(b) and b > 0):
@@ -142,12 +150,70 @@ def choked_ends_pa(ident) -> dict:
     return {("psi_pos", "low"): b * g.supply_pressure_pa, ("psi_neg", "high"): g.exhaust_pressure_pa / b}
 
 
-def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits, choked: dict | None = None) -> list[Gate]:
+def end_gap_changes(ident, points: int = 40) -> dict:
+    """How much the fitted ISO valve's branch changes across each end gap: {(branch, end): change}.
+
+    A branch is phi (the flow at u = 0), psi(+) (the flow of 1 V of filling opening
+    over phi) or psi(-) (of 1 V of exhausting opening); across the gap between
+    the working range's end and the last bin towards it, the change is the
+    largest ``|f(p) - f(last bin)|`` over the branch's full scale on the working
+    range (phi's at least its floor, as in :func:`band_fit_errors`), the largest
+    over every corner of the fit's 95 % intervals of C_max, b and the leakage (the
+    fit alone without intervals). A gap next to the choked flow (psi(+) below b P_S,
+    psi(-) above P_E / b) or where the ISO curve leaves it with zero slope changes
+    by a few 0.1 %; phi next to exhaust, where the exhaust leak's subsonic flow
+    is steepest, by tens of %.
+    """
+    g, fit = ident.config.geometry, ident.valve_fit
+    lo, hi = ident.working_range_pa
+    grid = np.linspace(lo, hi, 100)
+    intervals = fit.intervals or {}
+    corners = [fit.valve]
+    axes = []
+    for name, field in (("c_max_m3_per_s_pa", "sonic_conductance_max_m3_per_s_pa"),
+                        ("critical_ratio", "critical_ratio"), ("leak_fraction", "leak_fraction")):
+        a, b = intervals.get(name, (math.nan, math.nan))
+        axes.append([(field, x) for x in (a, b) if math.isfinite(x) and x > 0])
+    for combination in itertools.product(*[axis or [None] for axis in axes]):
+        changes = dict(c for c in combination if c is not None)
+        if changes:
+            corners.append(dataclasses.replace(fit.valve, **changes))
+    out: dict = {}
+    for valve in corners:
+        flow = iso_valve(valve, g).mass_flow
+
+        def branches(p):
+            q0 = np.asarray(flow(np.zeros_like(p), p))
+            return {"phi": q0, "psi_pos": np.asarray(flow(np.ones_like(p), p)) - q0,
+                    "psi_neg": q0 - np.asarray(flow(-np.ones_like(p), p))}
+
+        on_grid = branches(grid)
+        floor = phi_floor_kg_per_s(on_grid["psi_pos"], on_grid["psi_neg"])
+        for name, c in ident.coverage.items():
+            if name not in on_grid or not c.get("bins"):
+                continue
+            full = max(float(np.max(np.abs(on_grid[name]))), floor if name == "phi" else 0.0, 1e-30)
+            for end in ("low", "high"):
+                gap = c[f"{end}_end_gap_pa"]
+                if gap <= 0:
+                    continue
+                last = lo + gap if end == "low" else hi - gap
+                p = np.linspace(lo, last, points) if end == "low" else np.linspace(last, hi, points)
+                f = branches(p)[name]
+                edge = f[-1] if end == "low" else f[0]
+                change = float(np.max(np.abs(f - edge))) / full
+                out[(name, end)] = max(out.get((name, end), 0.0), change)
+    return out
+
+
+def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits, changes: dict | None = None,
+                    choked: dict | None = None) -> list[Gate]:
     span = working_range_pa[1] - working_range_pa[0]
-    choked = choked or {}
+    changes, choked = changes or {}, choked or {}
     gates = []
     advice = {
-        "phi": "lengthen the u = 0 steps (flow.step_max_s) so that the chamber's pressure travels further",
+        "phi": "lengthen the u = 0 steps (flow.step_max_s) so that the chamber's pressure travels further, "
+               "or enlarge the dead volume at the stops (a small one crosses this end within the spool's transient)",
         "psi_pos": "add smaller flow levels (flow.u_v), so that a fill from exhaust is slow enough to resolve, "
                    "or enlarge the dead volume at the stops",
         "psi_neg": "add smaller flow levels (flow.u_v), so that an exhaust from supply is slow enough to resolve",
@@ -156,18 +222,24 @@ def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits, choked
         c = coverage[name]
         for end in ("low", "high"):
             gap = c[f"{end}_end_gap_pa"] / span
-            # the last bin towards this end, and whether the bins reach CHOKED_OVERLAP_PA into the
-            # choked region there: the model is flat across it, so they confirm it up to the end
+            # a gap across which the fitted valve is flat (within max_end_gap_change, at every
+            # corner of its intervals) is confirmed by the bins at its edge: up to max_inner_gap
+            # where that rests on the ISO curve's shape, at any width where the whole gap is choked
+            change = changes.get((name, end), math.inf)
             last = working_range_pa[0] + c["low_end_gap_pa"] if end == "low" else \
                 working_range_pa[1] - c["high_end_gap_pa"]
             bound = choked.get((name, end))
-            bridged = bound is not None and c["bins"] > 0 and (
-                last <= bound - CHOKED_OVERLAP_PA if end == "low" else last >= bound + CHOKED_OVERLAP_PA)
+            inside = bound is not None and (last <= bound if end == "low" else last >= bound)
+            bridged = c["bins"] > 0 and change <= limits.max_end_gap_change and (gap <= limits.max_inner_gap
+                                                                                or inside)
+            flat = (f"; the fitted valve changes {100 * change:.1f} % of full scale across it "
+                    f"(gates.max_end_gap_change = {100 * limits.max_end_gap_change:g} %)") if math.isfinite(change) \
+                else ""
             gates.append(Gate(f"coverage.{name}.{end}_end", gap <= limits.max_end_gap or bridged, gap,
                               limits.max_end_gap,
                               f"{name}'s bins stop {c[f'{end}_end_gap_pa'] / 1e3:.1f} kPa ({100 * gap:.1f} % of the "
                               f"working range) short of its {end} end (gates.max_end_gap = "
-                              f"{100 * limits.max_end_gap:g} %), outside the choked flow there: {advice[name]}"))
+                              f"{100 * limits.max_end_gap:g} %){flat}: {advice[name]}"))
         gap = c["largest_gap_pa"] / span
         bridged = name == "phi" and c.get("largest_gap_flow_fraction", 1.0) <= limits.phi_gap_flow_fraction
         gates.append(Gate(f"coverage.{name}.inner", gap <= limits.max_inner_gap or bridged, gap, limits.max_inner_gap,
@@ -219,7 +291,8 @@ def evaluate_gates(ident, validation: dict | None, limits: GateLimits = GATE_DEF
                           f"gates.max_interval_{'c_max' if name.startswith('c_max') else name.replace('_fraction', '')}"
                           f" = {limit:g}: the flow steps disagree with each other; lengthen the holds "
                           "(flow.step_max_s) or add levels (flow.u_v), and look for stalls in the run"))
-    gates.extend(_coverage_gates(ident.coverage, ident.working_range_pa, limits, choked_ends_pa(ident)))
+    gates.extend(_coverage_gates(ident.coverage, ident.working_range_pa, limits, end_gap_changes(ident),
+                                 choked_ends_pa(ident)))
     if validation is None:
         gates.append(Gate("validation", False, "no validation log", "a validation log",
                           "no validation step was given: run it (pybench commission --steps validation) so that "

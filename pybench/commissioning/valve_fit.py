@@ -114,6 +114,7 @@ __all__ = [
     "fit_valve_by_direction",
     "fit_valve_polynomials",
     "flow_points",
+    "iso_valve",
     "phi_floor_kg_per_s",
     "relative_errors",
     "valve_control_model",
@@ -413,7 +414,7 @@ def valve_control_model(valve: ValveParameters, geometry: Geometry, points: Flow
     ValueError
         If a fitted psi is not positive over the working range.
     """
-    flow = ServoValve(valve, _gas(geometry)).mass_flow
+    flow = iso_valve(valve, geometry).mass_flow
     measured = measure_static_characteristics(flow, input_grid_v(geometry.valve_input_limit_v),
                                               default_pressure_grid_pa(working_range_pa))
     model = fit_control_model(measured, working_range_pa)
@@ -486,6 +487,11 @@ def _gas(geometry: Geometry) -> GasParameters:
     return GasParameters(polytropic_k=geometry.polytropic_k, gas_constant_j_per_kg_k=geometry.gas_constant_j_per_kg_k,
                          temperature_k=geometry.temperature_k, supply_pressure_pa=geometry.supply_pressure_pa,
                          exhaust_pressure_pa=geometry.exhaust_pressure_pa)
+
+
+def iso_valve(valve: ValveParameters, geometry: Geometry) -> ServoValve:
+    """The ISO 6358 valve ``valve`` on ``geometry``'s supply, exhaust and gas: its ``mass_flow(u, p)``."""
+    return ServoValve(valve, _gas(geometry))
 
 
 def _template(geometry: Geometry) -> ValveParameters:
