@@ -18,8 +18,13 @@
 // gain changes (config_set_t) are checked and answered where LCM is handled,
 // and the loop takes each between two steps (ConfigService, ControlLoop::offer_change).
 // status_t goes through a queue to a publisher thread, so that publishing it
-// never blocks the loop. On SIGINT or SIGTERM the process publishes the safe
-// command, prints a one-line summary of its counters, and exits 0.
+// never blocks the loop. The one-controller rule watches the command and status
+// channels on the LCM that takes the inputs, so that a foreign message and the
+// sample after it come in order; our own command and status, which multicast loops
+// back for every sample, are dropped in the kernel before they reach LCM
+// (drop_own_messages), so each sample wakes the thread that handles LCM once. On
+// SIGINT or SIGTERM the process publishes the safe command, prints a one-line
+// summary of its counters, and exits 0.
 
 #include <signal.h>
 #include <time.h>
@@ -253,19 +258,20 @@ std::optional<int64_t> listen_for_another_controller(lcm::LCM& lcm, const Channe
   return heard;
 }
 
-void print_summary(const ControlLoop& loop, int64_t steps, int64_t drops) {
+void print_summary(const ControlLoop& loop, int64_t steps, int64_t drops, int64_t loop_thread_messages) {
   const LoopCounters& c = loop.status().counters;
   std::printf(
       "amsmc-controller: stopped in %s after %lld steps: missed_deadlines=%lld stale_samples=%lld "
       "rejected_samples=%lld decode_failures=%lld sequence_gaps=%lld watchdog_trips=%lld "
       "rejected_trajectories=%lld foreign_messages=%lld requests_received=%lld dropped_requests=%lld "
-      "status_drops=%lld\n",
+      "status_drops=%lld loop_thread_messages=%lld\n",
       to_string(loop.state()), static_cast<long long>(steps), static_cast<long long>(c.missed_deadlines),
       static_cast<long long>(c.stale_samples), static_cast<long long>(c.rejected_samples),
       static_cast<long long>(c.decode_failures), static_cast<long long>(c.sequence_gaps),
       static_cast<long long>(c.watchdog_trips), static_cast<long long>(c.rejected_trajectories),
       static_cast<long long>(c.foreign_messages), static_cast<long long>(c.requests_received),
-      static_cast<long long>(c.dropped_requests), static_cast<long long>(drops));
+      static_cast<long long>(c.dropped_requests), static_cast<long long>(drops),
+      static_cast<long long>(loop_thread_messages));
   std::fflush(stdout);
 }
 
@@ -296,6 +302,12 @@ int main(int argc, char** argv) {
     return 4;
   }
   const Channels channels = Channels::with_prefix(config.lcm.channel_prefix);
+  // Before anything subscribes: the filter goes on the receive socket LCM then opens.
+  if (const std::string why_not = drop_own_messages(lcm, config.lcm.url, channels, instance_id);
+      !why_not.empty() && config.lcm.url.rfind("udpm://", 0) == 0) {
+    std::cerr << "amsmc-controller: warning: our own command and status reach LCM (the watch ignores them): "
+              << why_not << "\n";
+  }
   const std::string prefix = config.lcm.channel_prefix.empty() ? "AMSMC_" : config.lcm.channel_prefix + "AMSMC_";
   if (const auto other = listen_for_another_controller(lcm, channels, instance_id, config.lcm.startup_listen_s)) {
     if (*other != 0) {
@@ -355,6 +367,7 @@ int main(int argc, char** argv) {
   };
 
   WakeupHistogram histogram;
+  int64_t loop_thread_messages = 0;  // LCM messages the loop thread handled (sensor-paced mode)
   if (!internal) {
     ControllerInputs inputs(
         lcm, channels,
@@ -380,6 +393,7 @@ int main(int argc, char** argv) {
         std::cerr << "amsmc-controller: LCM receive failed\n";
         break;
       }
+      if (rc > 0) ++loop_thread_messages;
       if (rc == 0 && loop->check_watchdog(monotonic_us())) publisher.post(loop->status());
     }
   } else {
@@ -476,6 +490,6 @@ int main(int argc, char** argv) {
   command_publisher.publish(channels.command, command_msg);
   publisher.stop();
   if (internal) histogram.print(stdout);
-  print_summary(*loop, steps, publisher.drops());
+  print_summary(*loop, steps, publisher.drops(), loop_thread_messages);
   return 0;
 }

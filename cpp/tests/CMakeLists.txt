@@ -44,7 +44,7 @@ gtest_discover_tests(amsmc_siso_tests DISCOVERY_TIMEOUT 30)
 add_executable(amsmc-lcmtypes-roundtrip lcmtypes_roundtrip.cpp)
 target_link_libraries(amsmc-lcmtypes-roundtrip PRIVATE amsmc_lcmtypes)
 
-add_executable(amsmc_bridge_tests test_lcm_bridge.cpp)
+add_executable(amsmc_bridge_tests test_lcm_bridge.cpp test_own_message_filter.cpp)
 target_link_libraries(amsmc_bridge_tests PRIVATE amsmc_bridge GTest::gtest_main amsmc_warnings)
 gtest_discover_tests(amsmc_bridge_tests DISCOVERY_TIMEOUT 30)
 

@@ -1,8 +1,17 @@
 #include "amsmc/bridge/lcm_bridge.hpp"
 
+#include <arpa/inet.h>
+#include <dirent.h>
+#include <linux/filter.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cstring>
+#include <vector>
 
 namespace amsmc {
 
@@ -154,6 +163,193 @@ void ForeignSourceWatch::on_command(const lcm::ReceiveBuffer* rbuf, const std::s
 
 void ForeignSourceWatch::on_status(const lcm::ReceiveBuffer* rbuf, const std::string&) {
   check(rbuf, status_t::getHash());
+}
+
+namespace {
+
+// LCM's udpm datagrams (big-endian): a whole message is "LC02", a sequence number, the
+// channel and its NUL, then the payload; a fragment is "LC03", the sequence number, the
+// message's size, the fragment's offset, its number and the count (16 bits each), and the
+// first fragment only then has the channel and its NUL before its part of the payload.
+constexpr uint32_t kMagicShort = 0x4c433032, kMagicLong = 0x4c433033;
+constexpr uint32_t kShortHeader = 8, kLongHeader = 20, kFragmentNumberAt = 16;
+constexpr uint32_t kPeekedBytes = 32;  // fingerprint, utime, seq, instance id
+// A socket filter sees a UDP datagram from its UDP header on.
+constexpr uint32_t kUdpHeader = 8;
+
+uint32_t read_big_endian_uint32(const uint8_t* p) {
+  return (static_cast<uint32_t>(p[0]) << 24) | (static_cast<uint32_t>(p[1]) << 16) | (static_cast<uint32_t>(p[2]) << 8) |
+         static_cast<uint32_t>(p[3]);
+}
+
+// A classic BPF program with forward labels: every conditional jump skips one
+// unconditional jump (whose offset has 32 bits), so no program is too long to jump over.
+class FilterAssembler {
+ public:
+  int label() {
+    at_.push_back(-1);
+    return static_cast<int>(at_.size()) - 1;
+  }
+  void bind(int l) { at_[static_cast<std::size_t>(l)] = static_cast<int>(code_.size()); }
+  void load_word(uint32_t at) { code_.push_back(BPF_STMT(BPF_LD | BPF_W | BPF_ABS, at)); }
+  void load_half(uint32_t at) { code_.push_back(BPF_STMT(BPF_LD | BPF_H | BPF_ABS, at)); }
+  void load_byte(uint32_t at) { code_.push_back(BPF_STMT(BPF_LD | BPF_B | BPF_ABS, at)); }
+  void load_length() { code_.push_back(BPF_STMT(BPF_LD | BPF_W | BPF_LEN, 0)); }
+  void ret(uint32_t k) { code_.push_back(BPF_STMT(BPF_RET | BPF_K, k)); }
+  void go(int l) {
+    jumps_.emplace_back(code_.size(), l);
+    code_.push_back(BPF_STMT(BPF_JMP | BPF_JA, 0));
+  }
+  void if_equal_go(uint32_t k, int l) {
+    code_.push_back(BPF_JUMP(BPF_JMP | BPF_JEQ | BPF_K, k, 0, 1));
+    go(l);
+  }
+  void unless_equal_go(uint32_t k, int l) {
+    code_.push_back(BPF_JUMP(BPF_JMP | BPF_JEQ | BPF_K, k, 1, 0));
+    go(l);
+  }
+  void if_below_go(uint32_t k, int l) {
+    code_.push_back(BPF_JUMP(BPF_JMP | BPF_JGE | BPF_K, k, 1, 0));
+    go(l);
+  }
+  std::vector<sock_filter> finish() {
+    for (const auto& [i, l] : jumps_) code_[i].k = static_cast<uint32_t>(at_[static_cast<std::size_t>(l)] - static_cast<int>(i) - 1);
+    return code_;
+  }
+
+ private:
+  std::vector<sock_filter> code_;
+  std::vector<int> at_;
+  std::vector<std::pair<std::size_t, int>> jumps_;
+};
+
+// Goes to `mismatch` unless the bytes at `at` are `text` and its NUL.
+void match_channel(FilterAssembler& a, uint32_t at, const std::string& text, int mismatch) {
+  std::string bytes = text;
+  bytes.push_back('\0');
+  const auto* b = reinterpret_cast<const uint8_t*>(bytes.data());
+  std::size_t i = 0;
+  for (; i + 4 <= bytes.size(); i += 4) {
+    a.load_word(at + static_cast<uint32_t>(i));
+    a.unless_equal_go(read_big_endian_uint32(b + i), mismatch);
+  }
+  if (i + 2 <= bytes.size()) {
+    a.load_half(at + static_cast<uint32_t>(i));
+    a.unless_equal_go((static_cast<uint32_t>(b[i]) << 8) | b[i + 1], mismatch);
+    i += 2;
+  }
+  if (i < bytes.size()) {
+    a.load_byte(at + static_cast<uint32_t>(i));
+    a.unless_equal_go(b[i], mismatch);
+  }
+}
+
+// The payload at `at`: dropped when it is of the type `fingerprint` and carries `own_id`;
+// kept otherwise (one too short to tell is kept: the watch judges it).
+void drop_if_own(FilterAssembler& a, uint32_t at, int64_t fingerprint, int64_t own_id, int keep) {
+  const auto fp = static_cast<uint64_t>(fingerprint), id = static_cast<uint64_t>(own_id);
+  a.load_length();
+  a.if_below_go(at + kPeekedBytes, keep);
+  a.load_word(at);
+  a.unless_equal_go(static_cast<uint32_t>(fp >> 32), keep);
+  a.load_word(at + 4);
+  a.unless_equal_go(static_cast<uint32_t>(fp), keep);
+  a.load_word(at + 24);
+  a.unless_equal_go(static_cast<uint32_t>(id >> 32), keep);
+  a.load_word(at + 28);
+  a.unless_equal_go(static_cast<uint32_t>(id), keep);
+  a.ret(0);
+}
+
+// Drops our own command_t on the command channel and status_t on the status channel (a
+// whole message, or the first fragment of one: LCM never completes the rest); keeps every
+// other datagram whole. Any load past the datagram's end would drop it, so only a
+// datagram long enough to hold the channel name is compared with it, and only one long
+// enough for the peeked bytes is read there.
+std::vector<sock_filter> own_messages_filter(const Channels& channels, int64_t own_id) {
+  FilterAssembler a;
+  const int whole = a.label(), fragment = a.label(), keep = a.label();
+  const std::pair<const std::string*, int64_t> watched[] = {{&channels.command, command_t::getHash()},
+                                                            {&channels.status, status_t::getHash()}};
+  a.load_length();
+  a.if_below_go(kUdpHeader + kLongHeader, keep);
+  a.load_word(kUdpHeader);
+  a.if_equal_go(kMagicShort, whole);
+  a.if_equal_go(kMagicLong, fragment);
+  a.go(keep);
+  for (const auto& [header, start] : {std::pair<uint32_t, int>{kShortHeader, whole}, {kLongHeader, fragment}}) {
+    a.bind(start);
+    if (header == kLongHeader) {
+      a.load_half(kUdpHeader + kFragmentNumberAt);
+      a.unless_equal_go(0, keep);  // a later fragment
+    }
+    for (const auto& [channel, fingerprint] : watched) {
+      const int next = a.label();
+      const uint32_t payload = kUdpHeader + header + static_cast<uint32_t>(channel->size()) + 1;
+      a.load_length();
+      a.if_below_go(payload, next);
+      match_channel(a, kUdpHeader + header, *channel, next);
+      drop_if_own(a, payload, fingerprint, own_id, keep);
+      a.bind(next);
+    }
+    a.go(keep);
+  }
+  a.bind(keep);
+  a.ret(0xFFFFFFFFu);
+  return a.finish();
+}
+
+// The sockets of this process bound to `group`:`port` (UDP, IPv4).
+std::vector<int> sockets_bound_to(const in_addr& group, uint16_t port) {
+  std::vector<int> found;
+  DIR* fds = opendir("/proc/self/fd");
+  if (fds == nullptr) return found;
+  while (const dirent* entry = readdir(fds)) {
+    const int fd = std::atoi(entry->d_name);
+    if (entry->d_name[0] < '0' || entry->d_name[0] > '9' || fd == dirfd(fds)) continue;
+    int type = 0;
+    socklen_t type_size = sizeof type;
+    sockaddr_in bound{};
+    socklen_t bound_size = sizeof bound;
+    if (getsockopt(fd, SOL_SOCKET, SO_TYPE, &type, &type_size) == 0 && type == SOCK_DGRAM &&
+        getsockname(fd, reinterpret_cast<sockaddr*>(&bound), &bound_size) == 0 && bound.sin_family == AF_INET &&
+        bound.sin_port == htons(port) && bound.sin_addr.s_addr == group.s_addr) {
+      found.push_back(fd);
+    }
+  }
+  closedir(fds);
+  return found;
+}
+
+}  // namespace
+
+std::string drop_own_messages(lcm::LCM& lcm, const std::string& url, const Channels& channels, int64_t own_id) {
+  // udpm://GROUP:PORT?options, as check_lcm_url accepts it.
+  if (url.rfind("udpm://", 0) != 0) return "\"" + url + "\" is not a udpm:// URL";
+  std::string rest = url.substr(7);
+  rest.resize(std::min(rest.size(), rest.find('?')));
+  const std::size_t colon = rest.rfind(':');
+  in_addr group{};
+  if (colon == std::string::npos || inet_pton(AF_INET, rest.substr(0, colon).c_str(), &group) != 1) {
+    return "\"" + url + "\" is not udpm://GROUP:PORT";
+  }
+  const auto port = static_cast<uint16_t>(std::atoi(rest.c_str() + colon + 1));
+  const std::vector<int> before = sockets_bound_to(group, port);
+  if (lcm.getFileno() < 0) return "LCM on \"" + url + "\" could not set up its receiving";
+  std::vector<int> fresh;
+  for (const int fd : sockets_bound_to(group, port)) {
+    if (std::find(before.begin(), before.end(), fd) == before.end()) fresh.push_back(fd);
+  }
+  if (fresh.size() != 1) {
+    return "LCM's receive socket on \"" + url + "\" was not found (" + std::to_string(fresh.size()) +
+           " new sockets bound to its group and port)";
+  }
+  std::vector<sock_filter> code = own_messages_filter(channels, own_id);
+  const sock_fprog program{static_cast<unsigned short>(code.size()), code.data()};
+  if (setsockopt(fresh.front(), SOL_SOCKET, SO_ATTACH_FILTER, &program, sizeof program) != 0) {
+    return "SO_ATTACH_FILTER on LCM's receive socket on \"" + url + "\" failed: " + std::strerror(errno);
+  }
+  return "";
 }
 
 namespace {

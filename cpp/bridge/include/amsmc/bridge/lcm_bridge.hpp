@@ -4,6 +4,7 @@
 // that does not decode is counted, never thrown. Nothing here controls
 // anything; nothing in the loop knows LCM.
 
+#include <cstdint>
 #include <functional>
 #include <memory>
 #include <string>
@@ -74,6 +75,22 @@ class ForeignSourceWatch {
   std::function<void(int64_t)> on_foreign_;
   lcm::Subscription* subscriptions_[2] = {nullptr, nullptr};
 };
+
+/// Our own command and status kept out of `lcm`'s receive queue. Multicast loops every
+/// command_t and status_t back to its sender, and a ForeignSourceWatch on the same LCM
+/// has to see every other one, so without this each sample would wake the thread that
+/// handles LCM three times. On a udpm:// URL this attaches to the instance's receive
+/// socket a socket filter (classic BPF) that drops, in the kernel, the datagrams on the
+/// command and status channels that are a command_t or status_t of this build carrying
+/// `own_id`; every other datagram goes to LCM as before, in the order it came, so a
+/// foreign message still reaches the watch before the sample that follows it.
+///
+/// Call it on an instance that has not set up its receiving yet (nothing subscribed, no
+/// getFileno(), no handle()): the socket is the one that appears when it does, bound to
+/// the URL's group and port. Returns "" once the filter holds; otherwise why it does not
+/// (not a udpm:// URL, or no such socket appeared), and the watch then sees our own
+/// messages and ignores them, as without the filter.
+std::string drop_own_messages(lcm::LCM& lcm, const std::string& url, const Channels& channels, int64_t own_id);
 
 /// The controller's configuration on LCM: publishes it (config_t) and takes live changes
 /// (config_set_t), answering each (config_answer_t) and publishing the configuration again
