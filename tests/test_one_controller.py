@@ -239,3 +239,58 @@ def test_the_driver_holds_the_safe_voltage_when_a_second_source_commands(control
                 assert client.read_holding_registers(0, count=1).registers[0] == 32768, "the register holds 0 V"
             finally:
                 client.close()
+
+
+def test_a_foreign_message_faults_the_loop_at_the_very_sample_that_follows_it(controller_file, build_dir):
+    """Lockstep, sensor clock, RUNNING: a foreign command_t or status_t is published and the
+    next sample right after it, 20 times over. The command that answers that very sample is
+    already the safe one, and its step's status names the foreign instance and counts it:
+    the fault is taken before the sample (the two come in order through one socket), not a
+    sample later. A RESET and an ENABLE start each next round."""
+    url = free_udpm_url()
+    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "1"]) as proc, LockstepLink(url) as link:
+        proc.wait_for_line("ready")
+        own = instance_of(proc)
+        t = link.types
+        seq = 0
+
+        def sample():
+            nonlocal seq
+            seq += 1
+            command = link.exchange(1_000_000 + 1000 * seq, seq, 0.0, 3e5, 3.2e5)
+            return command, link.status_for(command)
+
+        sample()
+        for round_ in range(20):
+            link.request(t.request_t.ENABLE)
+            for _ in range(3):
+                command, status = sample()
+                assert command.state == t.status_t.RUNNING and status.fault_code == 0, (round_, status.reason)
+            foreign = t.status_t() if round_ % 2 else t.command_t()
+            foreign.instance_id = 0x5000 + round_
+            link.lc.publish(link.channels.status if round_ % 2 else link.channels.command, foreign.encode())
+            command, status = sample()
+            assert command.instance_id == own and command.state == t.status_t.FAULT
+            assert command.u_v == 0.0, "the safe command (safe_command_v of the reference file)"
+            assert status.fault_code == FOREIGN and status.foreign_instance_id == 0x5000 + round_
+            assert status.foreign_messages == round_ + 1
+            link.request(t.request_t.RESET)
+            command, _ = sample()
+            assert command.state == t.status_t.IDLE
+
+
+def test_each_sample_wakes_the_loop_thread_once(controller_file, build_dir):
+    """Sensor clock, 500 samples in lockstep and one ENABLE: the loop thread handles 501 LCM
+    messages (the summary's loop_thread_messages). Our own command and status, which
+    multicast loops back for every sample, never reach it: they are dropped in the kernel."""
+    url = free_udpm_url()
+    with ControllerProcess(controller_file, url, ["--watchdog-timeout", "1"]) as proc, LockstepLink(url) as link:
+        proc.wait_for_line("ready")
+        link.exchange(1_001_000, 1, 0.0, 3e5, 3.2e5)
+        link.request(link.types.request_t.ENABLE)
+        for seq in range(2, 501):
+            command = link.exchange(1_000_000 + 1000 * seq, seq, 0.0, 3e5, 3.2e5)
+        assert command.state == link.types.status_t.RUNNING
+        assert proc.stop() == 0
+    summary = next(line for line in proc.stdout_lines if "stopped in" in line)
+    assert "foreign_messages=0 " in summary and summary.endswith("loop_thread_messages=501"), summary
