@@ -149,13 +149,22 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         return 2
     try:
         scenario = load_scenario(args.scenario)
-        tune(scenario, args.out, laws=tuple(args.law or LAWS), trials=args.trials, set_size=args.set_size,
-             robustness=args.robustness, seed=args.seed, workers=args.workers, address=args.address,
-             progress=not args.no_progress, finalists_k=args.finalists, validation_draws=args.validation_draws,
-             resume=args.resume, rounds=args.finalist_rounds, hard_draws=args.hard_draws)
+        summary = tune(scenario, args.out, laws=tuple(args.law or LAWS), trials=args.trials, set_size=args.set_size,
+                       robustness=args.robustness, seed=args.seed, workers=args.workers, address=args.address,
+                       progress=not args.no_progress, finalists_k=args.finalists,
+                       validation_draws=args.validation_draws, resume=args.resume, rounds=args.finalist_rounds,
+                       hard_draws=args.hard_draws)
     except (ScenarioError, CampaignError) as error:
         print(f"pybench tune: {error}", file=sys.stderr)
         return 2
+    if args.results:
+        from pybench.campaign.tuning import tuning_record
+
+        import json
+
+        record = tuning_record(summary, _command_line(args, drop=("--resume",)))
+        Path(args.results).write_text(json.dumps(record, indent=1, default=float) + "\n")
+        print(f"the record: {args.results}")
     return 0
 
 
@@ -206,9 +215,10 @@ def _cmd_docs_results(args: argparse.Namespace) -> int:
     return 0
 
 
-def _command_line(args: argparse.Namespace) -> str:
-    """The command as a user types it, for a results record."""
-    return " ".join(["python -m pybench", *(shlex.quote(a) for a in getattr(args, "words", sys.argv[1:]))])
+def _command_line(args: argparse.Namespace, drop: Sequence[str] = ()) -> str:
+    """The command as a user types it, for a results record (less the flags ``drop``)."""
+    words = [a for a in getattr(args, "words", sys.argv[1:]) if a not in drop]
+    return " ".join(["python -m pybench", *(shlex.quote(a) for a in words)])
 
 
 def _cmd_ablate(args: argparse.Namespace) -> int:
@@ -365,6 +375,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="local Ray CPUs (default: every core)")
     p.add_argument("--address", help="an existing Ray cluster")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--results", metavar="FILE",
+                   help="also write the record the documentation's tuning figures come from, with the command "
+                        "line (without --resume: a replay of a finished study writes the same record), e.g. "
+                        "results/tuning_amsmc.json (committed)")
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("campaign", help="many in-process runs over a rig's spread, on Ray, streamed to DIR/runs")

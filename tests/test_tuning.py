@@ -316,6 +316,16 @@ def test_a_smoke_study_scores_every_trial_over_the_set_and_writes_them(ray_sessi
     resumed, straight = (json.loads((d / "tuning.json").read_text()) for d in (tmp_path, fresh))
     assert [r["params"] for r in resumed["all"]["super-twisting"]] == \
         [r["params"] for r in straight["all"]["super-twisting"]]
+    # the documentation's record holds no wall time, so the resumed and the straight study's match
+    from pybench.campaign.tuning import tuning_record
+
+    records = [tuning_record(x, "cmd") for x in (resumed, straight)]
+    assert records[0] == records[1]
+    law = records[0]["laws"]["super-twisting"]
+    assert law["trials"] == 4 and law["qualified"] == resumed["qualified"]["super-twisting"]
+    assert law["finalists_validated"] == sum("validation" in r for r in resumed["all"]["super-twisting"])
+    if law["chosen"] is not None:
+        assert law["chosen"]["trial"] == resumed["best"]["super-twisting"]["trial"]
     for best in (resumed["best"], straight["best"]):  # the one figure that is a wall time
         best["super-twisting"].get("validation", {}).pop("wall_s", None)
     assert resumed["best"] == straight["best"]

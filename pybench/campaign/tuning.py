@@ -95,8 +95,8 @@ import numpy as np
 from pybench.scenario import LAWS, Scenario
 
 __all__ = ["DISQUALIFIED", "DIRECT_KEYS", "apply_values", "check_spaces", "SPACES", "RobustnessSet", "choose", "cost", "delay_load_s", "finalists",
-           "hardest_draws", "pareto_front", "set_values", "shipped_params", "suggest", "tune", "validation_rounds",
-           "values_of"]
+           "hardest_draws", "pareto_front", "set_values", "shipped_params", "suggest", "tune", "tuning_record",
+           "validation_rounds", "values_of"]
 
 DISQUALIFIED = 1.0e3  # the score TPE gets for a trial that lost the loop somewhere in the set
 SET_FIRST_DRAW = 1000  # the set's draws: past the robustness campaign's own 1000
@@ -802,3 +802,24 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
                   f"{sum(x['validation']['qualified'] for x in held)} of {len(held)} finalists held"
                   + ("" if validated[law] else "  ** NOT VALIDATED: no finalist held the loop on every draw **"))
     return summary
+
+
+def tuning_record(summary: dict, command: str) -> dict:
+    """What the documentation's tuning figures come from (``pybench tune --results``): the cost,
+    the sampler and the set, and per law its trials, how many qualified, the chosen trial (its
+    set figures, its values and its validation's) and how its finalists fared; no wall-clock
+    figure and no per-run row, so that a replay (``--resume``) writes the same record."""
+    laws = {}
+    for law, rows in summary["all"].items():
+        validated = [r for r in rows if "validation" in r]
+        chosen = summary["best"].get(law)
+        laws[law] = {"trials": len(rows), "qualified": summary["qualified"][law],
+                     "finalists_validated": len(validated),
+                     "finalists_held": sum(bool(r["validation"]["qualified"]) for r in validated),
+                     "chosen": None if chosen is None else {
+                         **{k: chosen[k] for k in ("trial", "cost", "p95_dynamic_mm", "p95_static_mm", "p95_hf_v",
+                                                   "validated", "values")},
+                         **({"validation": {k: v for k, v in chosen["validation"].items() if k != "wall_s"}}
+                            if "validation" in chosen else {})}}
+    return {"command": command, "cost": summary["cost"], "sampler": summary["sampler"],
+            "set_runs": len(summary["set"]), "validation": summary["validation"], "laws": laws}
