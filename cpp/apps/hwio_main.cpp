@@ -30,6 +30,13 @@
 #include "amsmc/base/instance_id.hpp"
 #include "amsmc/settings/realtime.hpp"
 
+// The driver is built on the settings and the messages alone (cpp/CMakeLists.txt): no header
+// of the control core, the controller's configuration or its loop is on its include path.
+#if __has_include("amsmc/core/control_law.hpp") || __has_include("amsmc/config/controller_config.hpp") || \
+    __has_include("amsmc/loop/control_loop.hpp")
+#error "amsmc-hwio is built without the control core, the controller's configuration and its loop"
+#endif
+
 namespace {
 
 using namespace amsmc;
