@@ -219,7 +219,7 @@ def _records() -> dict:
 def test_the_results_page_renders_every_record_and_names_each_command(hook):
     source = (REPO / "docs" / "results.md").read_text()
     records = _records()
-    for name in ("robustness", "fuzz", "commissioning", "ablation"):
+    for name in ("robustness", "fuzz", "commissioning", "ablation", "tuning_amsmc"):
         assert len(re.findall(r"\{\{" + name + r":", source)) >= 2, f"the page holds {name}'s figures"
         # The command shown is the one that wrote the record.
         assert "```sh\n.venv/bin/{{" + name + ":command:s}}\n```" in source, name
@@ -227,7 +227,7 @@ def test_the_results_page_renders_every_record_and_names_each_command(hook):
     assert report.campaign_markdown(records["robustness"]) in built
     assert report.ablation_markdown(records["ablation"]) in built
     assert "{{" not in built
-    for name in ("robustness", "fuzz", "commissioning", "ablation"):
+    for name in ("robustness", "fuzz", "commissioning", "ablation", "tuning_amsmc"):
         assert f".venv/bin/{records[name]['command']}" in built, name
     # Outside their blocks the page types no table of its own.
     outside = source.split(report.CAMPAIGN_BEGIN)[0] + source.split(report.CAMPAIGN_END)[1]
@@ -270,6 +270,23 @@ def test_a_campaign_record_keeps_what_a_rerun_reproduces():
     record = campaign_record(summary, "python -m pybench campaign campaigns/smoke.toml")
     assert record["file"] == "campaigns/smoke.toml" and record["command"].startswith("python -m pybench campaign")
     assert record["laws"] == {"amsmc": {"runs": 2, "loss_of_loop_count": 0}}, "the retries depend on the machine"
+
+
+def test_the_tuning_sections_claims_hold_in_its_record():
+    """The AMSMC study's paragraph: the shipped [amsmc] is trial 0's, which held the validation
+    draws; the study's choice by J is another trial that beats it on J but not on the nominal
+    run's 0.5 / 0.2 mm, which trial 0 meets: why the shipped gains stay."""
+    import tomllib
+
+    study = _records()["tuning_amsmc"]["laws"]["amsmc"]
+    shipped = tomllib.loads((REPO / "config" / "reference_controller.toml").read_text())["amsmc"]
+    incumbent, chosen = study["incumbent"], study["chosen"]
+    for key, value in incumbent["values"]["amsmc"].items():
+        assert key in shipped and shipped[key] == value, key
+    assert incumbent["trial"] == 0 and incumbent["validation"]["qualified"]
+    assert chosen["trial"] != 0 and chosen["validation"]["cost"] < incumbent["validation"]["cost"]
+    assert chosen["nominal"]["max_dynamic_error_mm"] > 0.5
+    assert incumbent["nominal"]["max_dynamic_error_mm"] <= 0.5 and incumbent["nominal"]["mean_static_error_mm"] <= 0.2
 
 
 def test_the_ablation_sections_claims_hold_in_its_record():

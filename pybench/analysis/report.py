@@ -226,6 +226,7 @@ RECORDS = {
     "fuzz": REPO / "results" / "fuzz_20000.json",                       # pybench fuzz --out
     "commissioning": REPO / "results" / "commissioning_campaign.json",  # pybench commission-campaign
     "ablation": REPO / "results" / "ablation.json",                     # pybench ablate --results
+    "tuning_amsmc": REPO / "results" / "tuning_amsmc.json",             # pybench tune --results
 }
 _FIGURE = re.compile(r"\{\{(" + "|".join(RECORDS) + r"):([^{}:]+):([^{}:]*)\}\}")
 _ANY_FIGURE = re.compile(r"\{\{(" + "|".join(RECORDS) + r"):")

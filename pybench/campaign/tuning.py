@@ -806,20 +806,32 @@ def write_results(out: Path, base: str, rset: RobustnessSet, results: dict[str, 
 
 def tuning_record(summary: dict, command: str) -> dict:
     """What the documentation's tuning figures come from (``pybench tune --results``): the cost,
-    the sampler and the set, and per law its trials, how many qualified, the chosen trial (its
-    set figures, its values and its validation's) and how its finalists fared; no wall-clock
-    figure and no per-run row, so that a replay (``--resume``) writes the same record."""
+    the sampler and the set, and per law its trials, how many qualified, the chosen trial and
+    trial 0 (the shipped gains the study started from: its set figures, its nominal run, its
+    values and its validation's) and how its finalists fared; no wall-clock figure and no
+    per-run row, so that a replay (``--resume``) writes the same record."""
+    def trial_figures(row: dict | None) -> dict | None:
+        if row is None:
+            return None
+        nominal = next((r for r in row.get("runs", ()) if r["member"] == "nominal"), None)
+        out = {k: row[k] for k in ("trial", "cost", "p95_dynamic_mm", "p95_static_mm", "p95_hf_v", "values")}
+        if nominal is not None:
+            out["nominal"] = {k: nominal[k] for k in ("max_dynamic_error_mm", "mean_static_error_mm",
+                                                      "chatter_hf_rms_v")}
+        if "validation" in row:
+            out["validation"] = {k: v for k, v in row["validation"].items() if k not in ("wall_s", "runs")}
+        return out
+
     laws = {}
     for law, rows in summary["all"].items():
         validated = [r for r in rows if "validation" in r]
         chosen = summary["best"].get(law)
+        by_trial = {r["trial"]: r for r in rows}
         laws[law] = {"trials": len(rows), "qualified": summary["qualified"][law],
                      "finalists_validated": len(validated),
                      "finalists_held": sum(bool(r["validation"]["qualified"]) for r in validated),
-                     "chosen": None if chosen is None else {
-                         **{k: chosen[k] for k in ("trial", "cost", "p95_dynamic_mm", "p95_static_mm", "p95_hf_v",
-                                                   "validated", "values")},
-                         **({"validation": {k: v for k, v in chosen["validation"].items() if k != "wall_s"}}
-                            if "validation" in chosen else {})}}
+                     "validated": None if chosen is None else chosen["validated"],
+                     "chosen": trial_figures(None if chosen is None else by_trial[chosen["trial"]]),
+                     "incumbent": trial_figures(by_trial.get(0))}
     return {"command": command, "cost": summary["cost"], "sampler": summary["sampler"],
             "set_runs": len(summary["set"]), "validation": summary["validation"], "laws": laws}
