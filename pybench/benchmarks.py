@@ -266,6 +266,9 @@ def bench_main(args: argparse.Namespace) -> int:
     if getattr(args, "auth_only", False):
         auth_bench()
         return 0
+    if getattr(args, "campaign_only", False):
+        campaign_bench()
+        return 0
     rig_path = Path(getattr(args, "rig", None) or _default_rig_path())
     repeats = max(1, int(getattr(args, "repeats", 5) or 5))
     rig = load_rig_config(rig_path)
@@ -489,13 +492,15 @@ def lockstep_bench(repeats: int = 3) -> dict[str, float]:
     return figures
 
 
-def campaign_bench(workers=(1, 2), probes: int = 8) -> dict[str, float]:
-    """``campaigns/bench.toml`` (20 s runs, 2 laws) on a local Ray with 1, then 2 workers.
+def campaign_bench(workers=(1, 2), probes: int = 8, repeats: int = 3) -> dict[str, float]:
+    """``campaigns/bench.toml`` (20 s runs, 2 laws) through the campaign engine on a local Ray
+    with 1, then 2 workers.
 
-    Each Ray session is warmed up first (one run per worker: imports, numba's
-    cache, the bindings), then every (draw, law) pair runs as in
-    :func:`pybench.campaign.campaigns.run_campaign`; the figure is runs per wall minute
-    from submission to the last result.
+    Each Ray session is warmed up first (a campaign of one draw per worker: imports,
+    numba's cache, the bindings), then the whole campaign runs ``repeats`` times
+    through :func:`pybench.campaign.campaigns.run_campaign` (its batches, its rows
+    written to parquet, its summary), each into a directory of its own; the figure is
+    runs per wall minute of the call, the median of the repeats.
 
     Before that, in this process, ``probes`` of the same runs, each timed three ways:
     the whole campaign run (:func:`pybench.campaign.campaigns.run_one`: the scenario of
@@ -506,9 +511,11 @@ def campaign_bench(workers=(1, 2), probes: int = 8) -> dict[str, float]:
     is the 2-worker campaign's runs per core-second against the engine's call alone
     in this process.
     """
+    import tempfile
+
     import ray
 
-    from pybench.campaign.campaigns import load_campaign, run_one, start_local_ray
+    from pybench.campaign.campaigns import load_campaign, run_campaign, run_one, start_local_ray
     from pybench.campaign.inproc import run_inproc
     from pybench.scenario import scaled_controller_text
 
@@ -518,6 +525,7 @@ def campaign_bench(workers=(1, 2), probes: int = 8) -> dict[str, float]:
     whole, engine, stepping = [], [], []
     for law in campaign.laws:
         run_one(campaign, 0, law)  # warm: numba's cache, the bindings, the files
+
     def time_whole(d: int, law: str) -> None:
         start = time.perf_counter()
         run_one(campaign, d, law)
@@ -539,21 +547,22 @@ def campaign_bench(workers=(1, 2), probes: int = 8) -> dict[str, float]:
           f"{statistics.median(whole) * 1e3:.1f} ms whole, {statistics.median(engine) * 1e3:.1f} ms the engine's "
           f"call, {statistics.median(stepping) * 1e3:.1f} ms its stepping", file=sys.stderr, flush=True)
     figures = {}
-    for n in workers:
-        start_local_ray(n)
-        try:
-            task = ray.remote(max_retries=3)(run_one)
-            ref = ray.put(campaign)
-            ray.get([task.remote(ref, d, campaign.laws[0]) for d in range(n)])  # warm-up
-            start = time.perf_counter()
-            rows = ray.get([task.remote(ref, d, law) for d, law in pairs])
-            wall = time.perf_counter() - start
-        finally:
-            ray.shutdown()
-        errors = sum(r["outcome"] == "error" for r in rows)
-        figures[n] = len(rows) / wall * 60.0
-        print(f"campaign: {len(rows)} runs of {campaign.duration_s:g} s with {n} worker(s) in {wall:.2f} s, "
-              f"{errors} errors", file=sys.stderr, flush=True)
+    with tempfile.TemporaryDirectory(prefix="amsmc-campaign-bench-") as tmp:
+        for n in workers:
+            start_local_ray(n)
+            try:
+                run_campaign(campaign, Path(tmp) / f"warm-{n}", runs=n, progress=False, figures=False)
+                walls = []
+                for i in range(repeats):
+                    start = time.perf_counter()
+                    summary = run_campaign(campaign, Path(tmp) / f"{n}-{i}", progress=False, figures=False)
+                    walls.append(time.perf_counter() - start)
+                    errors = sum(s["errors"] for s in summary["laws"].values())
+                    print(f"campaign: {len(pairs)} runs of {campaign.duration_s:g} s with {n} worker(s) in "
+                          f"{walls[-1]:.2f} s, {errors} errors", file=sys.stderr, flush=True)
+            finally:
+                ray.shutdown()
+            figures[n] = len(pairs) / statistics.median(walls) * 60.0
     print(f"bench: campaign_fixed_cost_ms_per_run {fixed_ms:.1f} ms")
     if 2 in figures:
         per_core_second = figures[2] / 60.0 / 2

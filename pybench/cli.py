@@ -298,6 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plant-only", action="store_true", help="only the plant benchmark (no lockstep loop)")
     p.add_argument("--auth-only", action="store_true",
                    help="only the signed-against-unsigned lockstep round trip (auth_roundtrip_ratio)")
+    p.add_argument("--campaign-only", action="store_true",
+                   help="only the campaign engine's figures (campaign_runs_per_minute_*, campaign_fixed_cost_ms_per_run)")
     p.set_defaults(func=_cmd_bench)
     p = sub.add_parser("run", help="run one scenario end to end: controller, plant, logger, metrics, figures")
     p.add_argument("scenario", help="scenario TOML file, e.g. scenarios/paper_like.toml")

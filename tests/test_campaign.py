@@ -1,5 +1,6 @@
 """Campaigns on Ray: the file refused before anything runs, the same draw giving
-the same row on any worker, rows streamed and resumed without duplicates, a run
+the same row on any worker, rows streamed and resumed without duplicates (the rows and summary of a
+straight run, byte for byte), a worker death counted against the run it killed, a run
 that raises recorded, and the summary's statistics.
 
 One local Ray session (2 CPUs, no dashboard, a small object store) serves the
@@ -26,6 +27,21 @@ def ray_session(build_dir):
     start_local_ray(2)
     yield ray
     ray.shutdown()
+
+
+# Where and how long a run ran: the only columns two runs of the same pair may differ in.
+PROVENANCE = ("host", "pid", "node", "wall_s")
+
+
+def rows_bytes(out) -> bytes:
+    """A campaign's rows in (run_id, law) order, but for PROVENANCE, as Arrow IPC bytes."""
+    import pyarrow as pa
+
+    table = read_runs(out).sort_by([("run_id", "ascending"), ("law", "ascending")]).drop_columns(list(PROVENANCE)).combine_chunks()
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return sink.getvalue().to_pybytes()
 
 
 @pytest.fixture
@@ -90,7 +106,11 @@ def test_a_campaign_runs_on_ray_streams_its_rows_and_resumes_without_duplicates(
     pairs = [(r["run_id"], r["law"]) for r in rows]
     assert len(pairs) == len(set(pairs)) == smoke.draws * len(smoke.laws), "no duplicate, none missing"
     assert sum(s["runs"] for s in summary["laws"].values()) == len(rows)
-    assert (out / "summary.json").exists()
+    # ... and the very rows, and summary, of the campaign run straight through.
+    straight = tmp_path / "straight"
+    run_campaign(smoke, straight, progress=False, figures=False)
+    assert rows_bytes(out) == rows_bytes(straight)
+    assert (out / "summary.json").read_bytes() == (straight / "summary.json").read_bytes()
     # The same draw on a Ray worker and here: the same row, bit for bit.
     here = run_one(smoke, 3, "amsmc")
     there = next(r for r in rows if r["run_id"] == 3 and r["law"] == "amsmc")
@@ -126,15 +146,20 @@ def test_a_run_that_raises_is_recorded_with_its_error(ray_session, repo_dir, tmp
 
 
 def test_a_worker_that_dies_is_retried_and_the_retries_are_reported(ray_session, smoke, tmp_path):
-    # Real worker deaths (os._exit in the task): draw 0 loses its worker on its first
-    # attempt only, draw 1 on every attempt; the other draws run normally.
+    # Real worker deaths (os._exit in the task): (0, smc-boundary) loses its worker on its
+    # first attempt only, draw 1 on every attempt; the other draws run normally.
+    # (0, smc-boundary) runs second in its batch, right after (0, amsmc) has given its row:
+    # the death counts against the pair that was running, not its batch.
+    from pybench.campaign.campaigns import _batches
+
+    assert _batches([(d, law) for d in range(3) for law in smoke.laws], 2)[0] == [(0, "amsmc"), (0, "smc-boundary")]
     marker = tmp_path / "died-once"
 
     def dying(campaign, draw_id, law):
         import os
 
         from pybench.campaign.campaigns import run_one
-        if draw_id == 0 and law == "amsmc" and not marker.exists():
+        if draw_id == 0 and law == "smc-boundary" and not marker.exists():
             marker.touch()
             os._exit(3)
         if draw_id == 1:
@@ -144,16 +169,18 @@ def test_a_worker_that_dies_is_retried_and_the_retries_are_reported(ray_session,
     summary = run_campaign(smoke, tmp_path / "out", runs=3, progress=False, run=dying)
     rows = {(r["run_id"], r["law"]): r for r in read_runs(tmp_path / "out").to_pylist()}
     assert len(rows) == 3 * len(smoke.laws), "no run dropped"
-    assert rows[(0, "amsmc")]["attempt"] == 2 and rows[(0, "amsmc")]["error"] == ""
-    assert rows[(0, "amsmc")]["max_dynamic_error_mm"] == run_one(smoke, 0, "amsmc")["max_dynamic_error_mm"]
+    assert rows[(0, "amsmc")]["attempt"] == 1, "the batch's death is not counted against the pair that had finished"
+    assert rows[(0, "smc-boundary")]["attempt"] == 2 and rows[(0, "smc-boundary")]["error"] == ""
+    assert rows[(0, "smc-boundary")]["max_dynamic_error_mm"] == run_one(smoke, 0, "smc-boundary")["max_dynamic_error_mm"]
     for law in smoke.laws:
         died = rows[(1, law)]
         assert died["outcome"] == "error" and died["attempt"] == MAX_RETRIES + 1, died
         assert f"after {MAX_RETRIES + 1} attempts" in died["error"]
         assert rows[(2, law)]["attempt"] == 1
-    assert summary["laws"]["amsmc"]["retries"] == 1 + MAX_RETRIES
-    assert summary["laws"]["amsmc"]["retried_runs"] == 2
-    assert summary["laws"]["smc-boundary"]["retries"] == MAX_RETRIES
+    assert summary["laws"]["smc-boundary"]["retries"] == 1 + MAX_RETRIES
+    assert summary["laws"]["smc-boundary"]["retried_runs"] == 2
+    assert summary["laws"]["amsmc"]["retries"] == MAX_RETRIES
+    assert summary["laws"]["amsmc"]["retried_runs"] == 1
 
 
 def test_the_summary_counts_losses_with_a_wilson_interval(smoke):

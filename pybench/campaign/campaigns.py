@@ -36,16 +36,21 @@ scenario ``[trajectory]`` tables (``{ choice = [{ kind = "paper_like" },
 { kind = "sinusoid", amplitude_m = 0.05, ... }] }``; rows hold them as JSON). The whole file, and every draw's scenario,
 is validated before anything runs; a bad key or value is named, with the file.
 
-Each (draw, law) is one run of :func:`pybench.campaign.inproc.run_inproc`, a Ray task
-(local by default with one worker per core, or a cluster with ``--address``).
-Its parameters and its noise seed come from the campaign seed and the draw id
-alone, so any worker, any time, computes the same run. A run that raises is
-recorded with its error (outcome ``error``), never dropped; a worker that dies
-is retried by Ray, up to ``MAX_RETRIES`` times: each attempt reports itself to
-an :class:`AttemptLedger` actor, a row's ``attempt`` says which attempt gave it,
-the summary counts ``retries`` per law, and a run whose every attempt lost its
-worker is an ``error`` row. Rows go to ``DIR/runs/part-*.parquet`` as runs finish, so
-an interrupted campaign loses at most the runs in flight, and ``--resume``
+Each (draw, law) is one run of :func:`pybench.campaign.inproc.run_inproc`, on Ray
+(local by default with one worker per core, or a cluster with ``--address``), in
+batches: a Ray task runs several pairs one after another and yields each row as it
+finishes, so a run costs no Ray task of its own, the campaign is sent once a batch,
+and the worker keeps from run to run what every run shares (the bindings, the
+compiled kernels, the controller files read). A run's parameters and its
+noise seed come from the campaign seed and the draw id alone, so any worker, any
+time, computes the same run. A run that raises is recorded with its error (outcome
+``error``), never dropped; a worker that dies costs the pair it was running one
+attempt, and its batch goes on from that pair, up to ``MAX_RETRIES`` more attempts
+a pair: a row's ``attempt`` says which attempt gave it, the summary counts
+``retries`` per law, and a run whose every attempt lost its worker is an ``error``
+row. Rows go to ``DIR/runs/part-*.parquet`` as runs finish (a part every half
+second at most), so an interrupted campaign loses at most the runs in flight and the
+last half second's, and ``--resume``
 runs only the (draw, law) pairs that have no row yet. ``DIR/summary.json`` and
 the printed table give, per law, the losses of loop with a 95 % Wilson
 interval, the p50/p95/max of the errors and the HF chattering, and the worst
@@ -499,52 +504,110 @@ def read_runs(out_dir: str | Path, schema=None):
     return ds.dataset(str(Path(out_dir) / "runs"), format="parquet", schema=schema).to_table()
 
 
-MAX_RETRIES = 3  # Ray re-runs a task whose worker died this many times
+MAX_RETRIES = 3  # a run whose worker died is run again this many times
+PART_SECONDS = 0.5  # rows go to a new part at most this often
 
 
-class AttemptLedger:
-    """A Ray actor that counts the attempts at each (draw, law): Ray re-runs a task
-    whose worker died without telling the task, so each attempt reports itself here."""
+def _batch_task(run: Callable, campaign: Campaign, pairs: list[tuple[int, str]]):
+    """The Ray task of a batch of (draw, law) pairs: their rows, yielded one by one as they finish.
 
-    def __init__(self) -> None:
-        self._attempts: dict[tuple[int, str], int] = {}
-
-    def start(self, draw_id: int, law: str) -> int:
-        """Count one more attempt at (draw, law); returns its number, 1 for the first."""
-        key = (int(draw_id), law)
-        self._attempts[key] = self._attempts.get(key, 0) + 1
-        return self._attempts[key]
-
-    def attempts(self, draw_id: int, law: str) -> int:
-        return self._attempts.get((int(draw_id), law), 0)
+    The worker keeps its process from batch to batch, and with it what every run
+    shares (the bindings, the compiled kernels, the files read): only a run's own
+    set-up is paid per run. The task is a streaming generator held to one row
+    not yet taken by the driver, so the driver has every row before the worker
+    starts the next run: when the worker dies, the first pair without a row is
+    the one that was running (:func:`_dispatch`).
+    """
+    for draw_id, law in pairs:
+        yield run(campaign, draw_id, law)
 
 
-def _campaign_task(run: Callable, campaign: Campaign, draw_id: int, law: str, ledger) -> dict[str, Any]:
-    """The Ray task of one (draw, law): report the attempt, then run it."""
-    import ray
+def _batches(pairs: list, workers: int, largest: int = 64) -> list[list]:
+    """``pairs`` in batches that shrink as they go (each about the remainder over twice the workers):
+    few tasks, and workers that finish together."""
+    batches, i = [], 0
+    while i < len(pairs):
+        size = max(1, min(largest, math.ceil((len(pairs) - i) / (2 * workers))))
+        batches.append(pairs[i:i + size])
+        i += size
+    return batches
 
-    attempt = ray.get(ledger.start.remote(draw_id, law))
-    row = run(campaign, draw_id, law)
-    row["attempt"] = attempt
+
+def _error_row(campaign: Campaign, pair: tuple[int, str], attempts: int, error: Exception) -> dict[str, Any]:
+    """The row of a pair whose every attempt lost its worker: recorded, never dropped."""
+    draw_id, law = pair
+    first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+    row: dict[str, Any] = {"run_id": int(draw_id), "law": law, "host": "", "pid": None, "node": "",
+                           "outcome": "error", "reasons": "", "attempt": attempts, "wall_s": None,
+                           "error": f"{type(error).__name__} after {attempts} attempts: {first}"}
+    row.update({f"p.{k}": _cell(v) for k, v in campaign.draw(draw_id).items()})
     return row
 
 
-def _row_of(ref, pair: tuple[int, str], campaign: Campaign, ledger) -> dict[str, Any]:
-    """A finished task's row; a task whose every attempt lost its worker becomes an error row."""
-    import ray
-    from ray.exceptions import RayError
+def _dispatch(campaign: Campaign, todo: list[tuple[int, str]], run: Callable, workers: int):
+    """Run ``todo`` on Ray in batches (:func:`_batch_task`); yields each pair's row, ``attempt`` set, as it comes.
 
+    A batch whose worker dies is submitted again from the pair that was
+    running, which counts one more attempt; the pairs after it had not
+    started and count none. A pair whose ``MAX_RETRIES + 1`` attempts all
+    lost their worker gets an ``error`` row and the batch goes on without it.
+    A run that raises inside the task (a ``run`` other than :func:`run_one`,
+    which records its errors) is an ``error`` row at once.
+    """
+    import ray
+    from ray.exceptions import RayError, RayTaskError
+
+    task = ray.remote(max_retries=0, _generator_backpressure_num_objects=1)(_batch_task)
+    campaign_ref = ray.put(campaign)
+    lost: dict[tuple[int, str], int] = {}  # attempts that lost their worker, per pair
+    active: dict = {}  # generator -> the pairs of its batch without a row yet, in order
+
+    def submit(pairs: list) -> None:
+        if pairs:
+            active[task.remote(run, campaign_ref, pairs)] = list(pairs)
+
+    for batch in _batches(todo, workers):
+        submit(batch)
     try:
-        return ray.get(ref)
-    except RayError as error:  # the worker died MAX_RETRIES + 1 times: recorded, never dropped
-        draw_id, law = pair
-        attempts = ray.get(ledger.attempts.remote(draw_id, law))
-        row: dict[str, Any] = {"run_id": int(draw_id), "law": law, "host": "", "pid": None, "node": "",
-                               "outcome": "error", "reasons": "", "attempt": attempts, "wall_s": None,
-                               "error": f"{type(error).__name__} after {attempts} attempts: "
-                                        f"{str(error).strip().splitlines()[0] if str(error).strip() else ''}"}
-        row.update({f"p.{k}": _cell(v) for k, v in campaign.draw(draw_id).items()})
-        return row
+        while active:
+            ready, _ = ray.wait(list(active), num_returns=1, timeout=0.5)
+            if ready:
+                ready, _ = ray.wait(list(active), num_returns=len(active), timeout=0)
+            for gen in ready:
+                waiting = active[gen]
+                try:
+                    ref = next(gen)
+                except StopIteration:
+                    del active[gen]
+                    continue
+                pair = waiting[0]
+                try:
+                    row = ray.get(ref)
+                except RayTaskError as error:  # the run raised: its row, and the rest of the batch goes on
+                    del active[gen]
+                    yield _error_row(campaign, pair, lost.get(pair, 0) + 1, error)
+                    submit(waiting[1:])
+                    continue
+                except RayError as error:  # the worker died while it ran this pair
+                    del active[gen]
+                    lost[pair] = lost.get(pair, 0) + 1
+                    if lost[pair] > MAX_RETRIES:
+                        yield _error_row(campaign, pair, lost[pair], error)
+                        submit(waiting[1:])
+                    else:
+                        submit(waiting)
+                    continue
+                waiting.pop(0)
+                row["attempt"] = lost.get(pair, 0) + 1
+                yield row
+    finally:
+        for gen in active:
+            with contextlib.suppress(Exception):
+                ray.cancel(gen, force=True)
+
+
+def _workers_of_ray(ray) -> int:
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
 def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = None, address: str | None = None,
@@ -567,7 +630,6 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
     run : callable, optional
         ``run(campaign, draw_id, law) -> row``; :func:`run_one` by default.
     """
-    import ray
     from tqdm import tqdm
 
     out = Path(out_dir)
@@ -580,30 +642,25 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
     draws = campaign.draws if runs is None else min(campaign.draws, int(runs))
     todo = [(d, law) for d in range(draws) for law in campaign.laws if (d, law) not in done]
     out.mkdir(parents=True, exist_ok=True)
-    with ray_session(workers, address):
-        ledger = ray.remote(num_cpus=0)(AttemptLedger).remote()
-        task = ray.remote(max_retries=MAX_RETRIES)(_campaign_task)
-        campaign_ref = ray.put(campaign)
-        pending = {task.remote(run, campaign_ref, d, law, ledger): (d, law) for d, law in todo}
+    with ray_session(workers, address) as ray:
         bar = tqdm(total=len(todo), desc=campaign.name, unit="run", disable=not progress, file=sys.stderr)
         losses = errors = retried = 0
+        rows: list[dict] = []
+        written = time.monotonic()
         try:
-            while pending:
-                ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0.5)
-                if not ready:
-                    continue
-                rows = [_row_of(ref, pending.pop(ref), campaign, ledger) for ref in ready]
-                _write_part(runs_dir, rows, schema)  # written as they finish: a kill loses only the runs in flight
-                losses += sum(r["outcome"] == "loss_of_loop" for r in rows)
-                errors += sum(r["outcome"] == "error" for r in rows)
-                retried += sum(r["attempt"] > 1 for r in rows)
-                bar.update(len(rows))
-                bar.set_postfix(losses=losses, errors=errors, retried=retried)
-        except KeyboardInterrupt:
-            for ref in pending:
-                ray.cancel(ref, force=True)
-            raise
+            for row in _dispatch(campaign, todo, run, _workers_of_ray(ray)):
+                rows.append(row)
+                losses += row["outcome"] == "loss_of_loop"
+                errors += row["outcome"] == "error"
+                retried += row["attempt"] > 1
+                bar.update(1)
+                bar.set_postfix(losses=losses, errors=errors, retried=retried, refresh=False)
+                if time.monotonic() - written >= PART_SECONDS:
+                    _write_part(runs_dir, rows, schema)  # as they finish: a kill loses only the runs in flight
+                    rows, written = [], time.monotonic()
         finally:
+            if rows:
+                _write_part(runs_dir, rows, schema)
             bar.close()
     rows = read_runs(out, schema).to_pylist()
     summary = summarize(campaign, rows)
