@@ -149,6 +149,25 @@ def test_a_rejected_sample_behaves_as_in_the_process(amsmc_loop, controller_file
     assert loop.state == amsmc_loop.IDLE and loop.status.fault_code == 0
 
 
+def test_the_recording_is_taken_once_and_holds_each_step(amsmc_loop, controller_file):
+    loop = amsmc_loop.ControlLoop.from_file(str(controller_file))
+    loop.start_recording(8)
+    for k in range(1, 4):
+        loop.on_sensor(_sample(amsmc_loop, k, position_m=1e-3 * k), T0_US + DT_US * k)
+    loop.stop_recording()
+    data, reasons, hashes = loop.take_recording()
+    fields = {name: (offset, kind) for name, kind, count, offset in amsmc_loop.RECORD_FIELDS}
+    assert data.nbytes == 3 * amsmc_loop.RECORD_SIZE
+    # The fields where RECORD_FIELDS says: each step's sensor seq and utime are the ones given above.
+    rows = np.asarray(data).reshape(3, amsmc_loop.RECORD_SIZE)
+    offset, kind = fields["sensor_seq"]
+    assert kind == "i" and rows[:, offset:offset + 8].copy().view("<i8").ravel().tolist() == [1, 2, 3]
+    offset, _ = fields["utime"]
+    assert rows[:, offset:offset + 8].copy().view("<i8").ravel().tolist() == [T0_US + DT_US * k for k in (1, 2, 3)]
+    assert hashes[-1] == loop.config_sha256
+    assert loop.take_recording()[0].nbytes == 0, "taken: the loop keeps no copy"
+
+
 def test_the_watchdog_runs_on_the_time_the_caller_gives(amsmc_loop, controller_file):
     loop = _running(amsmc_loop, controller_file)  # 50 ms watchdog (the file's)
     last = T0_US + 6 * DT_US

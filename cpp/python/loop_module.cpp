@@ -190,6 +190,12 @@ class BoundLoop {
   [[nodiscard]] const std::string& law() const { return law_name_; }
   [[nodiscard]] double watchdog_timeout_s() const { return watchdog_timeout_s_; }
   [[nodiscard]] const std::vector<StepRecord>& records() const { return records_; }
+  /// The recording, moved out: the loop's is empty after.
+  [[nodiscard]] std::vector<StepRecord> take_records() {
+    std::vector<StepRecord> taken;
+    taken.swap(records_);
+    return taken;
+  }
   [[nodiscard]] const std::vector<std::string>& reasons() const { return reasons_; }
   [[nodiscard]] const std::vector<std::string>& hashes() const { return hashes_; }
   [[nodiscard]] const std::string& config_text() const { return live_.text(); }
@@ -604,12 +610,16 @@ NB_MODULE(amsmc_loop, m) {
           "take_recording",
           [](BoundLoop& self) {
             if (self.record_failed()) throw std::runtime_error("the recording ran out of memory and was stopped");
-            const auto& records = self.records();
-            nb::bytes data(reinterpret_cast<const char*>(records.data()), records.size() * sizeof(StepRecord));
+            // The records themselves, not a copy: the array owns them (some 10 MB for a 20 s run).
+            auto* taken = new std::vector<StepRecord>(self.take_records());
+            nb::capsule owner(taken, [](void* p) noexcept { delete static_cast<std::vector<StepRecord>*>(p); });
+            nb::ndarray<nb::numpy, uint8_t, nb::ndim<1>> data(reinterpret_cast<uint8_t*>(taken->data()),
+                                                              {taken->size() * sizeof(StepRecord)}, owner);
             return nb::make_tuple(data, self.reasons(), self.hashes());
           },
-          "(bytes of RECORD_SIZE-byte records laid out as RECORD_FIELDS, the distinct reasons by reason_index, the "
-          "distinct configuration hashes by config_index).")
+          "(a uint8 array of RECORD_SIZE-byte records laid out as RECORD_FIELDS, the distinct reasons by "
+          "reason_index, the distinct configuration hashes by config_index). The records are moved out: a second "
+          "call without a new recording gives none.")
       .def("__repr__", [](const BoundLoop& self) {
         return "ControlLoop(law=" + self.law() + ", source=" + self.source() + ", state=" +
                to_string(self.loop().state()) + ")";

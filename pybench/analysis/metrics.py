@@ -425,20 +425,43 @@ def metrics_from_arrays(arrays: RunArrays, statuses=None, cutoff_hz: float = 20.
     """
     if arrays.static_mask is None:
         raise ValueError("arrays.static_mask is None: build the arrays with the run's trajectory")
-    run = arrays if arrays.tracking_mask is None else arrays.select(arrays.tracking_mask)
-    pressures_known = bool(np.all(np.isfinite(run.p_p_pa)) and np.all(np.isfinite(run.p_n_pa)))
-    return compute_metrics(run.t_s, run.y_m, run.y_ref_m, run.u_v, run.static_mask,
-                           run.p_p_pa if pressures_known else None, run.p_n_pa if pressures_known else None,
-                           statuses=statuses, cutoff_hz=cutoff_hz, skip_s=skip_s)
+    mask = arrays.tracking_mask
+
+    def tracked(values: np.ndarray) -> np.ndarray:  # the signals the metrics read, not every field (select)
+        return values if mask is None else values[mask]
+
+    p_p, p_n = tracked(arrays.p_p_pa), tracked(arrays.p_n_pa)
+    pressures_known = bool(np.all(np.isfinite(p_p)) and np.all(np.isfinite(p_n)))
+    return compute_metrics(tracked(arrays.t_s), tracked(arrays.y_m), tracked(arrays.y_ref_m), tracked(arrays.u_v),
+                           tracked(arrays.static_mask), p_p if pressures_known else None,
+                           p_n if pressures_known else None, statuses=statuses, cutoff_hz=cutoff_hz, skip_s=skip_s)
 
 
 def _lookup(keys: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     """Index into ``keys`` of each ``wanted`` value (its first occurrence), -1 where absent."""
     if keys.size == 0:
         return np.full(wanted.shape, -1)
+    if _leads(keys, wanted):  # a whole run: every step with its sample and its command, in order
+        return np.arange(wanted.size)
     order = np.argsort(keys, kind="stable")
     pos = np.clip(np.searchsorted(keys[order], wanted, side="left"), 0, keys.size - 1)
     return np.where(keys[order][pos] == wanted, order[pos], -1)
+
+
+def _leads(keys: np.ndarray, wanted: np.ndarray) -> bool:
+    """True when ``keys`` starts with ``wanted`` and rises strictly there: each wanted value's
+    first occurrence is then its own position."""
+    n = wanted.size
+    return (n <= keys.size and bool(np.array_equal(keys[:n], wanted))
+            and (n < 2 or bool(np.all(keys[1:n] > keys[:n - 1]))))
+
+
+def _rows(messages: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``messages[index]``; the leading rows themselves (a view) when ``index`` is 0, 1, 2, ...
+    (read them, never write)."""
+    if index.size == 0 or (index[0] == 0 and index[-1] == index.size - 1 and bool(np.all(np.diff(index) == 1))):
+        return messages[:index.size]
+    return messages[index]
 
 
 def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, trajectory_seq=None,
@@ -503,7 +526,7 @@ def run_arrays_from_log(contents, trajectory=None, prefix: str | None = None, tr
     i_command = _lookup(commands["seq"], statuses["seq"])
     joined = (i_sensor >= 0) & (i_command >= 0)
     st = statuses if joined.all() else statuses[joined]
-    se, co = sensors[i_sensor[joined]], commands[i_command[joined]]
+    se, co = _rows(sensors, i_sensor[joined]), _rows(commands, i_command[joined])
     if st.size == 0:
         raise ValueError("no status could be joined with its sample and its command")
     if name is None:

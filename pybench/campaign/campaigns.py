@@ -407,6 +407,17 @@ def _ray_node() -> str:
         return ""
 
 
+def controller_file_text(path: Path) -> str:
+    """A controller file's text, read once per process while the file keeps its size and time stamp."""
+    stat = Path(path).stat()
+    return _file_text(Path(path), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=16)
+def _file_text(path: Path, mtime_ns: int, size: int) -> str:
+    return path.read_text()
+
+
 def run_member(scenario: Scenario, outcome: Mapping[str, float], controller_text: str | None = None) -> dict[str, Any]:
     """One in-process run of ``scenario``: its metrics, ``saturated_fraction``, ``config_sha256``, ``outcome``
     and ``reasons``.
@@ -420,6 +431,8 @@ def run_member(scenario: Scenario, outcome: Mapping[str, float], controller_text
     from pybench.hil.schedule import EventSchedule
     from pybench.scenario import scaled_controller_text
 
+    if controller_text is None:
+        controller_text = controller_file_text(scenario.controller_path)
     text = scaled_controller_text(scenario.controller_path, scenario.law, scenario.phi_scale, scenario.psi_scale,
                                   text=controller_text)
     run = run_inproc(scenario, text, str(scenario.controller_path))

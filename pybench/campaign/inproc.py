@@ -33,6 +33,7 @@ the caller; here that is the sample's utime, i.e. simulated time.
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -128,6 +129,13 @@ class InprocRun:
     controller_summary: str
 
 
+@functools.lru_cache(maxsize=None)
+def _shared_fields(kind: str, records: np.dtype) -> list[str]:
+    """The fields of a message kind that a step record holds under the same name, in the message's order."""
+    return [name for name in message_dtype(kind).names if name in records.names]
+
+
+@functools.lru_cache(maxsize=1)
 def _record_dtype(bindings) -> np.dtype:
     names, formats, offsets = [], [], []
     for name, kind, count, offset in bindings.RECORD_FIELDS:
@@ -272,12 +280,16 @@ def _contents(types, schedule: EventSchedule, channels: Channels, records: np.nd
     last["sensor_utime"], last["u_v"], last["state"] = last_command.sensor_utime, safe_command, last_command.state
     commands["log_utime"] = commands["utime"]
 
-    status_dtype = message_dtype("status")
-    values = {name: records[name] for name in status_dtype.names if name in records.dtype.names}
-    values["law"] = law
-    values["reason"] = np.asarray(reasons, dtype=object)[records["reason_index"]]
-    values["config_sha256"] = np.asarray(hashes, dtype=object)[records["config_index"]]
-    statuses = _message_array("status", records.size, values, records["utime"])
+    # The fields a record shares with status_t in one assignment: one pass over the rows
+    # rather than one per field (a status row is some 500 bytes, and 57 strided passes
+    # over 20 000 of them cost three times as much).
+    statuses = np.zeros(records.size, dtype=message_dtype("status"))
+    shared = _shared_fields("status", records.dtype)
+    statuses[shared] = records[shared]
+    statuses["law"] = law
+    statuses["reason"] = np.asarray(reasons, dtype=object)[records["reason_index"]]
+    statuses["config_sha256"] = np.asarray(hashes, dtype=object)[records["config_index"]]
+    statuses["log_utime"] = records["utime"]
 
     arrays = {channels.sensor: sensors, channels.command: commands, channels.status: statuses}
     # Published before the first sample, as the process publishes it before it reports ready.

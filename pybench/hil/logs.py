@@ -22,6 +22,7 @@ or after the last logged one of a kind cannot be seen from the log alone.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -73,6 +74,7 @@ def _lcm_type(kind: str):
     return getattr(import_lcmtypes(), KIND_SUFFIXES[kind][1])
 
 
+@functools.lru_cache(maxsize=None)
 def message_dtype(kind: str) -> np.dtype:
     """The structured dtype :func:`read_log` uses for one kind of message.
 
