@@ -233,11 +233,13 @@ def _base_scenario(path: Path) -> Scenario:
 
 
 def start_local_ray(workers: int | None = None) -> None:
-    """A local Ray for campaigns: ``workers`` CPUs (default: every core), no dashboard, a small object store."""
+    """A local Ray for campaigns: ``workers`` CPUs (default: every core), no dashboard, a small object store.
+
+    A new instance of this process's own, never a cluster another process started on this host."""
     import ray
 
-    ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, object_store_memory=128 * 1024 * 1024,
-             log_to_driver=False)
+    ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False,
+             object_store_memory=128 * 1024 * 1024, log_to_driver=False)
 
 
 @contextlib.contextmanager
@@ -558,7 +560,8 @@ def _error_row(campaign: Campaign, pair: tuple[int, str], attempts: int, error: 
 
 
 def _dispatch(campaign: Campaign, todo: list[tuple[int, str]], run: Callable, workers: int):
-    """Run ``todo`` on Ray in batches (:func:`_batch_task`); yields each pair's row, ``attempt`` set, as it comes.
+    """Run ``todo`` on Ray in batches (:func:`_batch_task`); yields each pair's row, ``attempt`` set, as it
+    comes, and None after half a second without one.
 
     A batch whose worker dies is submitted again from the pair that was
     running, which counts one more attempt; the pairs after it had not
@@ -583,9 +586,11 @@ def _dispatch(campaign: Campaign, todo: list[tuple[int, str]], run: Callable, wo
         submit(batch)
     try:
         while active:
-            ready, _ = ray.wait(list(active), num_returns=1, timeout=0.5)
-            if ready:
-                ready, _ = ray.wait(list(active), num_returns=len(active), timeout=0)
+            ready, _ = ray.wait(list(active), num_returns=1, timeout=PART_SECONDS)
+            if not ready:
+                yield None
+                continue
+            ready, _ = ray.wait(list(active), num_returns=len(active), timeout=0)
             for gen in ready:
                 waiting = active[gen]
                 try:
@@ -662,13 +667,14 @@ def run_campaign(campaign: Campaign, out_dir: str | Path, workers: int | None = 
         written = time.monotonic()
         try:
             for row in _dispatch(campaign, todo, run, _workers_of_ray(ray)):
-                rows.append(row)
-                losses += row["outcome"] == "loss_of_loop"
-                errors += row["outcome"] == "error"
-                retried += row["attempt"] > 1
-                bar.update(1)
-                bar.set_postfix(losses=losses, errors=errors, retried=retried, refresh=False)
-                if time.monotonic() - written >= PART_SECONDS:
+                if row is not None:
+                    rows.append(row)
+                    losses += row["outcome"] == "loss_of_loop"
+                    errors += row["outcome"] == "error"
+                    retried += row["attempt"] > 1
+                    bar.update(1)
+                    bar.set_postfix(losses=losses, errors=errors, retried=retried, refresh=False)
+                if rows and time.monotonic() - written >= PART_SECONDS:
                     _write_part(runs_dir, rows, schema)  # as they finish: a kill loses only the runs in flight
                     rows, written = [], time.monotonic()
         finally:
