@@ -147,11 +147,11 @@ TEST(OscillationBackoff, ADeadTimeStillRisingEmptiesTheCountAndACreepDoesNot) {
   EXPECT_EQ(first_detection_with(b, 25, 5000, [](long k) { return k < 150 ? 0.008 : 0.0084; }), 300);
   // A creep of 1.5 % over the same samples is not a rising dead time: 175, as alone.
   OscillationBackoff c(enabled());
-  EXPECT_EQ(first_detection_with(c, 25, 5000, [](long k) { return 0.008 * (1.0 + 0.015 * std::min(k, 1000L) / 1000.0); }),
+  EXPECT_EQ(first_detection_with(c, 25, 5000, [](long k) { return 0.008 * (1.0 + 0.015 * static_cast<double>(std::min(k, 1000L)) / 1000.0); }),
             175);
   // Nor is a fall: a falling dead time leaves the count as it is.
   OscillationBackoff d(enabled());
-  EXPECT_EQ(first_detection_with(d, 25, 5000, [](long k) { return 0.008 - 1e-6 * k; }), 175);
+  EXPECT_EQ(first_detection_with(d, 25, 5000, [](long k) { return 0.008 - 1e-6 * static_cast<double>(k); }), 175);
 }
 
 TEST(OscillationBackoff, BadParametersAreRefusedNamingTheParameter) {
