@@ -158,9 +158,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"pybench tune: {error}", file=sys.stderr)
         return 2
     if args.results:
-        from pybench.campaign.tuning import tuning_record
-
         import json
+
+        from pybench.campaign.tuning import tuning_record
 
         record = tuning_record(summary, _command_line(args, drop=("--resume",)))
         Path(args.results).write_text(json.dumps(record, indent=1, default=float) + "\n")

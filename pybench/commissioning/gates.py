@@ -162,7 +162,7 @@ def end_gap_changes(ident, points: int = 40) -> dict:
     fit alone without intervals). A gap next to the choked flow (psi(+) below b P_S,
     psi(-) above P_E / b) or where the ISO curve leaves it with zero slope changes
     by a few 0.1 %; phi next to exhaust, where the exhaust leak's subsonic flow
-    is steepest, by tens of %.
+    is steepest, by several % over a few tens of kPa.
     """
     g, fit = ident.config.geometry, ident.valve_fit
     lo, hi = ident.working_range_pa
