@@ -150,6 +150,11 @@ def choked_ends_pa(ident) -> dict:
     return {("psi_pos", "low"): b * g.supply_pressure_pa, ("psi_neg", "high"): g.exhaust_pressure_pa / b}
 
 
+def _last_bin_pa(c: dict, end: str, working_range_pa) -> float:
+    """The last bin towards ``end`` ("low" or "high") of a branch's coverage ``c``, Pa."""
+    return working_range_pa[0] + c["low_end_gap_pa"] if end == "low" else working_range_pa[1] - c["high_end_gap_pa"]
+
+
 def end_gap_changes(ident, points: int = 40) -> dict:
     """How much the fitted ISO valve's branch changes across each end gap: {(branch, end): change}.
 
@@ -197,7 +202,7 @@ def end_gap_changes(ident, points: int = 40) -> dict:
                 gap = c[f"{end}_end_gap_pa"]
                 if gap <= 0:
                     continue
-                last = lo + gap if end == "low" else hi - gap
+                last = _last_bin_pa(c, end, ident.working_range_pa)
                 p = np.linspace(lo, last, points) if end == "low" else np.linspace(last, hi, points)
                 f = branches(p)[name]
                 edge = f[-1] if end == "low" else f[0]
@@ -226,8 +231,7 @@ def _coverage_gates(coverage: dict, working_range_pa, limits: GateLimits, change
             # corner of its intervals) is confirmed by the bins at its edge: up to max_inner_gap
             # where that rests on the ISO curve's shape, at any width where the whole gap is choked
             change = changes.get((name, end), math.inf)
-            last = working_range_pa[0] + c["low_end_gap_pa"] if end == "low" else \
-                working_range_pa[1] - c["high_end_gap_pa"]
+            last = _last_bin_pa(c, end, working_range_pa)
             bound = choked.get((name, end))
             inside = bound is not None and (last <= bound if end == "low" else last >= bound)
             bridged = c["bins"] > 0 and change <= limits.max_end_gap_change and (gap <= limits.max_inner_gap
